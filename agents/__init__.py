@@ -1,0 +1,1 @@
+"""Allocators that learn or search (filled by later issues)."""

@@ -1,0 +1,163 @@
+"""``python -m desim.scenario``: run a scenario with an allocator and print its metrics.
+
+With no argument it runs the built-in ``gas_station`` scenario with the best shipped
+allocator. Bad input (unknown scenario, field or policy, out-of-range value, unreadable map,
+unreachable point) prints one line ``error: ...`` naming the field or file and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from desim.errors import PolicyError, ScenarioError
+from desim.load import offered_load
+from desim.metrics import METRIC_LABELS
+from desim.policy import available_policies, make_policy
+from desim.scenario import Scenario, builtin_names, load_scenario, with_overrides
+from desim.sim import Simulation
+from desim.station import build_station
+from desim.trace import Recorder
+from planning import MapFormatError
+
+__all__ = ["main", "run_scenario"]
+
+DEFAULT_SCENARIO = "gas_station"
+#: Preference order for the default allocator: the first one that is registered wins.
+BEST_SHIPPED = ("dtppo", "routing", "auction", "greedy")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m desim.scenario", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or TOML path")
+    p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
+    p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
+    p.add_argument("--horizon-slots", type=int, default=None, help="number of slots T")
+    p.add_argument("--robots", type=int, default=None, help="number of robots M")
+    p.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
+    p.add_argument("--trace", default=None, help="write the event trace (JSONL) to this file")
+    p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+    p.add_argument("--list", action="store_true", help="list scenarios (with load) and policies")
+    return p
+
+
+def _default_policy(scenario: Scenario) -> str:
+    names = available_policies()
+    for name in BEST_SHIPPED:
+        if name in names:
+            return name
+    return scenario.policy
+
+
+def _apply_overrides(scenario: Scenario, args: argparse.Namespace) -> Scenario:
+    updates: dict[str, Any] = {}
+    if args.horizon_slots is not None:
+        updates["horizon.horizon_slots"] = args.horizon_slots
+    if args.robots is not None:
+        updates["robots.count"] = args.robots
+    if args.rate is not None:
+        updates["tasks.routine_rate_per_min"] = args.rate
+    return with_overrides(scenario, **updates) if updates else scenario
+
+
+def run_scenario(
+    scenario: Scenario, policy_name: str, seed: int, trace_path: str | None = None
+) -> tuple[dict[str, Any], str]:
+    """Run one scenario to its horizon; returns (metrics, trace digest)."""
+    policy = make_policy(policy_name, scenario)
+    try:
+        recorder = Recorder(keep=True, path=trace_path)
+    except OSError as err:
+        raise ScenarioError(f"--trace: cannot write '{trace_path}' ({err.strerror})") from None
+    sim = Simulation(scenario, seed=seed, recorder=recorder)
+    policy.reset(seed)
+    sim.run(policy)
+    recorder.close()
+    metrics = sim.metrics()
+    metrics["policy"] = policy_name
+    metrics["offered_load"] = offered_load(scenario, sim.station).rho
+    return metrics, recorder.digest()
+
+
+def _list() -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    table = Table(title="scenarios")
+    for col in ("name", "robots", "chi (1/min)", "rho at chi", "rho at 0.5", "description"):
+        table.add_column(col)
+    for name in builtin_names():
+        sc = load_scenario(name)
+        station = build_station(sc)
+        heavy = with_overrides(sc, **{"tasks.routine_rate_per_min": 0.5})
+        table.add_row(
+            name,
+            str(sc.robots.count),
+            f"{sc.tasks.routine_rate_per_min:g}",
+            f"{offered_load(sc, station).rho:.2f}",
+            f"{offered_load(heavy, station).rho:.2f}",
+            sc.description,
+        )
+    console.print(table)
+    ptable = Table(title="policies")
+    ptable.add_column("name")
+    ptable.add_column("description")
+    for info in available_policies().values():
+        ptable.add_row(info.name, info.description)
+    console.print(ptable)
+
+
+def _print_table(metrics: dict[str, Any], scenario: Scenario, digest: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    title = (
+        f"{scenario.name}: {metrics['policy']}, seed {metrics['seed']}, "
+        f"{metrics['robots']} robots, {metrics['horizon_min']:.0f} min, rho {metrics['offered_load']:.2f}"
+    )
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, label in METRIC_LABELS.items():
+        value = metrics[key]
+        table.add_row(label, f"{value:.2f}" if isinstance(value, float) else str(value))
+    queues = " / ".join(f"{q:.2f}" for q in metrics["mean_queue"])
+    table.add_row("mean Q_1..Q_K", queues)
+    console.print(table)
+    console.print(f"trace digest {digest[:16]}")
+    console.print("compare: python -m desim.scenario --policy random  (see --list for all)")
+    console.print(f"record:  python -m desim.scenario --scenario {scenario.name} --trace run.jsonl")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.list:
+            _list()
+            return 0
+        scenario = _apply_overrides(load_scenario(args.scenario), args)
+        policy_name = args.policy or _default_policy(scenario)
+        seed = scenario.seed if args.seed is None else args.seed
+        if seed < 0:
+            raise ScenarioError(f"--seed: {seed} is negative, expected 0 or more")
+        metrics, digest = run_scenario(scenario, policy_name, seed, args.trace)
+    except (ScenarioError, PolicyError, MapFormatError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        metrics["digest"] = digest
+        print(json.dumps(metrics, sort_keys=True))
+    else:
+        _print_table(metrics, scenario, digest)
+    return 0

@@ -1,0 +1,75 @@
+"""The allocation protocol: what the plant asks at a decision epoch (MODEL.md section 8).
+
+At an epoch one robot decides. It sees up to ``tasks.candidates`` waiting tasks in candidate
+order (priority desc, arrival asc, id). Actions ``0..n-1`` take candidate ``a``, ``n`` goes to
+charge, ``n+1`` waits until the next event (a task arrival, or ``tasks.wait_s`` at most). The
+mask marks empty candidate slots and unreachable or energy-infeasible tasks as invalid.
+
+A *preemptive* decision is offered to a robot busy with a routine task when an alarm arrives
+and ``tasks.preempt`` is on: only emergent candidates are valid, and "wait" means carry on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from desim.sim import Simulation
+
+__all__ = ["Candidate", "Decision"]
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """A waiting task as the deciding robot sees it. Distances in m, energies Wh, times s.
+
+    ``energy_margin_wh``: battery left after going there, serving it and reaching the nearest
+    dock, minus the reserve (negative: infeasible). ``nearest_other_free_m``: path distance
+    from the task to the nearest other idle robot (inf if none). ``deadline_slack_s``: time to
+    the deadline minus the estimated travel and service time (inf without deadline).
+    """
+
+    task: int
+    point: int
+    priority: int
+    emergent: bool
+    age_s: float
+    service_s: float
+    distance_m: float
+    travel_s: float
+    energy_margin_wh: float
+    nearest_other_free_m: float
+    deadline_slack_s: float
+    feasible: bool
+
+
+@dataclass(frozen=True, eq=False)
+class Decision:
+    """One decision epoch. ``sim`` is the running plant, for allocators that look further
+    (fork the twin, read all robots); they must treat it as read-only."""
+
+    t: float
+    robot: int
+    candidates: tuple[Candidate, ...]
+    mask: np.ndarray
+    preemptive: bool
+    n_slots: int
+    sim: Simulation
+
+    @property
+    def charge_action(self) -> int:
+        return self.n_slots
+
+    @property
+    def wait_action(self) -> int:
+        return self.n_slots + 1
+
+    @property
+    def n_actions(self) -> int:
+        return self.n_slots + 2
+
+    def valid_actions(self) -> list[int]:
+        return [int(a) for a in np.flatnonzero(self.mask)]

@@ -1,0 +1,43 @@
+"""The SimPy environment of the plant, with events at exact absolute times.
+
+``simpy.Environment.timeout(delay)`` schedules at ``now + delay``, which in floating point need
+not equal the absolute time it was computed from. A plant rebuilt from a snapshot at another
+instant would then finish the same leg an ulp apart from the original. :class:`PlantEnv.at`
+schedules an event at an exact absolute time, with an explicit tie-break ``order`` so that
+simultaneous events are processed in a fixed order (time, order, insertion) whoever scheduled
+them first (DESIGN.md habit 5).
+"""
+
+from __future__ import annotations
+
+from heapq import heappush
+
+import simpy
+from simpy.events import Event
+
+__all__ = ["ORDER_ARRIVAL", "ORDER_FAULT", "ORDER_HORIZON", "ORDER_ROBOT", "At", "PlantEnv"]
+
+ORDER_HORIZON = 0  # the horizon closes before anything else at that instant
+ORDER_ARRIVAL = 10  # + 0 routine, + 1 emergent, + 2 deadline checks
+ORDER_ROBOT = 1000  # + robot id: the robot's current activity ends
+ORDER_FAULT = 1_000_000  # + robot id: a fault strikes
+
+
+class At(Event):
+    """An event that fires at absolute simulated time ``t`` (s)."""
+
+    def __init__(self, env: PlantEnv, t: float, order: int):
+        if t < env.now:
+            raise ValueError(f"cannot schedule at {t} before now {env.now}")
+        self.env = env
+        self.callbacks = []
+        self._value = None
+        self._ok = True
+        heappush(env._queue, (t, order, next(env._eid), self))
+
+
+class PlantEnv(simpy.Environment):
+    """A SimPy environment with :meth:`at`."""
+
+    def at(self, t: float, order: int) -> At:
+        return At(self, t, order)

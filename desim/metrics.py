@@ -1,0 +1,231 @@
+"""Metrics of a run (MODEL.md section 6): pure functions of its trace.
+
+:func:`compute_metrics` folds over the records; :class:`MetricsFold` is the same fold used
+online (as a recorder listener) when a long run streams its trace to disk instead of keeping
+it. Times in the result are minutes where the name says ``_min``, energies Wh, lengths m.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+from desim.queues import EnergyDeficit
+from desim.trace import (
+    Assigned,
+    ChargeEnd,
+    ChargeStart,
+    Decided,
+    Dropped,
+    Fault,
+    IdleEnd,
+    InspectEnd,
+    InspectStart,
+    LegEnd,
+    LegStart,
+    Preempted,
+    Requeued,
+    RunEnd,
+    RunStart,
+    TaskArrived,
+    TraceEvent,
+)
+
+__all__ = ["METRIC_LABELS", "MetricsFold", "compute_metrics"]
+
+METRIC_LABELS: dict[str, str] = {
+    "completion_pct": "completion rate (%)",
+    "emergent_on_time_pct": "emergent on time (%)",
+    "energy_wh": "system energy (Wh)",
+    "mean_wait_min": "mean waiting time (min)",
+    "completion_min": "completion time F (min)",
+    "cost": "cost C",
+    "distance_m": "moving distance (m)",
+    "generated": "tasks generated",
+    "completed": "tasks completed",
+    "never_started": "tasks never started",
+    "mean_backlog": "mean B",
+    "mean_deficit_wh": "mean D (Wh)",
+    "charged_wh": "energy from chargers (Wh)",
+    "utilization": "fleet utilization",
+    "makespan_min": "last completion (min)",
+    "decisions": "decisions",
+    "faults": "faults",
+    "preempted": "preemptions",
+}
+
+
+class MetricsFold:
+    """Accumulates the metrics of one run, one record at a time."""
+
+    def __init__(self) -> None:
+        self.start: RunStart | None = None
+        self.end_t: float | None = None
+        self.tasks: dict[
+            int, list[Any]
+        ] = {}  # id -> [arrival, priority, emergent, deadline, start]
+        self.by_priority: dict[int, list[int]] = {}  # priority -> [generated, completed]
+        self.generated = self.completed = self.dropped = 0
+        self.emergent = self.emergent_on_time = 0
+        self.energy = self.charged = self.distance = 0.0
+        self.wait_sum = 0.0
+        self.started = 0
+        self.flow_sum = 0.0
+        self.makespan = 0.0
+        self.decisions = self.faults = self.preempted = self.requeued = self.events = 0
+        self._q: list[int] = []
+        self._q_area: list[float] = []
+        self._backlog = 0
+        self._backlog_area = 0.0
+        self._last_t = 0.0
+        self._deficit: EnergyDeficit | None = None
+        self._deficit_sum = 0.0
+        self._deficit_slots = 0
+        self._busy_since: dict[int, float] = {}
+        self.busy_s = 0.0
+
+    # queue time-averages: integrate the piecewise-constant counts between records
+    def _advance(self, t: float) -> None:
+        dt = t - self._last_t
+        if dt > 0:
+            for k, n in enumerate(self._q):
+                self._q_area[k] += n * dt
+            self._backlog_area += self._backlog * dt
+            self._last_t = t
+        if self._deficit is not None:
+            while self._deficit.slot < int(t // self._deficit.slot_s):
+                self._deficit_sum += self._deficit.value(
+                    (self._deficit.slot + 1) * self._deficit.slot_s
+                )
+                self._deficit_slots += 1
+
+    def _energy(self, t: float, wh: float) -> None:
+        self.energy += wh
+        if self._deficit is not None:
+            self._deficit.add(t, wh)
+
+    def _busy(self, robot: int, t: float, starting: bool) -> None:
+        """Robot busy time: travel, service and charging (not idle, queued or failed)."""
+        if starting:
+            self._busy_since[robot] = t
+        else:
+            self.busy_s += t - self._busy_since.pop(robot, t)
+
+    def feed(self, ev: TraceEvent) -> None:  # noqa: C901 - one branch per record kind reads best
+        self.events += 1
+        self._advance(ev.t)
+        if isinstance(ev, LegStart | InspectStart | ChargeStart):
+            self._busy(ev.robot, ev.t, True)
+        elif isinstance(ev, LegEnd | InspectEnd | ChargeEnd):
+            self._busy(ev.robot, ev.t, False)
+        if isinstance(ev, TaskArrived):
+            self.generated += 1
+            self.tasks[ev.task] = [ev.t, ev.priority, ev.emergent, ev.deadline_t, None]
+            self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
+            self.emergent += int(ev.emergent)
+            self._q[ev.priority - 1] += 1
+            self._backlog += 1
+        elif isinstance(ev, Assigned):
+            self._q[self.tasks[ev.task][1] - 1] -= 1
+        elif isinstance(ev, Requeued):
+            self._q[self.tasks[ev.task][1] - 1] += 1
+        elif isinstance(ev, InspectStart):
+            info = self.tasks[ev.task]
+            if info[4] is None:
+                info[4] = ev.t
+                self.started += 1
+                self.wait_sum += ev.t - info[0]
+        elif isinstance(ev, InspectEnd):
+            self._energy(ev.t, ev.energy_wh)
+            if ev.completed:
+                arrival, priority, emergent, deadline, _ = self.tasks.pop(ev.task)
+                self.completed += 1
+                self.by_priority[priority][1] += 1
+                self.flow_sum += ev.t - arrival
+                self.makespan = max(self.makespan, ev.t)
+                self._backlog -= 1
+                if emergent and (deadline is None or ev.t <= deadline):
+                    self.emergent_on_time += 1
+        elif isinstance(ev, LegEnd):
+            self._energy(ev.t, ev.energy_wh)
+            self.distance += ev.distance_m
+        elif isinstance(ev, IdleEnd):
+            self._energy(ev.t, ev.energy_wh)
+        elif isinstance(ev, ChargeEnd):
+            self.charged += ev.energy_in_wh
+        elif isinstance(ev, Dropped):
+            info = self.tasks.pop(ev.task)
+            self.dropped += 1
+            self._q[info[1] - 1] -= 1
+            self._backlog -= 1
+        elif isinstance(ev, Decided):
+            self.decisions += 1
+        elif isinstance(ev, Fault):
+            self.faults += 1
+        elif isinstance(ev, Preempted):
+            self.preempted += 1
+        elif isinstance(ev, RunStart):
+            self.start = ev
+            self._q = [0] * ev.levels
+            self._q_area = [0.0] * ev.levels
+            self._deficit = EnergyDeficit(ev.budget_wh_per_slot, ev.slot_s)
+        elif isinstance(ev, RunEnd):
+            self.end_t = ev.t
+
+    def result(self) -> dict[str, Any]:
+        """The metrics dictionary (see METRIC_LABELS for the headline ones)."""
+        s = self.start
+        if s is None:
+            raise ValueError("trace has no run_start record")
+        span = self.end_t if self.end_t is not None else self._last_t
+        self._advance(span)
+        flow_min = self.flow_sum / 60.0
+        open_waiting = sum(self._q)
+        return {
+            "scenario": s.scenario,
+            "seed": s.seed,
+            "robots": s.robots,
+            "horizon_min": span / 60.0,
+            "generated": self.generated,
+            "completed": self.completed,
+            "dropped": self.dropped,
+            "completion_pct": pct(self.completed, self.generated),
+            "completion_pct_by_priority": {
+                str(k): pct(v[1], v[0]) for k, v in sorted(self.by_priority.items())
+            },
+            "emergent": self.emergent,
+            "emergent_on_time_pct": pct(self.emergent_on_time, self.emergent),
+            "energy_wh": self.energy,
+            "charged_wh": self.charged,
+            "mean_wait_min": self.wait_sum / self.started / 60.0 if self.started else 0.0,
+            "never_started": self.generated - self.started,
+            "completion_min": flow_min / self.completed if self.completed else 0.0,
+            "cost": s.w_energy * self.energy + s.w_time * s.time_weight_wh_per_min * flow_min,
+            "distance_m": self.distance,
+            "mean_queue": [a / span if span else 0.0 for a in self._q_area],
+            "mean_backlog": self._backlog_area / span if span else 0.0,
+            "mean_deficit_wh": self._deficit_sum / self._deficit_slots
+            if self._deficit_slots
+            else 0.0,
+            "open_waiting": open_waiting,
+            "open_in_system": self._backlog,
+            "utilization": self.busy_s / (span * s.robots) if span else 0.0,
+            "makespan_min": self.makespan / 60.0,
+            "decisions": self.decisions,
+            "faults": self.faults,
+            "preempted": self.preempted,
+            "events": self.events,
+        }
+
+
+def pct(part: int, whole: int) -> float:
+    """Percentage, 100 when there is nothing to count (nothing generated, nothing missed)."""
+    return 100.0 * part / whole if whole else 100.0
+
+
+def compute_metrics(events: Iterable[TraceEvent]) -> dict[str, Any]:
+    """Metrics of a whole trace."""
+    fold = MetricsFold()
+    for ev in events:
+        fold.feed(ev)
+    return fold.result()

@@ -1,0 +1,142 @@
+"""Allocators: the :class:`Policy` protocol, the registry, and the two simplest policies.
+
+A policy answers a :class:`~desim.decision.Decision` with an action index (DESIGN.md habit 11).
+Policies register by name; other packages extend the registry through the entry-point group
+``gastwin.policies`` (an entry point names a factory ``f(scenario) -> Policy`` or a Policy
+class), so ``desim`` never imports them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from desim.decision import Decision
+from desim.errors import PolicyError
+from desim.scenario import Scenario
+
+__all__ = [
+    "GreedyPolicy",
+    "Policy",
+    "PolicyInfo",
+    "RandomPolicy",
+    "available_policies",
+    "make_policy",
+    "register_policy",
+]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the plant needs of an allocator."""
+
+    def reset(self, seed: int) -> None:
+        """Start a new run; all randomness of the policy comes from ``seed``."""
+
+    def act(self, decision: Decision) -> int:
+        """An action index that ``decision.mask`` allows."""
+
+
+@dataclass(frozen=True)
+class PolicyInfo:
+    name: str
+    description: str
+    factory: Callable[[Scenario], Policy]
+
+
+_REGISTRY: dict[str, PolicyInfo] = {}
+_ENTRY_POINTS_LOADED = False
+
+
+def register_policy(name: str, description: str) -> Callable:
+    """Decorator: register a factory ``f(scenario) -> Policy`` (or a class) under ``name``."""
+
+    def wrap(factory: Callable[[Scenario], Policy]) -> Callable[[Scenario], Policy]:
+        _REGISTRY[name] = PolicyInfo(name, description, factory)
+        return factory
+
+    return wrap
+
+
+def _load_entry_points() -> None:
+    global _ENTRY_POINTS_LOADED  # the registry is process-wide by nature, like a plugin table
+    if _ENTRY_POINTS_LOADED:
+        return
+    _ENTRY_POINTS_LOADED = True
+    for ep in sorted(entry_points(group="gastwin.policies"), key=lambda e: e.name):
+        if ep.name in _REGISTRY:
+            continue
+        try:
+            ep.load()  # importing the module registers its policies
+        except Exception as err:  # a broken plugin must not break the built-in policies
+            _REGISTRY[ep.name] = PolicyInfo(
+                ep.name, f"(failed to load: {err})", _broken(ep.name, err)
+            )
+
+
+def _broken(name: str, err: Exception) -> Callable[[Scenario], Policy]:
+    def factory(_scenario: Scenario) -> Policy:
+        raise PolicyError(f"policy '{name}' failed to load: {err}")
+
+    return factory
+
+
+def available_policies() -> dict[str, PolicyInfo]:
+    """All registered policies by name (built-in and entry points), sorted."""
+    _load_entry_points()
+    return dict(sorted(_REGISTRY.items()))
+
+
+def make_policy(name: str, scenario: Scenario) -> Policy:
+    """Build policy ``name`` for ``scenario``; unknown names raise PolicyError listing the known."""
+    policies = available_policies()
+    if name not in policies:
+        raise PolicyError(f"policy '{name}': unknown (have: {', '.join(policies)})")
+    return policies[name].factory(scenario)
+
+
+@register_policy("random", "RA: a uniformly random valid action (the paper's random baseline)")
+class RandomPolicy:
+    """Uniformly random among the valid actions, from the policy's own seeded stream."""
+
+    def __init__(self, scenario: Scenario | None = None):
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5,)))
+
+    def act(self, decision: Decision) -> int:
+        valid = np.flatnonzero(decision.mask)
+        return int(valid[self._rng.integers(len(valid))])
+
+
+@register_policy("greedy", "nearest feasible task of the highest waiting priority; charge if none")
+class GreedyPolicy:
+    """Among feasible candidates of the highest priority, the nearest (ties: candidate order).
+
+    With no feasible candidate: charge if allowed, else wait. In a preemptive decision it takes
+    the nearest feasible alarm.
+    """
+
+    def __init__(self, scenario: Scenario | None = None):
+        pass
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, decision: Decision) -> int:
+        best: tuple[int, float, int] | None = None
+        for i, c in enumerate(decision.candidates):
+            if decision.mask[i]:
+                key = (-c.priority, c.distance_m, i)
+                if best is None or key < best:
+                    best = key
+        if best is not None:
+            return best[2]
+        if decision.mask[decision.charge_action]:
+            return decision.charge_action
+        return decision.wait_action

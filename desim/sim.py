@@ -1,0 +1,473 @@
+"""The plant: one explicit simulation object per run (DESIGN.md habits 1, 2, 17).
+
+Build a :class:`Simulation` from a scenario and a seed, then drive it with any allocator::
+
+    sim = Simulation(scenario, seed=7)
+    while (d := sim.run_until_decision()) is not None:
+        sim.answer(d, policy.act(d))
+    metrics = sim.metrics()
+
+The physical plant (``physical=True``) perturbs each leg's speed and energy and each service
+time by (1 + eps), eps ~ N(0, sigma), on top of the scenario's systematic biases; a twin
+(``physical=False``) runs the same code on its estimates without noise. Allocators always see
+the *estimates* (nominal values unless a twin's calibration set them): feasibility, candidate
+distances and times are what the fleet manager believes, not the truth.
+
+Modelling choices where MODEL.md is silent (each a scenario parameter where it matters):
+robots do not collide or block each other; a robot travels from its current point to the
+nearer of its last and next path cells, then along the exact shortest path; an idle robot with
+an empty queue and a battery below ``robots.auto_charge_frac`` goes to charge by itself; a robot
+whose battery runs empty stops (fault ``battery_empty``) and returns after ``faults.repair_s``
+with a swapped full battery; energy of an activity is accounted when it ends (pro rata when
+interrupted), and activities still running at the horizon are not counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import simpy
+
+from desim.activities import Activities
+from desim.decision import Candidate, Decision
+from desim.engine import ORDER_ARRIVAL, ORDER_FAULT, ORDER_HORIZON, ORDER_ROBOT, PlantEnv
+from desim.errors import PolicyError
+from desim.queues import EnergyDeficit, QueueState, TaskQueue
+from desim.records import RobotRecord, Status, Task, TaskState
+from desim.rng import stream
+from desim.scenario import Scenario
+from desim.station import StationMap, build_station
+from desim.trace import (
+    Decided,
+    Dropped,
+    Recorder,
+    RunEnd,
+    RunStart,
+    TaskArrived,
+)
+
+__all__ = ["Estimates", "Simulation"]
+
+
+@dataclass(frozen=True)
+class Estimates:
+    """What the fleet manager believes: speed (m/s), energy per metre (Wh/m), and a factor on
+    the nominal service time of each task kind (missing kinds: 1.0)."""
+
+    speed_mps: float
+    move_wh_per_m: float
+    service_factor: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def nominal(cls, scenario: Scenario) -> Estimates:
+        return cls(scenario.robots.speed_mps, scenario.robots.move_wh_per_m)
+
+    def service_s(self, task: Task) -> float:
+        return task.remaining_s * self.service_factor.get(task.kind, 1.0)
+
+
+class Simulation(Activities):
+    """A running plant. ``recorder`` receives every trace record (a fresh in-memory one if None);
+    ``station`` may be shared between simulations of the same scenario (it is read-only)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        seed: int | None = None,
+        *,
+        physical: bool = True,
+        recorder: Recorder | None = None,
+        station: StationMap | None = None,
+        estimates: Estimates | None = None,
+        start: bool = True,
+    ):
+        self.scenario = scenario
+        self.seed = scenario.seed if seed is None else seed
+        self.physical = physical
+        self.station = station if station is not None else build_station(scenario)
+        self.recorder = recorder if recorder is not None else Recorder()
+        self.estimates = estimates if estimates is not None else Estimates.nominal(scenario)
+        self.env = PlantEnv(initial_time=0.0)
+        self.horizon_s = scenario.horizon.horizon_s
+        self.queue = TaskQueue(scenario.tasks.levels)
+        self.deficit = EnergyDeficit(scenario.energy.budget_wh_per_slot, scenario.horizon.slot_s)
+        self.tasks: dict[int, Task] = {}
+        self.robots: list[RobotRecord] = []
+        self.docks = [simpy.Resource(self.env, capacity=1) for _ in self.station.docks]
+        self.rng = {name: stream(self.seed, name) for name in ("routine", "emergent", "noise")}
+        self.fault_rng = [stream(self.seed, "faults", i) for i in range(scenario.robots.count)]
+        self._point_weights = [p.weight for p in self.station.points]
+        self.next_task_id = 0
+        self.next_routine_t = math.inf
+        self.next_emergent_t = math.inf
+        self.generated = 0
+        self.completed = 0
+        self.energy_wh = 0.0
+        self._backlog_min = 0.0
+        self._backlog_t = 0.0
+        self.finished = False
+        self.preempt_requests: list[tuple[int, int]] = []
+        self.decisions = 0
+        if start:
+            self._start_fresh()
+
+    # ------------------------------------------------------------------ construction
+    def _start_fresh(self) -> None:
+        sc = self.scenario
+        self._emit_run_start()
+        cap = sc.robots.battery_wh
+        for i in range(sc.robots.count):
+            dock = self.station.docks[i % len(self.station.docks)]
+            x, y = self.station.grid.cell_center_xy(dock)
+            r = RobotRecord(i, Status.IDLE, x, y, dock, cap * sc.robots.initial_battery_frac)
+            if sc.faults.mtbf_s is not None:
+                r.next_fault_t = float(self.fault_rng[i].exponential(sc.faults.mtbf_s))
+            self.robots.append(r)
+        if sc.tasks.routine_rate_per_min > 0:
+            self.next_routine_t = self._interarrival("routine", sc.tasks.routine_rate_per_min)
+        if sc.tasks.emergent.rate_per_min > 0:
+            self.next_emergent_t = self._interarrival("emergent", sc.tasks.emergent.rate_per_min)
+        self._start_processes()
+
+    def _emit_run_start(self) -> None:
+        sc = self.scenario
+        self.recorder.emit(
+            RunStart(
+                self.env.now,
+                sc.name,
+                self.seed,
+                sc.robots.count,
+                sc.tasks.levels,
+                self.horizon_s,
+                sc.horizon.slot_s,
+                sc.robots.battery_wh,
+                sc.lyapunov.w_energy,
+                sc.lyapunov.w_time,
+                sc.lyapunov.time_weight_wh_per_min,
+                sc.energy.budget_wh_per_slot,
+                self.physical,
+            )
+        )
+
+    def _start_processes(self) -> None:
+        """Start one driver per robot, the arrival and fault processes, and the horizon."""
+        env = self.env
+        horizon = env.at(self.horizon_s, ORDER_HORIZON)
+        horizon.callbacks.append(lambda _ev: self._finish())
+        for r in self.robots:
+            r.process = env.process(self._robot_driver(r))
+            if math.isfinite(r.next_fault_t):
+                env.process(self._faults(r))
+        if math.isfinite(self.next_routine_t):
+            env.process(self._arrivals(emergent=False))
+        if math.isfinite(self.next_emergent_t):
+            env.process(self._arrivals(emergent=True))
+        for task in self.tasks.values():
+            if task.state is TaskState.WAITING:
+                self._watch_deadline(task)
+
+    # ------------------------------------------------------------------ processes
+    def _robot_driver(self, r: RobotRecord):
+        """Drive robot ``r`` from its record: wait for the end of its current activity."""
+        env = self.env
+        order = ORDER_ROBOT + r.id
+        while True:
+            try:
+                st = r.status
+                if st is Status.TRAVELLING or st is Status.TO_DOCK:
+                    yield env.at(r.leg_end_t, order)
+                    self._finish_leg(r)
+                elif st is Status.INSPECTING:
+                    yield env.at(r.service_end_t, order)
+                    self._finish_inspection(r)
+                elif st is Status.QUEUED:
+                    yield r.dock_request
+                    self._start_charge(r)
+                elif st is Status.CHARGING:
+                    yield env.at(r.charge_end_t, order)
+                    self._finish_charge(r)
+                elif st is Status.FAILED:
+                    yield env.at(r.repair_end_t, order)
+                    self._finish_repair(r)
+                else:
+                    if r.hold_until_t > env.now:
+                        env.at(r.hold_until_t, order)  # only wakes the decision check
+                    r.wake = env.event()
+                    yield r.wake
+            except simpy.Interrupt:
+                pass  # the record was already changed by whoever interrupted
+
+    def _faults(self, r: RobotRecord):
+        sc = self.scenario.faults
+        while math.isfinite(r.next_fault_t):
+            yield self.env.at(r.next_fault_t, ORDER_FAULT + r.id)
+            if r.status is not Status.FAILED:
+                self._fail(r, "fault")
+            r.next_fault_t = r.repair_end_t + float(self.fault_rng[r.id].exponential(sc.mtbf_s))
+
+    def _arrivals(self, emergent: bool):
+        env = self.env
+        order = ORDER_ARRIVAL + int(emergent)
+        while True:
+            t = self.next_emergent_t if emergent else self.next_routine_t
+            if not math.isfinite(t):
+                return
+            yield env.at(t, order)
+            self._spawn(emergent)
+
+    def _interarrival(self, name: str, rate_per_min: float) -> float:
+        return self.env.now + float(self.rng[name].exponential(60.0 / rate_per_min))
+
+    def _spawn(self, emergent: bool) -> None:
+        """A Poisson arrival: draw the point (by inspection weight) and kind, then the next time."""
+        name = "emergent" if emergent else "routine"
+        gen = self.rng[name]
+        points = self.station.points
+        weights = self._point_weights
+        total = sum(weights)
+        point = points[int(gen.choice(len(points), p=[w / total for w in weights]))]
+        tasks = self.scenario.tasks
+        if emergent:
+            kind = "alarm"
+            self.next_emergent_t = self._interarrival("emergent", tasks.emergent.rate_per_min)
+        else:
+            kind = point.task_kinds[int(gen.integers(len(point.task_kinds)))]
+            self.next_routine_t = self._interarrival("routine", tasks.routine_rate_per_min)
+        self.add_task(point.id, kind)
+
+    def add_task(self, point: int, kind: str = "alarm") -> Task:
+        """Create a task now at inspection point ``point``: ``kind`` "alarm" makes an emergent
+        task (priority K, deadline), any routine kind of the scenario a routine one. Used by the
+        arrival processes, by tests, and by the viewer's "raise alarm"."""
+        sc = self.scenario.tasks
+        now = self.env.now
+        if not 0 <= point < len(self.station.points):
+            raise ValueError(
+                f"point {point}: no such inspection point (0..{len(self.station.points) - 1})"
+            )
+        emergent = kind == "alarm"
+        if emergent:
+            spec = sc.emergent
+            priority, service, wh, deadline = (
+                sc.levels,
+                spec.service_s,
+                spec.inspect_wh,
+                now + spec.deadline_s,
+            )
+        elif kind in sc.kinds:
+            spec_k = sc.kinds[kind]
+            priority, service, wh = spec_k.priority, spec_k.service_s, spec_k.inspect_wh
+            deadline = now + sc.routine_deadline_s if sc.routine_deadline_s else None
+        else:
+            raise ValueError(f"task kind '{kind}': not 'alarm' nor one of {sorted(sc.kinds)}")
+        task = Task(
+            self.next_task_id, point, kind, priority, now, service, wh, deadline, emergent, service
+        )
+        self.next_task_id += 1
+        self.generated += 1
+        self._backlog_tick()
+        self.tasks[task.id] = task
+        self.queue.push(task)
+        self.recorder.emit(
+            TaskArrived(now, task.id, point, kind, priority, service, deadline, emergent)
+        )
+        self._watch_deadline(task)
+        for r in self.robots:  # a new task ends every "wait"
+            r.hold_until_t = min(r.hold_until_t, now)
+        if emergent and sc.preempt and not self._idle_robots():
+            self._request_preemption(task)
+        return task
+
+    def _watch_deadline(self, task: Task) -> None:
+        if not (self.scenario.tasks.drop_late and task.deadline_t is not None):
+            return
+        if task.deadline_t >= self.horizon_s:
+            return
+        ev = self.env.at(task.deadline_t, ORDER_ARRIVAL + 2)
+        ev.callbacks.append(lambda _ev, tid=task.id: self._drop_if_waiting(tid))
+
+    def _drop_if_waiting(self, task_id: int) -> None:
+        task = self.tasks.get(task_id)
+        if task is None or task.state is not TaskState.WAITING:
+            return
+        self.queue.remove(task)
+        task.state = TaskState.DROPPED
+        self._backlog_tick()
+        del self.tasks[task_id]
+        self.recorder.emit(Dropped(self.env.now, task_id))
+
+    def _finish(self) -> None:
+        now = self.env.now
+        for r in self.robots:
+            if r.status is Status.IDLE:
+                self._close_idle(r, now)
+        self.finished = True
+        self.recorder.emit(RunEnd(now, self.recorder.count + 1))
+
+    # ------------------------------------------------------------------ decisions
+    def _idle_robots(self) -> list[RobotRecord]:
+        return [r for r in self.robots if r.status is Status.IDLE]
+
+    def _request_preemption(self, task: Task) -> None:
+        cell = self.station.points[task.point].cell
+        field_ = self.station.distances.field(cell)
+        busy = [
+            r
+            for r in self.robots
+            if r.status in (Status.TRAVELLING, Status.INSPECTING)
+            and r.task is not None
+            and not self.tasks[r.task].emergent
+        ]
+        if busy:
+            best = min(busy, key=lambda r: (float(field_[self.position_cell(r)]), r.id))
+            self.preempt_requests.append((best.id, task.id))
+
+    def run_until_decision(self) -> Decision | None:
+        """Run the plant to the next decision epoch; None once the horizon is reached."""
+        env = self.env
+        while True:
+            if self.finished:
+                return None
+            decision = self._next_decision()
+            if decision is not None:
+                return decision
+            env.step()
+
+    def _next_decision(self) -> Decision | None:
+        while self.preempt_requests:
+            rid, tid = self.preempt_requests.pop(0)
+            r = self.robots[rid]
+            task = self.tasks.get(tid)
+            if (
+                task is not None
+                and task.state is TaskState.WAITING
+                and r.status in (Status.TRAVELLING, Status.INSPECTING)
+                and r.task is not None
+                and not self.tasks[r.task].emergent
+            ):
+                return self.build_decision(r, preemptive=True)
+        if not self.queue:
+            return None
+        now = self.env.now
+        for r in self.robots:
+            if r.status is Status.IDLE and r.hold_until_t <= now:
+                return self.build_decision(r)
+        return None
+
+    def build_decision(self, r: RobotRecord, preemptive: bool = False) -> Decision:
+        """The decision robot ``r`` faces now (candidates, features and mask)."""
+        sc = self.scenario
+        n = sc.tasks.candidates
+        now = self.env.now
+        est = self.estimates
+        cap = sc.robots.battery_wh
+        reserve = sc.robots.reserve_frac * cap
+        battery = self.battery_now(r)
+        points = self.station.points
+        others = [o for o in self._idle_robots() if o.id != r.id]
+        cands: list[Candidate] = []
+        mask = [False] * (n + 2)
+        for i, task in enumerate(self.queue.first(n)):
+            cell = points[task.point].cell
+            dist = self.distance_to(r, cell)
+            dock_m = self.station.dock_distance(cell)[0]
+            service = est.service_s(task)
+            need = est.move_wh_per_m * (dist + dock_m) + task.inspect_wh
+            margin = battery - need - reserve
+            travel = dist / est.speed_mps
+            slack = (
+                (task.deadline_t - now - travel - service)
+                if task.deadline_t is not None
+                else math.inf
+            )
+            other = min((self.distance_to(o, cell) for o in others), default=math.inf)
+            ok = math.isfinite(dist) and margin >= 0 and (task.emergent or not preemptive)
+            cands.append(
+                Candidate(
+                    task.id,
+                    task.point,
+                    task.priority,
+                    task.emergent,
+                    now - task.arrival_t,
+                    service,
+                    dist,
+                    travel,
+                    margin,
+                    other,
+                    slack,
+                    ok,
+                )
+            )
+            mask[i] = ok
+        mask[n] = (not preemptive) and battery < cap * 0.99
+        mask[n + 1] = True
+        return Decision(now, r.id, tuple(cands), np.array(mask, dtype=bool), preemptive, n, self)
+
+    def answer(self, decision: Decision, action: int) -> None:
+        """Carry out ``action`` for the robot of ``decision`` (raises PolicyError if masked)."""
+        if decision.t != self.env.now:
+            raise PolicyError(f"decision of t={decision.t} answered at t={self.env.now}")
+        action = int(action)
+        if not (0 <= action < decision.n_actions) or not decision.mask[action]:
+            raise PolicyError(
+                f"action {action} is masked for robot {decision.robot} at t={decision.t}"
+            )
+        r = self.robots[decision.robot]
+        self.decisions += 1
+        self.recorder.emit(
+            Decided(self.env.now, r.id, action, int(decision.mask.sum()), decision.preemptive)
+        )
+        if action == decision.wait_action:
+            if not decision.preemptive:
+                r.hold_until_t = self.env.now + self.scenario.tasks.wait_s
+            return
+        if action == decision.charge_action:
+            self._leave_idle(r)
+            self._go_charge(r)
+        else:
+            task = self.tasks[decision.candidates[action].task]
+            if decision.preemptive:
+                self._preempt(r, task)
+            else:
+                self._leave_idle(r)
+                self._assign(r, task)
+        self._kick(r)
+
+    # ------------------------------------------------------------------ queue values
+    def _backlog_tick(self) -> None:
+        """Integrate B = len(tasks) up to now; call right before B changes."""
+        now = self.env.now
+        self._backlog_min += len(self.tasks) * (now - self._backlog_t) / 60.0
+        self._backlog_t = now
+
+    def queue_state(self) -> QueueState:
+        """theta(now) and the running totals of energy and backlog-minutes."""
+        now = self.env.now
+        backlog = len(self.tasks)
+        return QueueState(
+            now,
+            self.queue.lengths(),
+            backlog,
+            self.deficit.value(now),
+            self.energy_wh,
+            self._backlog_min + backlog * (now - self._backlog_t) / 60.0,
+        )
+
+    def account_energy(self, wh: float) -> None:
+        self.energy_wh += wh
+        self.deficit.add(self.env.now, wh)
+
+    # ------------------------------------------------------------------ running whole
+    def run(self, policy) -> Simulation:
+        """Run to the horizon with ``policy`` (``reset`` is the caller's business)."""
+        while (d := self.run_until_decision()) is not None:
+            self.answer(d, policy.act(d))
+        return self
+
+    def metrics(self):
+        """Metrics of the run so far, from the kept trace (see :mod:`desim.metrics`)."""
+        from desim.metrics import compute_metrics
+
+        return compute_metrics(self.recorder.events)

@@ -1,0 +1,361 @@
+"""The event trace: typed frozen records, canonical JSONL, a digest (DESIGN.md habit 6).
+
+Every record has the simulated time ``t`` (s) and a kind name (``event`` in JSON). Canonical
+JSONL: one JSON object a line, keys sorted, no spaces, times (``t`` and fields ending in ``_t``
+or ``_s``) rounded to milliseconds and other floats to 6 decimals. The digest is the SHA-256 of
+those bytes, so equal digests mean byte-identical traces.
+
+The :class:`Recorder` keeps records in memory (``keep=True``), streams them to a file, and
+feeds listeners (the online metrics fold, the twin, the viewer) - any combination.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, fields
+from pathlib import Path as FsPath
+from typing import IO, Any, ClassVar
+
+__all__ = [
+    "EVENT_TYPES",
+    "Assigned",
+    "ChargeEnd",
+    "ChargeStart",
+    "Decided",
+    "Dropped",
+    "Fault",
+    "IdleEnd",
+    "InspectEnd",
+    "InspectStart",
+    "LegEnd",
+    "LegStart",
+    "Preempted",
+    "Recorder",
+    "Repaired",
+    "Requeued",
+    "RunEnd",
+    "RunStart",
+    "Sync",
+    "TaskArrived",
+    "TraceEvent",
+    "canonical_line",
+    "digest_of",
+    "read_trace",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class TraceEvent:
+    """Base of all trace records: ``t`` is the simulated time in seconds."""
+
+    kind: ClassVar[str] = "event"
+    t: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict with the kind under ``event``."""
+        out: dict[str, Any] = {"event": self.kind}
+        for f in fields(self):
+            out[f.name] = getattr(self, f.name)
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class RunStart(TraceEvent):
+    """First record: what a metric needs to know about the run."""
+
+    kind: ClassVar[str] = "run_start"
+    scenario: str
+    seed: int
+    robots: int
+    levels: int
+    horizon_s: float
+    slot_s: float
+    battery_wh: float
+    w_energy: float
+    w_time: float
+    time_weight_wh_per_min: float
+    budget_wh_per_slot: float
+    physical: bool
+
+
+@dataclass(frozen=True, slots=True)
+class TaskArrived(TraceEvent):
+    kind: ClassVar[str] = "task_arrived"
+    task: int
+    point: int
+    task_kind: str
+    priority: int
+    service_s: float
+    deadline_t: float | None
+    emergent: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Decided(TraceEvent):
+    """A decision epoch was answered: ``action`` index, how many actions were valid."""
+
+    kind: ClassVar[str] = "decided"
+    robot: int
+    action: int
+    n_valid: int
+    preemptive: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Assigned(TraceEvent):
+    kind: ClassVar[str] = "assigned"
+    robot: int
+    task: int
+    distance_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class LegStart(TraceEvent):
+    """A robot starts moving along ``waypoints`` (metres) towards a task point or a dock."""
+
+    kind: ClassVar[str] = "leg_start"
+    robot: int
+    task: int | None
+    purpose: str
+    length_m: float
+    speed_mps: float
+    end_t: float
+    waypoints: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True, slots=True)
+class LegEnd(TraceEvent):
+    kind: ClassVar[str] = "leg_end"
+    robot: int
+    task: int | None
+    x: float
+    y: float
+    distance_m: float
+    energy_wh: float
+    interrupted: bool
+
+
+@dataclass(frozen=True, slots=True)
+class InspectStart(TraceEvent):
+    kind: ClassVar[str] = "inspect_start"
+    robot: int
+    task: int
+    service_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class InspectEnd(TraceEvent):
+    """End of service: ``completed`` is false when interrupted (energy is then pro rata)."""
+
+    kind: ClassVar[str] = "inspect_end"
+    robot: int
+    task: int
+    energy_wh: float
+    completed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Preempted(TraceEvent):
+    kind: ClassVar[str] = "preempted"
+    robot: int
+    task: int
+    by_task: int
+    remaining_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Requeued(TraceEvent):
+    """A task goes back to the waiting queue Q, keeping its arrival time."""
+
+    kind: ClassVar[str] = "requeued"
+    task: int
+    reason: str
+    remaining_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class ChargeStart(TraceEvent):
+    kind: ClassVar[str] = "charge_start"
+    robot: int
+    dock: int
+    battery_wh: float
+
+
+@dataclass(frozen=True, slots=True)
+class ChargeEnd(TraceEvent):
+    kind: ClassVar[str] = "charge_end"
+    robot: int
+    dock: int
+    battery_wh: float
+    energy_in_wh: float
+    interrupted: bool
+
+
+@dataclass(frozen=True, slots=True)
+class IdleEnd(TraceEvent):
+    """An idle stretch [start_t, t) ended; idle power over it was ``energy_wh``."""
+
+    kind: ClassVar[str] = "idle_end"
+    robot: int
+    start_t: float
+    energy_wh: float
+
+
+@dataclass(frozen=True, slots=True)
+class Fault(TraceEvent):
+    kind: ClassVar[str] = "fault"
+    robot: int
+    cause: str
+    task: int | None
+    repair_end_t: float
+
+
+@dataclass(frozen=True, slots=True)
+class Repaired(TraceEvent):
+    kind: ClassVar[str] = "repaired"
+    robot: int
+
+
+@dataclass(frozen=True, slots=True)
+class Dropped(TraceEvent):
+    kind: ClassVar[str] = "dropped"
+    task: int
+
+
+@dataclass(frozen=True, slots=True)
+class Sync(TraceEvent):
+    """The twin was rebuilt from a physical snapshot taken at ``snapshot_t`` (or the link lost it)."""
+
+    kind: ClassVar[str] = "sync"
+    snapshot_t: float
+    lost: bool
+    position_err_m: float
+    battery_err_wh: float
+
+
+@dataclass(frozen=True, slots=True)
+class RunEnd(TraceEvent):
+    kind: ClassVar[str] = "run_end"
+    events: int
+
+
+EVENT_TYPES: dict[str, type[TraceEvent]] = {
+    cls.kind: cls
+    for cls in (
+        RunStart,
+        TaskArrived,
+        Decided,
+        Assigned,
+        LegStart,
+        LegEnd,
+        InspectStart,
+        InspectEnd,
+        Preempted,
+        Requeued,
+        ChargeStart,
+        ChargeEnd,
+        IdleEnd,
+        Fault,
+        Repaired,
+        Dropped,
+        Sync,
+        RunEnd,
+    )
+}
+_FIELD_NAMES: dict[type[TraceEvent], tuple[str, ...]] = {
+    cls: tuple(f.name for f in fields(cls)) for cls in EVENT_TYPES.values()
+}
+
+
+def _round(name: str, value: Any) -> Any:
+    if isinstance(value, float):
+        if name == "t" or name.endswith("_t") or name.endswith("_s"):
+            return round(value, 3)
+        return round(value, 6)
+    if isinstance(value, tuple):
+        return [_round(name, v) for v in value]
+    return value
+
+
+def canonical_line(event: TraceEvent) -> str:
+    """One canonical JSON line (no newline) of a record."""
+    obj: dict[str, Any] = {"event": event.kind}
+    for name in _FIELD_NAMES[type(event)]:
+        obj[name] = _round(name, getattr(event, name))
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _from_dict(obj: dict[str, Any]) -> TraceEvent:
+    cls = EVENT_TYPES[obj.pop("event")]
+    if cls is LegStart:
+        obj["waypoints"] = tuple(tuple(p) for p in obj["waypoints"])
+    return cls(**obj)
+
+
+def read_trace(path: str | FsPath) -> Iterator[TraceEvent]:
+    """Stream the records of a JSONL trace file; a bad line raises ValueError naming file and line."""
+    with open(path, encoding="utf-8") as fh:
+        for lineno, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                yield _from_dict(json.loads(line))
+            except (ValueError, KeyError, TypeError) as err:
+                raise ValueError(f"{path}:{lineno}: not a trace record ({err})") from None
+
+
+def digest_of(events: Iterable[TraceEvent]) -> str:
+    """SHA-256 hex digest of the canonical JSONL of ``events``."""
+    h = hashlib.sha256()
+    for ev in events:
+        h.update(canonical_line(ev).encode())
+        h.update(b"\n")
+    return h.hexdigest()
+
+
+class Recorder:
+    """Receives every record of a run; keeps, streams and forwards them.
+
+    ``keep``: hold the records in ``events`` (for metrics, tests). ``path``: stream canonical
+    JSONL to that file (flushed on :meth:`close`). ``digest``: keep a running SHA-256.
+    Listeners are called with each record as it is emitted.
+    """
+
+    def __init__(self, keep: bool = True, path: str | FsPath | None = None, digest: bool = True):
+        self.keep = keep
+        self.events: list[TraceEvent] = []
+        self.count = 0
+        self._listeners: list[Callable[[TraceEvent], None]] = []
+        # kept open for the whole run (streamed), closed by close()
+        self._fh: IO[str] | None = open(path, "w", encoding="utf-8") if path else None  # noqa: SIM115
+        self._hash = hashlib.sha256() if digest else None
+
+    def listen(self, fn: Callable[[TraceEvent], None]) -> None:
+        """Call ``fn(record)`` for every record from now on."""
+        self._listeners.append(fn)
+
+    def emit(self, event: TraceEvent) -> None:
+        self.count += 1
+        if self.keep:
+            self.events.append(event)
+        if self._fh is not None or self._hash is not None:
+            line = canonical_line(event) + "\n"
+            if self._fh is not None:
+                self._fh.write(line)
+            if self._hash is not None:
+                self._hash.update(line.encode())
+        for fn in self._listeners:
+            fn(event)
+
+    def digest(self) -> str:
+        """Digest of everything emitted so far (requires ``digest=True``)."""
+        if self._hash is None:
+            return digest_of(self.events)
+        return self._hash.hexdigest()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None

@@ -1,0 +1,1 @@
+"""The live twin in the browser (filled by a later issue)."""
