@@ -1,0 +1,42 @@
+"""gastwin planning: geometry only (grids, MovingAI files, A*, distance fields, paths).
+
+Imports nothing else of the project. Units: metres for lengths and positions, cells for
+MovingAI's own numbers (``ScenarioRow.optimal_length``).
+"""
+
+from .astar import astar, astar_length
+from .errors import MapFormatError
+from .fields import (
+    DistanceCache,
+    connected_components,
+    distance_field,
+    largest_component,
+    path_from_field,
+)
+from .grid import MOVES, Cell, OccupancyGrid
+from .movingai import ScenarioRow, parse_map, read_map, read_scen, write_map
+from .paths import Path
+from .verify import CheckReport, RowCheck, check_rows
+
+__all__ = [
+    "MOVES",
+    "Cell",
+    "CheckReport",
+    "DistanceCache",
+    "MapFormatError",
+    "OccupancyGrid",
+    "Path",
+    "RowCheck",
+    "ScenarioRow",
+    "astar",
+    "astar_length",
+    "check_rows",
+    "connected_components",
+    "distance_field",
+    "largest_component",
+    "parse_map",
+    "path_from_field",
+    "read_map",
+    "read_scen",
+    "write_map",
+]

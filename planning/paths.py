@@ -1,0 +1,198 @@
+"""Polyline paths in metres, with fast arc-length queries.
+
+A :class:`Path` is what robots follow: waypoints ``(x, y)`` in metres (x along columns, y along
+rows, see :mod:`planning.grid`), the cumulative arc length at every waypoint, and optionally
+the grid cells the route visits. Queries by arc length ``s`` (metres) use binary search on the
+cumulative lengths, so ``position_at`` costs O(log n) and a few float operations.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .grid import Cell
+
+if TYPE_CHECKING:
+    from .grid import OccupancyGrid
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Path:
+    """A polyline of ``n >= 1`` waypoints in metres.
+
+    ``cells`` is the sequence of grid cells the route visits (empty for a continuous path);
+    for a path made by :meth:`from_cells` it matches the waypoints one to one, but after
+    :meth:`simplified`, :meth:`prepend` or smoothing it is only the route's cell sequence.
+    ``length_m`` and ``cumulative`` (arc length in metres at each waypoint) are computed from
+    the waypoints. Paths compare by identity (``eq=False``; the fields are arrays); compare
+    geometry with ``np.array_equal(p.waypoints, q.waypoints)``.
+    """
+
+    waypoints: np.ndarray
+    cells: tuple[Cell, ...] = ()
+    length_m: float = field(init=False)
+    cumulative: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        wp = np.array(self.waypoints, dtype=np.float64, copy=True).reshape(-1, 2)
+        if wp.shape[0] < 1:
+            raise ValueError("a Path needs at least one waypoint")
+        if not np.isfinite(wp).all():
+            raise ValueError("Path waypoints must be finite")
+        seg = np.hypot(*np.diff(wp, axis=0).T) if wp.shape[0] > 1 else np.zeros(0)
+        cum = np.concatenate(([0.0], np.cumsum(seg)))
+        object.__setattr__(self, "waypoints", _readonly(wp))
+        object.__setattr__(self, "cells", tuple(Cell(int(r), int(c)) for r, c in self.cells))
+        object.__setattr__(self, "cumulative", _readonly(cum))
+        object.__setattr__(self, "length_m", float(cum[-1]))
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def from_cells(cls, grid: OccupancyGrid, cells: Sequence[tuple[int, int]]) -> Path:
+        """Path through the centres of ``cells`` (a non-empty sequence) of ``grid``."""
+        arr = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
+        wp = (arr[:, ::-1] + 0.5) * grid.cell_m
+        return cls(wp, tuple(cells))
+
+    @classmethod
+    def from_waypoints(
+        cls, waypoints: np.ndarray | Sequence[Sequence[float]], cells: Sequence[Cell] = ()
+    ) -> Path:
+        """Path through ``waypoints`` ((n, 2) metres), optionally with its route cells."""
+        return cls(np.asarray(waypoints, dtype=np.float64), tuple(cells))
+
+    # -- endpoints ---------------------------------------------------------------------------
+    @property
+    def start(self) -> tuple[float, float]:
+        """First waypoint ``(x, y)`` in metres."""
+        return (float(self.waypoints[0, 0]), float(self.waypoints[0, 1]))
+
+    @property
+    def end(self) -> tuple[float, float]:
+        """Last waypoint ``(x, y)`` in metres."""
+        return (float(self.waypoints[-1, 0]), float(self.waypoints[-1, 1]))
+
+    def __len__(self) -> int:
+        return int(self.waypoints.shape[0])
+
+    # -- arc-length queries ------------------------------------------------------------------
+    @cached_property
+    def _cum_list(self) -> list[float]:
+        # bisect on a list beats np.searchsorted for one scalar by ~10x (no array boxing);
+        # positions_at below uses np.searchsorted for vectors.
+        return self.cumulative.tolist()
+
+    @cached_property
+    def _wp_list(self) -> list[list[float]]:
+        return self.waypoints.tolist()
+
+    def segment_index_at(self, s: float) -> int:
+        """Index i of the segment ``waypoints[i] -> waypoints[i+1]`` holding arc length ``s``.
+
+        ``s`` (metres) is clamped to ``[0, length_m]``; at a waypoint the following segment
+        is returned, at the end the last one; zero-length segments are skipped. A one-point
+        path returns 0.
+        """
+        cum = self._cum_list
+        n = len(cum)
+        if n < 2:
+            return 0
+        i = bisect.bisect_right(cum, s) - 1
+        return min(max(i, 0), n - 2)
+
+    def position_at(self, s: float) -> tuple[float, float]:
+        """Position ``(x, y)`` in metres at arc length ``s`` metres (clamped to the path)."""
+        cum = self._cum_list
+        wp = self._wp_list
+        i = bisect.bisect_right(cum, s) - 1
+        if i < 0:
+            return (wp[0][0], wp[0][1])
+        if i >= len(cum) - 1:
+            return (wp[-1][0], wp[-1][1])
+        c0 = cum[i]
+        t = (s - c0) / (cum[i + 1] - c0)  # > 0 length: bisect_right skips empty segments
+        (x0, y0), (x1, y1) = wp[i], wp[i + 1]
+        return (x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+
+    def positions_at(self, s: np.ndarray | Sequence[float]) -> np.ndarray:
+        """Vectorised :meth:`position_at`: (k, 2) positions in metres for k arc lengths."""
+        s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length_m)
+        cum, wp = self.cumulative, self.waypoints
+        if len(cum) < 2:
+            return np.repeat(wp[:1], s.size, axis=0)
+        i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
+        span = cum[i + 1] - cum[i]
+        t = np.divide(s - cum[i], span, out=np.ones_like(s), where=span > 0)
+        return wp[i] + t[:, None] * (wp[i + 1] - wp[i])
+
+    def heading_at(self, s: float) -> float:
+        """Heading in radians (``atan2(dy, dx)``) of the segment at arc length ``s``."""
+        i = self.segment_index_at(s)
+        if len(self) < 2:
+            return 0.0
+        (x0, y0), (x1, y1) = self._wp_list[i], self._wp_list[i + 1]
+        return math.atan2(y1 - y0, x1 - x0)
+
+    # -- derived paths -----------------------------------------------------------------------
+    def remaining_from(self, s: float) -> Path:
+        """The part of the path after arc length ``s``, starting exactly at ``position_at(s)``.
+
+        Its length is ``length_m - clamp(s)`` and its geometry after the first point is the
+        original's. ``cells`` keeps the route cells from the segment holding ``s`` onwards.
+        """
+        p = self.position_at(s)
+        if len(self) < 2 or s >= self.length_m:
+            return Path(np.array([p]), self.cells[-1:])
+        i = self.segment_index_at(max(s, 0.0))
+        wp = np.vstack((np.array([p]), self.waypoints[i + 1 :]))
+        cells = self.cells[i:] if len(self.cells) == len(self) else self.cells
+        return Path(wp, cells)
+
+    def prepend(self, xy: tuple[float, float] | Sequence[float]) -> Path:
+        """This path with a straight segment from ``xy`` (metres) to its first waypoint.
+
+        If ``xy`` already is the first waypoint the path is returned unchanged.
+        """
+        first = self.waypoints[0]
+        if float(xy[0]) == first[0] and float(xy[1]) == first[1]:
+            return self
+        wp = np.vstack((np.array([[float(xy[0]), float(xy[1])]]), self.waypoints))
+        return Path(wp, self.cells)
+
+    def simplified(self, tol: float = 1e-9) -> Path:
+        """Same geometry and length with collinear interior waypoints (and repeats) dropped.
+
+        A waypoint is dropped if it lies on the segment between its kept predecessor and its
+        successor, within ``tol`` metres times the segment length, heading the same way.
+        """
+        wp = self._wp_list
+        if len(wp) < 3:
+            return self
+        kept = [wp[0]]
+        for i in range(1, len(wp) - 1):
+            (ax, ay), (bx, by), (cx, cy) = kept[-1], wp[i], wp[i + 1]
+            ux, uy, vx, vy = bx - ax, by - ay, cx - bx, cy - by
+            scale = math.hypot(ux, uy) * math.hypot(vx, vy)
+            if scale == 0.0 or (abs(ux * vy - uy * vx) <= tol * scale and ux * vx + uy * vy > 0):
+                continue
+            kept.append(wp[i])
+        if wp[-1] != kept[-1] or len(kept) == 1:
+            kept.append(wp[-1])
+        return Path(np.array(kept), self.cells)
+
+    def __repr__(self) -> str:
+        return (
+            f"Path(n={len(self)}, length_m={self.length_m:.3f}, start={self.start}, end={self.end})"
+        )

@@ -1,0 +1,88 @@
+"""Recompute the optimal lengths of MovingAI scenario rows (the ``check`` command's core)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from .astar import astar_length
+from .grid import OccupancyGrid
+from .movingai import ScenarioRow
+
+
+@dataclass(frozen=True)
+class RowCheck:
+    """One recomputed row: ``expected`` from the file and ``got``, both in cells."""
+
+    row: ScenarioRow
+    got: float
+
+    @property
+    def error(self) -> float:
+        return abs(self.got - self.row.optimal_length)
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """All rows of one check; ``seconds`` is the wall time of the recomputation."""
+
+    checks: tuple[RowCheck, ...]
+    seconds: float
+    method: str
+
+    def mismatches(self, tol: float = 1e-6) -> list[RowCheck]:
+        """Rows whose recomputed length differs from the file by more than ``tol`` cells."""
+        return [c for c in self.checks if not c.error <= tol]  # catches NaN/inf too
+
+    @property
+    def max_error(self) -> float:
+        return max((c.error for c in self.checks), default=0.0)
+
+    @property
+    def seconds_per_query(self) -> float:
+        return self.seconds / max(len(self.checks), 1)
+
+
+def check_rows(
+    grid: OccupancyGrid,
+    rows: Sequence[ScenarioRow],
+    method: str = "field",
+    batch: int = 32,
+) -> CheckReport:
+    """Recompute every row's length (in cells) with distance fields or with A*.
+
+    ``method="field"`` groups rows by goal and runs batched Dijkstra ``batch`` goals at a
+    time, so memory stays at ``batch`` fields whatever the file size. ``method="astar"``
+    runs one A* per row.
+    """
+    t0 = time.perf_counter()
+    if method == "astar":
+        got = [astar_length(grid, r.start, r.goal) / grid.cell_m for r in rows]
+    elif method == "field":
+        got = _field_lengths(grid, rows, batch)
+    else:
+        raise ValueError(f"method must be 'field' or 'astar', got {method!r}")
+    seconds = time.perf_counter() - t0
+    checks = tuple(RowCheck(r, g) for r, g in zip(rows, got, strict=True))
+    return CheckReport(checks, seconds, method)
+
+
+def _field_lengths(grid: OccupancyGrid, rows: Sequence[ScenarioRow], batch: int) -> list[float]:
+    got = [float("inf")] * len(rows)
+    by_goal: dict[int, list[int]] = {}
+    for i, r in enumerate(rows):
+        if grid.is_free(r.goal) and grid.is_free(r.start):
+            by_goal.setdefault(grid.flat_index(r.goal), []).append(i)
+    goals = sorted(by_goal)
+    graph = grid.csgraph()
+    for k in range(0, len(goals), batch):
+        chunk = goals[k : k + batch]
+        fields = np.atleast_2d(dijkstra(graph, directed=True, indices=chunk))
+        for goal, field in zip(chunk, fields, strict=True):
+            for i in by_goal[goal]:
+                got[i] = float(field[grid.flat_index(rows[i].start)]) / grid.cell_m
+    return got
