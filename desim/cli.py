@@ -94,8 +94,10 @@ def _list() -> None:
 
     console = Console()
     table = Table(title="scenarios")
-    for col in ("name", "robots", "chi (1/min)", "rho at chi", "rho at 0.5", "description"):
-        table.add_column(col)
+    table.add_column("name", no_wrap=True)
+    for col in ("robots", "chi (1/min)", "rho at chi", "rho at chi=0.5"):
+        table.add_column(col, justify="right")
+    table.add_column("description")
     for name in builtin_names():
         sc = load_scenario(name)
         station = build_station(sc)
@@ -110,7 +112,7 @@ def _list() -> None:
         )
     console.print(table)
     ptable = Table(title="policies")
-    ptable.add_column("name")
+    ptable.add_column("name", no_wrap=True)
     ptable.add_column("description")
     for info in available_policies().values():
         ptable.add_row(info.name, info.description)

@@ -260,7 +260,8 @@ def _format_validation(err: ValidationError, source: str) -> str:
 def parse_scenario(data: dict[str, Any], source: str, base_dir: str = "") -> Scenario:
     """Validate a scenario dictionary; errors become one-line ScenarioErrors naming the field."""
     data = dict(data)
-    data.setdefault("base_dir", base_dir)
+    if base_dir:
+        data["base_dir"] = base_dir
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:

@@ -1,0 +1,56 @@
+"""Metrics are pure functions of the trace; the online fold equals the offline one."""
+
+from __future__ import annotations
+
+import pytest
+
+from desim.metrics import MetricsFold, compute_metrics
+from desim.policy import make_policy
+from desim.sim import Simulation
+from desim.trace import Recorder, read_trace
+from tests.desim.helpers import tiny
+
+
+def test_online_fold_equals_offline_and_file_replay(tmp_path):
+    sc = tiny(**{"horizon.horizon_slots": 60, "tasks.preempt": True, "faults.mtbf_s": 1200.0})
+    fold = MetricsFold()
+    rec = Recorder(keep=True, path=tmp_path / "t.jsonl")
+    rec.listen(fold.feed)
+    sim = Simulation(sc, seed=9, recorder=rec)
+    pol = make_policy("greedy", sc)
+    pol.reset(9)
+    sim.run(pol)
+    rec.close()
+    offline = compute_metrics(rec.events)
+    assert fold.result() == offline
+    replay = compute_metrics(read_trace(tmp_path / "t.jsonl"))
+    for key in ("generated", "completed", "decisions", "faults", "preempted"):
+        assert replay[key] == offline[key]
+    for key in ("energy_wh", "cost", "distance_m", "mean_wait_min", "completion_min"):
+        assert replay[key] == pytest.approx(offline[key], rel=1e-5, abs=1e-3)
+
+
+def test_cost_is_alpha_energy_plus_beta_phi_flow_time():
+    sc = tiny()
+    sim = Simulation(sc, seed=1)
+    pol = make_policy("greedy", sc)
+    pol.reset(1)
+    sim.run(pol)
+    m = sim.metrics()
+    lam = sc.lyapunov
+    flow_min = m["completion_min"] * m["completed"]
+    assert m["cost"] == pytest.approx(
+        lam.w_energy * m["energy_wh"] + lam.w_time * lam.time_weight_wh_per_min * flow_min
+    )
+
+
+def test_queue_state_backlog_integral_matches_metric():
+    sc = tiny()
+    sim = Simulation(sc, seed=2)
+    pol = make_policy("greedy", sc)
+    pol.reset(2)
+    sim.run(pol)
+    qs = sim.queue_state()
+    m = sim.metrics()
+    assert qs.backlog_min == pytest.approx(m["mean_backlog"] * m["horizon_min"])
+    assert qs.energy_wh == pytest.approx(m["energy_wh"])
