@@ -5,6 +5,7 @@ MovingAI's own numbers (``ScenarioRow.optimal_length``).
 """
 
 from .astar import astar, astar_length
+from .clearance import ClearanceChecker
 from .errors import MapFormatError
 from .fields import (
     DistanceCache,
@@ -15,16 +16,22 @@ from .fields import (
 )
 from .grid import MOVES, Cell, OccupancyGrid
 from .movingai import ScenarioRow, parse_map, read_map, read_scen, write_map
+from .ompl_adapter import PLANNERS, OmplPlanner
 from .paths import Path
+from .smoothing import smooth_path
+from .tours import patrol_tour, point_graph, tour_length_m
 from .verify import CheckReport, RowCheck, check_rows
 
 __all__ = [
     "MOVES",
+    "PLANNERS",
     "Cell",
     "CheckReport",
+    "ClearanceChecker",
     "DistanceCache",
     "MapFormatError",
     "OccupancyGrid",
+    "OmplPlanner",
     "Path",
     "RowCheck",
     "ScenarioRow",
@@ -36,7 +43,11 @@ __all__ = [
     "largest_component",
     "parse_map",
     "path_from_field",
+    "patrol_tour",
+    "point_graph",
     "read_map",
     "read_scen",
+    "smooth_path",
+    "tour_length_m",
     "write_map",
 ]

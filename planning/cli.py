@@ -1,0 +1,134 @@
+"""Command line: ``python -m planning check|path ...``.
+
+- ``check MAP.map SCEN.scen``: recompute every row's optimal length; print the row count,
+  mismatches, maximum error and time per query; exit 1 if any row differs by more than
+  ``--tol`` (cells), 0 otherwise.
+- ``path MAP.map --from X,Y --to X,Y``: shortest path (A*) or OMPL path between two cells
+  (x = column, y = row, as in MovingAI); print its length, optionally write it as CSV with
+  columns ``x,y`` (cell coordinates, cell centres are integers) and ``x_m,y_m`` (metres).
+
+Bad input (a malformed file, a missing file, a cell outside the map or blocked) prints one
+line ``error: <message>`` to stderr and exits with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from collections.abc import Sequence
+
+from .astar import astar
+from .errors import MapFormatError
+from .grid import Cell, OccupancyGrid
+from .movingai import read_map, read_scen
+from .paths import Path
+from .verify import check_rows
+
+
+def _xy(text: str) -> Cell:
+    try:
+        x, y = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two integers), got {text!r}") from None
+    return Cell(y, x)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m planning", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("check", help="recompute the optimal lengths of a MovingAI .scen file")
+    c.add_argument("map", help="MovingAI .map file")
+    c.add_argument("scen", help="MovingAI .scen file for that map")
+    c.add_argument("--method", choices=("field", "astar"), default="field")
+    c.add_argument("--tol", type=float, default=1e-6, help="allowed error in cells")
+    c.add_argument("--show", type=int, default=10, help="mismatching rows to print")
+    q = sub.add_parser("path", help="plan one path on a map")
+    q.add_argument("map", help="MovingAI .map file")
+    q.add_argument("--from", dest="start", type=_xy, required=True, metavar="X,Y")
+    q.add_argument("--to", dest="goal", type=_xy, required=True, metavar="X,Y")
+    q.add_argument("--planner", choices=("astar", "ompl"), default="astar")
+    q.add_argument("--ompl-planner", default="RRTConnect", help="OMPL planner name")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--margin-m", type=float, default=0.2)
+    q.add_argument("--cell-m", type=float, default=1.0, help="cell size in metres")
+    q.add_argument("--out", help="write the path to this CSV file")
+    return p
+
+
+def _check(args: argparse.Namespace) -> int:
+    grid = read_map(args.map)
+    rows = read_scen(args.scen, grid)
+    report = check_rows(grid, rows, method=args.method)
+    bad = report.mismatches(args.tol)
+    print(f"rows: {len(rows)}")
+    print(f"mismatches: {len(bad)} (tolerance {args.tol:g} cells)")
+    for c in bad[: args.show]:
+        r = c.row
+        print(
+            f"  {args.scen}:{r.line}: start x={r.start.col} y={r.start.row} "
+            f"goal x={r.goal.col} y={r.goal.row} expected {r.optimal_length:.8f} got {c.got:.8f}"
+        )
+    print(f"max error: {report.max_error:.3g}")
+    print(f"time per query: {report.seconds_per_query * 1e3:.3f} ms ({args.method})")
+    return 1 if bad else 0
+
+
+def _cell_ok(grid: OccupancyGrid, cell: Cell, name: str) -> None:
+    where = f"{name} x={cell.col} y={cell.row}"
+    if not grid.in_bounds(cell):
+        raise MapFormatError(
+            grid.source, None, f"{where} is outside the {grid.width}x{grid.height} map"
+        )
+    if not grid.is_free(cell):
+        raise MapFormatError(grid.source, None, f"{where} is a blocked cell")
+
+
+def _write_csv(path: Path, grid: OccupancyGrid, out: str) -> None:
+    with open(out, "w", newline="", encoding="ascii") as fh:
+        w = csv.writer(fh)
+        w.writerow(["x", "y", "x_m", "y_m"])
+        for x_m, y_m in path.waypoints.tolist():
+            x, y = x_m / grid.cell_m - 0.5, y_m / grid.cell_m - 0.5
+            w.writerow([f"{x:.6g}", f"{y:.6g}", f"{x_m:.6f}", f"{y_m:.6f}"])
+
+
+def _path(args: argparse.Namespace) -> int:
+    grid = read_map(args.map, cell_m=args.cell_m)
+    _cell_ok(grid, args.start, "start")
+    _cell_ok(grid, args.goal, "goal")
+    if args.planner == "astar":
+        path = astar(grid, args.start, args.goal)
+    else:
+        from .ompl_adapter import OmplPlanner  # OMPL loads only when asked for
+
+        planner = OmplPlanner(grid, args.ompl_planner, margin_m=args.margin_m, seed=args.seed)
+        path = planner.plan(args.start, args.goal)
+    if path is None:
+        print(f"no path from {args.start} to {args.goal} ({args.planner})")
+        return 1
+    print(
+        f"length: {path.length_m / grid.cell_m:.8f} cells = {path.length_m:.6f} m, "
+        f"{len(path)} waypoints ({args.planner})"
+    )
+    if args.out:
+        _write_csv(path, grid, args.out)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        return _check(args) if args.command == "check" else _path(args)
+    except (MapFormatError, OSError, ValueError) as exc:
+        msg = str(exc) if isinstance(exc, MapFormatError) else _os_message(exc)
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+
+
+def _os_message(exc: Exception) -> str:
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return f"{exc.filename}: {exc.strerror or exc}"
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
