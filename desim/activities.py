@@ -224,7 +224,9 @@ class Activities:
         r.service_factor = factor
         r.service_wh = task.inspect_wh * task.remaining_s / task.service_s
         r.service_end_t = now + task.remaining_s * factor
-        self.recorder.emit(InspectStart(now, r.id, task.id, task.remaining_s * factor))
+        self.recorder.emit(
+            InspectStart(now, r.id, task.id, task.remaining_s * factor, task.remaining_s)
+        )
 
     def _stop_inspection(self: Simulation, r: RobotRecord, completed: bool) -> Task:
         now = self.env.now

@@ -28,6 +28,7 @@ from desim.trace import (
     RunEnd,
     RunStart,
     TaskArrived,
+    TaskCarried,
     TraceEvent,
 )
 
@@ -65,7 +66,7 @@ class MetricsFold:
             int, list[Any]
         ] = {}  # id -> [arrival, priority, emergent, deadline, start]
         self.by_priority: dict[int, list[int]] = {}  # priority -> [generated, completed]
-        self.generated = self.completed = self.dropped = 0
+        self.generated = self.completed = self.dropped = self.carried = 0
         self.emergent = self.emergent_on_time = 0
         self.energy = self.charged = self.distance = 0.0
         self.wait_sum = 0.0
@@ -125,6 +126,20 @@ class MetricsFold:
             self.emergent += int(ev.emergent)
             self._q[ev.priority - 1] += 1
             self._backlog += 1
+        elif isinstance(ev, TaskCarried):  # open at the snapshot a resumed run started from
+            self.carried += 1
+            self.generated += 1
+            self.tasks[ev.task] = [
+                ev.arrival_t,
+                ev.priority,
+                ev.emergent,
+                ev.deadline_t,
+                ev.start_t,
+            ]
+            self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
+            self.emergent += int(ev.emergent)
+            self._q[ev.priority - 1] += int(ev.state == "waiting")
+            self._backlog += 1
         elif isinstance(ev, Assigned):
             self._q[self.tasks[ev.task][1] - 1] -= 1
         elif isinstance(ev, Requeued):
@@ -169,6 +184,8 @@ class MetricsFold:
             self._q = [0] * ev.levels
             self._q_area = [0.0] * ev.levels
             self._deficit = EnergyDeficit(ev.budget_wh_per_slot, ev.slot_s)
+            self._deficit.slot = int(ev.t // ev.slot_s)  # a resumed run starts mid-horizon
+            self._last_t = ev.t
         elif isinstance(ev, RunEnd):
             self.end_t = ev.t
 
@@ -177,8 +194,9 @@ class MetricsFold:
         s = self.start
         if s is None:
             raise ValueError("trace has no run_start record")
-        span = self.end_t if self.end_t is not None else self._last_t
-        self._advance(span)
+        end = self.end_t if self.end_t is not None else self._last_t
+        self._advance(end)
+        span = end - s.t
         flow_min = self.flow_sum / 60.0
         open_waiting = sum(self._q)
         return {
@@ -187,6 +205,7 @@ class MetricsFold:
             "robots": s.robots,
             "horizon_min": span / 60.0,
             "generated": self.generated,
+            "carried": self.carried,
             "completed": self.completed,
             "dropped": self.dropped,
             "completion_pct": pct(self.completed, self.generated),

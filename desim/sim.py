@@ -38,6 +38,7 @@ from desim.queues import EnergyDeficit, QueueState, TaskQueue
 from desim.records import RobotRecord, Status, Task, TaskState
 from desim.rng import stream
 from desim.scenario import Scenario
+from desim.snapshot import Snapshot, restore_into, take_snapshot
 from desim.station import StationMap, build_station
 from desim.trace import (
     Decided,
@@ -46,6 +47,7 @@ from desim.trace import (
     RunEnd,
     RunStart,
     TaskArrived,
+    TaskCarried,
 )
 
 __all__ = ["Estimates", "Simulation"]
@@ -82,6 +84,7 @@ class Simulation(Activities):
         station: StationMap | None = None,
         estimates: Estimates | None = None,
         start: bool = True,
+        t0: float = 0.0,
     ):
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
@@ -89,7 +92,7 @@ class Simulation(Activities):
         self.station = station if station is not None else build_station(scenario)
         self.recorder = recorder if recorder is not None else Recorder()
         self.estimates = estimates if estimates is not None else Estimates.nominal(scenario)
-        self.env = PlantEnv(initial_time=0.0)
+        self.env = PlantEnv(initial_time=float(t0))
         self.horizon_s = scenario.horizon.horizon_s
         self.queue = TaskQueue(scenario.tasks.levels)
         self.deficit = EnergyDeficit(scenario.energy.budget_wh_per_slot, scenario.horizon.slot_s)
@@ -106,7 +109,7 @@ class Simulation(Activities):
         self.completed = 0
         self.energy_wh = 0.0
         self._backlog_min = 0.0
-        self._backlog_t = 0.0
+        self._backlog_t = float(t0)
         self.finished = False
         self.preempt_requests: list[tuple[int, int]] = []
         self.decisions = 0
@@ -154,19 +157,22 @@ class Simulation(Activities):
     def _start_processes(self) -> None:
         """Start one driver per robot, the arrival and fault processes, and the horizon."""
         env = self.env
-        horizon = env.at(self.horizon_s, ORDER_HORIZON)
+        if self.finished:
+            return
+        horizon = env.at(max(self.horizon_s, env.now), ORDER_HORIZON)
         horizon.callbacks.append(lambda _ev: self._finish())
         for r in self.robots:
             r.process = env.process(self._robot_driver(r))
+            if r.status is Status.IDLE and r.hold_until_t > env.now:
+                self._hold_timer(r)
             if math.isfinite(r.next_fault_t):
                 env.process(self._faults(r))
         if math.isfinite(self.next_routine_t):
             env.process(self._arrivals(emergent=False))
         if math.isfinite(self.next_emergent_t):
             env.process(self._arrivals(emergent=True))
-        for task in self.tasks.values():
-            if task.state is TaskState.WAITING:
-                self._watch_deadline(task)
+        for task in sorted(self.tasks.values(), key=lambda t: t.id):
+            self._watch_deadline(task)  # the watch was set at arrival: any open task has one
 
     # ------------------------------------------------------------------ processes
     def _robot_driver(self, r: RobotRecord):
@@ -192,8 +198,6 @@ class Simulation(Activities):
                     yield env.at(r.repair_end_t, order)
                     self._finish_repair(r)
                 else:
-                    if r.hold_until_t > env.now:
-                        env.at(r.hold_until_t, order)  # only wakes the decision check
                     r.wake = env.event()
                     yield r.wake
             except simpy.Interrupt:
@@ -304,7 +308,7 @@ class Simulation(Activities):
             if r.status is Status.IDLE:
                 self._close_idle(r, now)
         self.finished = True
-        self.recorder.emit(RunEnd(now, self.recorder.count + 1))
+        self.recorder.emit(RunEnd(now))
 
     # ------------------------------------------------------------------ decisions
     def _idle_robots(self) -> list[RobotRecord]:
@@ -324,8 +328,9 @@ class Simulation(Activities):
             best = min(busy, key=lambda r: (float(field_[self.position_cell(r)]), r.id))
             self.preempt_requests.append((best.id, task.id))
 
-    def run_until_decision(self) -> Decision | None:
-        """Run the plant to the next decision epoch; None once the horizon is reached."""
+    def run_until_decision(self, until: float | None = None) -> Decision | None:
+        """Run the plant to the next decision epoch; None once the horizon is reached, or
+        (with ``until``) once no decision comes before that time, the clock then at ``until``."""
         env = self.env
         while True:
             if self.finished:
@@ -333,7 +338,73 @@ class Simulation(Activities):
             decision = self._next_decision()
             if decision is not None:
                 return decision
+            if until is not None and env.peek() >= until:
+                if env.now < until:
+                    env.run(until=until)
+                return None
             env.step()
+
+    def advance(self, until: float, policy) -> None:
+        """Run to time ``until`` (or the horizon), answering decisions with ``policy``."""
+        while (d := self.run_until_decision(until)) is not None:
+            self.answer(d, policy.act(d))
+
+    # ------------------------------------------------------------------ snapshots
+    def snapshot(self) -> Snapshot:
+        """The whole running state now, as plain frozen data (see :mod:`desim.snapshot`)."""
+        return take_snapshot(self)
+
+    @classmethod
+    def from_snapshot(
+        cls,
+        snapshot: Snapshot,
+        scenario: Scenario,
+        *,
+        physical: bool | None = None,
+        station: StationMap | None = None,
+        recorder: Recorder | None = None,
+        estimates: Estimates | None = None,
+    ) -> Simulation:
+        """A running plant rebuilt from ``snapshot`` with ``scenario``'s parameters.
+
+        ``physical`` defaults to the snapshot's; a twin passes False (and its estimates). The
+        new trace starts with ``run_start`` and one ``task_carried`` per open task."""
+        sim = cls(
+            scenario,
+            snapshot.seed,
+            physical=snapshot.physical if physical is None else physical,
+            recorder=recorder,
+            station=station,
+            estimates=estimates,
+            start=False,
+            t0=snapshot.t,
+        )
+        restore_into(sim, snapshot)
+        sim._emit_run_start()
+        for task in sorted(sim.tasks.values(), key=lambda t: t.id):
+            sim.recorder.emit(
+                TaskCarried(
+                    snapshot.t,
+                    task.id,
+                    task.arrival_t,
+                    task.priority,
+                    task.emergent,
+                    task.deadline_t,
+                    task.start_t,
+                    task.state.value,
+                )
+            )
+        return sim
+
+    def fork(self, *, recorder: Recorder | None = None) -> Simulation:
+        """An independent copy that continues exactly like this plant would."""
+        return Simulation.from_snapshot(
+            self.snapshot(),
+            self.scenario,
+            station=self.station,
+            recorder=recorder,
+            estimates=self.estimates,
+        )
 
     def _next_decision(self) -> Decision | None:
         while self.preempt_requests:
@@ -422,6 +493,7 @@ class Simulation(Activities):
         if action == decision.wait_action:
             if not decision.preemptive:
                 r.hold_until_t = self.env.now + self.scenario.tasks.wait_s
+                self._hold_timer(r)
             return
         if action == decision.charge_action:
             self._leave_idle(r)
@@ -434,6 +506,10 @@ class Simulation(Activities):
                 self._leave_idle(r)
                 self._assign(r, task)
         self._kick(r)
+
+    def _hold_timer(self, r: RobotRecord) -> None:
+        """An event at the end of a 'wait': it only makes the decision check run then."""
+        self.env.at(r.hold_until_t, ORDER_ROBOT + r.id)
 
     # ------------------------------------------------------------------ queue values
     def _backlog_tick(self) -> None:

@@ -39,6 +39,7 @@ __all__ = [
     "RunStart",
     "Sync",
     "TaskArrived",
+    "TaskCarried",
     "TraceEvent",
     "canonical_line",
     "digest_of",
@@ -78,6 +79,20 @@ class RunStart(TraceEvent):
     time_weight_wh_per_min: float
     budget_wh_per_slot: float
     physical: bool
+
+
+@dataclass(frozen=True, slots=True)
+class TaskCarried(TraceEvent):
+    """A run rebuilt from a snapshot starts with its open tasks: one record each."""
+
+    kind: ClassVar[str] = "task_carried"
+    task: int
+    arrival_t: float
+    priority: int
+    emergent: bool
+    deadline_t: float | None
+    start_t: float | None
+    state: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,10 +154,13 @@ class LegEnd(TraceEvent):
 
 @dataclass(frozen=True, slots=True)
 class InspectStart(TraceEvent):
+    """Service starts: ``service_s`` is its actual length, ``nominal_s`` the nominal one."""
+
     kind: ClassVar[str] = "inspect_start"
     robot: int
     task: int
     service_s: float
+    nominal_s: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,14 +255,16 @@ class Sync(TraceEvent):
 
 @dataclass(frozen=True, slots=True)
 class RunEnd(TraceEvent):
+    """The horizon was reached."""
+
     kind: ClassVar[str] = "run_end"
-    events: int
 
 
 EVENT_TYPES: dict[str, type[TraceEvent]] = {
     cls.kind: cls
     for cls in (
         RunStart,
+        TaskCarried,
         TaskArrived,
         Decided,
         Assigned,

@@ -73,7 +73,7 @@ PINNED = {
     (2, "greedy"): {"generated": 7, "completed": 6, "energy_wh": 14.279086},
     (1, "random"): None,
 }
-PINNED_RANDOM = {"generated": 11, "completed": 8, "energy_wh": 15.351801}
+PINNED_RANDOM = {"generated": 11, "completed": 10, "energy_wh": 19.02933}
 
 
 @pytest.mark.parametrize(("seed", "policy"), sorted(PINNED))
