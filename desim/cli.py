@@ -47,6 +47,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--trace", default=None, help="write the event trace (JSONL) to this file")
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument("--list", action="store_true", help="list scenarios (with load) and policies")
+    p.add_argument(
+        "--twin", action="store_true", help="run with a synced digital twin and report its error"
+    )
     return p
 
 
@@ -70,19 +73,33 @@ def _apply_overrides(scenario: Scenario, args: argparse.Namespace) -> Scenario:
 
 
 def run_scenario(
-    scenario: Scenario, policy_name: str, seed: int, trace_path: str | None = None
+    scenario: Scenario,
+    policy_name: str,
+    seed: int,
+    trace_path: str | None = None,
+    twin: bool = False,
 ) -> tuple[dict[str, Any], str]:
-    """Run one scenario to its horizon; returns (metrics, trace digest)."""
+    """Run one scenario to its horizon; returns (metrics, trace digest). With ``twin``, the
+    plant runs with a synced digital twin and ``metrics["twin"]`` holds its errors."""
     policy = make_policy(policy_name, scenario)
     try:
         recorder = Recorder(keep=True, path=trace_path)
     except OSError as err:
         raise ScenarioError(f"--trace: cannot write '{trace_path}' ({err.strerror})") from None
-    sim = Simulation(scenario, seed=seed, recorder=recorder)
     policy.reset(seed)
-    sim.run(policy)
+    if twin:
+        from desim.twin import run_with_twin
+
+        twin_policy = make_policy(policy_name, scenario)
+        twin_policy.reset(seed)
+        sim, model = run_with_twin(scenario, policy, twin_policy, seed, recorder=recorder)
+    else:
+        sim = Simulation(scenario, seed=seed, recorder=recorder)
+        sim.run(policy)
     recorder.close()
     metrics = sim.metrics()
+    if twin:
+        metrics["twin"] = model.report.summary(sim, model.calibrator)
     metrics["policy"] = policy_name
     metrics["offered_load"] = offered_load(scenario, sim.station).rho
     return metrics, recorder.digest()
@@ -137,6 +154,13 @@ def _print_table(metrics: dict[str, Any], scenario: Scenario, digest: str) -> No
     queues = " / ".join(f"{q:.2f}" for q in metrics["mean_queue"])
     table.add_row("mean Q_1..Q_K", queues)
     console.print(table)
+    if "twin" in metrics:
+        ttable = Table(title="digital twin (errors measured before each sync)")
+        ttable.add_column("twin metric")
+        ttable.add_column("value", justify="right")
+        for key, value in metrics["twin"].items():
+            ttable.add_row(key, f"{value:.3f}" if isinstance(value, float) else str(value))
+        console.print(ttable)
     console.print(f"trace digest {digest[:16]}")
     console.print("compare: python -m desim.scenario --policy random  (see --list for all)")
     console.print(f"record:  python -m desim.scenario --scenario {scenario.name} --trace run.jsonl")
@@ -153,7 +177,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed = scenario.seed if args.seed is None else args.seed
         if seed < 0:
             raise ScenarioError(f"--seed: {seed} is negative, expected 0 or more")
-        metrics, digest = run_scenario(scenario, policy_name, seed, args.trace)
+        metrics, digest = run_scenario(scenario, policy_name, seed, args.trace, twin=args.twin)
     except (ScenarioError, PolicyError, MapFormatError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

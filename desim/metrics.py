@@ -189,12 +189,13 @@ class MetricsFold:
         elif isinstance(ev, RunEnd):
             self.end_t = ev.t
 
-    def result(self) -> dict[str, Any]:
-        """The metrics dictionary (see METRIC_LABELS for the headline ones)."""
+    def result(self, end_t: float | None = None) -> dict[str, Any]:
+        """The metrics dictionary (see METRIC_LABELS for the headline ones). ``end_t``: where
+        an unfinished run stands now (default: its run_end, else its last record)."""
         s = self.start
         if s is None:
             raise ValueError("trace has no run_start record")
-        end = self.end_t if self.end_t is not None else self._last_t
+        end = self.end_t if self.end_t is not None else max(self._last_t, end_t or 0.0)
         self._advance(end)
         span = end - s.t
         flow_min = self.flow_sum / 60.0
@@ -242,9 +243,9 @@ def pct(part: int, whole: int) -> float:
     return 100.0 * part / whole if whole else 100.0
 
 
-def compute_metrics(events: Iterable[TraceEvent]) -> dict[str, Any]:
-    """Metrics of a whole trace."""
+def compute_metrics(events: Iterable[TraceEvent], end_t: float | None = None) -> dict[str, Any]:
+    """Metrics of a whole trace (``end_t``: the current time of an unfinished run)."""
     fold = MetricsFold()
     for ev in events:
         fold.feed(ev)
-    return fold.result()
+    return fold.result(end_t)

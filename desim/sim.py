@@ -85,6 +85,8 @@ class Simulation(Activities):
         estimates: Estimates | None = None,
         start: bool = True,
         t0: float = 0.0,
+        arrivals: bool = True,
+        faults: bool = True,
     ):
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
@@ -113,6 +115,8 @@ class Simulation(Activities):
         self.finished = False
         self.preempt_requests: list[tuple[int, int]] = []
         self.decisions = 0
+        self.arrivals_on = arrivals
+        self.faults_on = faults
         if start:
             self._start_fresh()
 
@@ -165,14 +169,25 @@ class Simulation(Activities):
             r.process = env.process(self._robot_driver(r))
             if r.status is Status.IDLE and r.hold_until_t > env.now:
                 self._hold_timer(r)
-            if math.isfinite(r.next_fault_t):
+            if self.faults_on and math.isfinite(r.next_fault_t):
                 env.process(self._faults(r))
-        if math.isfinite(self.next_routine_t):
-            env.process(self._arrivals(emergent=False))
-        if math.isfinite(self.next_emergent_t):
-            env.process(self._arrivals(emergent=True))
+        if self.arrivals_on:
+            self._start_arrivals()
         for task in sorted(self.tasks.values(), key=lambda t: t.id):
             self._watch_deadline(task)  # the watch was set at arrival: any open task has one
+
+    def _start_arrivals(self) -> None:
+        if math.isfinite(self.next_routine_t):
+            self.env.process(self._arrivals(emergent=False))
+        if math.isfinite(self.next_emergent_t):
+            self.env.process(self._arrivals(emergent=True))
+
+    def start_arrivals(self) -> None:
+        """Turn task arrivals on in a plant built with ``arrivals=False`` (from the saved
+        next-arrival times and streams)."""
+        if not self.arrivals_on:
+            self.arrivals_on = True
+            self._start_arrivals()
 
     # ------------------------------------------------------------------ processes
     def _robot_driver(self, r: RobotRecord):
@@ -364,11 +379,15 @@ class Simulation(Activities):
         station: StationMap | None = None,
         recorder: Recorder | None = None,
         estimates: Estimates | None = None,
+        arrivals: bool = True,
+        faults: bool = True,
     ) -> Simulation:
         """A running plant rebuilt from ``snapshot`` with ``scenario``'s parameters.
 
-        ``physical`` defaults to the snapshot's; a twin passes False (and its estimates). The
-        new trace starts with ``run_start`` and one ``task_carried`` per open task."""
+        ``physical`` defaults to the snapshot's; a twin passes False (and its estimates).
+        ``arrivals`` / ``faults`` off: the copy generates no new tasks / faults (a tracking
+        twin learns of those from the plant). The new trace starts with ``run_start`` and one
+        ``task_carried`` per open task."""
         sim = cls(
             scenario,
             snapshot.seed,
@@ -378,6 +397,8 @@ class Simulation(Activities):
             estimates=estimates,
             start=False,
             t0=snapshot.t,
+            arrivals=arrivals,
+            faults=faults,
         )
         restore_into(sim, snapshot)
         sim._emit_run_start()
@@ -396,14 +417,24 @@ class Simulation(Activities):
             )
         return sim
 
-    def fork(self, *, recorder: Recorder | None = None) -> Simulation:
-        """An independent copy that continues exactly like this plant would."""
+    def fork(
+        self,
+        *,
+        recorder: Recorder | None = None,
+        arrivals: bool | None = None,
+        faults: bool | None = None,
+    ) -> Simulation:
+        """An independent copy that continues exactly like this plant would (arrivals and
+        faults as in this plant unless told)."""
         return Simulation.from_snapshot(
             self.snapshot(),
             self.scenario,
             station=self.station,
             recorder=recorder,
             estimates=self.estimates,
+            physical=self.physical,
+            arrivals=self.arrivals_on if arrivals is None else arrivals,
+            faults=self.faults_on if faults is None else faults,
         )
 
     def _next_decision(self) -> Decision | None:
@@ -546,4 +577,4 @@ class Simulation(Activities):
         """Metrics of the run so far, from the kept trace (see :mod:`desim.metrics`)."""
         from desim.metrics import compute_metrics
 
-        return compute_metrics(self.recorder.events)
+        return compute_metrics(self.recorder.events, end_t=self.env.now)

@@ -32,6 +32,7 @@ __all__ = [
     "StationSpec",
     "TaskKindSpec",
     "TaskSpec",
+    "TwinSpec",
     "builtin_names",
     "load_scenario",
     "with_overrides",
@@ -180,6 +181,25 @@ class LyapunovSpec(_Frozen):
     reward_scale: float = Field(100.0, gt=0, description="R, reward normalizer")
 
 
+class TwinSpec(_Frozen):
+    """How the twin follows the physical plant (MODEL.md section 9)."""
+
+    sync_s: float | None = Field(
+        None, gt=0, description="sync period (s); none = at every decision epoch"
+    )
+    sync_latency_s: float = Field(0.0, ge=0, description="age of a snapshot when it arrives (s)")
+    sync_loss: float = Field(0.0, ge=0, le=1.0, description="probability that a sync is lost")
+    calibrate: bool = Field(True, description="estimate speed, energy and service from reports")
+    calibration_rate: float = Field(
+        0.1, gt=0, le=1.0, description="weight of a new report in the moving averages"
+    )
+    forecast_s: float = Field(
+        1800.0,
+        ge=0,
+        description="look-ahead of the completion-time forecast at a sync (s); 0 = off",
+    )
+
+
 class HorizonSpec(_Frozen):
     """Slots of length Delta; a run simulates horizon_slots * slot_s seconds."""
 
@@ -206,6 +226,7 @@ class Scenario(_Frozen):
     energy: EnergySpec = Field(default_factory=EnergySpec)
     lyapunov: LyapunovSpec = Field(default_factory=LyapunovSpec)
     horizon: HorizonSpec = Field(default_factory=HorizonSpec)
+    twin: TwinSpec = Field(default_factory=TwinSpec)
     base_dir: str = Field("", description="folder that relative station files are read from")
     policy: str = Field("greedy", description="default allocator of this scenario")
 
