@@ -27,13 +27,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
 import simpy
 
 from desim.activities import Activities
-from desim.decision import Candidate, Decision
+from desim.decision import Decision
 from desim.engine import ORDER_ARRIVAL, ORDER_FAULT, ORDER_HORIZON, ORDER_ROBOT, PlantEnv
-from desim.errors import PolicyError
+from desim.epochs import Epochs
 from desim.queues import EnergyDeficit, QueueState, TaskQueue
 from desim.records import RobotRecord, Status, Task, TaskState
 from desim.rng import stream
@@ -41,7 +40,6 @@ from desim.scenario import Scenario
 from desim.snapshot import Snapshot, restore_into, take_snapshot
 from desim.station import StationMap, build_station
 from desim.trace import (
-    Decided,
     Dropped,
     Recorder,
     RunEnd,
@@ -70,7 +68,7 @@ class Estimates:
         return task.remaining_s * self.service_factor.get(task.kind, 1.0)
 
 
-class Simulation(Activities):
+class Simulation(Activities, Epochs):
     """A running plant. ``recorder`` receives every trace record (a fresh in-memory one if None);
     ``station`` may be shared between simulations of the same scenario (it is read-only)."""
 
@@ -326,23 +324,6 @@ class Simulation(Activities):
         self.recorder.emit(RunEnd(now))
 
     # ------------------------------------------------------------------ decisions
-    def _idle_robots(self) -> list[RobotRecord]:
-        return [r for r in self.robots if r.status is Status.IDLE]
-
-    def _request_preemption(self, task: Task) -> None:
-        cell = self.station.points[task.point].cell
-        field_ = self.station.distances.field(cell)
-        busy = [
-            r
-            for r in self.robots
-            if r.status in (Status.TRAVELLING, Status.INSPECTING)
-            and r.task is not None
-            and not self.tasks[r.task].emergent
-        ]
-        if busy:
-            best = min(busy, key=lambda r: (float(field_[self.position_cell(r)]), r.id))
-            self.preempt_requests.append((best.id, task.id))
-
     def run_until_decision(self, until: float | None = None) -> Decision | None:
         """Run the plant to the next decision epoch; None once the horizon is reached, or
         (with ``until``) once no decision comes before that time, the clock then at ``until``."""
@@ -436,111 +417,6 @@ class Simulation(Activities):
             arrivals=self.arrivals_on if arrivals is None else arrivals,
             faults=self.faults_on if faults is None else faults,
         )
-
-    def _next_decision(self) -> Decision | None:
-        while self.preempt_requests:
-            rid, tid = self.preempt_requests.pop(0)
-            r = self.robots[rid]
-            task = self.tasks.get(tid)
-            if (
-                task is not None
-                and task.state is TaskState.WAITING
-                and r.status in (Status.TRAVELLING, Status.INSPECTING)
-                and r.task is not None
-                and not self.tasks[r.task].emergent
-            ):
-                return self.build_decision(r, preemptive=True)
-        if not self.queue:
-            return None
-        now = self.env.now
-        for r in self.robots:
-            if r.status is Status.IDLE and r.hold_until_t <= now:
-                return self.build_decision(r)
-        return None
-
-    def build_decision(self, r: RobotRecord, preemptive: bool = False) -> Decision:
-        """The decision robot ``r`` faces now (candidates, features and mask)."""
-        sc = self.scenario
-        n = sc.tasks.candidates
-        now = self.env.now
-        est = self.estimates
-        cap = sc.robots.battery_wh
-        reserve = sc.robots.reserve_frac * cap
-        battery = self.battery_now(r)
-        points = self.station.points
-        others = [o for o in self._idle_robots() if o.id != r.id]
-        cands: list[Candidate] = []
-        mask = [False] * (n + 2)
-        for i, task in enumerate(self.queue.first(n)):
-            cell = points[task.point].cell
-            dist = self.distance_to(r, cell)
-            dock_m = self.station.dock_distance(cell)[0]
-            service = est.service_s(task)
-            need = est.move_wh_per_m * (dist + dock_m) + task.inspect_wh
-            margin = battery - need - reserve
-            travel = dist / est.speed_mps
-            slack = (
-                (task.deadline_t - now - travel - service)
-                if task.deadline_t is not None
-                else math.inf
-            )
-            other = min((self.distance_to(o, cell) for o in others), default=math.inf)
-            ok = math.isfinite(dist) and margin >= 0 and (task.emergent or not preemptive)
-            cands.append(
-                Candidate(
-                    task.id,
-                    task.point,
-                    task.priority,
-                    task.emergent,
-                    now - task.arrival_t,
-                    service,
-                    dist,
-                    travel,
-                    margin,
-                    other,
-                    slack,
-                    ok,
-                )
-            )
-            mask[i] = ok
-        mask[n] = (not preemptive) and battery < cap * 0.99
-        mask[n + 1] = True
-        return Decision(now, r.id, tuple(cands), np.array(mask, dtype=bool), preemptive, n, self)
-
-    def answer(self, decision: Decision, action: int) -> None:
-        """Carry out ``action`` for the robot of ``decision`` (raises PolicyError if masked)."""
-        if decision.t != self.env.now:
-            raise PolicyError(f"decision of t={decision.t} answered at t={self.env.now}")
-        action = int(action)
-        if not (0 <= action < decision.n_actions) or not decision.mask[action]:
-            raise PolicyError(
-                f"action {action} is masked for robot {decision.robot} at t={decision.t}"
-            )
-        r = self.robots[decision.robot]
-        self.decisions += 1
-        self.recorder.emit(
-            Decided(self.env.now, r.id, action, int(decision.mask.sum()), decision.preemptive)
-        )
-        if action == decision.wait_action:
-            if not decision.preemptive:
-                r.hold_until_t = self.env.now + self.scenario.tasks.wait_s
-                self._hold_timer(r)
-            return
-        if action == decision.charge_action:
-            self._leave_idle(r)
-            self._go_charge(r)
-        else:
-            task = self.tasks[decision.candidates[action].task]
-            if decision.preemptive:
-                self._preempt(r, task)
-            else:
-                self._leave_idle(r)
-                self._assign(r, task)
-        self._kick(r)
-
-    def _hold_timer(self, r: RobotRecord) -> None:
-        """An event at the end of a 'wait': it only makes the decision check run then."""
-        self.env.at(r.hold_until_t, ORDER_ROBOT + r.id)
 
     # ------------------------------------------------------------------ queue values
     def _backlog_tick(self) -> None:
