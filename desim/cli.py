@@ -54,9 +54,15 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _default_policy(scenario: Scenario) -> str:
+    """The best shipped allocator that can be built for ``scenario`` (a learned one needs its
+    checkpoint), else the scenario's own default."""
     names = available_policies()
     for name in BEST_SHIPPED:
         if name in names:
+            try:
+                make_policy(name, scenario)
+            except PolicyError:
+                continue
             return name
     return scenario.policy
 

@@ -1,0 +1,255 @@
+"""The Gymnasium environment: the plant seen at its decision epochs (DESIGN.md habit 8).
+
+A thin adapter: the :class:`~desim.sim.Simulation` owns the dynamics; ``reset`` runs it to its
+first decision and ``step(action)`` answers the pending decision and runs to the next one.
+One step is one decision of one robot (MODEL.md section 8); the episode is one horizon,
+truncated at T * Delta. The reward is MODEL.md section 7's drift-plus-penalty
+(``reward="lyapunov"``) or the cost alone (``reward="cost"``, the DRL / DTPPO ablations); every
+term is in ``info["reward_terms"]``. ``action_masks()`` gives the current mask (sb3-contrib's
+convention), and ``info["action_mask"]`` carries it too; a masked action is carried out as
+"wait" and flagged in ``info["masked_action"]``.
+
+``plant`` selects what is wrapped: ``"physical"`` (noise, faults: the ground truth),
+``"twin"`` (the nominal model, no noise) or ``"both"``: the physical plant, plus
+:meth:`StationEnv.twin_env` to start twin rollouts from its current state (DTPPO).
+
+Observation (float32, fixed length, every entry clipped to [-10, 10]):
+
+- robot: battery fraction, x / width, y / height, distance to the nearest dock / diagonal,
+  preemptive flag;
+- per candidate slot (``tasks.candidates`` of them): valid, priority / K, emergent, age / 10 min,
+  service / 10 min, path distance / diagonal, energy margin / capacity, nearest other free robot
+  / diagonal (1 if none), deadline slack / 10 min (1 if none);
+- system: Q_k / 10 per level, B / 10, D / (10 E-bar), free robots / M, time / horizon,
+  mean battery fraction.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents.lyapunov import reward_terms
+from agents.networks import ObsLayout
+from desim.decision import Decision
+from desim.records import Status
+from desim.rng import stream
+from desim.scenario import Scenario, load_scenario, with_overrides
+from desim.sim import Simulation
+from desim.snapshot import Snapshot
+from desim.station import StationMap, build_station
+
+__all__ = ["ENV_ID", "StationEnv", "observation_layout", "observation_size", "observe"]
+
+ENV_ID = "gastwin/Station-v0"
+CANDIDATE_FEATURES = 9
+ROBOT_FEATURES = 5
+_TEN_MIN = 600.0
+
+
+def observation_layout(scenario: Scenario) -> ObsLayout:
+    """Robot features, candidate slots and their features, system features."""
+    return ObsLayout(
+        ROBOT_FEATURES, scenario.tasks.candidates, CANDIDATE_FEATURES, scenario.tasks.levels + 5
+    )
+
+
+def observation_size(scenario: Scenario) -> int:
+    return observation_layout(scenario).size
+
+
+def _finite(value: float, scale: float, default: float) -> float:
+    return value / scale if math.isfinite(value) else default
+
+
+def observe(decision: Decision) -> np.ndarray:
+    """The observation vector of a decision (pure function of the decision and its plant)."""
+    sim = decision.sim
+    sc = sim.scenario
+    grid = sim.station.grid
+    width, height = grid.width * grid.cell_m, grid.height * grid.cell_m
+    diag = math.hypot(width, height)
+    cap = sc.robots.battery_wh
+    r = sim.robots[decision.robot]
+    x, y = sim.position_now(r)
+    dock_m, _ = sim.station.dock_distance(sim.position_cell(r))
+    out = [
+        sim.battery_now(r) / cap,
+        x / width,
+        y / height,
+        _finite(dock_m, diag, 1.0),
+        float(decision.preemptive),
+    ]
+    levels = sc.tasks.levels
+    for i in range(decision.n_slots):
+        if i < len(decision.candidates):
+            c = decision.candidates[i]
+            out += [
+                float(decision.mask[i]),
+                c.priority / levels,
+                float(c.emergent),
+                c.age_s / _TEN_MIN,
+                c.service_s / _TEN_MIN,
+                _finite(c.distance_m, diag, 1.0),
+                c.energy_margin_wh / cap,
+                _finite(c.nearest_other_free_m, diag, 1.0),
+                _finite(c.deadline_slack_s, _TEN_MIN, 1.0),
+            ]
+        else:
+            out += [0.0] * CANDIDATE_FEATURES
+    qs = sim.queue_state()
+    budget = max(sc.energy.budget_wh_per_slot, 1e-6)
+    free = sum(1 for o in sim.robots if o.status is Status.IDLE)
+    out += [q / 10.0 for q in qs.q]
+    out += [
+        qs.backlog / 10.0,
+        qs.energy_deficit / (10.0 * budget),
+        free / len(sim.robots),
+        sim.env.now / sim.horizon_s,
+        sum(sim.battery_now(o) for o in sim.robots) / (cap * len(sim.robots)),
+    ]
+    return np.clip(np.asarray(out, dtype=np.float32), -10.0, 10.0)
+
+
+class StationEnv(gym.Env):
+    """The plant as a Gymnasium environment (see the module docstring)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "gas_station",
+        plant: str = "physical",
+        reward: str = "lyapunov",
+        horizon_slots: int | None = None,
+        station: StationMap | None = None,
+    ):
+        if plant not in ("physical", "twin", "both"):
+            raise ValueError(f"plant: '{plant}' is not one of physical, twin, both")
+        if reward not in ("lyapunov", "cost"):
+            raise ValueError(f"reward: '{reward}' is not one of lyapunov, cost")
+        sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
+        if horizon_slots is not None:
+            sc = with_overrides(sc, **{"horizon.horizon_slots": horizon_slots})
+        self.scenario = sc
+        self.plant = plant
+        self.reward_kind = reward
+        self.station = station if station is not None else build_station(sc)
+        n = sc.tasks.candidates + 2
+        self.action_space = gym.spaces.Discrete(n)
+        size = observation_size(sc)
+        self.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(size,), dtype=np.float32)
+        self.sim: Simulation | None = None
+        self.decision: Decision | None = None
+        self._last_obs = np.zeros(size, dtype=np.float32)
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if seed is None:
+            seed = int(self.np_random.integers(2**31 - 1))
+        snapshot: Snapshot | None = options.get("snapshot")
+        physical = self.plant != "twin"
+        if snapshot is not None:
+            # a twin rollout from a synced state: the state is the plant's, the future
+            # arrivals are sampled from this reset's seed (the twin cannot know them)
+            self.sim = Simulation.from_snapshot(
+                snapshot,
+                self.scenario,
+                physical=physical,
+                station=self.station,
+                arrivals=False,
+                faults=physical,
+            )
+            self._resample_arrivals(seed)
+        else:
+            self.sim = Simulation(self.scenario, seed=seed, physical=physical, station=self.station)
+        self.decision = self.sim.run_until_decision()
+        if self.decision is None:  # a horizon without any decision: nothing to learn
+            return self._last_obs.copy(), {"action_mask": self._dead_mask()}
+        return self._obs(), {"action_mask": self.decision.mask.copy()}
+
+    def step(self, action: int):
+        if self.sim is None:
+            raise RuntimeError("step() before reset()")
+        if self.decision is None:  # reset landed on a plant with no decision left
+            info = {
+                "metrics": self.sim.metrics(),
+                "action_mask": self._dead_mask(),
+                "masked_action": False,
+                "reward_terms": {},
+            }
+            return self._last_obs.copy(), 0.0, False, True, info
+        before = self.sim.queue_state()
+        action = int(action)
+        masked = not (0 <= action < self.decision.n_actions and self.decision.mask[action])
+        if masked:  # an agent that ignores the mask gets "wait", and is told so in info
+            action = self.decision.wait_action
+        self.sim.answer(self.decision, action)
+        self.decision = self.sim.run_until_decision()
+        after = self.sim.queue_state()
+        terms = reward_terms(before, after, self.scenario.lyapunov)
+        reward = terms.reward_lyapunov if self.reward_kind == "lyapunov" else terms.reward_cost
+        truncated = self.decision is None
+        info: dict[str, Any] = {"reward_terms": terms.as_info(), "masked_action": masked}
+        if truncated:
+            info["metrics"] = self.sim.metrics()
+            info["action_mask"] = self._dead_mask()
+            obs = self._last_obs.copy()
+        else:
+            info["action_mask"] = self.decision.mask.copy()
+            obs = self._obs()
+        return obs, float(reward), False, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        """The valid actions of the pending decision (all-False but 'wait' when none)."""
+        if self.decision is None:
+            return self._dead_mask()
+        return self.decision.mask.copy()
+
+    # ------------------------------------------------------------------ DTPPO helpers
+    def twin_env(self) -> StationEnv:
+        """A twin environment whose next reset starts from this plant's current state."""
+        env = StationEnv(self.scenario, plant="twin", reward=self.reward_kind, station=self.station)
+        return env
+
+    def snapshot(self) -> Snapshot:
+        if self.sim is None:
+            raise RuntimeError("no running plant: call reset() first")
+        return self.sim.snapshot()
+
+    # ------------------------------------------------------------------ internals
+    def _resample_arrivals(self, seed: int) -> None:
+        sim = self.sim
+        assert sim is not None
+        tasks = self.scenario.tasks
+        sim.rng["routine"] = stream(seed, "routine")
+        sim.rng["emergent"] = stream(seed, "emergent")
+        sim.next_routine_t = sim.next_emergent_t = math.inf
+        if tasks.routine_rate_per_min > 0:
+            sim.next_routine_t = sim._interarrival("routine", tasks.routine_rate_per_min)
+        if tasks.emergent.rate_per_min > 0:
+            sim.next_emergent_t = sim._interarrival("emergent", tasks.emergent.rate_per_min)
+        sim.start_arrivals()
+
+    def _obs(self) -> np.ndarray:
+        assert self.decision is not None
+        self._last_obs = observe(self.decision)
+        return self._last_obs
+
+    def _dead_mask(self) -> np.ndarray:
+        mask = np.zeros(self.action_space.n, dtype=bool)
+        mask[-1] = True
+        return mask
+
+
+def _register() -> None:
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="agents.env:StationEnv")
+
+
+_register()

@@ -1,0 +1,132 @@
+"""``python -m agents.evaluate``: metrics of an allocator over seeds, with 95% intervals.
+
+    python -m agents.evaluate --checkpoint runs/dtppo/policy.pt --scenario gas_station --seeds 100-109
+    python -m agents.evaluate --policy greedy --scenario gas_station --seeds 100,101,102
+
+Evaluation seeds should be held out from the training seeds (training uses seeds from
+``seed * 1000`` upward in steps of 10,007; evaluation defaults to 100-109).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+import numpy as np
+from scipy import stats
+
+from desim.errors import PolicyError, ScenarioError
+from desim.metrics import METRIC_LABELS
+from desim.policy import Policy, make_policy
+from desim.scenario import Scenario, load_scenario, with_overrides
+from desim.sim import Simulation
+from desim.station import build_station
+
+HEADLINE = (
+    "completion_pct",
+    "emergent_on_time_pct",
+    "energy_wh",
+    "mean_wait_min",
+    "completion_min",
+    "cost",
+    "distance_m",
+    "mean_backlog",
+    "mean_deficit_wh",
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'100-109' or '1,2,5' or a mix: '1,4-6'."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            lo, hi = part.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        elif part:
+            seeds.append(int(part))
+    if not seeds:
+        raise ValueError(f"--seeds: '{text}' names no seed")
+    return seeds
+
+
+def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
+    """Mean and half-width of its t-distribution confidence interval."""
+    arr = np.asarray(values, dtype=float)
+    if len(arr) < 2:
+        return float(arr.mean()), 0.0
+    half = stats.t.ppf(0.5 + level / 2, len(arr) - 1) * arr.std(ddof=1) / np.sqrt(len(arr))
+    return float(arr.mean()), float(half)
+
+
+def evaluate(scenario: Scenario, policy: Policy, seeds: Sequence[int]) -> list[dict[str, Any]]:
+    """One run per seed; returns the metrics dictionaries."""
+    station = build_station(scenario)
+    out = []
+    for seed in seeds:
+        sim = Simulation(scenario, seed=seed, station=station)
+        policy.reset(seed)
+        sim.run(policy)
+        out.append(sim.metrics())
+    return out
+
+
+def summary(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
+    return {key: mean_ci([m[key] for m in runs]) for key in HEADLINE}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = _Parser(prog="python -m agents.evaluate", description=__doc__.splitlines()[0])
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--checkpoint", help="a checkpoint file (PPO or DQN)")
+    who.add_argument("--policy", help="a registered allocator name")
+    p.add_argument("--scenario", default="gas_station")
+    p.add_argument("--seeds", default="100-109")
+    p.add_argument("--horizon-slots", type=int, default=None)
+    p.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        updates: dict[str, Any] = {}
+        if args.horizon_slots is not None:
+            updates["horizon.horizon_slots"] = args.horizon_slots
+        if args.rate is not None:
+            updates["tasks.routine_rate_per_min"] = args.rate
+        if updates:
+            scenario = with_overrides(scenario, **updates)
+        seeds = parse_seeds(args.seeds)
+        if args.checkpoint:
+            from agents.learned import LearnedPolicy
+
+            policy: Policy = LearnedPolicy(args.checkpoint, scenario)
+        else:
+            policy = make_policy(args.policy, scenario)
+        runs = evaluate(scenario, policy, seeds)
+    except (ScenarioError, PolicyError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    table = summary(runs)
+    if args.json:
+        print(json.dumps({"seeds": seeds, "summary": table, "runs": runs}, sort_keys=True))
+        return 0
+    name = args.checkpoint or args.policy
+    print(
+        f"{name} on {scenario.name}, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs), mean +- 95% CI"
+    )
+    for key, (mean, half) in table.items():
+        print(f"  {METRIC_LABELS.get(key, key):28s} {mean:10.3f} +- {half:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,95 @@
+"""Learned allocators as plant policies: a checkpoint answers decisions (greedy in its output).
+
+The shipped checkpoints live in ``agents/checkpoints/`` as ``<algo>-<scenario>.pt`` with a
+model card (``MODEL_CARD.md``) giving the exact command, seed and steps that made each. The
+policy ``dtppo`` on scenario S loads ``dtppo-S.pt``, or ``dtppo-gas_station.pt`` when there is
+no checkpoint for S (observation shapes must fit: a checkpoint for another shape is refused).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path as FsPath
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.checkpoints import CheckpointError, load_checkpoint
+from agents.env import observation_size, observe
+from agents.networks import ObsLayout, SlotScorer, mlp
+from desim.decision import Decision
+from desim.policy import register_policy
+from desim.scenario import Scenario
+
+__all__ = ["LearnedPolicy", "shipped_checkpoint"]
+
+
+def shipped_checkpoint(algo: str, scenario: str) -> FsPath:
+    """Path of the shipped checkpoint of ``algo`` for ``scenario`` (gas_station as fallback)."""
+    folder = FsPath(str(resources.files("agents") / "checkpoints"))
+    for name in (scenario, "gas_station"):
+        path = folder / f"{algo}-{name}.pt"
+        if path.is_file():
+            return path
+    raise CheckpointError(f"{folder}/{algo}-{scenario}.pt: no shipped checkpoint for '{algo}'")
+
+
+def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
+    """Rebuild the scoring network of a checkpoint (slot scorer, or a plain MLP)."""
+    try:
+        if data.get("net") == "slot":
+            net: nn.Module = SlotScorer(ObsLayout(*data["layout"]), int(data["hidden"]))
+        else:
+            net = mlp(int(data["obs_dim"]), int(data["n_actions"]), int(data["hidden"]))
+        net.load_state_dict(data[key])
+    except (KeyError, RuntimeError, TypeError, ValueError) as err:
+        raise CheckpointError(
+            f"{path}: network weights do not fit ({str(err).splitlines()[0][:120]})"
+        ) from None
+    return net
+
+
+class LearnedPolicy:
+    """Acts with the argmax of a checkpoint's masked actor logits (PPO) or Q-values (DQN)."""
+
+    def __init__(self, checkpoint: str | FsPath, scenario: Scenario):
+        self.path = FsPath(checkpoint)
+        n_actions = scenario.tasks.candidates + 2
+        data = load_checkpoint(self.path, obs_dim=observation_size(scenario), n_actions=n_actions)
+        key = "actor" if "actor" in data else "q"
+        if key not in data:
+            raise CheckpointError(f"{self.path}: has neither 'actor' nor 'q' weights")
+        self.algo = data["algo"]
+        self.net = _scorer_from(data, key, self.path)
+        self.net.eval()
+
+    def reset(self, seed: int) -> None:
+        pass  # deterministic
+
+    def act(self, decision: Decision) -> int:
+        with torch.no_grad():
+            out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0]
+        out = np.where(decision.mask, out, -np.inf)
+        return int(np.argmax(out))
+
+
+def _factory(algo: str):
+    def make(scenario: Scenario) -> LearnedPolicy:
+        return LearnedPolicy(shipped_checkpoint(algo, scenario.name), scenario)
+
+    return make
+
+
+for _algo, _text in (
+    (
+        "dtppo",
+        "Ly+DTPPO: twin-assisted PPO with the Lyapunov drift-plus-penalty reward (shipped checkpoint)",
+    ),
+    (
+        "dtppo-noly",
+        "DTPPO without Lyapunov shaping: twin-assisted PPO on the cost reward (ablation)",
+    ),
+    ("drl", "DRL: PPO on the physical plant only, cost reward (ablation)"),
+):
+    register_policy(_algo, _text)(_factory(_algo))

@@ -1,0 +1,78 @@
+"""Networks of the learned allocators, shared by PPO, DQN and the policy that loads them.
+
+The actor (and the Q-network) scores each candidate slot with one shared MLP over that slot's
+features and a context vector (robot and system features), and the two fixed actions (charge,
+wait) from the context: a task's score does not depend on which slot it landed in, which is
+what the candidate ordering needs and what a plain MLP over the concatenated vector must learn
+slot by slot. The critic is a plain MLP over the whole observation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = ["ObsLayout", "SlotScorer", "mlp"]
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Where the parts of the observation are (see agents.env): robot, slots, system."""
+
+    robot: int
+    slots: int
+    per_slot: int
+    system: int
+
+    @property
+    def size(self) -> int:
+        return self.robot + self.slots * self.per_slot + self.system
+
+    def as_list(self) -> list[int]:
+        return [self.robot, self.slots, self.per_slot, self.system]
+
+
+def mlp(n_in: int, n_out: int, hidden: int, out_gain: float = 1.0) -> nn.Sequential:
+    """Two tanh hidden layers, orthogonal initialisation (CleanRL's layer_init)."""
+    layers = [
+        nn.Linear(n_in, hidden),
+        nn.Tanh(),
+        nn.Linear(hidden, hidden),
+        nn.Tanh(),
+        nn.Linear(hidden, n_out),
+    ]
+    for layer in layers:
+        if isinstance(layer, nn.Linear):
+            gain = out_gain if layer is layers[-1] else np.sqrt(2)
+            nn.init.orthogonal_(layer.weight, gain)
+            nn.init.zeros_(layer.bias)
+    return nn.Sequential(*layers)
+
+
+class SlotScorer(nn.Module):
+    """Scores: one per candidate slot (shared MLP), then charge and wait (from the context)."""
+
+    def __init__(self, layout: ObsLayout, hidden: int = 64, out_gain: float = 0.01):
+        super().__init__()
+        self.layout = layout
+        self.context = nn.Sequential(nn.Linear(layout.robot + layout.system, hidden), nn.Tanh())
+        nn.init.orthogonal_(self.context[0].weight, np.sqrt(2))
+        nn.init.zeros_(self.context[0].bias)
+        self.slot = mlp(layout.per_slot + hidden, 1, hidden, out_gain)
+        self.fixed = nn.Linear(hidden, 2)
+        nn.init.orthogonal_(self.fixed.weight, out_gain)
+        nn.init.zeros_(self.fixed.bias)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        lay = self.layout
+        batch = obs.shape[0]
+        robot = obs[:, : lay.robot]
+        end = lay.robot + lay.slots * lay.per_slot
+        slots = obs[:, lay.robot : end].reshape(batch, lay.slots, lay.per_slot)
+        ctx = self.context(torch.cat([robot, obs[:, end:]], dim=-1))
+        pair = torch.cat([slots, ctx.unsqueeze(1).expand(batch, lay.slots, ctx.shape[-1])], dim=-1)
+        scores = self.slot(pair).squeeze(-1)
+        return torch.cat([scores, self.fixed(ctx)], dim=-1)

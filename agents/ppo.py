@@ -1,0 +1,530 @@
+"""DTPPO: twin-assisted PPO with masked actions (MODEL.md section 10, CleanRL-readable).
+
+Reads top to bottom: the :class:`Args` of a run, the networks, GAE, rollout collection, the
+update, then :func:`train`. Algorithm 1 made concrete::
+
+    for iteration in 1..m:
+        physical rollouts: num_steps decisions in each of num_envs physical plants
+        twin rollouts: twin_ratio * num_steps decisions in twin plants, each reset from the
+                       synced state (snapshot) of a physical plant, future arrivals sampled
+        GAE advantages on both (gamma, lambda) with the critic V_psi
+        for epoch in 1..update_epochs, minibatches of minibatch_size:
+            actor: clipped surrogate on actor_data, entropy bonus ent_coef
+            critic: value loss on critic_data, coefficient vf_coef; grad-norm clip
+
+``algo`` picks the variant: ``dtppo`` (Lyapunov reward, twin-assisted: the paper's
+Ly+DTPPO), ``dtppo-noly`` (cost reward, twin-assisted: the DTPPO ablation row) and ``drl``
+(cost reward, physical plant only). The horizon ends an episode: its time fraction is part of
+the observation, so truncation is treated as the end of a finite-horizon task (no bootstrap).
+
+Decisions are events, not ticks: with ``time_discount`` (default) a step that spans dt seconds
+is discounted by gamma ** (dt / Delta), gamma per slot. Discounting per decision instead lets
+an agent push costs into the discounted future by deciding more often (waiting), and PPO
+learns exactly that: we saw the completion rate collapse to under 50 % within 25k steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.checkpoints import load_checkpoint, save_checkpoint
+from agents.env import StationEnv, observation_layout
+from agents.networks import ObsLayout, SlotScorer, mlp
+
+__all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
+
+ALGOS = {
+    "dtppo": {"reward": "lyapunov", "twin": True},
+    "dtppo-noly": {"reward": "cost", "twin": True},
+    "drl": {"reward": "cost", "twin": False},
+}
+
+
+@dataclass
+class Args:
+    """One training run. Defaults: MODEL.md section 1 / the paper's Table 2."""
+
+    scenario: str = "gas_station"
+    algo: str = "dtppo"
+    total_steps: int = 60_000  # physical environment steps (decisions)
+    seed: int = 0
+    num_envs: int = 4
+    num_steps: int = 128  # per env and iteration
+    horizon_slots: int | None = None  # training horizon (default: the scenario's)
+    gamma: float = 0.99  # per slot (Delta) of simulated time with time_discount, else per step
+    time_discount: bool = True
+    gae_lambda: float = 0.95
+    lr_actor: float = 3e-4
+    lr_critic: float = 3e-4
+    update_epochs: int = 10
+    minibatch_size: int = 256
+    clip_coef: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    hidden: int = 64
+    twin_ratio: float = 1.0  # twin steps per physical step
+    actor_data: str = "twin"  # twin | phys | both (only phys for drl)
+    critic_data: str = "phys"
+    out: str = "runs/dtppo"
+    device: str = "cpu"
+    checkpoint_every: int = 10  # iterations
+    resume: str | None = None
+    progress: bool = True
+    tensorboard: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo: '{self.algo}' is not one of {', '.join(ALGOS)}")
+        for name in ("actor_data", "critic_data"):
+            if getattr(self, name) not in ("twin", "phys", "both"):
+                raise ValueError(f"{name}: '{getattr(self, name)}' is not one of twin, phys, both")
+        if not ALGOS[self.algo]["twin"]:
+            self.actor_data = self.critic_data = "phys"
+
+
+# ---------------------------------------------------------------------- networks
+class ActorCritic(nn.Module):
+    """A masked categorical actor (a slot scorer, see agents.networks) and an MLP critic."""
+
+    def __init__(self, layout: ObsLayout, n_actions: int, hidden: int = 64):
+        super().__init__()
+        if n_actions != layout.slots + 2:
+            raise ValueError(f"{n_actions} actions for {layout.slots} candidate slots")
+        self.layout, self.obs_dim, self.n_actions, self.hidden = (
+            layout,
+            layout.size,
+            n_actions,
+            hidden,
+        )
+        self.actor = SlotScorer(layout, hidden, out_gain=0.01)
+        self.critic = mlp(layout.size, 1, hidden, 1.0)
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def dist(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.distributions.Categorical:
+        return torch.distributions.Categorical(logits=masked_logits(self.actor(obs), mask))
+
+
+def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Logits with masked actions at a large negative value: never sampled, no NaN."""
+    return torch.where(mask, logits, torch.full_like(logits, -1e8))
+
+
+# ---------------------------------------------------------------------- advantages
+def compute_gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    dones: np.ndarray,
+    last_value: np.ndarray,
+    last_done: np.ndarray,
+    gamma: float | np.ndarray,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """GAE(gamma, lambda) over a (T, N) rollout; ``dones[t]``: the episode ended before step t.
+
+    ``gamma`` may be an array of per-step discounts (T, N): decisions are events, not ticks,
+    so the trainer discounts each step by the simulated time it spans (``Args.time_discount``).
+    Returns (advantages, returns). ``last_value`` / ``last_done`` are those of the state after
+    the last step (CleanRL's convention).
+    """
+    steps = rewards.shape[0]
+    gammas = np.broadcast_to(np.asarray(gamma, dtype=float), rewards.shape)
+    adv = np.zeros_like(rewards)
+    last = np.zeros_like(last_value)
+    for t in reversed(range(steps)):
+        if t == steps - 1:
+            nonterminal, next_value = 1.0 - last_done, last_value
+        else:
+            nonterminal, next_value = 1.0 - dones[t + 1], values[t + 1]
+        delta = rewards[t] + gammas[t] * next_value * nonterminal - values[t]
+        last = delta + gammas[t] * lam * nonterminal * last
+        adv[t] = last
+    return adv, adv + values
+
+
+# ---------------------------------------------------------------------- rollouts
+@dataclass
+class Rollout:
+    obs: np.ndarray
+    actions: np.ndarray
+    logprobs: np.ndarray
+    rewards: np.ndarray
+    discounts: np.ndarray
+    dones: np.ndarray
+    values: np.ndarray
+    masks: np.ndarray
+    advantages: np.ndarray | None = None
+    returns: np.ndarray | None = None
+
+    def flat(self) -> dict[str, np.ndarray]:
+        n = self.obs.shape[0] * self.obs.shape[1]
+        return {
+            "obs": self.obs.reshape(n, -1),
+            "actions": self.actions.reshape(n),
+            "logprobs": self.logprobs.reshape(n),
+            "masks": self.masks.reshape(n, -1),
+            "advantages": self.advantages.reshape(n),
+            "returns": self.returns.reshape(n),
+        }
+
+
+class Collector:
+    """Steps a list of environments in lock step with the current policy (in-process)."""
+
+    def __init__(self, envs: list[StationEnv], seeds: list[int], args: Args, source=None):
+        self.envs = envs
+        self.source = source  # for twin collectors: physical envs to sync from
+        self.seeds = list(seeds)
+        self.gamma = args.gamma
+        self.time_discount = args.time_discount
+        self.slot_s = envs[0].scenario.horizon.slot_s
+        self.episodes: list[dict[str, Any]] = []
+        self.obs = np.stack([self._reset(i) for i in range(len(envs))])
+        self.done = np.zeros(len(envs), dtype=np.float32)
+
+    def _reset(self, i: int) -> np.ndarray:
+        seed = self.seeds[i]
+        self.seeds[i] += 10_007  # next episode of this env: a new, reproducible seed
+        options = {"snapshot": self.source[i].snapshot()} if self.source is not None else None
+        obs, _ = self.envs[i].reset(seed=seed, options=options)
+        return obs
+
+    def resync(self) -> None:
+        """Twin collectors: restart every twin env from its physical env's current state."""
+        self.obs = np.stack([self._reset(i) for i in range(len(self.envs))])
+        self.done[:] = 0.0
+
+    def collect(
+        self, model: ActorCritic, steps: int, rng: torch.Generator
+    ) -> tuple[Rollout, np.ndarray, np.ndarray]:
+        n = len(self.envs)
+        shape = (steps, n)
+        buf = Rollout(
+            obs=np.zeros((*shape, self.obs.shape[1]), np.float32),
+            actions=np.zeros(shape, np.int64),
+            logprobs=np.zeros(shape, np.float32),
+            rewards=np.zeros(shape, np.float32),
+            discounts=np.full(shape, self.gamma, np.float32),
+            dones=np.zeros(shape, np.float32),
+            values=np.zeros(shape, np.float32),
+            masks=np.zeros((*shape, self.envs[0].action_space.n), bool),
+        )
+        for t in range(steps):
+            masks = np.stack([env.action_masks() for env in self.envs])
+            buf.obs[t], buf.dones[t], buf.masks[t] = self.obs, self.done, masks
+            with torch.no_grad():
+                obs_t = torch.as_tensor(self.obs)
+                dist = model.dist(obs_t, torch.as_tensor(masks))
+                action = sample_actions(dist, rng)
+                buf.logprobs[t] = dist.log_prob(action).numpy()
+                buf.values[t] = model.value(obs_t).numpy()
+            buf.actions[t] = action.numpy()
+            for i, env in enumerate(self.envs):
+                before = env.sim.env.now if env.sim is not None else 0.0
+                obs, reward, _, truncated, info = env.step(int(buf.actions[t, i]))
+                buf.rewards[t, i] = reward
+                if self.time_discount and env.sim is not None:  # gamma per slot of time spanned
+                    buf.discounts[t, i] = self.gamma ** ((env.sim.env.now - before) / self.slot_s)
+                self.done[i] = float(truncated)
+                if truncated:
+                    self.episodes.append(info["metrics"])
+                    obs = self._reset(i)
+                self.obs[i] = obs
+        with torch.no_grad():
+            last_value = model.value(torch.as_tensor(self.obs)).numpy()
+        return buf, last_value, self.done.copy()
+
+
+def sample_actions(dist: torch.distributions.Categorical, rng: torch.Generator) -> torch.Tensor:
+    """Seeded categorical sampling by inverse CDF. Masked actions have probability exactly 0,
+    so their intervals are empty and ``right=True`` never lands on one."""
+    cdf = dist.probs.cumsum(-1)
+    u = torch.rand(cdf.shape[0], 1, generator=rng) * cdf[:, -1:]
+    return torch.searchsorted(cdf, u, right=True).squeeze(-1).clamp(max=cdf.shape[-1] - 1)
+
+
+# ---------------------------------------------------------------------- update
+def _batch(flat: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tensor]:
+    return {k: torch.as_tensor(v[idx]) for k, v in flat.items()}
+
+
+def ppo_update(
+    model: ActorCritic,
+    optimizer: torch.optim.Optimizer,
+    actor_flat: dict[str, np.ndarray],
+    critic_flat: dict[str, np.ndarray],
+    args: Args,
+    rng: np.random.Generator,
+) -> dict[str, float]:
+    """``update_epochs`` passes of clipped-surrogate actor and value-loss critic updates."""
+    n_actor, n_critic = len(actor_flat["actions"]), len(critic_flat["actions"])
+    mb = min(args.minibatch_size, n_actor)
+    stats: dict[str, list[float]] = {
+        k: [] for k in ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac")
+    }
+    for _ in range(args.update_epochs):
+        order = rng.permutation(n_actor)
+        critic_order = rng.permutation(n_critic)
+        for k, start in enumerate(range(0, n_actor, mb)):
+            a = _batch(actor_flat, order[start : start + mb])
+            c_idx = critic_order[(k * mb + np.arange(mb)) % n_critic]
+            c = _batch(critic_flat, c_idx)
+            dist = model.dist(a["obs"], a["masks"])
+            logratio = dist.log_prob(a["actions"]) - a["logprobs"]
+            ratio = logratio.exp()
+            adv = a["advantages"]
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8) if len(adv) > 1 else adv
+            pg_loss = torch.max(
+                -adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
+            ).mean()
+            entropy = dist.entropy().mean()
+            v_loss = 0.5 * ((model.value(c["obs"]) - c["returns"]) ** 2).mean()
+            loss = pg_loss - args.ent_coef * entropy + args.vf_coef * v_loss
+            optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+            optimizer.step()
+            with torch.no_grad():
+                stats["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
+                stats["clipfrac"].append(float(((ratio - 1).abs() > args.clip_coef).float().mean()))
+            stats["pg_loss"].append(float(pg_loss.detach()))
+            stats["v_loss"].append(float(v_loss.detach()))
+            stats["entropy"].append(float(entropy.detach()))
+    return {k: float(np.mean(v)) for k, v in stats.items()}
+
+
+def _merge(*flats: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([f[k] for f in flats]) for k in flats[0]}
+
+
+def _pick(flats: dict[str, dict[str, np.ndarray]], which: str) -> dict[str, np.ndarray]:
+    """The data set named by actor_data / critic_data: twin, phys or both."""
+    return _merge(flats["phys"], flats["twin"]) if which == "both" else flats[which]
+
+
+# ---------------------------------------------------------------------- training
+@dataclass
+class TrainResult:
+    checkpoint: str
+    global_step: int
+    iterations: int
+    seconds: float
+    log_csv: str
+    history: list[dict[str, float]]
+
+
+def _make_envs(args: Args, plant: str, reward: str, count: int) -> list[StationEnv]:
+    first = StationEnv(args.scenario, plant=plant, reward=reward, horizon_slots=args.horizon_slots)
+    rest = [
+        StationEnv(first.scenario, plant=plant, reward=reward, station=first.station)
+        for _ in range(count - 1)
+    ]
+    return [first, *rest]
+
+
+def _with_gae(
+    roll: Rollout, last_value: np.ndarray, last_done: np.ndarray, args: Args
+) -> dict[str, np.ndarray]:
+    roll.advantages, roll.returns = compute_gae(
+        roll.rewards, roll.values, roll.dones, last_value, last_done, roll.discounts, args.gae_lambda
+    )
+    return roll.flat()
+
+
+def checkpoint_dict(
+    model: ActorCritic,
+    args: Args,
+    global_step: int,
+    iteration: int,
+    optimizer: torch.optim.Optimizer | None = None,
+) -> dict[str, Any]:
+    data: dict[str, Any] = {
+        "algo": args.algo,
+        "obs_dim": model.obs_dim,
+        "n_actions": model.n_actions,
+        "hidden": model.hidden,
+        "layout": model.layout.as_list(),
+        "net": "slot",
+        "actor": model.actor.state_dict(),
+        "critic": model.critic.state_dict(),
+        "args": json.dumps(dataclasses.asdict(args)),
+        "global_step": global_step,
+        "iteration": iteration,
+        "scenario": args.scenario,
+    }
+    if optimizer is not None:
+        data["optimizer"] = optimizer.state_dict()
+    return data
+
+
+def train(args: Args) -> TrainResult:
+    """Train one allocator; writes checkpoints and logs under ``args.out``."""
+    variant = ALGOS[args.algo]
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(args.seed)
+    sample_rng = torch.Generator().manual_seed(args.seed)
+    phys_envs = _make_envs(
+        args, "both" if variant["twin"] else "physical", variant["reward"], args.num_envs
+    )
+    phys = Collector(phys_envs, [args.seed * 1000 + i for i in range(args.num_envs)], args)
+    twin = None
+    if variant["twin"]:
+        twin_envs = [env.twin_env() for env in phys_envs]
+        twin = Collector(
+            twin_envs, [args.seed * 1000 + 500 + i for i in range(args.num_envs)], args, source=phys_envs
+        )
+    layout = observation_layout(phys_envs[0].scenario)
+    obs_dim = layout.size
+    model = ActorCritic(layout, int(phys_envs[0].action_space.n), args.hidden)
+    optimizer = torch.optim.Adam(
+        [
+            {"params": model.actor.parameters(), "lr": args.lr_actor},
+            {"params": model.critic.parameters(), "lr": args.lr_critic},
+        ],
+        eps=1e-5,
+    )
+    out = FsPath(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    global_step, start_iter = 0, 0
+    if args.resume:
+        ck = load_checkpoint(args.resume, obs_dim=obs_dim, n_actions=model.n_actions)
+        model.actor.load_state_dict(ck["actor"])
+        model.critic.load_state_dict(ck["critic"])
+        if "optimizer" in ck:
+            optimizer.load_state_dict(ck["optimizer"])
+        global_step, start_iter = int(ck["global_step"]), int(ck["iteration"])
+    per_iter = args.num_steps * args.num_envs
+    iterations = max(1, args.total_steps // per_iter)
+    log_path = out / "log.csv"
+    writer = _tensorboard(out) if args.tensorboard else None
+    history: list[dict[str, float]] = []
+    bar = _progress(iterations - start_iter, args.progress)
+    t0 = time.perf_counter()
+    for iteration in range(start_iter + 1, iterations + 1):
+        roll, last_v, last_d = phys.collect(model, args.num_steps, sample_rng)
+        flats = {"phys": _with_gae(roll, last_v, last_d, args)}
+        global_step += per_iter
+        if twin is not None:
+            twin.resync()
+            twin_steps = max(1, int(round(args.num_steps * args.twin_ratio)))
+            t_roll, t_last_v, t_last_d = twin.collect(model, twin_steps, sample_rng)
+            flats["twin"] = _with_gae(t_roll, t_last_v, t_last_d, args)
+        stats = ppo_update(
+            model,
+            optimizer,
+            _pick(flats, args.actor_data),
+            _pick(flats, args.critic_data),
+            args,
+            rng,
+        )
+        row = _log_row(iteration, global_step, time.perf_counter() - t0, roll, stats, phys.episodes)
+        history.append(row)
+        _append_csv(log_path, row)
+        if writer is not None:
+            for key, value in row.items():
+                writer.add_scalar(key, value, global_step)
+        if iteration % args.checkpoint_every == 0 or iteration == iterations:
+            save_checkpoint(
+                out / "checkpoint.pt",
+                checkpoint_dict(model, args, global_step, iteration, optimizer),
+            )
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(
+                completion=f"{row.get('completion_pct', float('nan')):.1f}",
+                ret=f"{row['reward_mean']:.3f}",
+            )
+    if bar is not None:
+        bar.close()
+    if writer is not None:
+        writer.close()
+    final = out / "policy.pt"
+    save_checkpoint(final, checkpoint_dict(model, args, global_step, iterations))
+    return TrainResult(
+        str(final), global_step, iterations, time.perf_counter() - t0, str(log_path), history
+    )
+
+
+def _log_row(
+    iteration: int,
+    step: int,
+    seconds: float,
+    roll: Rollout,
+    stats: dict[str, float],
+    episodes: list[dict[str, Any]],
+) -> dict[str, float]:
+    row = {
+        "iteration": float(iteration),
+        "global_step": float(step),
+        "seconds": seconds,
+        "reward_mean": float(roll.rewards.mean()),
+        **stats,
+    }
+    recent = episodes[-8:]
+    if recent:
+        for key in (
+            "completion_pct",
+            "mean_wait_min",
+            "energy_wh",
+            "cost",
+            "mean_backlog",
+            "mean_deficit_wh",
+        ):
+            row[key] = float(np.mean([m[key] for m in recent]))
+    return row
+
+
+def _append_csv(path: FsPath, row: dict[str, float]) -> None:
+    columns = [
+        "iteration",
+        "global_step",
+        "seconds",
+        "reward_mean",
+        "pg_loss",
+        "v_loss",
+        "entropy",
+        "approx_kl",
+        "clipfrac",
+        "completion_pct",
+        "mean_wait_min",
+        "energy_wh",
+        "cost",
+        "mean_backlog",
+        "mean_deficit_wh",
+    ]
+    new = not path.exists() or path.stat().st_size == 0
+    with path.open("a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerow({k: row.get(k, "") for k in columns})
+
+
+def _tensorboard(out: FsPath):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional: the CSV log always exists
+        return None
+    return SummaryWriter(str(out / "tb"))
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="iterations", unit="it")

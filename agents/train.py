@@ -1,0 +1,76 @@
+"""``python -m agents.train``: train a learned allocator and write its checkpoint.
+
+    python -m agents.train --scenario gas_station --algo dtppo --total-steps 60000 --seed 0 --out runs/dtppo
+
+``--algo``: dtppo (Ly+DTPPO), dtppo-noly, drl (PPO variants, :mod:`agents.ppo`), dqn, ddqn
+(:mod:`agents.dqn`). Prints the path of the final checkpoint and the training time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from typing import NoReturn
+
+from desim.errors import PolicyError, ScenarioError
+
+PPO_ALGOS = ("dtppo", "dtppo-noly", "drl")
+DQN_ALGOS = ("dqn", "ddqn")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = _Parser(prog="python -m agents.train", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="gas_station")
+    p.add_argument("--algo", choices=PPO_ALGOS + DQN_ALGOS, default="dtppo")
+    p.add_argument("--total-steps", type=int, default=None, help="physical environment steps")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--out", default=None, help="output folder (default runs/<algo>-<scenario>-s<seed>)"
+    )
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--horizon-slots", type=int, default=None, help="training episode length T")
+    p.add_argument("--device", default="cpu", help="torch device (only the CPU is used here)")
+    p.add_argument("--resume", default=None, help="checkpoint to resume from")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    out = args.out or f"runs/{args.algo}-{args.scenario}-s{args.seed}"
+    common = {
+        "scenario": args.scenario,
+        "algo": args.algo,
+        "seed": args.seed,
+        "out": out,
+        "device": args.device,
+        "resume": args.resume,
+        "progress": not args.no_progress,
+        "horizon_slots": args.horizon_slots,
+    }
+    if args.total_steps is not None:
+        common["total_steps"] = args.total_steps
+    if args.num_envs is not None:
+        common["num_envs"] = args.num_envs
+    try:
+        if args.algo in PPO_ALGOS:
+            from agents.ppo import Args, train
+        else:
+            from agents.dqn import Args, train  # type: ignore[assignment]
+        result = train(Args(**common))
+    except (ScenarioError, PolicyError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"checkpoint {result.checkpoint}")
+    print(
+        f"steps {result.global_step} in {result.seconds:.1f} s ({result.global_step / result.seconds:.0f} steps/s)"
+    )
+    print(f"log {result.log_csv}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,88 @@
+"""The Gymnasium adapter: env_checker, masks, reward terms, plants, sb3-contrib compatibility."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from agents.env import ENV_ID, StationEnv, observation_size
+
+
+def test_check_env_passes():
+    env = StationEnv("tiny")
+    check_env(env, skip_render_check=True)
+
+
+def test_registered_under_a_versioned_id():
+    env = gym.make(ENV_ID, scenario="tiny")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape and "action_mask" in info
+
+
+def _play(env, seed, rng):
+    obs, info = env.reset(seed=seed)
+    steps, rewards, terms = 0, [], []
+    while True:
+        mask = env.action_masks()
+        assert mask.dtype == bool and mask[-1]  # wait is always allowed
+        obs, r, term, trunc, info = env.step(int(rng.choice(np.flatnonzero(mask))))
+        assert env.observation_space.contains(obs)
+        assert not info["masked_action"]
+        rewards.append(r)
+        terms.append(info["reward_terms"])
+        steps += 1
+        if trunc:
+            return steps, rewards, terms, info
+
+
+def test_episode_runs_to_the_horizon_with_reward_terms_in_info():
+    env = StationEnv("tiny")
+    steps, rewards, terms, info = _play(env, 3, np.random.default_rng(0))
+    assert steps > 5 and "metrics" in info
+    for r, t in zip(rewards, terms, strict=True):
+        assert r == pytest.approx(t["reward_lyapunov"])
+        assert t["reward_lyapunov"] == pytest.approx(-(t["drift"] + t["penalty"]) / 10.0)
+
+
+def test_cost_reward_and_same_seed_same_episode():
+    a = _play(StationEnv("tiny", reward="cost"), 5, np.random.default_rng(1))
+    b = _play(StationEnv("tiny", reward="cost"), 5, np.random.default_rng(1))
+    assert a[1] == b[1]
+    for r, t in zip(a[1], a[2], strict=True):
+        assert r == pytest.approx(t["reward_cost"])
+
+
+def test_masked_action_becomes_wait():
+    env = StationEnv("tiny")
+    env.reset(seed=2)
+    mask = env.action_masks()
+    bad = int(np.flatnonzero(~mask)[0])
+    _, _, _, _, info = env.step(bad)
+    assert info["masked_action"]
+
+
+def test_twin_plant_from_a_physical_snapshot():
+    phys = StationEnv("tiny", plant="both", horizon_slots=60)
+    phys.reset(seed=4)
+    for _ in range(5):
+        phys.step(int(np.flatnonzero(phys.action_masks())[0]))
+    twin = phys.twin_env()
+    obs, info = twin.reset(seed=9, options={"snapshot": phys.snapshot()})
+    assert twin.sim is not None and not twin.sim.physical
+    assert twin.sim.env.now == phys.sim.env.now
+    assert np.array_equal(info["action_mask"], phys.action_masks())
+    assert obs.shape == (observation_size(phys.scenario),)
+
+
+def test_maskable_ppo_trains_unchanged():
+    sb3 = pytest.importorskip("sb3_contrib")
+    env = StationEnv("tiny")
+    model = sb3.MaskablePPO(
+        "MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0, verbose=0
+    )
+    model.learn(total_timesteps=256)
+    obs, _ = env.reset(seed=1)
+    action, _ = model.predict(obs, action_masks=env.action_masks(), deterministic=True)
+    assert env.action_masks()[int(action)]
