@@ -40,7 +40,12 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="recompute the optimal lengths of a MovingAI .scen file")
     c.add_argument("map", help="MovingAI .map file")
     c.add_argument("scen", help="MovingAI .scen file for that map")
-    c.add_argument("--method", choices=("field", "astar"), default="field")
+    c.add_argument(
+        "--method",
+        choices=("field", "astar", "plain"),
+        default="field",
+        help="batched distance fields (default), A* (jump points) or plain A*",
+    )
     c.add_argument("--tol", type=float, default=1e-6, help="allowed error in cells")
     c.add_argument("--show", type=int, default=10, help="mismatching rows to print")
     q = sub.add_parser("path", help="plan one path on a map")

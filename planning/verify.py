@@ -57,15 +57,16 @@ def check_rows(
 
     ``method="field"`` groups rows by goal and runs batched Dijkstra ``batch`` goals at a
     time, so memory stays at ``batch`` fields whatever the file size. ``method="astar"``
-    runs one A* per row.
+    runs one :func:`planning.astar` per row (jump point search), ``"plain"`` the plain A*.
     """
     t0 = time.perf_counter()
-    if method == "astar":
-        got = [astar_length(grid, r.start, r.goal) / grid.cell_m for r in rows]
+    if method in ("astar", "plain"):
+        engine = "jps" if method == "astar" else "plain"
+        got = [astar_length(grid, r.start, r.goal, method=engine) / grid.cell_m for r in rows]
     elif method == "field":
         got = _field_lengths(grid, rows, batch)
     else:
-        raise ValueError(f"method must be 'field' or 'astar', got {method!r}")
+        raise ValueError(f"method must be 'field', 'astar' or 'plain', got {method!r}")
     seconds = time.perf_counter() - t0
     checks = tuple(RowCheck(r, g) for r, g in zip(rows, got, strict=True))
     return CheckReport(checks, seconds, method)

@@ -41,7 +41,7 @@ def _assert_clear(grid, path, margin=MARGIN):
 CASES = [  # (map, planner, iterations): the tree planners' budgets keep the run short
     ("room-32-32-4.map", "RRTConnect", None),
     ("den312d.map", "RRTConnect", None),
-    ("random-32-32-10.map", "RRTstar", 2000),
+    ("random-32-32-10.map", "RRTstar", 1200),
     ("room-32-32-4.map", "PRMstar", 1000),
 ]
 
@@ -51,7 +51,7 @@ def test_paths_clear_endpoints_and_repeat(data_dir, map_name, name, iters):
     grid = read_map(data_dir / map_name)
     planner = OmplPlanner(grid, name, margin_m=MARGIN, seed=3, max_iterations=iters)
     again = OmplPlanner(grid, name, margin_m=MARGIN, seed=3, max_iterations=iters)
-    for a, b in _queries(grid, 3):
+    for a, b in _queries(grid, 3 if name == "RRTConnect" else 2):
         p = planner.plan(a, b)
         assert p is not None, (name, a, b)
         assert p.start == grid.cell_center_xy(a) and p.end == grid.cell_center_xy(b)

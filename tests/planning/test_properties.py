@@ -55,9 +55,10 @@ def _assert_valid_route(grid, path, a, b):
     assert path.length_m == pytest.approx(steps, abs=1e-9)
 
 
+@pytest.mark.parametrize("method", ["jps", "plain"])
 @SETTINGS
 @given(grid=grids(), data=st.data())
-def test_astar_equals_field_and_reference(grid, data):
+def test_astar_equals_field_and_reference(method, grid, data):
     a, b = _pair(data, grid)
     field = distance_field(grid, b)
     ref = reference_graph(grid)
@@ -66,7 +67,7 @@ def test_astar_equals_field_and_reference(grid, data):
     except nx.NetworkXNoPath:
         expected = math.inf
     assert field[a] == pytest.approx(expected, abs=1e-9) or field[a] == expected
-    p = astar(grid, a, b)
+    p = astar(grid, a, b, method=method)
     if math.isinf(expected):
         assert p is None
         assert path_from_field(grid, field, a) is None
@@ -85,10 +86,11 @@ def test_symmetry(grid, data):
     dab = distance_field(grid, b)[a]
     dba = distance_field(grid, a)[b]
     assert dab == pytest.approx(dba, abs=1e-9) or (math.isinf(dab) and math.isinf(dba))
-    pa, pb = astar(grid, a, b), astar(grid, b, a)
-    assert (pa is None) == (pb is None)
-    if pa is not None:
-        assert pa.length_m == pytest.approx(pb.length_m, abs=1e-9)
+    for method in ("jps", "plain"):
+        pa, pb = astar(grid, a, b, method=method), astar(grid, b, a, method=method)
+        assert (pa is None) == (pb is None)
+        if pa is not None:
+            assert pa.length_m == pytest.approx(pb.length_m, abs=1e-9)
 
 
 @SETTINGS
@@ -106,6 +108,7 @@ def test_unreachable_across_a_wall_is_none(grid, data):
     assume(left and right)
     a, b = Cell(*data.draw(st.sampled_from(left))), Cell(*data.draw(st.sampled_from(right)))
     assert astar(walled, a, b) is None
+    assert astar(walled, a, b, method="plain") is None
     assert math.isinf(distance_field(walled, b)[a])
 
 

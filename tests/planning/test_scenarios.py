@@ -38,10 +38,11 @@ def test_small_maps_every_row_fields_and_astar(data_dir, map_name, scen_name):
     cache = DistanceCache(grid)
     for r in rows:
         assert abs(cache.path(r.start, r.goal).length_m - r.optimal_length) <= TOL
-        p = astar(grid, r.start, r.goal)
-        assert p is not None
-        assert abs(p.length_m - r.optimal_length) <= TOL, r.line
-        assert p.cells[0] == r.start and p.cells[-1] == r.goal
+        for method in ("jps", "plain"):
+            p = astar(grid, r.start, r.goal, method=method)
+            assert p is not None
+            assert abs(p.length_m - r.optimal_length) <= TOL, (method, r.line)
+            assert p.cells[0] == r.start and p.cells[-1] == r.goal
 
 
 @pytest.mark.slow
@@ -52,16 +53,19 @@ def test_large_maps_every_row(data_dir, map_name, scen_name):
     # 512x512 map costs ~0.1 s per query in pure Python).
     cache = DistanceCache(grid)
     for r in rows[:: 10 if grid.width <= 256 else 40]:
-        assert abs(astar(grid, r.start, r.goal).length_m - r.optimal_length) <= TOL
+        assert abs(astar(grid, r.start, r.goal, method="plain").length_m - r.optimal_length) <= TOL
         assert abs(cache.path(r.start, r.goal).length_m - r.optimal_length) <= TOL
         del cache._fields[r.goal]  # keep memory flat
 
 
-def test_large_map_sample_fast(data_dir):
-    """A quick default-run check on den520d: the first 40 rows by A*."""
-    grid = read_map(data_dir / "den520d.map")
-    for r in read_scen(data_dir / "den520d-random-1.scen", grid)[:40]:
-        assert abs(astar(grid, r.start, r.goal).length_m - r.optimal_length) <= TOL
+@pytest.mark.parametrize(("map_name", "scen_name"), LARGE)
+def test_large_maps_every_row_by_jump_point_astar(data_dir, map_name, scen_name):
+    """All rows of the large maps by astar() (jump points: ~1 ms a query) in the default run."""
+    grid = read_map(data_dir / map_name)
+    rows = read_scen(data_dir / scen_name, grid)
+    report = check_rows(grid, rows, method="astar")
+    bad = report.mismatches(TOL)
+    assert not bad, f"{len(bad)} of {len(rows)} rows differ, first at line {bad[0].row.line}"
 
 
 def test_row_count_total(data_dir):
