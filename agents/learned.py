@@ -91,5 +91,10 @@ for _algo, _text in (
         "DTPPO without Lyapunov shaping: twin-assisted PPO on the cost reward (ablation)",
     ),
     ("drl", "DRL: PPO on the physical plant only, cost reward (ablation)"),
+    (
+        "dqn",
+        "DQN: value-based deep RL baseline (the paper's DRL), masked greedy (shipped checkpoint)",
+    ),
+    ("ddqn", "DDQN: Double DQN baseline, masked greedy (shipped checkpoint)"),
 ):
     register_policy(_algo, _text)(_factory(_algo))

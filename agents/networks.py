@@ -55,7 +55,13 @@ def mlp(n_in: int, n_out: int, hidden: int, out_gain: float = 1.0) -> nn.Sequent
 class SlotScorer(nn.Module):
     """Scores: one per candidate slot (shared MLP), then charge and wait (from the context)."""
 
-    def __init__(self, layout: ObsLayout, hidden: int = 64, out_gain: float = 0.01):
+    def __init__(
+        self,
+        layout: ObsLayout,
+        hidden: int = 64,
+        out_gain: float = 0.01,
+        fixed_bias: tuple[float, float] = (0.0, 0.0),
+    ):
         super().__init__()
         self.layout = layout
         self.context = nn.Sequential(nn.Linear(layout.robot + layout.system, hidden), nn.Tanh())
@@ -64,7 +70,8 @@ class SlotScorer(nn.Module):
         self.slot = mlp(layout.per_slot + hidden, 1, hidden, out_gain)
         self.fixed = nn.Linear(hidden, 2)
         nn.init.orthogonal_(self.fixed.weight, out_gain)
-        nn.init.zeros_(self.fixed.bias)
+        with torch.no_grad():  # a prior: an untrained actor serves a task rather than idle
+            self.fixed.bias.copy_(torch.tensor(fixed_bias))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         lay = self.layout

@@ -61,7 +61,7 @@ class Args:
     num_envs: int = 4
     num_steps: int = 128  # per env and iteration
     horizon_slots: int | None = None  # training horizon (default: the scenario's)
-    gamma: float = 0.99  # per slot (Delta) of simulated time with time_discount, else per step
+    gamma: float = 0.999  # per slot (Delta) of simulated time with time_discount, else per step
     time_discount: bool = True
     gae_lambda: float = 0.95
     lr_actor: float = 3e-4
@@ -108,7 +108,7 @@ class ActorCritic(nn.Module):
             n_actions,
             hidden,
         )
-        self.actor = SlotScorer(layout, hidden, out_gain=0.01)
+        self.actor = SlotScorer(layout, hidden, out_gain=0.01, fixed_bias=(-2.0, -2.0))
         self.critic = mlp(layout.size, 1, hidden, 1.0)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
@@ -339,7 +339,13 @@ def _with_gae(
     roll: Rollout, last_value: np.ndarray, last_done: np.ndarray, args: Args
 ) -> dict[str, np.ndarray]:
     roll.advantages, roll.returns = compute_gae(
-        roll.rewards, roll.values, roll.dones, last_value, last_done, roll.discounts, args.gae_lambda
+        roll.rewards,
+        roll.values,
+        roll.dones,
+        last_value,
+        last_done,
+        roll.discounts,
+        args.gae_lambda,
     )
     return roll.flat()
 
@@ -385,7 +391,10 @@ def train(args: Args) -> TrainResult:
     if variant["twin"]:
         twin_envs = [env.twin_env() for env in phys_envs]
         twin = Collector(
-            twin_envs, [args.seed * 1000 + 500 + i for i in range(args.num_envs)], args, source=phys_envs
+            twin_envs,
+            [args.seed * 1000 + 500 + i for i in range(args.num_envs)],
+            args,
+            source=phys_envs,
         )
     layout = observation_layout(phys_envs[0].scenario)
     obs_dim = layout.size
