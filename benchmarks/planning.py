@@ -40,8 +40,8 @@ from planning import (  # noqa: E402 - after the sys.path line, so a source chec
     read_map,
     read_scen,
 )
-from planning.astar import _plain_tables  # noqa: E402
 from planning.jps import jump_tables  # noqa: E402
+from planning.search import _plain_tables  # noqa: E402
 
 DATA = ROOT / "tests" / "data" / "movingai"
 SETS = [

@@ -4,7 +4,6 @@ Imports nothing else of the project. Units: metres for lengths and positions, ce
 MovingAI's own numbers (``ScenarioRow.optimal_length``).
 """
 
-from .astar import astar, astar_length
 from .clearance import ClearanceChecker
 from .errors import MapFormatError
 from .fields import (
@@ -18,6 +17,7 @@ from .grid import MOVES, Cell, OccupancyGrid
 from .movingai import ScenarioRow, parse_map, read_map, read_scen, write_map
 from .ompl_adapter import PLANNERS, OmplPlanner
 from .paths import Path
+from .search import astar, astar_length
 from .smoothing import smooth_path
 from .tours import patrol_tour, point_graph, tour_length_m
 from .verify import CheckReport, RowCheck, check_rows

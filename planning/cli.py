@@ -18,11 +18,11 @@ import csv
 import sys
 from collections.abc import Sequence
 
-from .astar import astar
 from .errors import MapFormatError
 from .grid import Cell, OccupancyGrid
 from .movingai import read_map, read_scen
 from .paths import Path
+from .search import astar
 from .verify import check_rows
 
 

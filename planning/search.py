@@ -4,14 +4,15 @@ Two engines, both octile-heuristic A* with no corner cutting, both exact (they r
 MovingAI optimal lengths) and deterministic:
 
 - ``method="jps"`` (default): A* over jump points with precomputed jump distances (JPS+, see
-  :mod:`planning.jps`). It pushes only jump points through the heap, which makes it 20-40x
-  faster than ``networkx.astar_path`` on the 256x256 benchmark maps.
+  :mod:`planning.jps`). It pushes only jump points through the heap, which made it 17-24x
+  faster than ``networkx.astar_path`` on the 256x256 benchmark maps (benchmarks/README.md).
 - ``method="plain"``: classic A* over every cell. Flat indices, per-cell neighbour tuples
   (split into straight and diagonal steps so the cost is a constant per loop), list ``g``,
   bytearray ``closed``, locals bound for the hot loop, heap keys ``(f, g, counter, index)``
   (ties in f go to the smaller g, which expanded the fewest nodes on the benchmark maps).
   A successor whose f does not exceed the f of the node being expanded is already minimal,
-  so it goes on a LIFO stack and skips the heap. About 3.5-4x faster than networkx; kept as
+  so it goes on a LIFO stack and skips the heap. Only 2.5-4x faster than networkx (the heap
+  traffic dominates; see benchmarks/README.md), so it is not the default; kept as
   the reference engine and for comparison in ``benchmarks/planning.py``.
 
 The octile heuristic ``max(dx, dy) + (sqrt2 - 1) * min(dx, dy)`` is consistent, so nodes

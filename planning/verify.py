@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from .astar import astar_length
 from .grid import OccupancyGrid
 from .movingai import ScenarioRow
+from .search import astar_length
 
 
 @dataclass(frozen=True)
