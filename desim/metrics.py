@@ -110,7 +110,9 @@ class MetricsFold:
         if starting:
             self._busy_since[robot] = t
         else:
-            self.busy_s += t - self._busy_since.pop(robot, t)
+            # an activity already running when a resumed run started counts from its start
+            since = self._busy_since.pop(robot, self.start.t if self.start is not None else t)
+            self.busy_s += t - since
 
     def feed(self, ev: TraceEvent) -> None:  # noqa: C901 - one branch per record kind reads best
         self.events += 1
@@ -140,6 +142,9 @@ class MetricsFold:
             self.emergent += int(ev.emergent)
             self._q[ev.priority - 1] += int(ev.state == "waiting")
             self._backlog += 1
+            if ev.start_t is not None:  # its wait happened before the resumed run: count it
+                self.started += 1
+                self.wait_sum += ev.start_t - ev.arrival_t
         elif isinstance(ev, Assigned):
             self._q[self.tasks[ev.task][1] - 1] -= 1
         elif isinstance(ev, Requeued):
@@ -230,7 +235,7 @@ class MetricsFold:
             "open_waiting": open_waiting,
             "open_in_system": self._backlog,
             "utilization": self.busy_s / (span * s.robots) if span else 0.0,
-            "makespan_min": self.makespan / 60.0,
+            "makespan_min": max(self.makespan - s.t, 0.0) / 60.0,
             "decisions": self.decisions,
             "faults": self.faults,
             "preempted": self.preempted,

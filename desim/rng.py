@@ -38,6 +38,6 @@ def generator_state(gen: np.random.Generator) -> dict[str, Any]:
 
 def restore_generator(state: dict[str, Any]) -> np.random.Generator:
     """A generator that continues exactly from ``state``."""
-    bitgen = np.random.PCG64()
+    bitgen = np.random.PCG64(0)  # seeded: no OS entropy is drawn for a state that is replaced
     bitgen.state = state
     return np.random.Generator(bitgen)

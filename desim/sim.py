@@ -99,8 +99,15 @@ class Simulation(Activities, Epochs):
         self.tasks: dict[int, Task] = {}
         self.robots: list[RobotRecord] = []
         self.docks = [simpy.Resource(self.env, capacity=1) for _ in self.station.docks]
-        self.rng = {name: stream(self.seed, name) for name in ("routine", "emergent", "noise")}
-        self.fault_rng = [stream(self.seed, "faults", i) for i in range(scenario.robots.count)]
+        # a plant restored from a snapshot gets its streams from it (restore_into)
+        self.rng = (
+            {name: stream(self.seed, name) for name in ("routine", "emergent", "noise")}
+            if start
+            else {}
+        )
+        self.fault_rng = (
+            [stream(self.seed, "faults", i) for i in range(scenario.robots.count)] if start else []
+        )
         self._point_weights = [p.weight for p in self.station.points]
         self.next_task_id = 0
         self.next_routine_t = math.inf

@@ -356,6 +356,11 @@ class Recorder:
         """Call ``fn(record)`` for every record from now on."""
         self._listeners.append(fn)
 
+    def unlisten(self, fn: Callable[[TraceEvent], None]) -> None:
+        """Stop calling ``fn`` (no error if it was not listening)."""
+        if fn in self._listeners:
+            self._listeners.remove(fn)
+
     def emit(self, event: TraceEvent) -> None:
         self.count += 1
         if self.keep:

@@ -144,6 +144,10 @@ class Twin:
         self.sim = self._rebuild(physical.snapshot())
 
     # ------------------------------------------------------------------ model
+    def close(self) -> None:
+        """Stop listening to the plant's reports (a twin that is replaced or discarded)."""
+        self.physical.recorder.unlisten(self.calibrator.feed)
+
     def estimates(self) -> Estimates:
         if self.spec.calibrate:
             return self.calibrator.estimates()

@@ -123,3 +123,22 @@ def test_cli_twin_reports_tracking_errors(capsys):
     ):
         assert key in twin
     assert twin["syncs"] > 0
+
+
+def test_lookahead_metrics_count_work_already_under_way():
+    sc = tiny(**{"tasks.routine_rate_per_min": 2.0})
+    physical = Simulation(sc, seed=1)
+    policy = make_policy("greedy", sc)
+    twin = Twin(physical, make_policy("greedy", sc))
+    _drive(physical, twin, policy, 400.0)
+    twin.sync_now()
+    busy = [r for r in twin.sim.robots if r.status.value in ("travelling", "inspecting")]
+    assert busy, "the test needs robots mid-activity at the fork"
+    metrics, _ = twin.lookahead(make_policy("greedy", sc), 600.0, arrivals="off")
+    started_before = sum(1 for t in twin.sim.tasks.values() if t.start_t is not None)
+    assert started_before > 0
+    assert metrics["never_started"] <= metrics["generated"] - started_before
+    assert metrics["mean_wait_min"] > 0.0
+    assert metrics["utilization"] > 0.0 and metrics["makespan_min"] <= 10.0
+    twin.close()
+    assert twin.calibrator.feed not in physical.recorder._listeners
