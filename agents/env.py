@@ -35,12 +35,14 @@ import numpy as np
 from agents.lyapunov import reward_terms
 from agents.networks import ObsLayout
 from desim.decision import Decision
+from desim.metrics import MetricsFold
 from desim.records import Status
 from desim.rng import stream
 from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
 from desim.snapshot import Snapshot
 from desim.station import StationMap, build_station
+from desim.trace import Recorder
 
 __all__ = ["ENV_ID", "StationEnv", "observation_layout", "observation_size", "observe"]
 
@@ -154,6 +156,10 @@ class StationEnv(gym.Env):
             seed = int(self.np_random.integers(2**31 - 1))
         snapshot: Snapshot | None = options.get("snapshot")
         physical = self.plant != "twin"
+        # training needs the metrics, not the records: an online fold, no kept trace, no digest
+        self._fold = MetricsFold()
+        recorder = Recorder(keep=False, digest=False)
+        recorder.listen(self._fold.feed)
         if snapshot is not None:
             # a twin rollout from a synced state: the state is the plant's, the future
             # arrivals are sampled from this reset's seed (the twin cannot know them)
@@ -164,10 +170,13 @@ class StationEnv(gym.Env):
                 station=self.station,
                 arrivals=False,
                 faults=physical,
+                recorder=recorder,
             )
             self._resample_arrivals(seed)
         else:
-            self.sim = Simulation(self.scenario, seed=seed, physical=physical, station=self.station)
+            self.sim = Simulation(
+                self.scenario, seed=seed, physical=physical, station=self.station, recorder=recorder
+            )
         self.decision = self.sim.run_until_decision()
         if self.decision is None:  # a horizon without any decision: nothing to learn
             return self._last_obs.copy(), {"action_mask": self._dead_mask()}
@@ -178,7 +187,7 @@ class StationEnv(gym.Env):
             raise RuntimeError("step() before reset()")
         if self.decision is None:  # reset landed on a plant with no decision left
             info = {
-                "metrics": self.sim.metrics(),
+                "metrics": self.metrics(),
                 "action_mask": self._dead_mask(),
                 "masked_action": False,
                 "reward_terms": {},
@@ -197,13 +206,19 @@ class StationEnv(gym.Env):
         truncated = self.decision is None
         info: dict[str, Any] = {"reward_terms": terms.as_info(), "masked_action": masked}
         if truncated:
-            info["metrics"] = self.sim.metrics()
+            info["metrics"] = self.metrics()
             info["action_mask"] = self._dead_mask()
             obs = self._last_obs.copy()
         else:
             info["action_mask"] = self.decision.mask.copy()
             obs = self._obs()
         return obs, float(reward), False, truncated, info
+
+    def metrics(self) -> dict[str, Any]:
+        """Metrics of the current episode so far (MODEL.md section 6)."""
+        if self.sim is None:
+            raise RuntimeError("no running plant: call reset() first")
+        return self._fold.result(end_t=self.sim.env.now)
 
     def action_masks(self) -> np.ndarray:
         """The valid actions of the pending decision (all-False but 'wait' when none)."""

@@ -115,7 +115,10 @@ class ActorCritic(nn.Module):
         return self.critic(obs).squeeze(-1)
 
     def dist(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.distributions.Categorical:
-        return torch.distributions.Categorical(logits=masked_logits(self.actor(obs), mask))
+        # validate_args off: the argument checks cost more than the network on small batches
+        return torch.distributions.Categorical(
+            logits=masked_logits(self.actor(obs), mask), validate_args=False
+        )
 
 
 def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -77,9 +77,13 @@ class DistanceCache:
     map take about 28 MB. Fields are read-only.
     """
 
+    #: Paths kept for repeated queries (a fleet goes between the same points again and again).
+    PATH_CACHE_SIZE = 50_000
+
     def __init__(self, grid: OccupancyGrid) -> None:
         self.grid = grid
         self._fields: dict[Cell, np.ndarray] = {}
+        self._paths: dict[tuple[Cell, Cell], Path | None] = {}
 
     def precompute(self, cells: Iterable[tuple[int, int]]) -> None:
         """Compute the fields of all ``cells`` not yet cached, in one batched dijkstra call."""
@@ -127,8 +131,18 @@ class DistanceCache:
         return float(self.field(b)[a[0], a[1]])
 
     def path(self, a: tuple[int, int], b: tuple[int, int]) -> Path | None:
-        """Exact shortest path from ``a`` to ``b`` by descent on the field of ``b``."""
-        return path_from_field(self.grid, self.field(b), Cell(int(a[0]), int(a[1])))
+        """Exact shortest path from ``a`` to ``b`` by descent on the field of ``b``.
+
+        Paths are immutable and kept (up to ``PATH_CACHE_SIZE``, oldest dropped first), so a
+        repeated query returns the same object."""
+        key = (Cell(int(a[0]), int(a[1])), Cell(int(b[0]), int(b[1])))
+        if key in self._paths:
+            return self._paths[key]
+        path = path_from_field(self.grid, self.field(b), key[0])
+        if len(self._paths) >= self.PATH_CACHE_SIZE:
+            del self._paths[next(iter(self._paths))]
+        self._paths[key] = path
+        return path
 
     @property
     def nbytes(self) -> int:

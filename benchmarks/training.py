@@ -1,0 +1,208 @@
+"""Training speed: our PPO trainer against sb3-contrib's MaskablePPO on the same environment.
+
+    python benchmarks/training.py [--steps 20000] [--quick]
+
+Both train ``gas_station`` (physical plant, cost reward: our ``drl`` variant, so that both see
+only physical steps) for the same number of environment steps with the same network size
+(two tanh layers of 64), rollout (4 envs x 128 steps), minibatch (256) and epochs (10), one
+torch thread. Printed: environment steps per second of both (CPU time of this process, since
+the machine is shared), the mean evaluation return of both after training (deterministic
+policy, held-out seeds), the CPU each trainer spends per step outside the environment (the
+environment's cost depends on what the policy does: a policy that waits a lot makes cheap
+steps, one that serves tasks plans paths), the bare environment's decisions per second under
+a random policy, and our policy's inference latency per decision. Final line:
+``ratio: <ours / MaskablePPO>`` in environment steps per CPU second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agents.env import StationEnv  # noqa: E402
+from agents.learned import LearnedPolicy  # noqa: E402
+from agents.ppo import Args, train  # noqa: E402
+
+EVAL_SEEDS = (100, 101, 102)
+ENV_CPU = [0.0]  # CPU seconds spent inside StationEnv.step / reset, by whoever trains
+_step, _reset = StationEnv.step, StationEnv.reset
+
+
+def _timed_step(self, action):
+    t0 = time.process_time()
+    try:
+        return _step(self, action)
+    finally:
+        ENV_CPU[0] += time.process_time() - t0
+
+
+def _timed_reset(self, **kw):
+    t0 = time.process_time()
+    try:
+        return _reset(self, **kw)
+    finally:
+        ENV_CPU[0] += time.process_time() - t0
+
+
+TRAINER_OVERHEAD: dict[str, float] = {}
+
+
+def _cpu() -> float:
+    return time.process_time()
+
+
+def episode_return(env: StationEnv, act, seed: int) -> float:
+    obs, _ = env.reset(seed=seed)
+    total = 0.0
+    while True:
+        obs, r, _, trunc, _ = env.step(act(obs, env))
+        total += r
+        if trunc:
+            return total
+
+
+def bare_env_rate(seconds: float) -> float:
+    env = StationEnv("gas_station", reward="cost")
+    rng = np.random.default_rng(0)
+    steps, t0, seed = 0, _cpu(), 0
+    while _cpu() - t0 < seconds:
+        env.reset(seed=seed)
+        seed += 1
+        while True:
+            _, _, _, trunc, _ = env.step(int(rng.choice(np.flatnonzero(env.action_masks()))))
+            steps += 1
+            if trunc:
+                break
+    return steps / (_cpu() - t0)
+
+
+def ours(steps: int, out: Path) -> tuple[float, float, LearnedPolicy]:
+    args = Args(
+        scenario="gas_station",
+        algo="drl",
+        total_steps=steps,
+        num_envs=4,
+        num_steps=128,
+        minibatch_size=256,
+        update_epochs=10,
+        out=str(out),
+        progress=False,
+        tensorboard=False,
+    )
+    t0, env0 = _cpu(), ENV_CPU[0]
+    result = train(args)
+    total = _cpu() - t0
+    rate = result.global_step / total
+    TRAINER_OVERHEAD["ours"] = (total - (ENV_CPU[0] - env0)) / result.global_step
+    env = StationEnv("gas_station", reward="cost")
+    policy = LearnedPolicy(result.checkpoint, env.scenario)
+    returns = [episode_return(env, lambda o, e: policy.act(e.decision), s) for s in EVAL_SEEDS]
+    return rate, float(np.mean(returns)), policy
+
+
+def maskable(steps: int) -> tuple[float, float]:
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    first = StationEnv("gas_station", reward="cost")
+    envs = DummyVecEnv(
+        [lambda: first]
+        + [
+            (lambda: StationEnv(first.scenario, reward="cost", station=first.station))
+            for _ in range(3)
+        ]
+    )
+    model = MaskablePPO(
+        "MlpPolicy",
+        envs,
+        n_steps=128,
+        batch_size=256,
+        n_epochs=10,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_range=0.2,
+        ent_coef=0.01,
+        vf_coef=0.5,
+        max_grad_norm=0.5,
+        policy_kwargs={"net_arch": [64, 64], "activation_fn": torch.nn.Tanh},
+        seed=0,
+        verbose=0,
+    )
+    t0, env0 = _cpu(), ENV_CPU[0]
+    model.learn(total_timesteps=steps)
+    total = _cpu() - t0
+    rate = steps / total
+    TRAINER_OVERHEAD["sb3"] = (total - (ENV_CPU[0] - env0)) / steps
+    env = StationEnv("gas_station", reward="cost")
+
+    def act(obs, e):
+        action, _ = model.predict(obs, action_masks=e.action_masks(), deterministic=True)
+        return int(action)
+
+    returns = [episode_return(env, act, s) for s in EVAL_SEEDS]
+    return rate, float(np.mean(returns))
+
+
+def inference_latency(policy: LearnedPolicy, n: int) -> tuple[float, float]:
+    env = StationEnv("gas_station", reward="cost")
+    env.reset(seed=7)
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        action = policy.act(env.decision)
+        times.append(time.perf_counter() - t0)
+        _, _, _, trunc, _ = env.step(action)
+        if trunc:
+            env.reset(seed=8)
+    arr = np.array(times) * 1e3
+    return float(np.median(arr)), float(np.percentile(arr, 95))
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--quick", action="store_true", help="2,048 steps each: a smoke run")
+    a = p.parse_args()
+    steps = 2048 if a.quick else a.steps
+    torch.set_num_threads(1)
+    torch.optim.Adam(
+        torch.nn.Linear(2, 2).parameters()
+    )  # pay torch's one-off optimizer import here
+    print(
+        f"machine: {torch.get_num_threads()} torch thread, torch {torch.__version__}, steps {steps} each"
+    )
+    print(
+        f"bare env decisions per CPU second (random policy): {bare_env_rate(1.0 if a.quick else 5.0):.0f}"
+    )
+    StationEnv.step, StationEnv.reset = _timed_step, _timed_reset
+    with tempfile.TemporaryDirectory() as tmp:
+        our_rate, our_ret, policy = ours(steps, Path(tmp))
+    print(f"ours (agents.ppo, drl) steps per CPU second: {our_rate:.0f}")
+    print(f"ours mean evaluation return (seeds {EVAL_SEEDS}): {our_ret:.3f}")
+    StationEnv.step, StationEnv.reset = _timed_step, _timed_reset
+    sb3_rate, sb3_ret = maskable(steps)
+    print(f"MaskablePPO steps per CPU second: {sb3_rate:.0f}")
+    print(f"MaskablePPO mean evaluation return (seeds {EVAL_SEEDS}): {sb3_ret:.3f}")
+    StationEnv.step, StationEnv.reset = _step, _reset
+    ours_ms, sb3_ms = TRAINER_OVERHEAD["ours"] * 1e3, TRAINER_OVERHEAD["sb3"] * 1e3
+    print(
+        f"trainer CPU per step outside the environment: ours {ours_ms:.3f} ms, MaskablePPO {sb3_ms:.3f} ms"
+    )
+    print(f"trainer-only speed-up (MaskablePPO overhead / ours): {sb3_ms / ours_ms:.3f}")
+    med, p95 = inference_latency(policy, 200 if a.quick else 2000)
+    print(f"policy inference per decision: median {med:.3f} ms, p95 {p95:.3f} ms")
+    print(f"ratio: {our_rate / sb3_rate:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
