@@ -51,9 +51,12 @@ def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
 
 
 class LearnedPolicy:
-    """Acts with the argmax of a checkpoint's masked actor logits (PPO) or Q-values (DQN)."""
+    """Acts by sampling a checkpoint's masked actor (PPO, seeded) or greedily on its Q-values
+    (DQN); ``deterministic`` overrides."""
 
-    def __init__(self, checkpoint: str | FsPath, scenario: Scenario):
+    def __init__(
+        self, checkpoint: str | FsPath, scenario: Scenario, deterministic: bool | None = None
+    ):
         self.path = FsPath(checkpoint)
         n_actions = scenario.tasks.candidates + 2
         data = load_checkpoint(self.path, obs_dim=observation_size(scenario), n_actions=n_actions)
@@ -61,17 +64,25 @@ class LearnedPolicy:
         if key not in data:
             raise CheckpointError(f"{self.path}: has neither 'actor' nor 'q' weights")
         self.algo = data["algo"]
+        # a PPO actor is a stochastic policy and is evaluated as one (seeded by reset); its
+        # argmax prefers "wait", the one action that gets all of its probability mass, even
+        # where serving some task is far more likely; a Q-network acts greedily
+        self.deterministic = key == "q" if deterministic is None else deterministic
+        self._rng = np.random.default_rng(0)
         self.net = _scorer_from(data, key, self.path)
         self.net.eval()
 
     def reset(self, seed: int) -> None:
-        pass  # deterministic
+        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5, 1)))
 
     def act(self, decision: Decision) -> int:
         with torch.no_grad():
-            out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0]
+            out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0].astype(float)
         out = np.where(decision.mask, out, -np.inf)
-        return int(np.argmax(out))
+        if self.deterministic:
+            return int(np.argmax(out))
+        probs = np.exp(out - out.max())  # the actor's masked softmax
+        return int(self._rng.choice(len(probs), p=probs / probs.sum()))
 
 
 def _factory(algo: str):
