@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -26,8 +27,9 @@ from planning import MapFormatError
 __all__ = ["main", "run_scenario"]
 
 DEFAULT_SCENARIO = "gas_station"
-#: Preference order for the default allocator: the first one that is registered wins.
-BEST_SHIPPED = ("dtppo", "routing", "auction", "greedy")
+#: Preference order for the default allocator, best measured first (benchmarks/allocators.md
+#: and docs/results/): the first one that is registered and can be built wins.
+BEST_SHIPPED = ("greedy",)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,7 +52,35 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--twin", action="store_true", help="run with a synced digital twin and report its error"
     )
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="watch the plant live in the browser instead (hands over to python -m web_viewer)",
+    )
     return p
+
+
+def _hand_over_to_viewer(args: argparse.Namespace) -> int:
+    """Replace this process by ``python -m web_viewer`` with the same scenario, policy and
+    seed (desim does not import the viewer: the dependency runs web_viewer -> desim)."""
+    extra = [f"--{k.replace('_', '-')}" for k in ("horizon_slots", "robots", "rate", "trace")
+             if getattr(args, k) is not None]  # fmt: skip
+    extra += [f"--{k}" for k in ("json", "list", "twin") if getattr(args, k)]
+    if extra:
+        print(
+            f"error: --view takes --scenario, --policy and --seed only, not {extra[0]}",
+            file=sys.stderr,
+        )
+        return 2
+    argv = [sys.executable, "-m", "web_viewer", "--scenario", args.scenario]
+    if args.policy is not None:
+        argv += ["--policy", args.policy]
+    if args.seed is not None:
+        argv += ["--seed", str(args.seed)]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, argv)
+    return 0  # only when execv is replaced (tests)
 
 
 def _default_policy(scenario: Scenario) -> str:
@@ -174,6 +204,8 @@ def _print_table(metrics: dict[str, Any], scenario: Scenario, digest: str) -> No
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.view:
+        return _hand_over_to_viewer(args)
     try:
         if args.list:
             _list()
