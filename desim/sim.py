@@ -108,7 +108,8 @@ class Simulation(Activities, Epochs):
         self.fault_rng = (
             [stream(self.seed, "faults", i) for i in range(scenario.robots.count)] if start else []
         )
-        self._point_weights = [p.weight for p in self.station.points]
+        weights = [p.weight for p in self.station.points]
+        self._point_p = [w / sum(weights) for w in weights]  # inspection weights, normalised once
         self.next_task_id = 0
         self.next_routine_t = math.inf
         self.next_emergent_t = math.inf
@@ -249,9 +250,7 @@ class Simulation(Activities, Epochs):
         name = "emergent" if emergent else "routine"
         gen = self.rng[name]
         points = self.station.points
-        weights = self._point_weights
-        total = sum(weights)
-        point = points[int(gen.choice(len(points), p=[w / total for w in weights]))]
+        point = points[int(gen.choice(len(points), p=self._point_p))]
         tasks = self.scenario.tasks
         if emergent:
             kind = "alarm"

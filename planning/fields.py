@@ -46,23 +46,25 @@ def path_from_field(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> Path
     ``field[start]`` is inf. ``field`` must come from :func:`distance_field` on this grid.
     """
     _source_index(grid, start)
-    flat = field.ravel().tolist()
+    # read cells one at a time (ndarray.item gives a Python float): converting the whole field
+    # to a list cost more than the descent itself on every call
+    value = field.ravel().item
     w = grid.width
     u = start[0] * w + start[1]
-    if math.isinf(flat[u]):
+    if math.isinf(value(u)):
         return None
-    masks = grid.neighbour_masks.ravel().tolist()
+    masks = grid.neighbour_mask_list
     cell_m = grid.cell_m
     steps = [(dr * w + dc, cell_m * (SQRT2 if k >= 4 else 1.0)) for k, (dr, dc) in enumerate(MOVES)]
     chain = [u]
-    for _ in range(len(flat)):  # a shortest path visits each cell at most once
-        if flat[u] == 0.0:
+    for _ in range(len(masks)):  # a shortest path visits each cell at most once
+        if value(u) == 0.0:
             return Path.from_cells(grid, [Cell(*divmod(i, w)) for i in chain])
         best, best_v, m = math.inf, -1, masks[u]
         for k in range(8):
             if m >> k & 1:
                 off, cost = steps[k]
-                d = cost + flat[u + off]
+                d = cost + value(u + off)
                 if d < best:
                     best, best_v = d, u + off
         u = best_v
@@ -77,13 +79,9 @@ class DistanceCache:
     map take about 28 MB. Fields are read-only.
     """
 
-    #: Paths kept for repeated queries (a fleet goes between the same points again and again).
-    PATH_CACHE_SIZE = 50_000
-
     def __init__(self, grid: OccupancyGrid) -> None:
         self.grid = grid
         self._fields: dict[Cell, np.ndarray] = {}
-        self._paths: dict[tuple[Cell, Cell], Path | None] = {}
 
     def precompute(self, cells: Iterable[tuple[int, int]]) -> None:
         """Compute the fields of all ``cells`` not yet cached, in one batched dijkstra call."""
@@ -133,16 +131,9 @@ class DistanceCache:
     def path(self, a: tuple[int, int], b: tuple[int, int]) -> Path | None:
         """Exact shortest path from ``a`` to ``b`` by descent on the field of ``b``.
 
-        Paths are immutable and kept (up to ``PATH_CACHE_SIZE``, oldest dropped first), so a
-        repeated query returns the same object."""
-        key = (Cell(int(a[0]), int(a[1])), Cell(int(b[0]), int(b[1])))
-        if key in self._paths:
-            return self._paths[key]
-        path = path_from_field(self.grid, self.field(b), key[0])
-        if len(self._paths) >= self.PATH_CACHE_SIZE:
-            del self._paths[next(iter(self._paths))]
-        self._paths[key] = path
-        return path
+        Not cached: a cache of paths grew with the horizon (about 8 KB a path) while a
+        descent costs tens of microseconds."""
+        return path_from_field(self.grid, self.field(b), Cell(int(a[0]), int(a[1])))
 
     @property
     def nbytes(self) -> int:

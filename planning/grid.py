@@ -141,6 +141,11 @@ class OccupancyGrid:
         return masks
 
     @cached_property
+    def neighbour_mask_list(self) -> list[int]:
+        """:attr:`neighbour_masks` flattened to a list of ints (fast scalar reads)."""
+        return self.neighbour_masks.ravel().tolist()
+
+    @cached_property
     def _csgraph(self) -> scipy.sparse.csr_matrix:
         h, w = self.shape
         masks = self.neighbour_masks

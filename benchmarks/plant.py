@@ -1,0 +1,323 @@
+"""Plant benchmark: the SimPy plant against bare SimPy, simulated time per wall second, memory.
+
+Run from the repository root::
+
+    python benchmarks/plant.py [--quick] [--profile]
+
+All figures come from one run, one figure a line:
+
+1. Events per second of the plant (greedy policy, ``gas_station``, default horizon, seeds 1,
+   2, ... until the runs took 1 s, 0.2 s with ``--quick``), counted as SimPy events processed,
+   with the trace streamed to a file, its digest and the online metrics fold (a long run's way);
+   then the same without any trace output, for information. Against it, a bare SimPy model
+   that processes the same number of events: a few processes, each yielding ``env.timeout``
+   with exponential delays.
+2. Simulated seconds per wall second on ``gas_station`` (the runs of 1.) and on 24 h of
+   ``gas_station_complex`` with 20 robots, trace streamed to a temporary file.
+3. Peak traced memory (tracemalloc) of 1, 3, 10 and 30-day runs of ``gas_station`` with the
+   trace streamed to disk, what is left after the run and after a full ``gc.collect()``, the
+   trace file size, and the allocation sites that grew most between the shortest and the
+   longest run.
+
+The last line is ``ratio: <plant events/s / bare SimPy events/s>``. ``--quick`` shrinks
+everything to a few seconds (the smoke test); ``--profile`` prints the cProfile top entries of
+the plant runs of 1. to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import gc
+import io
+import pstats
+import random
+import statistics
+import sys
+import tempfile
+import time
+import tracemalloc
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+
+import simpy
+
+ROOT = FsPath(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
+
+from desim.metrics import MetricsFold  # noqa: E402 - after the sys.path line
+from desim.policy import make_policy  # noqa: E402
+from desim.scenario import Scenario, load_scenario, with_overrides  # noqa: E402
+from desim.sim import Simulation  # noqa: E402
+from desim.station import StationMap, build_station  # noqa: E402
+from desim.trace import Recorder  # noqa: E402
+
+MIB = 1024 * 1024
+BARE_PROCESSES = 8  # about as many processes as the plant keeps alive (robots, arrivals)
+BARE_MIN_REPEAT = 5
+
+
+def events_processed(env: simpy.Environment) -> int:
+    """SimPy events processed so far: every event is pushed on the heap with the next id of
+    ``env._eid`` and each ``step()`` pops one, so processed = scheduled - still queued.
+    (Reading the counter uses up one id, harmless once the run is over.)"""
+    return next(env._eid) - len(env._queue)
+
+
+@dataclass
+class PlantRun:
+    wall_s: float
+    cpu_s: float
+    events: int
+    records: int
+    sim_s: float
+    trace_bytes: int
+
+
+def run_plant(
+    sc: Scenario, seed: int, station: StationMap, trace: FsPath | None, traced: bool = True
+) -> PlantRun:
+    """One greedy run to the horizon. ``traced``: stream the trace to ``trace`` with its digest
+    and fold the metrics online; otherwise a recorder that keeps, writes and hashes nothing.
+    Timed: building the Simulation (on a station built beforehand), the run, closing the
+    recorder and the metrics."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    if traced:
+        rec = Recorder(keep=False, path=trace, digest=True)
+        fold = MetricsFold()
+        rec.listen(fold.feed)
+    else:
+        rec = Recorder(keep=False, path=None, digest=False)
+    sim = Simulation(sc, seed=seed, recorder=rec, station=station)
+    policy = make_policy("greedy", sc)
+    policy.reset(seed)
+    sim.run(policy)
+    rec.close()
+    if traced:
+        fold.result()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    size = trace.stat().st_size if traced and trace is not None else 0
+    return PlantRun(wall, cpu, events_processed(sim.env), rec.count, sim.env.now, size)
+
+
+def run_plant_seeds(
+    sc: Scenario, tmp: FsPath, min_wall: float, min_runs: int, traced: bool
+) -> list[PlantRun]:
+    """Seeds 1, 2, ... until the runs took ``min_wall`` seconds and there are ``min_runs``.
+
+    Each run gets a station of its own, built outside the timing: the station's caches (paths)
+    fill as a run goes, so sharing one would make every run faster than the one before it."""
+    runs: list[PlantRun] = []
+    while sum(r.wall_s for r in runs) < min_wall or len(runs) < min_runs:
+        seed = len(runs) + 1
+        station = build_station(sc)
+        runs.append(run_plant(sc, seed, station, tmp / f"plant_{seed}.jsonl", traced))
+    return runs
+
+
+def bare_simpy(n_events: int, n_procs: int, seed: int) -> tuple[float, float, int]:
+    """Bare SimPy processing ``n_events`` events: ``n_procs`` processes yielding exponential
+    timeouts (each process also costs its start and its end event).
+    Returns (wall s, CPU s, events processed)."""
+    timeouts = n_events - 2 * n_procs
+    if timeouts < n_procs:
+        raise ValueError(f"{n_events} events are too few for {n_procs} bare processes")
+
+    def proc(env: simpy.Environment, n: int, rng: random.Random):
+        for _ in range(n):
+            yield env.timeout(rng.expovariate(1.0))
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    env = simpy.Environment()
+    for i in range(n_procs):
+        n = timeouts // n_procs + (1 if i < timeouts % n_procs else 0)
+        env.process(proc(env, n, random.Random(seed * 1000 + i)))
+    env.run()
+    return time.perf_counter() - t0, time.process_time() - c0, events_processed(env)
+
+
+def bench_events(sc: Scenario, tmp: FsPath, args: argparse.Namespace) -> float:
+    """Section 1 and the gas_station part of section 2; returns plant rate / bare rate."""
+    runs = run_plant_seeds(sc, tmp, args.min_wall, 3, traced=True)
+    wall = sum(r.wall_s for r in runs)
+    events = sum(r.events for r in runs)
+    records = sum(r.records for r in runs)
+    plant_rate = events / wall
+    cpu = sum(r.cpu_s for r in runs)
+    print(
+        f"plant: {events} SimPy events, {records} trace records in {len(runs)} runs "
+        f"(seeds 1-{len(runs)}) of {wall:.3f} s wall, {cpu:.3f} s CPU"
+    )
+    print(f"plant events/s: {plant_rate:.0f}")
+    print(f"plant events per CPU-s: {events / cpu:.0f}")
+    print(f"plant trace records/s: {records / wall:.0f}")
+
+    quiet = run_plant_seeds(sc, tmp, args.min_wall, 3, traced=False)
+    q_wall = sum(r.wall_s for r in quiet)
+    print(f"plant events/s without trace output: {sum(r.events for r in quiet) / q_wall:.0f}")
+
+    # one bare run of that many events takes milliseconds: repeat it, take the median rate
+    rates, b_cpu = [], 0.0
+    while len(rates) < BARE_MIN_REPEAT or b_cpu < args.min_wall / 4:
+        b_wall, cpu_s, b_events = bare_simpy(events, BARE_PROCESSES, seed=len(rates) + 1)
+        if b_events != events:
+            raise AssertionError(f"bare model processed {b_events} events, expected {events}")
+        rates.append(b_events / b_wall)
+        b_cpu += cpu_s
+    bare_rate = statistics.median(rates)
+    bare_cpu_rate = len(rates) * events / b_cpu
+    print(
+        f"bare SimPy events/s: {bare_rate:.0f} ({events} events a run, {BARE_PROCESSES} "
+        f"processes, median of {len(rates)} runs)"
+    )
+    print(f"bare SimPy events per CPU-s: {bare_cpu_rate:.0f}")
+    print(f"ratio by CPU time: {events / cpu / bare_cpu_rate:.3f}")
+    sim_s = sum(r.sim_s for r in runs)
+    print(
+        f"gas_station {sc.horizon.horizon_slots} slots x {sc.horizon.slot_s:g} s: "
+        f"{sim_s / wall:.0f} sim-s/wall-s ({runs[0].wall_s * 1000:.1f} ms for seed 1)"
+    )
+    if args.profile:
+        profile_plant(sc, tmp, len(runs))
+    return plant_rate / bare_rate
+
+
+def profile_plant(sc: Scenario, tmp: FsPath, n_runs: int) -> None:
+    """cProfile of the same plant runs, top entries by cumulative and by own time, to stderr."""
+    stations = [build_station(sc) for _ in range(n_runs)]
+    prof = cProfile.Profile()
+    prof.enable()
+    for seed, station in enumerate(stations, 1):
+        run_plant(sc, seed, station, tmp / "profile.jsonl")
+    prof.disable()
+    out = io.StringIO()
+    stats = pstats.Stats(prof, stream=out)
+    stats.sort_stats("cumulative").print_stats(15)
+    stats.sort_stats("tottime").print_stats(10)
+    print(out.getvalue(), file=sys.stderr)
+
+
+def bench_complex(tmp: FsPath, slots: int) -> None:
+    """Section 2: a day (``slots`` of 60 s) of gas_station_complex with 20 robots."""
+    sc = with_overrides(
+        load_scenario("gas_station_complex"),
+        **{"robots.count": 20, "horizon.horizon_slots": slots},
+    )
+    t0 = time.perf_counter()
+    station = build_station(sc)
+    print(f"station build gas_station_complex: {time.perf_counter() - t0:.3f} s")
+    run = run_plant(sc, 1, station, tmp / "complex.jsonl")
+    print(
+        f"gas_station_complex 20 robots {slots} slots x {sc.horizon.slot_s:g} s: "
+        f"{run.sim_s / run.wall_s:.0f} sim-s/wall-s ({run.wall_s:.3f} s wall, "
+        f"{run.cpu_s:.3f} s CPU, {run.events} events, {run.records} records, "
+        f"trace {run.trace_bytes / MIB:.2f} MiB)"
+    )
+
+
+@dataclass
+class MemoryRun:
+    days: float
+    peak: int
+    left: int
+    live: int
+    trace_bytes: int
+    records: int
+    wall_s: float
+    snapshot: tracemalloc.Snapshot
+
+
+def memory_run(base: Scenario, days: float, trace: FsPath) -> MemoryRun:
+    """Traced memory of one greedy run of ``days`` with the trace streamed to ``trace``.
+
+    The station is built just before tracing starts: its distance fields do not depend on the
+    horizon, but what its caches gain during the run is counted. ``left``: traced memory still
+    allocated after the run (the plant is still referenced); ``live``: the same after
+    ``gc.collect()``, which also empties CPython's free lists of small objects, less the
+    snapshot kept for :func:`bench_memory`."""
+    sc = with_overrides(base, **{"horizon.horizon_slots": round(days * 1440)})
+    station = build_station(sc)
+    gc.collect()
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    rec = Recorder(keep=False, path=trace, digest=True)
+    fold = MetricsFold()
+    rec.listen(fold.feed)
+    sim = Simulation(sc, seed=1, recorder=rec, station=station)
+    policy = make_policy("greedy", sc)
+    policy.reset(1)
+    sim.run(policy)
+    rec.close()
+    fold.result()
+    wall = time.perf_counter() - t0
+    left, peak = tracemalloc.get_traced_memory()
+    snapshot = tracemalloc.take_snapshot()  # before gc: it shows what the free lists hold
+    gc.collect()
+    live = tracemalloc.get_traced_memory()[0] - _tracemalloc_own_bytes()
+    tracemalloc.stop()
+    return MemoryRun(days, peak, left, live, trace.stat().st_size, rec.count, wall, snapshot)
+
+
+def _tracemalloc_own_bytes() -> int:
+    """Traced bytes held by tracemalloc's own snapshots (taken while tracing, so traced)."""
+    own = tracemalloc.take_snapshot().filter_traces(
+        [tracemalloc.Filter(True, tracemalloc.__file__)]
+    )
+    return sum(stat.size for stat in own.statistics("filename"))
+
+
+def bench_memory(base: Scenario, tmp: FsPath, days: list[float]) -> None:
+    """Section 3: peak memory against horizon, and what grew between the shortest and longest."""
+    runs = [memory_run(base, d, tmp / "memory.jsonl") for d in days]
+    for m in runs:
+        print(
+            f"memory {m.days:g} d: peak {m.peak / MIB:.2f} MiB, left after run "
+            f"{m.left / MIB:.2f} MiB, live after gc {m.live / MIB:.2f} MiB, trace "
+            f"{m.trace_bytes / MIB:.1f} MiB ({m.records} records, {m.wall_s:.1f} s traced)"
+        )
+    first, last = runs[0], runs[-1]
+    print(f"memory peak ratio {last.days:g} d / {first.days:g} d: {last.peak / first.peak:.2f}")
+    print(f"memory live ratio {last.days:g} d / {first.days:g} d: {last.live / first.live:.2f}")
+    top = last.snapshot.filter_traces([tracemalloc.Filter(False, tracemalloc.__file__)])
+    base_snap = first.snapshot.filter_traces([tracemalloc.Filter(False, tracemalloc.__file__)])
+    grown = sorted(top.compare_to(base_snap, "lineno"), key=lambda s: s.size_diff, reverse=True)
+    for stat in grown[:3]:
+        frame = stat.traceback[0]
+        where = FsPath(frame.filename)
+        if where.is_relative_to(ROOT):
+            where = where.relative_to(ROOT)
+        print(
+            f"memory growth {last.days:g} d vs {first.days:g} d at {where}:{frame.lineno}: "
+            f"{stat.size_diff / 1024:+.0f} KiB ({stat.count_diff:+d} blocks)"
+        )
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="a few seconds: short runs, short days")
+    p.add_argument("--profile", action="store_true", help="cProfile the plant runs (stderr)")
+    args = p.parse_args(argv)
+    args.min_wall = 0.2 if args.quick else 1.0
+    complex_slots = 120 if args.quick else 1440
+    days = [0.125, 0.25] if args.quick else [1.0, 3.0, 10.0, 30.0]
+
+    print(machine_line(f"SimPy {simpy.__version__}"))
+    sc = load_scenario("gas_station")
+    t0 = time.perf_counter()
+    make_policy("greedy", sc)  # the registry's first use imports the plugins (agents, torch)
+    print(f"policy registry first use: {time.perf_counter() - t0:.3f} s")
+    t0 = time.perf_counter()
+    build_station(sc)
+    print(f"station build gas_station: {time.perf_counter() - t0:.3f} s")
+    with tempfile.TemporaryDirectory(prefix="gastwin-bench-") as tmp_name:
+        tmp = FsPath(tmp_name)
+        ratio = bench_events(sc, tmp, args)
+        bench_complex(tmp, complex_slots)
+        bench_memory(sc, tmp, days)
+    print(f"ratio: {ratio:.3f}")
+
+
+if __name__ == "__main__":
+    main()
