@@ -1,0 +1,155 @@
+"""A headless Chromium driven over the DevTools protocol: just what the browser test needs
+(open pages, evaluate JavaScript, take screenshots), on the websockets client viser brings."""
+
+from __future__ import annotations
+
+import base64
+import io
+import itertools
+import json
+import shutil
+import subprocess
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+from websockets.sync.client import connect
+
+FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",  # viser's WebGL scene renders in software
+    "--use-angle=swiftshader",
+    "--remote-debugging-port=0",
+)
+
+
+def find_chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+class Page:
+    """One tab: ``call`` sends a DevTools command and returns its result."""
+
+    def __init__(self, ws_url: str):
+        self._ws = connect(ws_url, max_size=None, open_timeout=20)
+        self._ids = itertools.count(1)
+
+    def call(self, method: str, timeout: float = 30.0, **params):
+        msg_id = next(self._ids)
+        self._ws.send(json.dumps({"id": msg_id, "method": method, "params": params}))
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"{method}: no answer in {timeout} s")
+            reply = json.loads(self._ws.recv(timeout=left))
+            if reply.get("id") == msg_id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply.get("result", {})
+
+    def navigate(self, url: str) -> None:
+        self.call("Page.enable")
+        self.call("Page.navigate", url=url)
+
+    def evaluate(self, expression: str):
+        result = self.call("Runtime.evaluate", expression=expression, returnByValue=True)
+        if "exceptionDetails" in result:
+            raise RuntimeError(f"JavaScript failed: {result['exceptionDetails']}")
+        return result["result"].get("value")
+
+    def wait_for(self, expression: str, timeout: float = 60.0, poll: float = 0.25):
+        """Poll ``expression`` until it is truthy; its value."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = self.evaluate(expression)
+            if value:
+                return value
+            time.sleep(poll)
+        raise TimeoutError(f"still false after {timeout} s: {expression}")
+
+    def screenshot_png(self) -> bytes:
+        return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+
+    def screenshot(self) -> np.ndarray:
+        """The page as an (H, W, 3) uint8 array."""
+        return np.asarray(Image.open(io.BytesIO(self.screenshot_png())).convert("RGB"))
+
+    def close(self) -> None:
+        self._ws.close()
+
+
+class Chromium:
+    """A headless Chromium with a fresh profile, stopped by :meth:`close`."""
+
+    def __init__(self, executable: str, width: int = 1400, height: int = 900):
+        self.profile = Path(tempfile.mkdtemp(prefix="gastwin-chromium-"))
+        self.log = open(self.profile / "chromium.log", "wb")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(
+            [
+                executable,
+                *FLAGS,
+                f"--user-data-dir={self.profile}",
+                f"--window-size={width},{height}",
+                "about:blank",
+            ],
+            stdout=self.log,
+            stderr=self.log,
+            stdin=subprocess.DEVNULL,
+        )
+        self.port = self._devtools_port()
+
+    def _devtools_port(self, timeout: float = 30.0) -> int:
+        marker = self.profile / "DevToolsActivePort"
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(
+                    f"chromium exited with {self.proc.returncode}: {self.log_text()}"
+                )
+            if marker.is_file():
+                lines = marker.read_text().split()
+                if lines:
+                    return int(lines[0])
+            time.sleep(0.1)
+        raise TimeoutError("chromium did not open its DevTools port")
+
+    def _json(self, path: str, method: str = "GET"):
+        req = urllib.request.Request(f"http://127.0.0.1:{self.port}{path}", method=method)
+        with urllib.request.urlopen(req, timeout=10) as resp:
+            return json.loads(resp.read())
+
+    def new_page(self, url: str) -> Page:
+        """A new tab showing ``url``."""
+        target = self._json("/json/new?about:blank", method="PUT")
+        page = Page(target["webSocketDebuggerUrl"])
+        page.navigate(url)
+        return page
+
+    def log_text(self) -> str:
+        self.log.flush()
+        return (self.profile / "chromium.log").read_text(errors="replace")[-2000:]
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(10)
+        self.log.close()
+        shutil.rmtree(self.profile, ignore_errors=True)

@@ -1,0 +1,128 @@
+"""The viser shell on a real server (no browser): frames of a large fleet update existing
+handles, task markers outgrow their capacity, layers toggle, panel controls reach the plant."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from desim.scenario import load_scenario, with_overrides
+from desim.station import build_station
+from web_viewer.app import LiveViewer, ReplayViewer
+from web_viewer.cli import load_timeline
+from web_viewer.frames import Frame, RobotFrame, TaskFrame
+from web_viewer.live import LiveRunner
+
+
+@pytest.fixture
+def viewer():
+    sc = with_overrides(load_scenario("gas_station"), **{"robots.count": 50})
+    view = LiveViewer(LiveRunner(sc, "greedy", 1, speed=60.0), "127.0.0.1", 0)
+    yield view
+    view.stop()
+
+
+def _big_frame(n_robots: int, n_tasks: int, points: int) -> Frame:
+    robots = tuple(
+        RobotFrame(i, 5.0 + i, 10.0, 0.3, "travelling", 0.5, i, ((5.0 + i, 10.0), (30.0, 40.0)))
+        for i in range(n_robots)
+    )
+    tasks = tuple(
+        TaskFrame(
+            k,
+            k % points,
+            20.0,
+            20.0,
+            1 + k % 3,
+            k % 3 == 2,
+            "waiting",
+            k % 5 == 0,
+            None,
+            k // points,
+        )
+        for k in range(n_tasks)
+    )
+    return Frame(100.0, robots, tasks)
+
+
+def test_frames_update_existing_handles_and_markers_grow_past_capacity(viewer):
+    scene = viewer.scene
+    bodies = scene._body
+    frame = _big_frame(50, 300, len(viewer.layout.points))
+    scene.apply(frame)
+    assert scene._body is bodies  # updated in place, not re-created
+    assert scene._task_capacity >= 300
+    positions = np.asarray(scene._tasks.batched_positions)
+    assert positions.shape == (scene._task_capacity, 3)
+    assert (np.asarray(scene._tasks.batched_scales)[:300] > 0).all()
+    assert (np.asarray(scene._tasks.batched_scales)[300:] == 0).all()  # parked
+    body = np.asarray(bodies.batched_positions)
+    x, y, _ = viewer.layout.to_world(5.0, 10.0)
+    assert body[0][:2] == pytest.approx((x, y))
+    scene.apply(_big_frame(50, 3, len(viewer.layout.points)))
+    assert (np.asarray(scene._tasks.batched_scales)[3:] == 0).all()
+    assert scene.applied == 2
+
+
+def test_layers_toggle_their_nodes(viewer):
+    viewer.scene.set_layer("tasks", False)
+    assert not viewer.scene._tasks.visible
+    viewer.scene.set_layer("tasks", True)
+    assert viewer.scene._tasks.visible
+    viewer.scene.set_layer("station", False)
+    assert all(not node.visible for node in viewer.scene._layer_nodes["station"])
+
+
+def test_panel_alarm_and_allocator_controls_reach_the_plant(viewer):
+    runner = viewer.runner
+    viewer.start()
+    viewer.panel.on_alarm(7)
+    deadline = time.monotonic() + 10
+    while "alarm task" not in viewer.panel.alarm_note.content and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "at p7" in viewer.panel.alarm_note.content
+    alarms = [t for t in runner.plant.tasks.values() if t.emergent and t.point == 7]
+    assert alarms or runner.plant.completed > 0
+    viewer.panel.on_policy("random")
+    deadline = time.monotonic() + 10
+    while runner.policy_name != "random" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert runner.policy_name == "random" and "random" in viewer.panel.policy_note.content
+
+
+def test_clicking_the_map_picks_the_nearest_inspection_point(viewer):
+    viewer.panel.pick.value = True
+    assert viewer._click_cb is not None
+    wx, wy = viewer.layout.points[5]
+    viewer._click_cb(
+        SimpleNamespace(ray_origin=(wx, wy - 10.0, 10.0), ray_direction=(0.0, 1.0, -1.0))
+    )
+    assert viewer.panel.selected_point() == 5
+    assert viewer.scene._selection.visible
+    viewer.panel.pick.value = False
+    assert viewer._click_cb is None
+
+
+def test_the_replay_viewer_draws_any_time_of_a_trace(tmp_path, capsys):
+    from desim.cli import main as desim_main
+
+    trace = tmp_path / "run.jsonl"
+    assert desim_main(["--scenario", "tiny", "--seed", "4", "--trace", str(trace), "--json"]) == 0
+    capsys.readouterr()
+    timeline = load_timeline(str(trace), None)
+    assert timeline.station.source == build_station(load_scenario("tiny")).source
+    replay = ReplayViewer(timeline, "127.0.0.1", 0)
+    try:
+        late = replay.show(900.0)
+        early = replay.show(30.0)  # back in time: the metrics fold restarts
+        assert late.t == 900.0 and early.t == 30.0
+        assert early.metrics.generated <= late.metrics.generated
+        assert replay.panel.time.value == 30.0
+        replay.start()
+        time.sleep(0.5)
+        assert replay.frames_shown > 3 and replay.t > timeline.t_start  # playing
+    finally:
+        replay.stop()

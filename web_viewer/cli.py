@@ -1,0 +1,150 @@
+"""``python -m web_viewer``: watch the plant and its twin live in the browser, or replay a trace.
+
+Live: the physical plant of the scenario runs with its synced twin in scaled real time
+(``--speed`` simulated seconds per wall second, changeable in the panel). Replay (``--trace``):
+a trace written by ``python -m desim.scenario --trace FILE`` plays back with a time slider.
+Either way the command prints the URL to open and serves until Ctrl+C. Bad input (unknown
+scenario or policy, port in use, unreadable trace) prints one line ``error: ...`` and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from typing import NoReturn
+
+from desim.cli import BEST_SHIPPED, DEFAULT_SCENARIO
+from desim.errors import PolicyError, ScenarioError
+from desim.policy import available_policies, make_policy
+from desim.scenario import Scenario, builtin_names, load_scenario
+from desim.station import build_station
+from desim.trace import RunStart, TaskArrived, read_trace
+from planning import MapFormatError
+
+from .app import LiveViewer, PortInUse, ReplayViewer
+from .live import LiveRunner
+from .timeline import TraceTimeline
+
+__all__ = ["default_policy", "main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m web_viewer", description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help=f"built-in name or TOML path (default: {DEFAULT_SCENARIO}; with --trace: the trace's)",
+    )
+    p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
+    p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
+    p.add_argument("--speed", type=float, default=60.0, help="simulated seconds per wall second")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="port to serve on (0: any free one)")
+    p.add_argument("--trace", default=None, help="replay this JSONL trace instead of a live run")
+    p.add_argument(
+        "--ghost-threshold",
+        type=float,
+        default=0.5,
+        help="draw the twin's robot beyond this gap (m)",
+    )
+    return p
+
+
+def default_policy(scenario: Scenario) -> str:
+    """The best shipped allocator that builds for ``scenario``, as ``desim.scenario`` picks it."""
+    names = available_policies()
+    for name in BEST_SHIPPED:
+        if name in names:
+            try:
+                make_policy(name, scenario)
+            except PolicyError:
+                continue
+            return name
+    return scenario.policy
+
+
+def _check(args: argparse.Namespace) -> None:
+    if not args.speed > 0:
+        raise ScenarioError(f"--speed: {args.speed:g} is not positive")
+    if not 0 <= args.port <= 65535:
+        raise ScenarioError(f"--port: {args.port} is not a port number (0..65535)")
+    if args.seed is not None and args.seed < 0:
+        raise ScenarioError(f"--seed: {args.seed} is negative, expected 0 or more")
+    if args.ghost_threshold < 0:
+        raise ScenarioError(f"--ghost-threshold: {args.ghost_threshold:g} is negative")
+
+
+def _live(args: argparse.Namespace) -> LiveViewer:
+    scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
+    policy = args.policy or default_policy(scenario)
+    seed = scenario.seed if args.seed is None else args.seed
+    runner = LiveRunner(
+        scenario, policy, seed, speed=args.speed, ghost_threshold_m=args.ghost_threshold
+    )
+    return LiveViewer(runner, args.host, args.port)
+
+
+def load_timeline(trace: str, scenario_name: str | None) -> TraceTimeline:
+    """Read ``trace`` and the scenario it ran on (its own, unless one is given)."""
+    try:
+        events = list(read_trace(trace))
+    except OSError as err:
+        raise ScenarioError(f"--trace: cannot read '{trace}' ({err.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"--trace: '{trace}' is not a text file") from None
+    except ValueError as err:
+        raise ScenarioError(f"--trace: {err}") from None
+    if not events or not isinstance(events[0], RunStart):
+        raise ScenarioError(f"--trace: '{trace}' does not start with a run_start record")
+    name = scenario_name or events[0].scenario
+    if scenario_name is None and name not in builtin_names():
+        raise ScenarioError(
+            f"--trace: the trace ran on scenario '{name}', not a built-in one; pass --scenario PATH"
+        )
+    scenario = load_scenario(name)
+    station = build_station(scenario)
+    points = max((ev.point for ev in events if isinstance(ev, TaskArrived)), default=-1)
+    if points >= len(station.points):
+        raise ScenarioError(
+            f"--trace: '{trace}' names inspection point {points}, but scenario '{scenario.name}' "
+            f"has {len(station.points)}; pass the --scenario it ran on"
+        )
+    return TraceTimeline(events, station, scenario)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        _check(args)
+        if args.trace is not None:
+            timeline = load_timeline(args.trace, args.scenario)
+            viewer: LiveViewer | ReplayViewer = ReplayViewer(
+                timeline, args.host, args.port, speed=args.speed
+            )
+            what = f"replay of {args.trace}"
+        else:
+            viewer = _live(args)
+            what = "live view"
+    except (ScenarioError, PolicyError, MapFormatError, PortInUse) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    viewer.start()
+    print(f"gastwin {what}: open {viewer.url}  (Ctrl+C to stop)", flush=True)
+    try:
+        while not stop.wait(3600):
+            pass
+    finally:
+        viewer.stop()
+    return 0
