@@ -67,7 +67,7 @@ class MetricsFold:
         ] = {}  # id -> [arrival, priority, emergent, deadline, start]
         self.by_priority: dict[int, list[int]] = {}  # priority -> [generated, completed]
         self.generated = self.completed = self.dropped = self.carried = 0
-        self.emergent = self.emergent_on_time = 0
+        self.emergent = self.emergent_on_time = self.emergent_resolved = 0
         self.energy = self.charged = self.distance = 0.0
         self.wait_sum = 0.0
         self.started = 0
@@ -164,6 +164,7 @@ class MetricsFold:
                 self.flow_sum += ev.t - arrival
                 self.makespan = max(self.makespan, ev.t)
                 self._backlog -= 1
+                self.emergent_resolved += int(emergent)
                 if emergent and (deadline is None or ev.t <= deadline):
                     self.emergent_on_time += 1
         elif isinstance(ev, LegEnd):
@@ -176,6 +177,7 @@ class MetricsFold:
         elif isinstance(ev, Dropped):
             info = self.tasks.pop(ev.task)
             self.dropped += 1
+            self.emergent_resolved += int(info[2])
             self._q[info[1] - 1] -= 1
             self._backlog -= 1
         elif isinstance(ev, Decided):
@@ -219,7 +221,13 @@ class MetricsFold:
                 str(k): pct(v[1], v[0]) for k, v in sorted(self.by_priority.items())
             },
             "emergent": self.emergent,
-            "emergent_on_time_pct": pct(self.emergent_on_time, self.emergent),
+            # over the alarms that are decided: served, dropped, or open past their deadline
+            # (an open alarm still within its deadline may yet be on time)
+            "emergent_on_time_pct": pct(
+                self.emergent_on_time,
+                self.emergent_resolved
+                + sum(1 for v in self.tasks.values() if v[2] and v[3] is not None and v[3] <= end),
+            ),
             "energy_wh": self.energy,
             "charged_wh": self.charged,
             "mean_wait_min": self.wait_sum / self.started / 60.0 if self.started else 0.0,

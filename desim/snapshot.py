@@ -223,7 +223,7 @@ def restore_into(sim: Simulation, snap: Snapshot) -> None:
     sim.fault_rng = [restore_generator(state) for state in snap.fault_rng]
     sim.preempt_requests = [tuple(p) for p in snap.preempt_requests]  # type: ignore[misc]
     for ts in snap.tasks:
-        values = asdict(ts)
+        values = {f.name: getattr(ts, f.name) for f in fields(ts)}  # shallow: asdict deep-copies
         values["state"] = TaskState(ts.state)
         sim.tasks[ts.id] = Task(**values)
     for level in snap.waiting:
