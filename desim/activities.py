@@ -157,7 +157,8 @@ class Activities:
         reach = r.battery_wh / r.leg_wh_per_m if r.leg_wh_per_m > 0 else math.inf
         r.leg_stop_m = min(path.length_m, reach)
         r.leg_end_t = now + r.leg_stop_m / r.leg_speed_mps
-        waypoints = tuple((float(x), float(y)) for x, y in path.simplified().waypoints)
+        # a list first: tuple(<generator>) leaves odd-sized tuples on CPython's free lists
+        waypoints = tuple([(float(x), float(y)) for x, y in path.simplified().waypoints])
         purpose = "task" if status is Status.TRAVELLING else "dock"
         self.recorder.emit(
             LegStart(

@@ -54,7 +54,7 @@ class Path:
         seg = np.hypot(*np.diff(wp, axis=0).T) if wp.shape[0] > 1 else np.zeros(0)
         cum = np.concatenate(([0.0], np.cumsum(seg)))
         object.__setattr__(self, "waypoints", _readonly(wp))
-        object.__setattr__(self, "cells", tuple(Cell(int(r), int(c)) for r, c in self.cells))
+        object.__setattr__(self, "cells", tuple([Cell(int(r), int(c)) for r, c in self.cells]))
         object.__setattr__(self, "cumulative", _readonly(cum))
         object.__setattr__(self, "length_m", float(cum[-1]))
 
