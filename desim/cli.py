@@ -29,7 +29,7 @@ __all__ = ["main", "run_scenario"]
 DEFAULT_SCENARIO = "gas_station"
 #: Preference order for the default allocator, best measured first (benchmarks/allocators.md
 #: and docs/results/): the first one that is registered and can be built wins.
-BEST_SHIPPED = ("greedy",)
+BEST_SHIPPED = ("routing", "greedy")
 
 
 class _Parser(argparse.ArgumentParser):
