@@ -1,4 +1,5 @@
-"""The plant benchmark runs end to end (DESIGN.md habit 16): `--quick` in a subprocess."""
+"""Every benchmark runs end to end (DESIGN.md habit 16): ``--quick`` in a subprocess, ending
+with its ``ratio:`` line, plus what each one must also print."""
 
 from __future__ import annotations
 
@@ -11,17 +12,33 @@ import pytest
 
 ROOT = Path(__file__).parents[1]
 
+# script -> lines or fragments its quick run must print beside the final ratio
+BENCHMARKS = {
+    "plant.py": ["bare SimPy events/s"],
+    "twin.py": ["fork + 600 s look-ahead"],
+    "viewer.py": ["scene updates/s"] * 3,
+    "allocators.py": ["## Sanity"],
+    "training.py": ["MaskablePPO steps per CPU second"],
+    "planning.py": ["distance field"],
+}
+# how each script makes its short run
+QUICK = {"planning.py": ["--rows", "10", "--ompl-rows", "3"]}
+
 
 @pytest.mark.slow
-def test_plant_benchmark_quick_ends_with_the_ratio():
+@pytest.mark.parametrize("script", sorted(BENCHMARKS))
+def test_benchmark_quick_ends_with_the_ratio(script):
     done = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "plant.py"), "--quick"],
+        [sys.executable, str(ROOT / "benchmarks" / script), *QUICK.get(script, ["--quick"])],
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=900,
     )
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, done.stderr[-2000:]
     lines = done.stdout.strip().splitlines()
     assert lines, "the benchmark printed nothing"
     assert re.fullmatch(r"ratio: \d+\.\d+", lines[-1]), lines[-1]
+    for fragment in set(BENCHMARKS[script]):
+        want = BENCHMARKS[script].count(fragment)
+        assert sum(fragment in line for line in lines) >= want, (fragment, done.stdout[-2000:])

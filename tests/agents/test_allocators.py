@@ -9,9 +9,6 @@ later one much closer) gets that answer.
 
 from __future__ import annotations
 
-import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -210,18 +207,3 @@ def test_never_a_masked_action_on_the_larger_maps(name, base, robots, rate, seed
         },
     )
     checked_run(sc, name, seed)
-
-
-@pytest.mark.slow
-def test_allocator_benchmark_quick_ends_with_the_ratio():
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "allocators.py"), "--quick"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr
-    lines = done.stdout.strip().splitlines()
-    assert "## Sanity" in done.stdout
-    assert re.fullmatch(r"ratio: \d+\.\d+", lines[-1]), lines[-1]
