@@ -23,7 +23,7 @@ from torch import nn
 from agents.checkpoints import save_checkpoint
 from agents.env import StationEnv, observation_layout
 from agents.networks import SlotScorer
-from agents.ppo import TrainResult, _append_csv
+from agents.ppo import TrainResult, _append_csv, episode_means
 
 __all__ = ["Args", "ReplayBuffer", "td_targets", "train"]
 
@@ -239,15 +239,5 @@ def _row(
         "v_loss": float(np.mean(losses[-200:])) if losses else float("nan"),
         "entropy": eps,
     }
-    recent = episodes[-8:]
-    for key in (
-        "completion_pct",
-        "mean_wait_min",
-        "energy_wh",
-        "cost",
-        "mean_backlog",
-        "mean_deficit_wh",
-    ):
-        if recent:
-            row[key] = float(np.mean([m[key] for m in recent]))
+    row.update(episode_means(episodes))
     return row

@@ -471,6 +471,24 @@ def train(args: Args) -> TrainResult:
     )
 
 
+EPISODE_METRICS = (
+    "completion_pct",
+    "mean_wait_min",
+    "energy_wh",
+    "cost",
+    "mean_backlog",
+    "mean_deficit_wh",
+)
+
+
+def episode_means(episodes: list[dict[str, Any]], last: int = 8) -> dict[str, float]:
+    """Means of the headline metrics over the last ``last`` finished training episodes."""
+    recent = episodes[-last:]
+    if not recent:
+        return {}
+    return {key: float(np.mean([m[key] for m in recent])) for key in EPISODE_METRICS}
+
+
 def _log_row(
     iteration: int,
     step: int,
@@ -486,17 +504,7 @@ def _log_row(
         "reward_mean": float(roll.rewards.mean()),
         **stats,
     }
-    recent = episodes[-8:]
-    if recent:
-        for key in (
-            "completion_pct",
-            "mean_wait_min",
-            "energy_wh",
-            "cost",
-            "mean_backlog",
-            "mean_deficit_wh",
-        ):
-            row[key] = float(np.mean([m[key] for m in recent]))
+    row.update(episode_means(episodes))
     return row
 
 

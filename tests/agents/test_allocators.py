@@ -18,8 +18,9 @@ from hypothesis import strategies as st
 from desim.cli import main as cli_main
 from desim.decision import Decision
 from desim.policy import available_policies, make_policy
-from desim.scenario import Scenario, load_scenario, parse_scenario, with_overrides
+from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
+from tests.desim.helpers import layout_scenario
 
 ROOT = Path(__file__).parents[2]
 ALLOCATORS = ("ly", "pso", "ga", "aco", "auction", "matching", "patrol", "routing")
@@ -36,20 +37,7 @@ TWO_POINTS = """\
 
 def two_points(tmp_path: Path) -> Scenario:
     """One robot at the dock; point 0 is 1 m away, point 1 is 8 m away; no arrivals, no noise."""
-    (tmp_path / "two.txt").write_text(TWO_POINTS)
-    data = {
-        "name": "two_points",
-        "station": {"layout": "two.txt"},
-        "robots": {"count": 1},
-        "tasks": {
-            "routine_rate_per_min": 0.0,
-            "kinds": {"gauge_reading": {"service_s": 30.0, "inspect_wh": 1.0}},
-            "emergent": {"rate_per_min": 0.0},
-        },
-        "noise": {"speed_noise": 0.0, "energy_noise": 0.0, "service_noise": 0.0},
-        "horizon": {"slot_s": 60.0, "horizon_slots": 5},
-    }
-    return parse_scenario(data, "two_points", base_dir=str(tmp_path))
+    return layout_scenario(tmp_path, "two_points", TWO_POINTS)
 
 
 def checked_run(scenario: Scenario, name: str, seed: int) -> Simulation:

@@ -34,12 +34,12 @@ CORRIDOR = """\
 """
 
 
-def corridor_scenario(tmp_path: Path, **overrides: Any) -> Scenario:
-    """One robot, one dock, one point 7 m away; no arrivals, no noise."""
-    (tmp_path / "corridor.txt").write_text(CORRIDOR)
+def layout_scenario(tmp_path: Path, name: str, layout: str, **overrides: Any) -> Scenario:
+    """One robot on ``layout`` (written to tmp_path), one 30 s task kind; no arrivals, no noise."""
+    (tmp_path / f"{name}.txt").write_text(layout)
     data = {
-        "name": "corridor",
-        "station": {"layout": "corridor.txt"},
+        "name": name,
+        "station": {"layout": f"{name}.txt"},
         "robots": {"count": 1},
         "tasks": {
             "routine_rate_per_min": 0.0,
@@ -49,8 +49,13 @@ def corridor_scenario(tmp_path: Path, **overrides: Any) -> Scenario:
         "noise": {"speed_noise": 0.0, "energy_noise": 0.0, "service_noise": 0.0},
         "horizon": {"slot_s": 60.0, "horizon_slots": 5},
     }
-    sc = parse_scenario(data, "corridor", base_dir=str(tmp_path))
+    sc = parse_scenario(data, name, base_dir=str(tmp_path))
     return with_overrides(sc, **overrides) if overrides else sc
+
+
+def corridor_scenario(tmp_path: Path, **overrides: Any) -> Scenario:
+    """One robot, one dock, one point 7 m away; no arrivals, no noise."""
+    return layout_scenario(tmp_path, "corridor", CORRIDOR, **overrides)
 
 
 def tiny(**overrides: Any) -> Scenario:
