@@ -15,8 +15,6 @@ import zipfile
 from pathlib import Path as FsPath
 from typing import Any
 
-import torch
-
 from desim.errors import PolicyError
 
 __all__ = ["FORMAT", "CheckpointError", "load_checkpoint", "save_checkpoint"]
@@ -35,6 +33,8 @@ def save_checkpoint(path: str | FsPath, data: dict[str, Any]) -> None:
     """Write ``data`` (with ``format`` set) atomically: a crash never leaves half a file."""
     path = FsPath(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    import torch  # here, not at module level: CheckpointError must import without torch
+
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save({**data, "format": FORMAT}, tmp)
     tmp.replace(path)
@@ -47,6 +47,8 @@ def load_checkpoint(
     path = FsPath(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found")
+    import torch
+
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except (

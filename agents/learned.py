@@ -1,28 +1,34 @@
-"""Learned allocators as plant policies: a checkpoint answers decisions (greedy in its output).
+"""Learned allocators as plant policies: a checkpoint answers decisions.
 
 The shipped checkpoints live in ``agents/checkpoints/`` as ``<algo>-<scenario>.pt`` with a
 model card (``MODEL_CARD.md``) giving the exact command, seed and steps that made each. The
 policy ``dtppo`` on scenario S loads ``dtppo-S.pt``, or ``dtppo-gas_station.pt`` when there is
 no checkpoint for S (observation shapes must fit: a checkpoint for another shape is refused).
+
+Registering these names imports neither torch nor gymnasium: the policy registry is loaded by
+every ``python -m desim.scenario``, and torch alone took about a second to import. The policy
+class (:class:`agents.learned_policy.LearnedPolicy`, also reachable here) loads on first use.
 """
 
 from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path as FsPath
+from typing import Any
 
-import numpy as np
-import torch
-from torch import nn
-
-from agents.checkpoints import CheckpointError, load_checkpoint
-from agents.env import observation_size, observe
-from agents.networks import ObsLayout, SlotScorer, mlp
-from desim.decision import Decision
+from agents.checkpoints import CheckpointError
 from desim.policy import register_policy
 from desim.scenario import Scenario
 
-__all__ = ["LearnedPolicy", "shipped_checkpoint"]
+__all__ = ["shipped_checkpoint"]  # and LearnedPolicy, loaded lazily (module __getattr__)
+
+
+def __getattr__(name: str) -> Any:
+    if name == "LearnedPolicy":
+        from agents.learned_policy import LearnedPolicy
+
+        return LearnedPolicy
+    raise AttributeError(f"module 'agents.learned' has no attribute '{name}'")
 
 
 def shipped_checkpoint(algo: str, scenario: str) -> FsPath:
@@ -35,58 +41,10 @@ def shipped_checkpoint(algo: str, scenario: str) -> FsPath:
     raise CheckpointError(f"{folder}/{algo}-{scenario}.pt: no shipped checkpoint for '{algo}'")
 
 
-def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
-    """Rebuild the scoring network of a checkpoint (slot scorer, or a plain MLP)."""
-    try:
-        if data.get("net") == "slot":
-            net: nn.Module = SlotScorer(ObsLayout(*data["layout"]), int(data["hidden"]))
-        else:
-            net = mlp(int(data["obs_dim"]), int(data["n_actions"]), int(data["hidden"]))
-        net.load_state_dict(data[key])
-    except (KeyError, RuntimeError, TypeError, ValueError) as err:
-        raise CheckpointError(
-            f"{path}: network weights do not fit ({str(err).splitlines()[0][:120]})"
-        ) from None
-    return net
-
-
-class LearnedPolicy:
-    """Acts by sampling a checkpoint's masked actor (PPO, seeded) or greedily on its Q-values
-    (DQN); ``deterministic`` overrides."""
-
-    def __init__(
-        self, checkpoint: str | FsPath, scenario: Scenario, deterministic: bool | None = None
-    ):
-        self.path = FsPath(checkpoint)
-        n_actions = scenario.tasks.candidates + 2
-        data = load_checkpoint(self.path, obs_dim=observation_size(scenario), n_actions=n_actions)
-        key = "actor" if "actor" in data else "q"
-        if key not in data:
-            raise CheckpointError(f"{self.path}: has neither 'actor' nor 'q' weights")
-        self.algo = data["algo"]
-        # a PPO actor is a stochastic policy and is evaluated as one (seeded by reset); its
-        # argmax prefers "wait", the one action that gets all of its probability mass, even
-        # where serving some task is far more likely; a Q-network acts greedily
-        self.deterministic = key == "q" if deterministic is None else deterministic
-        self._rng = np.random.default_rng(0)
-        self.net = _scorer_from(data, key, self.path)
-        self.net.eval()
-
-    def reset(self, seed: int) -> None:
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5, 1)))
-
-    def act(self, decision: Decision) -> int:
-        with torch.no_grad():
-            out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0].astype(float)
-        out = np.where(decision.mask, out, -np.inf)
-        if self.deterministic:
-            return int(np.argmax(out))
-        probs = np.exp(out - out.max())  # the actor's masked softmax
-        return int(self._rng.choice(len(probs), p=probs / probs.sum()))
-
-
 def _factory(algo: str):
-    def make(scenario: Scenario) -> LearnedPolicy:
+    def make(scenario: Scenario):
+        from agents.learned_policy import LearnedPolicy
+
         return LearnedPolicy(shipped_checkpoint(algo, scenario.name), scenario)
 
     return make

@@ -1,0 +1,71 @@
+"""The policy of a learned allocator: a checkpoint's network answers decisions.
+
+PPO checkpoints are sampled (seeded by ``reset``); Q-networks act greedily. See
+:mod:`agents.learned` for the registered names and the shipped checkpoints.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.checkpoints import CheckpointError, load_checkpoint
+from agents.env import observation_size, observe
+from agents.networks import ObsLayout, SlotScorer, mlp
+from desim.decision import Decision
+from desim.scenario import Scenario
+
+__all__ = ["LearnedPolicy"]
+
+
+def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
+    """Rebuild the scoring network of a checkpoint (slot scorer, or a plain MLP)."""
+    try:
+        if data.get("net") == "slot":
+            net: nn.Module = SlotScorer(ObsLayout(*data["layout"]), int(data["hidden"]))
+        else:
+            net = mlp(int(data["obs_dim"]), int(data["n_actions"]), int(data["hidden"]))
+        net.load_state_dict(data[key])
+    except (KeyError, RuntimeError, TypeError, ValueError) as err:
+        raise CheckpointError(
+            f"{path}: network weights do not fit ({str(err).splitlines()[0][:120]})"
+        ) from None
+    return net
+
+
+class LearnedPolicy:
+    """Acts by sampling a checkpoint's masked actor (PPO, seeded) or greedily on its Q-values
+    (DQN); ``deterministic`` overrides."""
+
+    def __init__(
+        self, checkpoint: str | FsPath, scenario: Scenario, deterministic: bool | None = None
+    ):
+        self.path = FsPath(checkpoint)
+        n_actions = scenario.tasks.candidates + 2
+        data = load_checkpoint(self.path, obs_dim=observation_size(scenario), n_actions=n_actions)
+        key = "actor" if "actor" in data else "q"
+        if key not in data:
+            raise CheckpointError(f"{self.path}: has neither 'actor' nor 'q' weights")
+        self.algo = data["algo"]
+        # a PPO actor is a stochastic policy and is evaluated as one (seeded by reset); its
+        # argmax prefers "wait", the one action that gets all of its probability mass, even
+        # where serving some task is far more likely; a Q-network acts greedily
+        self.deterministic = key == "q" if deterministic is None else deterministic
+        self._rng = np.random.default_rng(0)
+        self.net = _scorer_from(data, key, self.path)
+        self.net.eval()
+
+    def reset(self, seed: int) -> None:
+        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5, 1)))
+
+    def act(self, decision: Decision) -> int:
+        with torch.no_grad():
+            out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0].astype(float)
+        out = np.where(decision.mask, out, -np.inf)
+        if self.deterministic:
+            return int(np.argmax(out))
+        probs = np.exp(out - out.max())  # the actor's masked softmax
+        return int(self._rng.choice(len(probs), p=probs / probs.sum()))
