@@ -21,7 +21,7 @@ from scipy import stats
 from desim.errors import PolicyError, ScenarioError
 from desim.metrics import METRIC_LABELS
 from desim.policy import Policy, make_policy
-from desim.scenario import Scenario, load_scenario, with_overrides
+from desim.scenario import Scenario, load_scenario, with_run_options
 from desim.sim import Simulation
 from desim.station import build_station
 
@@ -96,14 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
-        scenario = load_scenario(args.scenario)
-        updates: dict[str, Any] = {}
-        if args.horizon_slots is not None:
-            updates["horizon.horizon_slots"] = args.horizon_slots
-        if args.rate is not None:
-            updates["tasks.routine_rate_per_min"] = args.rate
-        if updates:
-            scenario = with_overrides(scenario, **updates)
+        scenario = with_run_options(
+            load_scenario(args.scenario), horizon_slots=args.horizon_slots, rate=args.rate
+        )
         seeds = parse_seeds(args.seeds)
         if args.checkpoint:
             from agents.learned import LearnedPolicy

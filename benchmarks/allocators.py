@@ -45,7 +45,7 @@ from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of t
 
 from desim.errors import PolicyError  # noqa: E402 - after the sys.path line
 from desim.policy import available_policies, make_policy  # noqa: E402
-from desim.scenario import Scenario, load_scenario, with_overrides  # noqa: E402
+from desim.scenario import Scenario, load_scenario, with_run_options  # noqa: E402
 from desim.sim import Simulation  # noqa: E402
 from desim.station import StationMap, build_station  # noqa: E402
 
@@ -93,15 +93,12 @@ _STATIONS: dict[str, StationMap] = {}  # per worker process: one station per sce
 
 
 def scenario_of(job: Job) -> Scenario:
-    sc = load_scenario(job.scenario)
-    updates: dict[str, object] = {}
-    if job.rate is not None:
-        updates["tasks.routine_rate_per_min"] = job.rate
-    if job.robots is not None:
-        updates["robots.count"] = job.robots
-    if job.horizon_slots is not None:
-        updates["horizon.horizon_slots"] = job.horizon_slots
-    return with_overrides(sc, **updates) if updates else sc
+    return with_run_options(
+        load_scenario(job.scenario),
+        horizon_slots=job.horizon_slots,
+        robots=job.robots,
+        rate=job.rate,
+    )
 
 
 def run_job(job: Job) -> Result:

@@ -18,13 +18,13 @@ from desim.errors import PolicyError, ScenarioError
 from desim.load import offered_load
 from desim.metrics import METRIC_LABELS
 from desim.policy import available_policies, make_policy
-from desim.scenario import Scenario, builtin_names, load_scenario, with_overrides
+from desim.scenario import Scenario, builtin_names, load_scenario, with_overrides, with_run_options
 from desim.sim import Simulation
 from desim.station import build_station
 from desim.trace import Recorder
 from planning import MapFormatError
 
-__all__ = ["main", "run_scenario"]
+__all__ = ["default_policy", "main", "run_scenario"]
 
 DEFAULT_SCENARIO = "gas_station"
 #: Preference order for the default allocator, best measured first (benchmarks/allocators.md
@@ -83,7 +83,7 @@ def _hand_over_to_viewer(args: argparse.Namespace) -> int:
     return 0  # only when execv is replaced (tests)
 
 
-def _default_policy(scenario: Scenario) -> str:
+def default_policy(scenario: Scenario) -> str:
     """The best shipped allocator that can be built for ``scenario`` (a learned one needs its
     checkpoint), else the scenario's own default."""
     names = available_policies()
@@ -98,14 +98,9 @@ def _default_policy(scenario: Scenario) -> str:
 
 
 def _apply_overrides(scenario: Scenario, args: argparse.Namespace) -> Scenario:
-    updates: dict[str, Any] = {}
-    if args.horizon_slots is not None:
-        updates["horizon.horizon_slots"] = args.horizon_slots
-    if args.robots is not None:
-        updates["robots.count"] = args.robots
-    if args.rate is not None:
-        updates["tasks.routine_rate_per_min"] = args.rate
-    return with_overrides(scenario, **updates) if updates else scenario
+    return with_run_options(
+        scenario, horizon_slots=args.horizon_slots, robots=args.robots, rate=args.rate
+    )
 
 
 def run_scenario(
@@ -211,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _list()
             return 0
         scenario = _apply_overrides(load_scenario(args.scenario), args)
-        policy_name = args.policy or _default_policy(scenario)
+        policy_name = args.policy or default_policy(scenario)
         seed = scenario.seed if args.seed is None else args.seed
         if seed < 0:
             raise ScenarioError(f"--seed: {seed} is negative, expected 0 or more")

@@ -16,10 +16,9 @@ import threading
 from collections.abc import Sequence
 from typing import NoReturn
 
-from desim.cli import BEST_SHIPPED, DEFAULT_SCENARIO
+from desim.cli import DEFAULT_SCENARIO, default_policy
 from desim.errors import PolicyError, ScenarioError
-from desim.policy import available_policies, make_policy
-from desim.scenario import Scenario, builtin_names, load_scenario
+from desim.scenario import builtin_names, load_scenario
 from desim.station import build_station
 from desim.trace import RunStart, TaskArrived, read_trace
 from planning import MapFormatError
@@ -57,19 +56,6 @@ def _parser() -> argparse.ArgumentParser:
         help="draw the twin's robot beyond this gap (m)",
     )
     return p
-
-
-def default_policy(scenario: Scenario) -> str:
-    """The best shipped allocator that builds for ``scenario``, as ``desim.scenario`` picks it."""
-    names = available_policies()
-    for name in BEST_SHIPPED:
-        if name in names:
-            try:
-                make_policy(name, scenario)
-            except PolicyError:
-                continue
-            return name
-    return scenario.policy
 
 
 def _check(args: argparse.Namespace) -> None:

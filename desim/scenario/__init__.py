@@ -36,6 +36,7 @@ __all__ = [
     "builtin_names",
     "load_scenario",
     "with_overrides",
+    "with_run_options",
 ]
 
 
@@ -326,6 +327,24 @@ def with_overrides(scenario: Scenario, **dotted: Any) -> Scenario:
             raise ScenarioError(f"override '{key}': unknown field")
         node[parts[-1]] = value
     return parse_scenario(data, f"scenario '{scenario.name}'", base_dir=scenario.base_dir)
+
+
+def with_run_options(
+    scenario: Scenario,
+    *,
+    horizon_slots: int | None = None,
+    robots: int | None = None,
+    rate: float | None = None,
+) -> Scenario:
+    """The variant the command-line options ask for (None leaves a field as it is)."""
+    updates: dict[str, Any] = {}
+    if horizon_slots is not None:
+        updates["horizon.horizon_slots"] = horizon_slots
+    if robots is not None:
+        updates["robots.count"] = robots
+    if rate is not None:
+        updates["tasks.routine_rate_per_min"] = rate
+    return with_overrides(scenario, **updates) if updates else scenario
 
 
 def offered_load(arrival_per_s: float, mean_busy_s: float, robots: int) -> float:

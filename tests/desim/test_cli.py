@@ -30,11 +30,11 @@ def test_default_run_prints_the_metrics_table():
 def test_json_is_one_object_with_the_metrics(capsys):
     assert main(["--scenario", "tiny", "--seed", "1", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    from desim.cli import _default_policy
+    from desim.cli import default_policy
     from desim.scenario import load_scenario
 
     assert data["scenario"] == "tiny" and data["seed"] == 1
-    assert data["policy"] == _default_policy(load_scenario("tiny"))
+    assert data["policy"] == default_policy(load_scenario("tiny"))
     assert 0 <= data["completion_pct"] <= 100 and len(data["digest"]) == 64
 
 
