@@ -39,6 +39,7 @@ class Args:
     num_envs: int = 4
     horizon_slots: int | None = None
     reward: str = "cost"
+    work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
     gamma: float = 0.999  # per slot of simulated time
     lr: float = 3e-4
     buffer_size: int = 50_000
@@ -130,9 +131,19 @@ def train(args: Args) -> TrainResult:
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
-    first = StationEnv(args.scenario, reward=args.reward, horizon_slots=args.horizon_slots)
+    first = StationEnv(
+        args.scenario,
+        reward=args.reward,
+        horizon_slots=args.horizon_slots,
+        work_conserving=args.work_conserving,
+    )
     envs = [first] + [
-        StationEnv(first.scenario, reward=args.reward, station=first.station)
+        StationEnv(
+            first.scenario,
+            reward=args.reward,
+            station=first.station,
+            work_conserving=args.work_conserving,
+        )
         for _ in range(args.num_envs - 1)
     ]
     layout = observation_layout(first.scenario)

@@ -9,6 +9,14 @@ term is in ``info["reward_terms"]``. ``action_masks()`` gives the current mask (
 convention), and ``info["action_mask"]`` carries it too; a masked action is carried out as
 "wait" and flagged in ``info["masked_action"]``.
 
+``work_conserving`` (default True) narrows the plant's mask for a learning agent: "wait" is
+invalid while some candidate task is valid (outside preemptive decisions, where "wait" means
+carry on). The rule is greedy's own; without it value-based and cost-reward agents learned
+to idle, since the energy of serving a task shows in the step's reward at once while the
+backlog it saves shows only later (see docs/results/README.md). ``effective_mask`` is the
+one place the rule lives; the learned policies apply it at evaluation as their checkpoint
+says.
+
 ``plant`` selects what is wrapped: ``"physical"`` (noise, faults: the ground truth),
 ``"twin"`` (the nominal model, no noise) or ``"both"``: the physical plant, plus
 :meth:`StationEnv.twin_env` to start twin rollouts from its current state (DTPPO).
@@ -44,7 +52,14 @@ from desim.snapshot import Snapshot
 from desim.station import StationMap, build_station
 from desim.trace import Recorder
 
-__all__ = ["ENV_ID", "StationEnv", "observation_layout", "observation_size", "observe"]
+__all__ = [
+    "ENV_ID",
+    "StationEnv",
+    "effective_mask",
+    "observation_layout",
+    "observation_size",
+    "observe",
+]
 
 ENV_ID = "gastwin/Station-v0"
 CANDIDATE_FEATURES = 9
@@ -116,6 +131,11 @@ def observe(decision: Decision) -> np.ndarray:
     return np.clip(np.asarray(out, dtype=np.float32), -10.0, 10.0)
 
 
+def effective_mask(decision: Decision, work_conserving: bool) -> np.ndarray:
+    """The decision's mask, without "wait" while a task is valid if ``work_conserving``."""
+    return decision.conserving_mask() if work_conserving else decision.mask.copy()
+
+
 class StationEnv(gym.Env):
     """The plant as a Gymnasium environment (see the module docstring)."""
 
@@ -128,6 +148,7 @@ class StationEnv(gym.Env):
         reward: str = "lyapunov",
         horizon_slots: int | None = None,
         station: StationMap | None = None,
+        work_conserving: bool = True,
     ):
         if plant not in ("physical", "twin", "both"):
             raise ValueError(f"plant: '{plant}' is not one of physical, twin, both")
@@ -139,6 +160,7 @@ class StationEnv(gym.Env):
         self.scenario = sc
         self.plant = plant
         self.reward_kind = reward
+        self.work_conserving = work_conserving
         self.station = station if station is not None else build_station(sc)
         n = sc.tasks.candidates + 2
         self.action_space = gym.spaces.Discrete(n)
@@ -180,7 +202,7 @@ class StationEnv(gym.Env):
         self.decision = self.sim.run_until_decision()
         if self.decision is None:  # a horizon without any decision: nothing to learn
             return self._last_obs.copy(), {"action_mask": self._dead_mask()}
-        return self._obs(), {"action_mask": self.decision.mask.copy()}
+        return self._obs(), {"action_mask": self.action_masks()}
 
     def step(self, action: int):
         if self.sim is None:
@@ -195,7 +217,8 @@ class StationEnv(gym.Env):
             return self._last_obs.copy(), 0.0, False, True, info
         before = self.sim.queue_state()
         action = int(action)
-        masked = not (0 <= action < self.decision.n_actions and self.decision.mask[action])
+        valid = self.action_masks()
+        masked = not (0 <= action < self.decision.n_actions and valid[action])
         if masked:  # an agent that ignores the mask gets "wait", and is told so in info
             action = self.decision.wait_action
         self.sim.answer(self.decision, action)
@@ -210,7 +233,7 @@ class StationEnv(gym.Env):
             info["action_mask"] = self._dead_mask()
             obs = self._last_obs.copy()
         else:
-            info["action_mask"] = self.decision.mask.copy()
+            info["action_mask"] = self.action_masks()
             obs = self._obs()
         return obs, float(reward), False, truncated, info
 
@@ -224,12 +247,18 @@ class StationEnv(gym.Env):
         """The valid actions of the pending decision (all-False but 'wait' when none)."""
         if self.decision is None:
             return self._dead_mask()
-        return self.decision.mask.copy()
+        return effective_mask(self.decision, self.work_conserving)
 
     # ------------------------------------------------------------------ DTPPO helpers
     def twin_env(self) -> StationEnv:
         """A twin environment whose next reset starts from this plant's current state."""
-        env = StationEnv(self.scenario, plant="twin", reward=self.reward_kind, station=self.station)
+        env = StationEnv(
+            self.scenario,
+            plant="twin",
+            reward=self.reward_kind,
+            station=self.station,
+            work_conserving=self.work_conserving,
+        )
         return env
 
     def snapshot(self) -> Snapshot:

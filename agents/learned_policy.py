@@ -6,6 +6,7 @@ PPO checkpoints are sampled (seeded by ``reset``); Q-networks act greedily. See
 
 from __future__ import annotations
 
+import json
 from pathlib import Path as FsPath
 
 import numpy as np
@@ -13,7 +14,7 @@ import torch
 from torch import nn
 
 from agents.checkpoints import CheckpointError, load_checkpoint
-from agents.env import observation_size, observe
+from agents.env import effective_mask, observation_size, observe
 from agents.networks import ObsLayout, SlotScorer, mlp
 from desim.decision import Decision
 from desim.scenario import Scenario
@@ -50,6 +51,11 @@ class LearnedPolicy:
         if key not in data:
             raise CheckpointError(f"{self.path}: has neither 'actor' nor 'q' weights")
         self.algo = data["algo"]
+        try:  # the action rule it was trained under (absent in older checkpoints: off)
+            trained = json.loads(data.get("args") or "{}")
+        except (TypeError, ValueError):
+            raise CheckpointError(f"{self.path}: its training arguments are not JSON") from None
+        self.work_conserving = bool(trained.get("work_conserving", False))
         # a PPO actor is a stochastic policy and is evaluated as one (seeded by reset); its
         # argmax prefers "wait", the one action that gets all of its probability mass, even
         # where serving some task is far more likely; a Q-network acts greedily
@@ -64,7 +70,7 @@ class LearnedPolicy:
     def act(self, decision: Decision) -> int:
         with torch.no_grad():
             out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0].astype(float)
-        out = np.where(decision.mask, out, -np.inf)
+        out = np.where(effective_mask(decision, self.work_conserving), out, -np.inf)
         if self.deterministic:
             return int(np.argmax(out))
         probs = np.exp(out - out.max())  # the actor's masked softmax

@@ -9,6 +9,8 @@ prediction (the plant's estimates, and its own noise streams as they stand).
 
 from __future__ import annotations
 
+import numpy as np
+
 from agents.lyapunov import reward_terms
 from desim.decision import Decision
 from desim.policy import Policy, make_policy, register_policy
@@ -38,9 +40,15 @@ class LyapunovPolicy:
     either end is counted pro rata (``count_running``), since the plant accounts an
     activity's energy only when it ends.
 
+    With ``work_conserving`` (the default) "wait" is not among the actions tried while some
+    task is valid (:meth:`desim.decision.Decision.conserving_mask`, the rule of greedy and of
+    the learned allocators): one step of drift-plus-penalty otherwise prefers idling, whose
+    energy saving shows within the interval while the backlog it costs shows only later (it
+    waited at 75 % of its decisions and completed fewer tasks than random).
+
     Parameters (defaults): ``lookahead_s`` 300.0, ``until_decision`` True, ``base`` "greedy",
     ``count_running`` True, ``common_interval`` True (False: each action over its own
-    interval, the literal reading, kept for comparison).
+    interval, the literal reading, kept for comparison), ``work_conserving`` True.
     """
 
     def __init__(
@@ -52,11 +60,13 @@ class LyapunovPolicy:
         base: str = "greedy",
         count_running: bool = True,
         common_interval: bool = True,
+        work_conserving: bool = True,
     ):
         self.lookahead_s = lookahead_s
         self.until_decision = until_decision
         self.count_running = count_running
         self.common_interval = common_interval
+        self.work_conserving = work_conserving
         self._base_name = base
         self._base: Policy | None = make_policy(base, scenario) if scenario is not None else None
         self._seed = 0
@@ -71,7 +81,8 @@ class LyapunovPolicy:
         return self._base
 
     def act(self, decision: Decision) -> int:
-        valid = decision.valid_actions()
+        mask = decision.conserving_mask() if self.work_conserving else decision.mask
+        valid = [int(a) for a in np.flatnonzero(mask)]
         if len(valid) == 1:
             return valid[0]
         rewards = self.rewards(decision, valid)

@@ -73,6 +73,7 @@ class Args:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     hidden: int = 64
+    work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
     twin_ratio: float = 1.0  # twin steps per physical step
     actor_data: str = "twin"  # twin | phys | both (only phys for drl)
     critic_data: str = "phys"
@@ -330,9 +331,21 @@ class TrainResult:
 
 
 def _make_envs(args: Args, plant: str, reward: str, count: int) -> list[StationEnv]:
-    first = StationEnv(args.scenario, plant=plant, reward=reward, horizon_slots=args.horizon_slots)
+    first = StationEnv(
+        args.scenario,
+        plant=plant,
+        reward=reward,
+        horizon_slots=args.horizon_slots,
+        work_conserving=args.work_conserving,
+    )
     rest = [
-        StationEnv(first.scenario, plant=plant, reward=reward, station=first.station)
+        StationEnv(
+            first.scenario,
+            plant=plant,
+            reward=reward,
+            station=first.station,
+            work_conserving=args.work_conserving,
+        )
         for _ in range(count - 1)
     ]
     return [first, *rest]

@@ -73,3 +73,12 @@ class Decision:
 
     def valid_actions(self) -> list[int]:
         return [int(a) for a in np.flatnonzero(self.mask)]
+
+    def conserving_mask(self) -> np.ndarray:
+        """The mask without "wait" while some candidate task is valid (a work-conserving
+        allocator never idles beside feasible work); preemptive decisions keep "wait"
+        (carry on)."""
+        mask = self.mask.copy()
+        if not self.preemptive and mask[: self.n_slots].any():
+            mask[self.wait_action] = False
+        return mask

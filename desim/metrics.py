@@ -36,6 +36,7 @@ __all__ = ["METRIC_LABELS", "MetricsFold", "compute_metrics"]
 
 METRIC_LABELS: dict[str, str] = {
     "completion_pct": "completion rate (%)",
+    "ceiling_pct": "completion ceiling (%)",
     "emergent_on_time_pct": "emergent on time (%)",
     "energy_wh": "system energy (Wh)",
     "mean_wait_min": "mean waiting time (min)",
@@ -71,6 +72,7 @@ class MetricsFold:
         self.energy = self.charged = self.distance = 0.0
         self.wait_sum = 0.0
         self.started = 0
+        self._ready_t: list[float] = []  # arrival + service of each arrived task
         self.flow_sum = 0.0
         self.makespan = 0.0
         self.decisions = self.faults = self.preempted = self.requeued = self.events = 0
@@ -123,6 +125,7 @@ class MetricsFold:
             self._busy(ev.robot, ev.t, False)
         if isinstance(ev, TaskArrived):
             self.generated += 1
+            self._ready_t.append(ev.t + ev.service_s)
             self.tasks[ev.task] = [ev.t, ev.priority, ev.emergent, ev.deadline_t, None]
             self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
             self.emergent += int(ev.emergent)
@@ -217,6 +220,12 @@ class MetricsFold:
             "completed": self.completed,
             "dropped": self.dropped,
             "completion_pct": pct(self.completed, self.generated),
+            # no allocator completes a task that arrives less than its service time before
+            # the end, even with a robot standing at its point (tasks carried into a resumed
+            # run count as completable)
+            "ceiling_pct": pct(
+                self.carried + sum(1 for x in self._ready_t if x <= end), self.generated
+            ),
             "completion_pct_by_priority": {
                 str(k): pct(v[1], v[0]) for k, v in sorted(self.by_priority.items())
             },

@@ -26,7 +26,11 @@ def _play(env, seed, rng):
     steps, rewards, terms = 0, [], []
     while True:
         mask = env.action_masks()
-        assert mask.dtype == bool and mask[-1]  # wait is always allowed
+        assert mask.dtype == bool and mask.any()
+        d = env.unwrapped.decision
+        if d is not None:  # work-conserving: wait exactly when no task is valid (or preemptive)
+            tasks_valid = bool(d.mask[: d.n_slots].any())
+            assert mask[-1] == (not tasks_valid or d.preemptive or not env.work_conserving)
         obs, r, term, trunc, info = env.step(int(rng.choice(np.flatnonzero(mask))))
         assert env.observation_space.contains(obs)
         assert not info["masked_action"]
@@ -86,3 +90,37 @@ def test_maskable_ppo_trains_unchanged():
     obs, _ = env.reset(seed=1)
     action, _ = model.predict(obs, action_masks=env.action_masks(), deterministic=True)
     assert env.action_masks()[int(action)]
+
+
+def test_work_conserving_off_keeps_the_plants_mask():
+    env = StationEnv("tiny", work_conserving=False)
+    env.reset(seed=3)
+    for _ in range(20):
+        assert np.array_equal(env.action_masks(), env.decision.mask)
+        _, _, _, trunc, _ = env.step(int(np.flatnonzero(env.action_masks())[0]))
+        if trunc:
+            break
+
+
+def test_conserving_mask_drops_wait_only_beside_valid_work_and_keeps_preemptive_waits():
+    from tests.desim.helpers import tiny
+
+    from desim.sim import Simulation
+
+    sc = tiny(**{"tasks.preempt": True, "tasks.emergent.rate_per_min": 0.2})
+    sim = Simulation(sc, seed=5)
+    seen = {"dropped": 0, "kept_preemptive": 0, "kept_idle": 0}
+    while (d := sim.run_until_decision()) is not None:
+        m = d.conserving_mask()
+        assert np.array_equal(m[: d.wait_action], d.mask[: d.wait_action])  # only wait changes
+        if d.preemptive:
+            assert m[d.wait_action] == d.mask[d.wait_action]
+            seen["kept_preemptive"] += 1
+        elif d.mask[: d.n_slots].any():
+            assert not m[d.wait_action]
+            seen["dropped"] += 1
+        else:
+            assert m[d.wait_action]
+            seen["kept_idle"] += 1
+        sim.answer(d, int(np.flatnonzero(m)[0]))
+    assert seen["dropped"] > 0 and seen["kept_preemptive"] > 0

@@ -54,3 +54,17 @@ def test_queue_state_backlog_integral_matches_metric():
     m = sim.metrics()
     assert qs.backlog_min == pytest.approx(m["mean_backlog"] * m["horizon_min"])
     assert qs.energy_wh == pytest.approx(m["energy_wh"])
+
+
+def test_ceiling_counts_the_tasks_that_fit_before_the_end_and_bounds_completion():
+    sc = tiny(**{"horizon.horizon_slots": 60})
+    sim = Simulation(sc, seed=4)
+    pol = make_policy("greedy", sc)
+    pol.reset(4)
+    sim.run(pol)
+    m = sim.metrics()
+    arrived = [e for e in sim.recorder.events if e.kind == "task_arrived"]
+    fit = sum(1 for e in arrived if e.t + e.service_s <= m["horizon_min"] * 60.0)
+    assert fit < len(arrived)  # this seed has a task too late to finish
+    assert m["ceiling_pct"] == pytest.approx(100.0 * fit / len(arrived))
+    assert m["completion_pct"] <= m["ceiling_pct"]
