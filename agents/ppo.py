@@ -38,8 +38,10 @@ import torch
 from torch import nn
 
 from agents.checkpoints import load_checkpoint, save_checkpoint
-from agents.env import StationEnv, observation_layout
+from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
+from agents.vec import EnvBatch, EnvSpec, make_batch
+from desim.scenario import load_scenario, with_overrides
 
 __all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
 
@@ -74,6 +76,7 @@ class Args:
     max_grad_norm: float = 0.5
     hidden: int = 64
     work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
+    workers: int = 0  # worker processes for the envs (0: in this process; agents.vec)
     twin_ratio: float = 1.0  # twin steps per physical step
     actor_data: str = "twin"  # twin | phys | both (only phys for drl)
     critic_data: str = "phys"
@@ -186,35 +189,36 @@ class Rollout:
 
 
 class Collector:
-    """Steps a list of environments in lock step with the current policy (in-process)."""
+    """Steps a batch of environments (:mod:`agents.vec`) in lock step with the current policy."""
 
-    def __init__(self, envs: list[StationEnv], seeds: list[int], args: Args, source=None):
+    def __init__(self, envs: EnvBatch, seeds: list[int], args: Args, source: EnvBatch | None = None):
         self.envs = envs
         self.source = source  # for twin collectors: physical envs to sync from
         self.seeds = list(seeds)
         self.gamma = args.gamma
         self.time_discount = args.time_discount
-        self.slot_s = envs[0].scenario.horizon.slot_s
+        self.slot_s = envs.scenario.horizon.slot_s
         self.episodes: list[dict[str, Any]] = []
-        self.obs = np.stack([self._reset(i) for i in range(len(envs))])
-        self.done = np.zeros(len(envs), dtype=np.float32)
+        self.obs = np.stack(self._reset(list(range(envs.n))))
+        self.done = np.zeros(envs.n, dtype=np.float32)
 
-    def _reset(self, i: int) -> np.ndarray:
-        seed = self.seeds[i]
-        self.seeds[i] += 10_007  # next episode of this env: a new, reproducible seed
-        options = {"snapshot": self.source[i].snapshot()} if self.source is not None else None
-        obs, _ = self.envs[i].reset(seed=seed, options=options)
-        return obs
+    def _reset(self, idx: list[int]) -> list[np.ndarray]:
+        seeds = []
+        for i in idx:
+            seeds.append(self.seeds[i])
+            self.seeds[i] += 10_007  # next episode of this env: a new, reproducible seed
+        snaps = self.source.snapshots(idx) if self.source is not None else None
+        return self.envs.reset(idx, seeds, snaps)
 
     def resync(self) -> None:
         """Twin collectors: restart every twin env from its physical env's current state."""
-        self.obs = np.stack([self._reset(i) for i in range(len(self.envs))])
+        self.obs = np.stack(self._reset(list(range(self.envs.n))))
         self.done[:] = 0.0
 
     def collect(
         self, model: ActorCritic, steps: int, rng: torch.Generator
     ) -> tuple[Rollout, np.ndarray, np.ndarray]:
-        n = len(self.envs)
+        n = self.envs.n
         shape = (steps, n)
         buf = Rollout(
             obs=np.zeros((*shape, self.obs.shape[1]), np.float32),
@@ -224,10 +228,10 @@ class Collector:
             discounts=np.full(shape, self.gamma, np.float32),
             dones=np.zeros(shape, np.float32),
             values=np.zeros(shape, np.float32),
-            masks=np.zeros((*shape, self.envs[0].action_space.n), bool),
+            masks=np.zeros((*shape, self.envs.n_actions), bool),
         )
         for t in range(steps):
-            masks = np.stack([env.action_masks() for env in self.envs])
+            masks = self.envs.masks()
             buf.obs[t], buf.dones[t], buf.masks[t] = self.obs, self.done, masks
             with torch.no_grad():
                 obs_t = torch.as_tensor(self.obs)
@@ -236,17 +240,19 @@ class Collector:
                 buf.logprobs[t] = dist.log_prob(action).numpy()
                 buf.values[t] = model.value(obs_t).numpy()
             buf.actions[t] = action.numpy()
-            for i, env in enumerate(self.envs):
-                before = env.sim.env.now if env.sim is not None else 0.0
-                obs, reward, _, truncated, info = env.step(int(buf.actions[t, i]))
-                buf.rewards[t, i] = reward
-                if self.time_discount and env.sim is not None:  # gamma per slot of time spanned
-                    buf.discounts[t, i] = self.gamma ** ((env.sim.env.now - before) / self.slot_s)
-                self.done[i] = float(truncated)
-                if truncated:
-                    self.episodes.append(info["metrics"])
-                    obs = self._reset(i)
-                self.obs[i] = obs
+            ended = []
+            for i, st in enumerate(self.envs.step(buf.actions[t])):
+                buf.rewards[t, i] = st.reward
+                if self.time_discount:  # gamma per slot of simulated time spanned
+                    buf.discounts[t, i] = self.gamma ** (st.elapsed_s / self.slot_s)
+                self.done[i] = float(st.truncated)
+                self.obs[i] = st.obs
+                if st.truncated:
+                    self.episodes.append(st.metrics)
+                    ended.append(i)
+            if ended:  # episodes are independent: resetting after the others' steps is the same
+                for i, obs in zip(ended, self._reset(ended), strict=True):
+                    self.obs[i] = obs
         with torch.no_grad():
             last_value = model.value(torch.as_tensor(self.obs)).numpy()
         return buf, last_value, self.done.copy()
@@ -330,25 +336,11 @@ class TrainResult:
     history: list[dict[str, float]]
 
 
-def _make_envs(args: Args, plant: str, reward: str, count: int) -> list[StationEnv]:
-    first = StationEnv(
-        args.scenario,
-        plant=plant,
-        reward=reward,
-        horizon_slots=args.horizon_slots,
-        work_conserving=args.work_conserving,
-    )
-    rest = [
-        StationEnv(
-            first.scenario,
-            plant=plant,
-            reward=reward,
-            station=first.station,
-            work_conserving=args.work_conserving,
-        )
-        for _ in range(count - 1)
-    ]
-    return [first, *rest]
+def _env_specs(args: Args, plant: str, reward: str, count: int) -> list[EnvSpec]:
+    scenario = load_scenario(args.scenario)
+    if args.horizon_slots is not None:
+        scenario = with_overrides(scenario, **{"horizon.horizon_slots": args.horizon_slots})
+    return [EnvSpec(scenario, plant, reward, args.work_conserving)] * count
 
 
 def _with_gae(
@@ -397,24 +389,35 @@ def train(args: Args) -> TrainResult:
     variant = ALGOS[args.algo]
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
-    rng = np.random.default_rng(args.seed)
-    sample_rng = torch.Generator().manual_seed(args.seed)
-    phys_envs = _make_envs(
+    specs = _env_specs(
         args, "both" if variant["twin"] else "physical", variant["reward"], args.num_envs
     )
-    phys = Collector(phys_envs, [args.seed * 1000 + i for i in range(args.num_envs)], args)
-    twin = None
-    if variant["twin"]:
-        twin_envs = [env.twin_env() for env in phys_envs]
-        twin = Collector(
-            twin_envs,
-            [args.seed * 1000 + 500 + i for i in range(args.num_envs)],
-            args,
-            source=phys_envs,
-        )
-    layout = observation_layout(phys_envs[0].scenario)
+    phys_envs = make_batch(specs, args.workers)
+    batches = [phys_envs]
+    try:
+        phys = Collector(phys_envs, [args.seed * 1000 + i for i in range(args.num_envs)], args)
+        twin = None
+        if variant["twin"]:
+            twin_specs = [dataclasses.replace(s, plant="twin") for s in specs]
+            batches.append(twin_envs := make_batch(twin_specs, args.workers))
+            twin = Collector(
+                twin_envs,
+                [args.seed * 1000 + 500 + i for i in range(args.num_envs)],
+                args,
+                source=phys_envs,
+            )
+        return _train(args, phys, twin)
+    finally:
+        for batch in batches:
+            batch.close()
+
+
+def _train(args: Args, phys: Collector, twin: Collector | None) -> TrainResult:
+    rng = np.random.default_rng(args.seed)
+    sample_rng = torch.Generator().manual_seed(args.seed)
+    layout = observation_layout(phys.envs.scenario)
     obs_dim = layout.size
-    model = ActorCritic(layout, int(phys_envs[0].action_space.n), args.hidden)
+    model = ActorCritic(layout, phys.envs.n_actions, args.hidden)
     optimizer = torch.optim.Adam(
         [
             {"params": model.actor.parameters(), "lr": args.lr_actor},

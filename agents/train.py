@@ -36,6 +36,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--horizon-slots", type=int, default=None, help="training episode length T")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="worker processes stepping the envs (PPO algos; 0: in this process)",
+    )
     p.add_argument("--device", default="cpu", help="torch device (only the CPU is used here)")
     p.add_argument("--resume", default=None, help="checkpoint to resume from")
     p.add_argument("--no-progress", action="store_true")
@@ -55,6 +61,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         common["total_steps"] = args.total_steps
     if args.num_envs is not None:
         common["num_envs"] = args.num_envs
+    if args.workers < 0:
+        print(f"error: --workers: {args.workers} is negative", file=sys.stderr)
+        return 2
+    if args.workers and args.algo in PPO_ALGOS:
+        common["workers"] = args.workers
     try:
         if args.algo in PPO_ALGOS:
             from agents.ppo import Args, train

@@ -10,13 +10,20 @@ the machine is shared), the mean evaluation return of both after training (deter
 policy, held-out seeds), the CPU each trainer spends per step outside the environment (the
 environment's cost depends on what the policy does: a policy that waits a lot makes cheap
 steps, one that serves tasks plans paths), the bare environment's decisions per second under
-a random policy, and our policy's inference latency per decision. Final line:
-``ratio: <ours / MaskablePPO>`` in environment steps per CPU second.
+a random policy, and our policy's inference latency per decision.
+
+Then the same training in wall-clock time, where worker processes count: ours with its envs
+in ``--workers`` (default 2) processes (``agents.vec``) against MaskablePPO on its default
+in-process ``DummyVecEnv`` and on ``SubprocVecEnv`` (one process per env). Final line:
+``ratio: <ours with workers / MaskablePPO (DummyVecEnv)>`` in environment steps per wall
+second, both measured in this run, one after the other (on a shared machine, compare the
+ratio, not the absolute rates).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -84,7 +91,8 @@ def bare_env_rate(seconds: float) -> float:
     return steps / (_cpu() - t0)
 
 
-def ours(steps: int, out: Path) -> tuple[float, float, LearnedPolicy]:
+def ours(steps: int, out: Path, workers: int = 0) -> tuple[float, float, LearnedPolicy, float]:
+    """(steps per CPU second of this process, mean eval return, policy, steps per wall s)."""
     args = Args(
         scenario="gas_station",
         algo="drl",
@@ -96,30 +104,40 @@ def ours(steps: int, out: Path) -> tuple[float, float, LearnedPolicy]:
         out=str(out),
         progress=False,
         tensorboard=False,
+        workers=workers,
     )
-    t0, env0 = _cpu(), ENV_CPU[0]
+    t0, env0, w0 = _cpu(), ENV_CPU[0], time.perf_counter()
     result = train(args)
-    total = _cpu() - t0
+    total, wall = _cpu() - t0, time.perf_counter() - w0
     rate = result.global_step / total
-    TRAINER_OVERHEAD["ours"] = (total - (ENV_CPU[0] - env0)) / result.global_step
+    if not workers:
+        TRAINER_OVERHEAD["ours"] = (total - (ENV_CPU[0] - env0)) / result.global_step
     env = StationEnv("gas_station", reward="cost")
     policy = LearnedPolicy(result.checkpoint, env.scenario)
     returns = [episode_return(env, lambda o, e: policy.act(e.decision), s) for s in EVAL_SEEDS]
-    return rate, float(np.mean(returns)), policy
+    return rate, float(np.mean(returns)), policy, result.global_step / wall
 
 
-def maskable(steps: int) -> tuple[float, float]:
+def _gas_station_env() -> StationEnv:
+    return StationEnv("gas_station", reward="cost")
+
+
+def maskable(steps: int, subproc: bool = False) -> tuple[float, float, float]:
+    """(steps per CPU second of this process, mean eval return, steps per wall second)."""
     from sb3_contrib import MaskablePPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    first = StationEnv("gas_station", reward="cost")
-    envs = DummyVecEnv(
-        [lambda: first]
-        + [
-            (lambda: StationEnv(first.scenario, reward="cost", station=first.station))
-            for _ in range(3)
-        ]
-    )
+    if subproc:
+        envs = SubprocVecEnv([_gas_station_env] * 4, start_method="spawn")
+    else:
+        first = StationEnv("gas_station", reward="cost")
+        envs = DummyVecEnv(
+            [lambda: first]
+            + [
+                (lambda: StationEnv(first.scenario, reward="cost", station=first.station))
+                for _ in range(3)
+            ]
+        )
     model = MaskablePPO(
         "MlpPolicy",
         envs,
@@ -137,11 +155,14 @@ def maskable(steps: int) -> tuple[float, float]:
         seed=0,
         verbose=0,
     )
-    t0, env0 = _cpu(), ENV_CPU[0]
+    t0, env0, w0 = _cpu(), ENV_CPU[0], time.perf_counter()
     model.learn(total_timesteps=steps)
-    total = _cpu() - t0
+    total, wall = _cpu() - t0, time.perf_counter() - w0
     rate = steps / total
-    TRAINER_OVERHEAD["sb3"] = (total - (ENV_CPU[0] - env0)) / steps
+    if subproc:
+        envs.close()
+    else:
+        TRAINER_OVERHEAD["sb3"] = (total - (ENV_CPU[0] - env0)) / steps
     env = StationEnv("gas_station", reward="cost")
 
     def act(obs, e):
@@ -149,7 +170,7 @@ def maskable(steps: int) -> tuple[float, float]:
         return int(action)
 
     returns = [episode_return(env, act, s) for s in EVAL_SEEDS]
-    return rate, float(np.mean(returns))
+    return rate, float(np.mean(returns)), steps / wall
 
 
 def inference_latency(policy: LearnedPolicy, n: int) -> tuple[float, float]:
@@ -171,6 +192,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--quick", action="store_true", help="2,048 steps each: a smoke run")
+    p.add_argument("--workers", type=int, default=2, help="our env worker processes (wall run)")
     a = p.parse_args()
     steps = 2048 if a.quick else a.steps
     torch.set_num_threads(1)
@@ -185,11 +207,11 @@ def main() -> int:
     )
     StationEnv.step, StationEnv.reset = _timed_step, _timed_reset
     with tempfile.TemporaryDirectory() as tmp:
-        our_rate, our_ret, policy = ours(steps, Path(tmp))
+        our_rate, our_ret, policy, our_wall = ours(steps, Path(tmp))
     print(f"ours (agents.ppo, drl) steps per CPU second: {our_rate:.0f}")
     print(f"ours mean evaluation return (seeds {EVAL_SEEDS}): {our_ret:.3f}")
     StationEnv.step, StationEnv.reset = _timed_step, _timed_reset
-    sb3_rate, sb3_ret = maskable(steps)
+    sb3_rate, sb3_ret, sb3_wall = maskable(steps)
     print(f"MaskablePPO steps per CPU second: {sb3_rate:.0f}")
     print(f"MaskablePPO mean evaluation return (seeds {EVAL_SEEDS}): {sb3_ret:.3f}")
     StationEnv.step, StationEnv.reset = _step, _reset
@@ -200,7 +222,17 @@ def main() -> int:
     print(f"trainer-only speed-up (MaskablePPO overhead / ours): {sb3_ms / ours_ms:.3f}")
     med, p95 = inference_latency(policy, 200 if a.quick else 2000)
     print(f"policy inference per decision: median {med:.3f} ms, p95 {p95:.3f} ms")
-    print(f"ratio: {our_rate / sb3_rate:.3f}")
+    print(f"in-process ratio (ours / MaskablePPO, steps per CPU second): {our_rate / sb3_rate:.3f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        _, _, _, workers_wall = ours(steps, Path(tmp), workers=a.workers)
+    _, _, sub_wall = maskable(steps, subproc=True)
+    print(f"load averages: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"steps per wall second: ours in-process {our_wall:.0f}, ours with {a.workers} workers "
+        f"{workers_wall:.0f}, MaskablePPO DummyVecEnv {sb3_wall:.0f}, SubprocVecEnv {sub_wall:.0f}"
+    )
+    print(f"ours with workers / MaskablePPO SubprocVecEnv: {workers_wall / sub_wall:.3f}")
+    print(f"ratio: {workers_wall / sb3_wall:.3f}")
     return 0
 
 

@@ -76,6 +76,17 @@ def test_same_seed_same_losses(tmp_path):
     assert [r["reward_mean"] for r in a.history] != [r["reward_mean"] for r in c.history]
 
 
+@pytest.mark.parametrize("algo", ["dtppo", "drl"])
+def test_worker_processes_give_the_in_process_losses(tmp_path, algo):
+    """Envs in two worker processes (agents.vec) roll out exactly what they do in-process."""
+    keys = ("pg_loss", "v_loss", "entropy", "reward_mean", "completion_pct")
+    a = train(_args(tmp_path / "a", algo=algo, total_steps=768, num_envs=3, seed=2))
+    b = train(_args(tmp_path / "b", algo=algo, total_steps=768, num_envs=3, seed=2, workers=2))
+    assert len(a.history) == 4  # 768 steps of 3 envs x 64
+    rows = [[r.get(k) for k in keys] for r in a.history]
+    assert rows == [[r.get(k) for k in keys] for r in b.history]
+
+
 def test_checkpoint_round_trip_and_resume(tmp_path):
     result = train(_args(tmp_path / "run"))
     sc = load_scenario("tiny")

@@ -1,0 +1,239 @@
+"""Batches of environments stepped in lock step: in this process, or in worker processes.
+
+The PPO collector (:mod:`agents.ppo`) talks to an :class:`EnvBatch`: ``reset`` some envs with
+given seeds (and, for twin rollouts, the physical snapshots to start from), ``step`` all of
+them with one action each, read their ``masks`` and take ``snapshots``. :class:`LocalEnvs`
+runs the envs here; :class:`ProcessEnvs` spreads them over worker processes (env ``i`` on
+worker ``i % workers``) and steps the workers concurrently, which is how a 2-core machine gets
+more than one core's worth of simulation. An env's trajectory depends only on its seed and
+its actions, so both give identical rollouts (a test pins it).
+
+Written by hand rather than with ``gymnasium.vector.AsyncVectorEnv`` because the collector
+needs per-env resets with a seed and a snapshot, ``snapshot()`` calls, the elapsed simulated
+time of each step and the episode metrics, which AsyncVectorEnv's autoreset and info merging
+do not carry.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from agents.env import StationEnv
+from desim.scenario import Scenario
+from desim.snapshot import Snapshot
+
+__all__ = ["EnvBatch", "EnvSpec", "LocalEnvs", "ProcessEnvs", "Step", "make_batch"]
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What builds one env (picklable, so a worker can build it)."""
+
+    scenario: Scenario
+    plant: str
+    reward: str
+    work_conserving: bool
+
+    def build(self, station=None) -> StationEnv:
+        return StationEnv(
+            self.scenario,
+            plant=self.plant,
+            reward=self.reward,
+            station=station,
+            work_conserving=self.work_conserving,
+        )
+
+
+class Step(NamedTuple):
+    """One env's step: the next observation (of the next decision, or the last one when
+    truncated), the reward, whether the episode ended (then ``metrics``), the simulated time
+    the step spanned (s), and the new mask."""
+
+    obs: np.ndarray
+    reward: float
+    truncated: bool
+    metrics: dict[str, Any] | None
+    elapsed_s: float
+    mask: np.ndarray
+
+
+def _step_one(env: StationEnv, action: int) -> Step:
+    before = env.sim.env.now if env.sim is not None else 0.0
+    obs, reward, _, truncated, info = env.step(action)
+    elapsed = (env.sim.env.now - before) if env.sim is not None else 0.0
+    return Step(obs, reward, truncated, info.get("metrics"), elapsed, info["action_mask"])
+
+
+def _reset_one(env: StationEnv, seed: int, snapshot: Snapshot | None) -> tuple[np.ndarray, Any]:
+    options = {"snapshot": snapshot} if snapshot is not None else None
+    obs, info = env.reset(seed=seed, options=options)
+    return obs, info["action_mask"]
+
+
+class EnvBatch:
+    """The interface of a batch (see the module docstring)."""
+
+    n: int
+    n_actions: int
+    scenario: Scenario
+
+    def reset(
+        self, idx: list[int], seeds: list[int], snapshots: list[Snapshot] | None = None
+    ) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def step(self, actions: np.ndarray) -> list[Step]:
+        raise NotImplementedError
+
+    def masks(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def snapshots(self, idx: list[int]) -> list[Snapshot]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class LocalEnvs(EnvBatch):
+    """The envs in this process (they share one station map)."""
+
+    def __init__(self, specs: list[EnvSpec]):
+        first = specs[0].build()
+        self.envs = [first] + [s.build(first.station) for s in specs[1:]]
+        self.n = len(self.envs)
+        self.n_actions = int(first.action_space.n)
+        self.scenario = first.scenario
+
+    def reset(self, idx, seeds, snapshots=None):
+        snaps = snapshots if snapshots is not None else [None] * len(idx)
+        return [_reset_one(self.envs[i], s, sn)[0] for i, s, sn in zip(idx, seeds, snaps, strict=True)]
+
+    def step(self, actions):
+        return [_step_one(env, int(a)) for env, a in zip(self.envs, actions, strict=True)]
+
+    def masks(self):
+        return np.stack([env.action_masks() for env in self.envs])
+
+    def snapshots(self, idx):
+        return [self.envs[i].snapshot() for i in idx]
+
+
+def _worker(conn, specs: list[EnvSpec]) -> None:
+    """A worker's loop: builds its envs, then answers (command, payload) messages."""
+    local = LocalEnvs(specs)
+    try:
+        while True:
+            cmd, payload = conn.recv()
+            if cmd == "step":
+                conn.send(local.step(payload))
+            elif cmd == "reset":
+                idx, seeds, snaps = payload
+                conn.send([_reset_one(local.envs[i], s, sn) for i, s, sn in zip(idx, seeds, snaps, strict=True)])
+            elif cmd == "masks":
+                conn.send(local.masks())
+            elif cmd == "snapshots":
+                conn.send(local.snapshots(payload))
+            elif cmd == "close":
+                break
+    except (EOFError, KeyboardInterrupt):
+        pass
+    finally:
+        conn.close()
+
+
+class ProcessEnvs(EnvBatch):
+    """The envs spread over ``workers`` processes (spawned: no state inherited by fork)."""
+
+    def __init__(self, specs: list[EnvSpec], workers: int):
+        if workers < 1:
+            raise ValueError(f"workers: {workers} is not a positive number of processes")
+        self.n = len(specs)
+        self.scenario = specs[0].scenario
+        workers = min(workers, self.n)
+        self._home = [(i % workers, i // workers) for i in range(self.n)]  # (worker, local)
+        ctx = mp.get_context("spawn")
+        self._conns, self._procs = [], []
+        for w in range(workers):
+            parent, child = ctx.Pipe()
+            mine = [s for i, s in enumerate(specs) if i % workers == w]
+            proc = ctx.Process(target=_worker, args=(child, mine), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        self.n_actions = self.scenario.tasks.candidates + 2
+        self._masks = np.zeros((self.n, self.n_actions), dtype=bool)
+        self._closed = False
+
+    def _by_worker(self, idx: list[int]) -> dict[int, list[int]]:
+        groups: dict[int, list[int]] = {}
+        for i in idx:
+            groups.setdefault(self._home[i][0], []).append(i)
+        return groups
+
+    def reset(self, idx, seeds, snapshots=None):
+        snaps = snapshots if snapshots is not None else [None] * len(idx)
+        seed_of = dict(zip(idx, seeds, strict=True))
+        snap_of = dict(zip(idx, snaps, strict=True))
+        groups = self._by_worker(idx)
+        for w, members in groups.items():
+            local = [self._home[i][1] for i in members]
+            payload = (local, [seed_of[i] for i in members], [snap_of[i] for i in members])
+            self._conns[w].send(("reset", payload))
+        obs: dict[int, np.ndarray] = {}
+        for w, members in groups.items():
+            for i, (o, mask) in zip(members, self._conns[w].recv(), strict=True):
+                obs[i] = o
+                self._masks[i] = mask
+        return [obs[i] for i in idx]
+
+    def step(self, actions):
+        groups = self._by_worker(list(range(self.n)))
+        for w, members in groups.items():
+            self._conns[w].send(("step", [int(actions[i]) for i in members]))
+        out: list[Step | None] = [None] * self.n
+        for w, members in groups.items():
+            for i, st in zip(members, self._conns[w].recv(), strict=True):
+                out[i] = st
+                self._masks[i] = st.mask
+        return out  # type: ignore[return-value]
+
+    def masks(self):
+        return self._masks.copy()
+
+    def snapshots(self, idx):
+        groups = self._by_worker(idx)
+        for w, members in groups.items():
+            self._conns[w].send(("snapshots", [self._home[i][1] for i in members]))
+        snaps: dict[int, Snapshot] = {}
+        for w, members in groups.items():
+            for i, s in zip(members, self._conns[w].recv(), strict=True):
+                snaps[i] = s
+        return [snaps[i] for i in idx]
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for conn in self._conns:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                conn.send(("close", None))
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+
+    def __del__(self) -> None:  # a trainer that raised still ends its workers
+        with contextlib.suppress(Exception):  # interpreter teardown
+            self.close()
+
+
+def make_batch(specs: list[EnvSpec], workers: int) -> EnvBatch:
+    """In-process envs for ``workers`` 0, else that many worker processes."""
+    return LocalEnvs(specs) if workers <= 0 else ProcessEnvs(specs, workers)
