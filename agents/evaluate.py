@@ -27,6 +27,7 @@ from desim.station import build_station
 
 HEADLINE = (
     "completion_pct",
+    "ceiling_pct",
     "emergent_on_time_pct",
     "energy_wh",
     "mean_wait_min",
