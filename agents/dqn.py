@@ -24,6 +24,7 @@ from agents.checkpoints import save_checkpoint
 from agents.env import StationEnv, observation_layout
 from agents.networks import SlotScorer
 from agents.ppo import TrainResult, _append_csv, episode_means
+from desim.scenario import load_scenario, with_run_options
 
 __all__ = ["Args", "ReplayBuffer", "td_targets", "train"]
 
@@ -38,6 +39,8 @@ class Args:
     seed: int = 0
     num_envs: int = 4
     horizon_slots: int | None = None
+    rate: float | None = None  # routine task rate chi to train at (default: the scenario's)
+    robots: int | None = None  # fleet size to train with (default: the scenario's)
     reward: str = "cost"
     work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
     gamma: float = 0.999  # per slot of simulated time
@@ -131,12 +134,13 @@ def train(args: Args) -> TrainResult:
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
-    first = StationEnv(
-        args.scenario,
-        reward=args.reward,
+    scenario = with_run_options(
+        load_scenario(args.scenario),
         horizon_slots=args.horizon_slots,
-        work_conserving=args.work_conserving,
+        robots=args.robots,
+        rate=args.rate,
     )
+    first = StationEnv(scenario, reward=args.reward, work_conserving=args.work_conserving)
     envs = [first] + [
         StationEnv(
             first.scenario,

@@ -41,7 +41,7 @@ from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
 from agents.vec import EnvBatch, EnvSpec, make_batch
-from desim.scenario import load_scenario, with_overrides
+from desim.scenario import load_scenario, with_run_options
 
 __all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
 
@@ -63,6 +63,8 @@ class Args:
     num_envs: int = 4
     num_steps: int = 128  # per env and iteration
     horizon_slots: int | None = None  # training horizon (default: the scenario's)
+    rate: float | None = None  # routine task rate chi to train at (default: the scenario's)
+    robots: int | None = None  # fleet size to train with (default: the scenario's)
     gamma: float = 0.999  # per slot (Delta) of simulated time with time_discount, else per step
     time_discount: bool = True
     gae_lambda: float = 0.95
@@ -191,7 +193,9 @@ class Rollout:
 class Collector:
     """Steps a batch of environments (:mod:`agents.vec`) in lock step with the current policy."""
 
-    def __init__(self, envs: EnvBatch, seeds: list[int], args: Args, source: EnvBatch | None = None):
+    def __init__(
+        self, envs: EnvBatch, seeds: list[int], args: Args, source: EnvBatch | None = None
+    ):
         self.envs = envs
         self.source = source  # for twin collectors: physical envs to sync from
         self.seeds = list(seeds)
@@ -337,9 +341,12 @@ class TrainResult:
 
 
 def _env_specs(args: Args, plant: str, reward: str, count: int) -> list[EnvSpec]:
-    scenario = load_scenario(args.scenario)
-    if args.horizon_slots is not None:
-        scenario = with_overrides(scenario, **{"horizon.horizon_slots": args.horizon_slots})
+    scenario = with_run_options(
+        load_scenario(args.scenario),
+        horizon_slots=args.horizon_slots,
+        robots=args.robots,
+        rate=args.rate,
+    )
     return [EnvSpec(scenario, plant, reward, args.work_conserving)] * count
 
 

@@ -36,6 +36,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--horizon-slots", type=int, default=None, help="training episode length T")
+    p.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
+    p.add_argument("--robots", type=int, default=None, help="fleet size M")
     p.add_argument(
         "--workers",
         type=int,
@@ -56,6 +58,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "resume": args.resume,
         "progress": not args.no_progress,
         "horizon_slots": args.horizon_slots,
+        "rate": args.rate,
+        "robots": args.robots,
     }
     if args.total_steps is not None:
         common["total_steps"] = args.total_steps

@@ -64,3 +64,19 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert "policy 'nope': unknown" in capsys.readouterr().err
     assert train_main(["--scenario", "nowhere", "--total-steps", "10", "--out", str(tmp_path)]) == 2
     assert "scenario 'nowhere'" in capsys.readouterr().err
+    bad_rate = ["--scenario", "tiny", "--rate", "-1", "--out", str(tmp_path / "r")]
+    assert train_main(bad_rate) == 2
+    assert "tasks.routine_rate_per_min" in capsys.readouterr().err
+    assert train_main(["--scenario", "tiny", "--workers", "-1", "--out", str(tmp_path)]) == 2
+    assert "--workers" in capsys.readouterr().err
+
+
+def test_train_at_another_rate_and_fleet_records_it(tmp_path, capsys):
+    from agents.checkpoints import load_checkpoint
+
+    out = tmp_path / "q"
+    argv = ["--scenario", "tiny", "--algo", "dqn", "--rate", "0.5", "--robots", "3"]
+    argv += ["--total-steps", "300", "--num-envs", "2", "--out", str(out), "--no-progress"]
+    assert train_main(argv) == 0
+    args = json.loads(load_checkpoint(out / "policy.pt")["args"])
+    assert args["rate"] == 0.5 and args["robots"] == 3
