@@ -20,6 +20,7 @@ BENCHMARKS = {
     "allocators.py": ["## Sanity"],
     "training.py": ["MaskablePPO steps per CPU second"],
     "planning.py": ["distance field"],
+    "experiments.py": ["speed-up of 2 workers over 1", "same results.csv bytes: yes"],
 }
 # how each script makes its short run
 QUICK = {"planning.py": ["--rows", "10", "--ompl-rows", "3"]}
