@@ -714,8 +714,10 @@ def _kendall(a: Sequence[float], b: Sequence[float]) -> str:
 
 def _beside_paper(
     rows: Sequence[Row], paper: Sequence[Row], experiment: str, table: str
-) -> list[str]:
-    """Per setting: the paper's methods, its numbers beside ours, and the rank orders."""
+) -> tuple[list[str], list[str]]:
+    """Per setting: the paper's methods, its numbers beside ours, and the rank orders; and one
+    line for each setting where our completion order is not the paper's."""
+    differ: list[str] = []
     ours = _of(rows, experiment)
     settings = _settings(ours)
     horizons = _paper_horizons(paper, table)
@@ -761,7 +763,21 @@ def _beside_paper(
                 f"{_kendall(paper_vals[m], ours_means[m])} |"
             )
         lines.append("")
-    return lines
+        paper_order = _order_text(methods, paper_vals["completion_pct"], True)
+        our_order = _order_text(methods, ours_means["completion_pct"], True)
+        if paper_order != our_order:
+            differ.append(
+                f"Table {table}, {_setting_text(setting)}: completion order {our_order} "
+                f"(the paper's: {paper_order}; Kendall tau "
+                f"{_kendall(paper_vals['completion_pct'], ours_means['completion_pct'])})."
+            )
+    if table == "5" and lines:
+        lines += [
+            "The paper's Table 5 gives its waiting times without a unit (425-643, not on the "
+            "scale of its Table 4's minutes).",
+            "",
+        ]
+    return lines, differ
 
 
 def report_markdown(
@@ -796,6 +812,11 @@ def report_markdown(
         if c.details:
             lines.append("")
     differ = [c for c in claims if c.verdict in ("not supported", "inconclusive")]
+    sections: dict[str, tuple[list[str], list[str]]] = {
+        e: _beside_paper(rows, paper, e, PAPER_TABLE[e])
+        for e in ("table3", "table4", "table5")
+        if e in experiments
+    }
     lines += ["## Where our results differ from the paper's", ""]
     if differ:
         for c in differ:
@@ -808,19 +829,18 @@ def report_markdown(
     not_run = [c.number for c in claims if c.verdict == "not run"]
     if not_run:
         lines.append(f"- Not run in this sweep: claim(s) {', '.join(not_run)}.")
+    for _, rank_lines in sections.values():
+        lines += [f"- {line}" for line in rank_lines]
     lines.append(
-        "- Rank orders that differ from the paper's are in the per-table sections below "
-        "(Kendall tau of +1 means the same order)."
+        "- The order by every metric, per table, is in the sections below (Kendall tau +1: the "
+        "paper's order; methods with equal means are joined by '=')."
     )
     lines.append("")
-    for experiment in ("table3", "table4", "table5"):
-        if experiment not in experiments:
-            continue
-        table = PAPER_TABLE[experiment]
+    for experiment, (table_lines, _) in sections.items():
         lines += [
-            f"## Table {table} (`{experiment}.md` has every allocator)",
+            f"## Table {PAPER_TABLE[experiment]} (`{experiment}.md` has every allocator)",
             "",
-            *_beside_paper(rows, paper, experiment, table),
+            *table_lines,
         ]
     for experiment in ("fig8", "fig9"):
         if experiment not in experiments:

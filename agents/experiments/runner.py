@@ -433,7 +433,6 @@ class Cache:
         self.root = Path(root)
         self.required = tuple(required)
         self.warn = warn
-        self.root.mkdir(parents=True, exist_ok=True)
 
     def path(self, key: str) -> Path:
         """Where the entry of ``key`` lives."""
@@ -460,6 +459,7 @@ class Cache:
 
     def put(self, key: str, record: dict[str, Any]) -> None:
         """Write ``record`` as ``<key>.json`` (temporary file, then os.replace)."""
+        self.root.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{key[:16]}.", suffix=".tmp", dir=self.root)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
