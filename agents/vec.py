@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import threading
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -112,7 +113,9 @@ class LocalEnvs(EnvBatch):
 
     def reset(self, idx, seeds, snapshots=None):
         snaps = snapshots if snapshots is not None else [None] * len(idx)
-        return [_reset_one(self.envs[i], s, sn)[0] for i, s, sn in zip(idx, seeds, snaps, strict=True)]
+        return [
+            _reset_one(self.envs[i], s, sn)[0] for i, s, sn in zip(idx, seeds, snaps, strict=True)
+        ]
 
     def step(self, actions):
         return [_step_one(env, int(a)) for env, a in zip(self.envs, actions, strict=True)]
@@ -134,7 +137,12 @@ def _worker(conn, specs: list[EnvSpec]) -> None:
                 conn.send(local.step(payload))
             elif cmd == "reset":
                 idx, seeds, snaps = payload
-                conn.send([_reset_one(local.envs[i], s, sn) for i, s, sn in zip(idx, seeds, snaps, strict=True)])
+                conn.send(
+                    [
+                        _reset_one(local.envs[i], s, sn)
+                        for i, s, sn in zip(idx, seeds, snaps, strict=True)
+                    ]
+                )
             elif cmd == "masks":
                 conn.send(local.masks())
             elif cmd == "snapshots":
@@ -147,17 +155,26 @@ def _worker(conn, specs: list[EnvSpec]) -> None:
         conn.close()
 
 
-class ProcessEnvs(EnvBatch):
-    """The envs spread over ``workers`` processes (spawned: no state inherited by fork)."""
+def _start_method() -> str:
+    """ "fork" (quick: the worker inherits the imported modules) where it is available and
+    this process runs no other thread (forking a threaded process can deadlock the child on
+    a lock some thread held); "spawn" otherwise (about 2.4 s per worker to start)."""
+    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
 
-    def __init__(self, specs: list[EnvSpec], workers: int):
+
+class ProcessEnvs(EnvBatch):
+    """The envs spread over ``workers`` processes (see :func:`_start_method`)."""
+
+    def __init__(self, specs: list[EnvSpec], workers: int, start_method: str | None = None):
         if workers < 1:
             raise ValueError(f"workers: {workers} is not a positive number of processes")
         self.n = len(specs)
         self.scenario = specs[0].scenario
         workers = min(workers, self.n)
         self._home = [(i % workers, i // workers) for i in range(self.n)]  # (worker, local)
-        ctx = mp.get_context("spawn")
+        ctx = mp.get_context(start_method or _start_method())
         self._conns, self._procs = [], []
         for w in range(workers):
             parent, child = ctx.Pipe()
