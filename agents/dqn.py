@@ -13,8 +13,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path as FsPath
+from typing import Any
 
 import numpy as np
 import torch
@@ -24,7 +25,7 @@ from agents.checkpoints import save_checkpoint
 from agents.env import StationEnv, observation_layout
 from agents.networks import SlotScorer
 from agents.ppo import TrainResult, _append_csv, episode_means
-from desim.scenario import load_scenario, with_run_options
+from desim.scenario import load_scenario, with_overrides, with_run_options
 
 __all__ = ["Args", "ReplayBuffer", "td_targets", "train"]
 
@@ -41,6 +42,7 @@ class Args:
     horizon_slots: int | None = None
     rate: float | None = None  # routine task rate chi to train at (default: the scenario's)
     robots: int | None = None  # fleet size to train with (default: the scenario's)
+    overrides: dict[str, Any] = field(default_factory=dict)  # dotted scenario fields
     reward: str = "cost"
     work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
     gamma: float = 0.999  # per slot of simulated time
@@ -135,7 +137,7 @@ def train(args: Args) -> TrainResult:
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
     scenario = with_run_options(
-        load_scenario(args.scenario),
+        with_overrides(load_scenario(args.scenario), **args.overrides),
         horizon_slots=args.horizon_slots,
         robots=args.robots,
         rate=args.rate,

@@ -41,7 +41,7 @@ from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
 from agents.vec import EnvBatch, EnvSpec, make_batch
-from desim.scenario import load_scenario, with_run_options
+from desim.scenario import load_scenario, with_overrides, with_run_options
 
 __all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
 
@@ -65,6 +65,7 @@ class Args:
     horizon_slots: int | None = None  # training horizon (default: the scenario's)
     rate: float | None = None  # routine task rate chi to train at (default: the scenario's)
     robots: int | None = None  # fleet size to train with (default: the scenario's)
+    overrides: dict[str, Any] = field(default_factory=dict)  # dotted scenario fields
     gamma: float = 0.999  # per slot (Delta) of simulated time with time_discount, else per step
     time_discount: bool = True
     gae_lambda: float = 0.95
@@ -88,7 +89,6 @@ class Args:
     resume: str | None = None
     progress: bool = True
     tensorboard: bool = True
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -342,7 +342,7 @@ class TrainResult:
 
 def _env_specs(args: Args, plant: str, reward: str, count: int) -> list[EnvSpec]:
     scenario = with_run_options(
-        load_scenario(args.scenario),
+        with_overrides(load_scenario(args.scenario), **args.overrides),
         horizon_slots=args.horizon_slots,
         robots=args.robots,
         rate=args.rate,

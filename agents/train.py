@@ -9,9 +9,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from desim.errors import PolicyError, ScenarioError
 
@@ -23,6 +24,20 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         print(f"error: {message} (see --help)", file=sys.stderr)
         raise SystemExit(2)
+
+
+def parse_sets(items: Sequence[str]) -> dict[str, Any]:
+    """['lyapunov.v=10', 'tasks.preempt=true'] -> {'lyapunov.v': 10, 'tasks.preempt': True}."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"'{item}' is not FIELD=VALUE")
+        try:
+            out[key.strip()] = json.loads(text)
+        except ValueError:
+            out[key.strip()] = text  # a bare string
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -38,6 +53,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--horizon-slots", type=int, default=None, help="training episode length T")
     p.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
     p.add_argument("--robots", type=int, default=None, help="fleet size M")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a scenario field to train with, e.g. lyapunov.v=10 (repeatable; JSON values)",
+    )
     p.add_argument(
         "--workers",
         type=int,
@@ -65,6 +87,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         common["total_steps"] = args.total_steps
     if args.num_envs is not None:
         common["num_envs"] = args.num_envs
+    try:
+        common["overrides"] = parse_sets(args.set)
+    except ValueError as err:
+        print(f"error: --set: {err}", file=sys.stderr)
+        return 2
     if args.workers < 0:
         print(f"error: --workers: {args.workers} is negative", file=sys.stderr)
         return 2

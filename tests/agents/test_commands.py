@@ -76,7 +76,13 @@ def test_train_at_another_rate_and_fleet_records_it(tmp_path, capsys):
 
     out = tmp_path / "q"
     argv = ["--scenario", "tiny", "--algo", "dqn", "--rate", "0.5", "--robots", "3"]
+    argv += ["--set", "lyapunov.v=10", "--set", "lyapunov.reward_scale=2.5"]
     argv += ["--total-steps", "300", "--num-envs", "2", "--out", str(out), "--no-progress"]
     assert train_main(argv) == 0
     args = json.loads(load_checkpoint(out / "policy.pt")["args"])
     assert args["rate"] == 0.5 and args["robots"] == 3
+    assert args["overrides"] == {"lyapunov.v": 10, "lyapunov.reward_scale": 2.5}
+    assert train_main(["--scenario", "tiny", "--set", "junk", "--out", str(out)]) == 2
+    assert "--set: 'junk' is not FIELD=VALUE" in capsys.readouterr().err
+    assert train_main(["--scenario", "tiny", "--set", "lyapunov.nope=1", "--out", str(out)]) == 2
+    assert "lyapunov.nope" in capsys.readouterr().err
