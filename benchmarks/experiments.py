@@ -9,8 +9,11 @@ The jobs are Table 5 of ``python -m agents.experiments`` (random, ly, dtppo-noly
 through :func:`agents.experiments.run_sweep` with a :class:`LocalExecutor` of 1 worker and
 then of 2, each into a fresh cache folder, so both compute every job (worker start-up
 included: it is part of what a sweep costs). Printed per worker count: wall time, CPU time
-(this process plus its finished workers, ``resource.getrusage``), and whether the two sweeps
-wrote byte-identical results.csv. Target: a speed-up of at least 1.7x on 2 CPUs. Final line:
+(this process plus its finished workers, ``resource.getrusage``), the CPU time of this process
+plus its busiest worker (``/proc``), and whether the two sweeps wrote byte-identical
+results.csv. On a shared machine the wall-time ratio measures the load as much as the code,
+so a second figure divides the 1-worker CPU time by that critical path: the speed-up two
+free CPUs would give. Target: a speed-up of at least 1.7x on 2 CPUs. Final line:
 ``ratio: <wall time with 1 worker / wall time with 2>``. ``--quick``: 2 seeds at T = 60.
 
 Why 40 seeds by default: a Table 5 run takes 0.05-0.3 s of CPU, so 10 seeds are about 6 s of
@@ -22,10 +25,13 @@ sweep (``all``: some 1,200 distinct runs) is far from that regime. ``--seeds 10`
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import resource
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -44,14 +50,46 @@ def _cpu() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _sweep(options: Options, workers: int, folder: Path) -> tuple[float, float, int, bytes]:
-    """Wall and CPU seconds of one sweep from an empty cache, the job count, the CSV bytes."""
-    wall, cpu = time.perf_counter(), _cpu()
+def _own_cpu() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    return own.ru_utime + own.ru_stime
+
+
+def _worker_cpu(executor: LocalExecutor) -> list[float]:
+    """CPU seconds of each live pool worker (Linux /proc; empty where unavailable)."""
+    pool = getattr(executor, "_pool", None)
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out = []
+    for pid in getattr(pool, "_processes", {}) or {}:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out.append((int(fields[11]) + int(fields[12])) / tick)  # utime + stime
+    return out
+
+
+@dataclass
+class Timing:
+    """One sweep from an empty cache."""
+
+    wall: float  # seconds
+    cpu: float  # CPU seconds, this process and its workers
+    critical: float  # CPU seconds of this process plus its busiest worker
+    jobs: int
+    csv: bytes
+
+
+def _sweep(options: Options, workers: int, folder: Path) -> Timing:
+    """Time one sweep from an empty cache and keep its results.csv bytes."""
+    wall, cpu, own = time.perf_counter(), _cpu(), _own_cpu()
     with LocalExecutor(workers) as executor:
         result = run_sweep(options, folder, executor, progress=False)
-    wall, cpu = time.perf_counter() - wall, _cpu() - cpu
+        per_worker = _worker_cpu(executor)
+    wall, cpu, own = time.perf_counter() - wall, _cpu() - cpu, _own_cpu() - own
+    critical = own + max(per_worker) if per_worker else math.nan
     write_results_csv(result.rows, folder / "results.csv")
-    return wall, cpu, result.computed, (folder / "results.csv").read_bytes()
+    return Timing(wall, cpu, critical, result.computed, (folder / "results.csv").read_bytes())
 
 
 def main() -> int:
@@ -78,21 +116,25 @@ def main() -> int:
     print(machine_line(f"torch {torch.__version__}"))
     horizon = "T = 60" if a.quick else "T = 300"
     print(f"jobs: table5 on {a.scenario} ({horizon}), seeds 100-{99 + count}, fresh caches")
-    times = {}
-    csv_bytes = {}
+    runs: dict[int, Timing] = {}
     with tempfile.TemporaryDirectory(prefix="bench-experiments-") as tmp:
         for workers in (1, 2):
-            wall, cpu, jobs, data = _sweep(options, workers, Path(tmp) / f"w{workers}")
-            times[workers], csv_bytes[workers] = wall, data
+            t = runs[workers] = _sweep(options, workers, Path(tmp) / f"w{workers}")
             print(
-                f"{workers} worker{'s' if workers > 1 else ''}: {jobs} jobs in {wall:.2f} s wall, "
-                f"{cpu:.2f} s CPU ({jobs / wall:.2f} jobs/s)"
+                f"{workers} worker{'s' if workers > 1 else ''}: {t.jobs} jobs in {t.wall:.2f} s "
+                f"wall, {t.cpu:.2f} s CPU ({t.jobs / t.wall:.2f} jobs/s); this process + its "
+                f"busiest worker: {t.critical:.2f} CPU s"
             )
-    ratio = times[1] / times[2]
-    print(f"speed-up of 2 workers over 1: {ratio:.2f}x (target >= 1.7x)")
-    print(f"same results.csv bytes: {'yes' if csv_bytes[1] == csv_bytes[2] else 'NO'}")
+    ratio = runs[1].wall / runs[2].wall
+    print(f"speed-up of 2 workers over 1: {ratio:.2f}x wall time (target >= 1.7x)")
+    print(
+        "CPU critical-path speed-up (1-worker CPU / this process + busiest worker with 2; what "
+        f"2 free CPUs would give): {runs[1].cpu / runs[2].critical:.2f}x"
+    )
+    same = runs[1].csv == runs[2].csv
+    print(f"same results.csv bytes: {'yes' if same else 'NO'}")
     print(f"ratio: {ratio:.3f}")
-    return 0 if csv_bytes[1] == csv_bytes[2] else 1
+    return 0 if same else 1
 
 
 if __name__ == "__main__":
