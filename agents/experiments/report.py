@@ -569,10 +569,13 @@ def _metric_header(metric: str) -> str:
 
 
 def _mean_cell(rows: Sequence[Row], metric: str) -> tuple[float, float, str]:
+    """Mean and CI over the evaluation seeds (a retrained allocator's training seeds are
+    averaged per evaluation seed first: the runs of one seed share its tasks, so they are
+    not independent samples)."""
     vals = _finite(rows, metric)
     if not vals:
         return math.nan, math.nan, "n/a"
-    m, h = mean_ci(vals)
+    m, h = mean_ci(list(per_seed(rows, metric).values()))
     text = _fmt(m, h)
     if len(vals) < len(rows):
         text += f" (n = {len(vals)})"
@@ -596,7 +599,8 @@ def table_markdown(rows: Sequence[Row], experiment: str, title: str, command: st
         return "\n".join([*lines, "No rows.", ""])
     lines += [
         f"Made by `{command}`. Evaluation seeds {_seed_text(ours)}; each cell is the mean over "
-        "runs ± the half-width of its 95% confidence interval (t distribution); n is the number "
+        "evaluation seeds ± the half-width of its 95% confidence interval (t distribution; a "
+        "retrained allocator's training seeds are averaged per evaluation seed first); n is the number "
         "of runs (learned allocators retrained per setting: training seeds x evaluation seeds). "
         "Every other metric is in `results.csv`.",
         "",
@@ -664,7 +668,8 @@ def figure_png(rows: Sequence[Row], experiment: str, path: Path) -> bool:
         xs = sorted(_unique(_num(r.get(fig_spec.x)) for r in group))
         means, halves = [], []
         for x in xs:
-            vals = _finite([r for r in group if _num(r.get(fig_spec.x)) == x], "completion_pct")
+            at_x = [r for r in group if _num(r.get(fig_spec.x)) == x]
+            vals = list(per_seed(at_x, "completion_pct").values())
             m, h = mean_ci(vals) if vals else (math.nan, math.nan)
             means.append(m)
             halves.append(h)
