@@ -13,9 +13,9 @@ convention), and ``info["action_mask"]`` carries it too; a masked action is carr
 invalid while some candidate task is valid (outside preemptive decisions, where "wait" means
 carry on). The rule is greedy's own; without it value-based and cost-reward agents learned
 to idle, since the energy of serving a task shows in the step's reward at once while the
-backlog it saves shows only later (see docs/results/README.md). ``effective_mask`` is the
-one place the rule lives; the learned policies apply it at evaluation as their checkpoint
-says.
+backlog it saves shows only later (see docs/results/README.md). The rule lives in
+:meth:`desim.decision.Decision.conserving_mask`; ``effective_mask`` applies it or not, here
+and in the learned policies at evaluation, as their checkpoint says.
 
 ``plant`` selects what is wrapped: ``"physical"`` (noise, faults: the ground truth),
 ``"twin"`` (the nominal model, no noise) or ``"both"``: the physical plant, plus

@@ -103,9 +103,8 @@ def test_work_conserving_off_keeps_the_plants_mask():
 
 
 def test_conserving_mask_drops_wait_only_beside_valid_work_and_keeps_preemptive_waits():
-    from tests.desim.helpers import tiny
-
     from desim.sim import Simulation
+    from tests.desim.helpers import tiny
 
     sc = tiny(**{"tasks.preempt": True, "tasks.emergent.rate_per_min": 0.2})
     sim = Simulation(sc, seed=5)
