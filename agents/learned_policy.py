@@ -1,7 +1,9 @@
 """The policy of a learned allocator: a checkpoint's network answers decisions.
 
-PPO checkpoints are sampled (seeded by ``reset``); Q-networks act greedily. See
-:mod:`agents.learned` for the registered names and the shipped checkpoints.
+A checkpoint trained work-conserving (all the shipped ones) acts greedily on its network's
+outputs, the actor's argmax or the highest Q-value; an older PPO checkpoint without that rule
+is sampled (seeded by ``reset``). See :mod:`agents.learned` for the registered names and the
+shipped checkpoints.
 """
 
 from __future__ import annotations
@@ -38,8 +40,8 @@ def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
 
 
 class LearnedPolicy:
-    """Acts by sampling a checkpoint's masked actor (PPO, seeded) or greedily on its Q-values
-    (DQN); ``deterministic`` overrides."""
+    """Acts greedily on a checkpoint's masked outputs, or samples its masked actor (seeded) for
+    a PPO checkpoint trained without the work-conserving rule; ``deterministic`` overrides."""
 
     def __init__(
         self, checkpoint: str | FsPath, scenario: Scenario, deterministic: bool | None = None
@@ -56,10 +58,14 @@ class LearnedPolicy:
         except (TypeError, ValueError):
             raise CheckpointError(f"{self.path}: its training arguments are not JSON") from None
         self.work_conserving = bool(trained.get("work_conserving", False))
-        # a PPO actor is a stochastic policy and is evaluated as one (seeded by reset); its
-        # argmax prefers "wait", the one action that gets all of its probability mass, even
-        # where serving some task is far more likely; a Q-network acts greedily
-        self.deterministic = key == "q" if deterministic is None else deterministic
+        # a PPO actor trained without the work-conserving rule is sampled: its argmax prefers
+        # "wait", the one action that gets all of its probability mass, even where serving
+        # some task is far more likely. With "wait" masked beside valid work that reason is
+        # gone and the argmax is the better policy (shipped dtppo on gas_station, seeds
+        # 100-109: wait 1.05 min against 1.22 sampled), as is usual for evaluating PPO.
+        if deterministic is None:
+            deterministic = key == "q" or self.work_conserving
+        self.deterministic = deterministic
         self._rng = np.random.default_rng(0)
         self.net = _scorer_from(data, key, self.path)
         self.net.eval()

@@ -388,3 +388,11 @@ def test_jobs_shared_by_experiments_have_one_key():
         != key[("table4", 200, None, None, "random", 100)]
     )
     assert len({k for _, k in planned}) < len(planned)
+
+
+def test_the_software_version_carries_a_digest_of_the_code():
+    from agents.experiments.runner import code_digest
+
+    digest = code_digest()
+    assert len(digest) == 12 and int(digest, 16) >= 0
+    assert software_version().endswith(f"+code.{digest}")

@@ -7,7 +7,10 @@ are the same.
 
 **Keys.** A job's key is the sha256 of a canonical JSON (sorted keys, no spaces) of what
 decides its result: the resolved scenario (``Scenario.model_dump``), the allocator's name, the
-sha256 of its checkpoint file if it is learned, the seed, and the gastwin version. Two
+sha256 of its checkpoint file if it is learned, the seed, and the software version: the
+gastwin version with a digest of the Python sources of ``planning``, ``desim`` and ``agents``
+(:func:`code_digest`; the report and the command line left out), so that no result is reused
+after the code that made it changed. Two
 choices where the issue was silent: the scenario's ``base_dir`` (where its TOML lay, a path
 of this machine) and the station file's name are left out and the sha256 of the station file
 (layout or map) is put in instead, so that keys do not depend on where gastwin is installed
@@ -32,6 +35,7 @@ so the CSV is byte-identical whichever executor ran a job and whether it came fr
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import io
 import json
@@ -92,12 +96,35 @@ COST_HINT: dict[str, float] = {
 }
 
 
+#: the packages whose code decides a job's result (the report and the command line do not)
+_RESULT_PACKAGES = ("planning", "desim", "agents")
+_NOT_RESULTS = ("agents/experiments/report.py", "agents/experiments/__main__.py")
+
+
+@functools.cache
+def code_digest() -> str:
+    """sha256 (first 12 hex digits) of the Python sources that decide a job's result, so
+    that a cached result is never reused after the code that made it changed (a version
+    number alone does not move with every commit)."""
+    root = Path(__file__).resolve().parents[2]
+    digest = hashlib.sha256()
+    for package in _RESULT_PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            rel = path.relative_to(root).as_posix()
+            if rel in _NOT_RESULTS:
+                continue
+            digest.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
+
+
 def software_version() -> str:
-    """The installed gastwin version (importlib.metadata); '0+unknown' when not installed."""
+    """The installed gastwin version (importlib.metadata; '0+unknown' when not installed)
+    with the :func:`code_digest` of its sources, e.g. ``0.1.0+code.3f2a9c01b7de``."""
     try:
-        return version("gastwin")
+        base = version("gastwin")
     except PackageNotFoundError:
-        return "0+unknown"
+        base = "0+unknown"
+    return f"{base}+code.{code_digest()}"
 
 
 def canonical_json(obj: Any) -> str:

@@ -87,6 +87,24 @@ def test_worker_processes_give_the_in_process_losses(tmp_path, algo):
     assert rows == [[r.get(k) for k in keys] for r in b.history]
 
 
+def test_learned_policy_acts_greedily_only_for_work_conserving_ppo(tmp_path):
+    from desim.sim import Simulation
+
+    sc = load_scenario("tiny")
+    wc = train(_args(tmp_path / "wc", total_steps=256))
+    old = train(_args(tmp_path / "old", total_steps=256, work_conserving=False))
+    greedy, sampled = LearnedPolicy(wc.checkpoint, sc), LearnedPolicy(old.checkpoint, sc)
+    assert greedy.deterministic and greedy.work_conserving
+    assert not sampled.deterministic and not sampled.work_conserving
+    sim = Simulation(sc, seed=3)
+    d = sim.run_until_decision()
+    picks = set()
+    for seed in range(20):  # the argmax ignores the seed
+        greedy.reset(seed)
+        picks.add(greedy.act(d))
+    assert len(picks) == 1 and d.conserving_mask()[picks.pop()]
+
+
 def test_checkpoint_round_trip_and_resume(tmp_path):
     result = train(_args(tmp_path / "run"))
     sc = load_scenario("tiny")
