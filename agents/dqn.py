@@ -45,6 +45,7 @@ class Args:
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted scenario fields
     reward: str = "cost"
     work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
+    charge_below_frac: float | None = 0.8  # nor "charge" at this battery fraction or more
     gamma: float = 0.999  # per slot of simulated time
     lr: float = 3e-4
     buffer_size: int = 50_000
@@ -142,13 +143,19 @@ def train(args: Args) -> TrainResult:
         robots=args.robots,
         rate=args.rate,
     )
-    first = StationEnv(scenario, reward=args.reward, work_conserving=args.work_conserving)
+    first = StationEnv(
+        scenario,
+        reward=args.reward,
+        work_conserving=args.work_conserving,
+        charge_below_frac=args.charge_below_frac,
+    )
     envs = [first] + [
         StationEnv(
             first.scenario,
             reward=args.reward,
             station=first.station,
             work_conserving=args.work_conserving,
+            charge_below_frac=args.charge_below_frac,
         )
         for _ in range(args.num_envs - 1)
     ]

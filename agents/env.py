@@ -11,9 +11,11 @@ convention), and ``info["action_mask"]`` carries it too; a masked action is carr
 
 ``work_conserving`` (default True) narrows the plant's mask for a learning agent: "wait" is
 invalid while some candidate task is valid (outside preemptive decisions, where "wait" means
-carry on). The rule is greedy's own; without it value-based and cost-reward agents learned
-to idle, since the energy of serving a task shows in the step's reward at once while the
-backlog it saves shows only later (see docs/results/README.md). The rule lives in
+carry on), and so is "charge" while the battery is at ``charge_below_frac`` (default 0.8) of
+its capacity or more. The rule is greedy's own in spirit; without it value-based and
+cost-reward agents learned to idle, since the energy of serving a task shows in the step's
+reward at once while the backlog it saves shows only later, and one unshaped PPO seed
+learned to drive to the dock at 98 % battery (see docs/results/README.md). The rule lives in
 :meth:`desim.decision.Decision.conserving_mask`; ``effective_mask`` applies it or not, here
 and in the learned policies at evaluation, as their checkpoint says.
 
@@ -131,9 +133,14 @@ def observe(decision: Decision) -> np.ndarray:
     return np.clip(np.asarray(out, dtype=np.float32), -10.0, 10.0)
 
 
-def effective_mask(decision: Decision, work_conserving: bool) -> np.ndarray:
-    """The decision's mask, without "wait" while a task is valid if ``work_conserving``."""
-    return decision.conserving_mask() if work_conserving else decision.mask.copy()
+def effective_mask(
+    decision: Decision, work_conserving: bool, charge_below_frac: float | None = None
+) -> np.ndarray:
+    """The decision's mask, without "wait" (and "charge" at ``charge_below_frac`` of a full
+    battery or more) while a task is valid if ``work_conserving``."""
+    if not work_conserving:
+        return decision.mask.copy()
+    return decision.conserving_mask(charge_below_frac)
 
 
 class StationEnv(gym.Env):
@@ -149,6 +156,7 @@ class StationEnv(gym.Env):
         horizon_slots: int | None = None,
         station: StationMap | None = None,
         work_conserving: bool = True,
+        charge_below_frac: float | None = 0.8,
     ):
         if plant not in ("physical", "twin", "both"):
             raise ValueError(f"plant: '{plant}' is not one of physical, twin, both")
@@ -161,6 +169,7 @@ class StationEnv(gym.Env):
         self.plant = plant
         self.reward_kind = reward
         self.work_conserving = work_conserving
+        self.charge_below_frac = charge_below_frac
         self.station = station if station is not None else build_station(sc)
         n = sc.tasks.candidates + 2
         self.action_space = gym.spaces.Discrete(n)
@@ -247,7 +256,7 @@ class StationEnv(gym.Env):
         """The valid actions of the pending decision (all-False but 'wait' when none)."""
         if self.decision is None:
             return self._dead_mask()
-        return effective_mask(self.decision, self.work_conserving)
+        return effective_mask(self.decision, self.work_conserving, self.charge_below_frac)
 
     # ------------------------------------------------------------------ DTPPO helpers
     def twin_env(self) -> StationEnv:
@@ -258,6 +267,7 @@ class StationEnv(gym.Env):
             reward=self.reward_kind,
             station=self.station,
             work_conserving=self.work_conserving,
+            charge_below_frac=self.charge_below_frac,
         )
         return env
 

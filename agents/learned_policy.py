@@ -58,6 +58,7 @@ class LearnedPolicy:
         except (TypeError, ValueError):
             raise CheckpointError(f"{self.path}: its training arguments are not JSON") from None
         self.work_conserving = bool(trained.get("work_conserving", False))
+        self.charge_below_frac = trained.get("charge_below_frac")  # absent in older ones
         # a PPO actor trained without the work-conserving rule is sampled: its argmax prefers
         # "wait", the one action that gets all of its probability mass, even where serving
         # some task is far more likely. With "wait" masked beside valid work that reason is
@@ -76,7 +77,8 @@ class LearnedPolicy:
     def act(self, decision: Decision) -> int:
         with torch.no_grad():
             out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0].astype(float)
-        out = np.where(effective_mask(decision, self.work_conserving), out, -np.inf)
+        mask = effective_mask(decision, self.work_conserving, self.charge_below_frac)
+        out = np.where(mask, out, -np.inf)
         if self.deterministic:
             return int(np.argmax(out))
         probs = np.exp(out - out.max())  # the actor's masked softmax

@@ -79,6 +79,7 @@ class Args:
     max_grad_norm: float = 0.5
     hidden: int = 64
     work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
+    charge_below_frac: float | None = 0.8  # nor "charge" at this battery fraction or more
     workers: int = 0  # worker processes for the envs (0: in this process; agents.vec)
     twin_ratio: float = 1.0  # twin steps per physical step
     actor_data: str = "twin"  # twin | phys | both (only phys for drl)
@@ -347,7 +348,7 @@ def _env_specs(args: Args, plant: str, reward: str, count: int) -> list[EnvSpec]
         robots=args.robots,
         rate=args.rate,
     )
-    return [EnvSpec(scenario, plant, reward, args.work_conserving)] * count
+    return [EnvSpec(scenario, plant, reward, args.work_conserving, args.charge_below_frac)] * count
 
 
 def _with_gae(

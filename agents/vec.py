@@ -39,6 +39,7 @@ class EnvSpec:
     plant: str
     reward: str
     work_conserving: bool
+    charge_below_frac: float | None = 0.8
 
     def build(self, station=None) -> StationEnv:
         return StationEnv(
@@ -47,6 +48,7 @@ class EnvSpec:
             reward=self.reward,
             station=station,
             work_conserving=self.work_conserving,
+            charge_below_frac=self.charge_below_frac,
         )
 
 

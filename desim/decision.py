@@ -74,11 +74,18 @@ class Decision:
     def valid_actions(self) -> list[int]:
         return [int(a) for a in np.flatnonzero(self.mask)]
 
-    def conserving_mask(self) -> np.ndarray:
+    def conserving_mask(self, charge_below_frac: float | None = None) -> np.ndarray:
         """The mask without "wait" while some candidate task is valid (a work-conserving
         allocator never idles beside feasible work); preemptive decisions keep "wait"
-        (carry on)."""
+        (carry on). With ``charge_below_frac``, "charge" is also invalid beside valid work
+        while the robot's battery is at or above that fraction of its capacity (no trip to
+        the dock with a nearly full battery while tasks wait)."""
         mask = self.mask.copy()
         if not self.preemptive and mask[: self.n_slots].any():
             mask[self.wait_action] = False
+            if charge_below_frac is not None:
+                robot = self.sim.robots[self.robot]
+                frac = self.sim.battery_now(robot) / self.sim.scenario.robots.battery_wh
+                if frac >= charge_below_frac:
+                    mask[self.charge_action] = False
         return mask

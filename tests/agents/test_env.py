@@ -31,6 +31,9 @@ def _play(env, seed, rng):
         if d is not None:  # work-conserving: wait exactly when no task is valid (or preemptive)
             tasks_valid = bool(d.mask[: d.n_slots].any())
             assert mask[-1] == (not tasks_valid or d.preemptive or not env.work_conserving)
+            if tasks_valid and not d.preemptive and env.work_conserving:
+                frac = d.sim.battery_now(d.sim.robots[d.robot]) / d.sim.scenario.robots.battery_wh
+                assert mask[d.charge_action] == (d.mask[d.charge_action] and frac < 0.8)
         obs, r, term, trunc, info = env.step(int(rng.choice(np.flatnonzero(mask))))
         assert env.observation_space.contains(obs)
         assert not info["masked_action"]
@@ -112,6 +115,12 @@ def test_conserving_mask_drops_wait_only_beside_valid_work_and_keeps_preemptive_
     while (d := sim.run_until_decision()) is not None:
         m = d.conserving_mask()
         assert np.array_equal(m[: d.wait_action], d.mask[: d.wait_action])  # only wait changes
+        no_charge = d.conserving_mask(charge_below_frac=0.0)  # any battery is "full enough"
+        assert np.array_equal(no_charge[: d.charge_action], m[: d.charge_action])
+        if not d.preemptive and d.mask[: d.n_slots].any():
+            assert not no_charge[d.charge_action]
+        else:
+            assert no_charge[d.charge_action] == d.mask[d.charge_action]
         if d.preemptive:
             assert m[d.wait_action] == d.mask[d.wait_action]
             seen["kept_preemptive"] += 1
