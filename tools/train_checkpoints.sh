@@ -15,16 +15,16 @@ lane1() {
   train dtppo gas_station 3 40000
   train drl gas_station 1 40000
   train dqn gas_station 1 40000
-  train dtppo pathfinding 1 30000
-  train drl pathfinding 1 30000
+  train dtppo pathfinding 1 60000
+  train drl pathfinding 1 60000
 }
 lane2() {
   train dtppo-noly gas_station 1 40000
   train dtppo-noly gas_station 2 40000
   train dtppo-noly gas_station 3 40000
   train ddqn gas_station 1 40000
-  train dtppo-noly pathfinding 1 30000
-  train dqn pathfinding 1 30000
-  train ddqn pathfinding 1 30000
+  train dtppo-noly pathfinding 1 60000
+  train dqn pathfinding 1 60000
+  train ddqn pathfinding 1 60000
 }
 lane1 & lane2 & wait
