@@ -22,10 +22,10 @@ import torch
 from torch import nn
 
 from agents.checkpoints import save_checkpoint
-from agents.env import StationEnv, observation_layout
+from agents.env import observation_layout
 from agents.networks import SlotScorer
-from agents.ppo import TrainResult, _append_csv, episode_means
-from desim.scenario import load_scenario, with_overrides, with_run_options
+from agents.ppo import TrainResult, _append_csv, env_specs, episode_means
+from agents.vec import LocalEnvs
 
 __all__ = ["Args", "ReplayBuffer", "td_targets", "train"]
 
@@ -137,28 +137,8 @@ def train(args: Args) -> TrainResult:
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
-    scenario = with_run_options(
-        with_overrides(load_scenario(args.scenario), **args.overrides),
-        horizon_slots=args.horizon_slots,
-        robots=args.robots,
-        rate=args.rate,
-    )
-    first = StationEnv(
-        scenario,
-        reward=args.reward,
-        work_conserving=args.work_conserving,
-        charge_below_frac=args.charge_below_frac,
-    )
-    envs = [first] + [
-        StationEnv(
-            first.scenario,
-            reward=args.reward,
-            station=first.station,
-            work_conserving=args.work_conserving,
-            charge_below_frac=args.charge_below_frac,
-        )
-        for _ in range(args.num_envs - 1)
-    ]
+    envs = LocalEnvs(env_specs(args, "physical", args.reward, args.num_envs)).envs
+    first = envs[0]
     layout = observation_layout(first.scenario)
     n_actions = int(first.action_space.n)
     q_net, target = SlotScorer(layout, args.hidden, 1.0), SlotScorer(layout, args.hidden, 1.0)

@@ -41,7 +41,7 @@ from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
 from agents.vec import EnvBatch, EnvSpec, make_batch
-from desim.scenario import load_scenario, with_overrides, with_run_options
+from desim.scenario import Scenario, load_scenario, with_overrides, with_run_options
 
 __all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
 
@@ -341,14 +341,23 @@ class TrainResult:
     history: list[dict[str, float]]
 
 
-def _env_specs(args: Args, plant: str, reward: str, count: int) -> list[EnvSpec]:
-    scenario = with_run_options(
+def training_scenario(args: Any) -> Scenario:
+    """The scenario a run trains on: ``args.scenario`` with its ``overrides``, horizon, fleet
+    size and task rate (PPO and DQN ``Args`` both carry these fields)."""
+    return with_run_options(
         with_overrides(load_scenario(args.scenario), **args.overrides),
         horizon_slots=args.horizon_slots,
         robots=args.robots,
         rate=args.rate,
     )
-    return [EnvSpec(scenario, plant, reward, args.work_conserving, args.charge_below_frac)] * count
+
+
+def env_specs(args: Any, plant: str, reward: str, count: int) -> list[EnvSpec]:
+    """``count`` identical env specs of a run (PPO and DQN ``Args``)."""
+    spec = EnvSpec(
+        training_scenario(args), plant, reward, args.work_conserving, args.charge_below_frac
+    )
+    return [spec] * count
 
 
 def _with_gae(
@@ -397,7 +406,7 @@ def train(args: Args) -> TrainResult:
     variant = ALGOS[args.algo]
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
-    specs = _env_specs(
+    specs = env_specs(
         args, "both" if variant["twin"] else "physical", variant["reward"], args.num_envs
     )
     phys_envs = make_batch(specs, args.workers)

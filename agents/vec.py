@@ -72,7 +72,9 @@ def _step_one(env: StationEnv, action: int) -> Step:
     return Step(obs, reward, truncated, info.get("metrics"), elapsed, info["action_mask"])
 
 
-def _reset_one(env: StationEnv, seed: int, snapshot: Snapshot | None) -> tuple[np.ndarray, Any]:
+def _reset_one(
+    env: StationEnv, seed: int, snapshot: Snapshot | None
+) -> tuple[np.ndarray, np.ndarray]:
     options = {"snapshot": snapshot} if snapshot is not None else None
     obs, info = env.reset(seed=seed, options=options)
     return obs, info["action_mask"]
@@ -114,10 +116,14 @@ class LocalEnvs(EnvBatch):
         self.scenario = first.scenario
 
     def reset(self, idx, seeds, snapshots=None):
+        return [obs for obs, _ in self.reset_with_masks(idx, seeds, snapshots)]
+
+    def reset_with_masks(
+        self, idx: list[int], seeds: list[int], snapshots: list[Snapshot] | None = None
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(observation, mask) of each env reset (a worker sends both back at once)."""
         snaps = snapshots if snapshots is not None else [None] * len(idx)
-        return [
-            _reset_one(self.envs[i], s, sn)[0] for i, s, sn in zip(idx, seeds, snaps, strict=True)
-        ]
+        return [_reset_one(self.envs[i], s, sn) for i, s, sn in zip(idx, seeds, snaps, strict=True)]
 
     def step(self, actions):
         return [_step_one(env, int(a)) for env, a in zip(self.envs, actions, strict=True)]
@@ -138,13 +144,7 @@ def _worker(conn, specs: list[EnvSpec]) -> None:
             if cmd == "step":
                 conn.send(local.step(payload))
             elif cmd == "reset":
-                idx, seeds, snaps = payload
-                conn.send(
-                    [
-                        _reset_one(local.envs[i], s, sn)
-                        for i, s, sn in zip(idx, seeds, snaps, strict=True)
-                    ]
-                )
+                conn.send(local.reset_with_masks(*payload))
             elif cmd == "masks":
                 conn.send(local.masks())
             elif cmd == "snapshots":
