@@ -15,7 +15,7 @@ carry on), and so is "charge" while the battery is at ``charge_below_frac`` (def
 its capacity or more. The rule is greedy's own in spirit; without it value-based and
 cost-reward agents learned to idle, since the energy of serving a task shows in the step's
 reward at once while the backlog it saves shows only later, and one unshaped PPO seed
-learned to drive to the dock at 98 % battery (see docs/results/README.md). The rule lives in
+learned to go charging with a nearly full battery (see docs/results/README.md). The rule lives in
 :meth:`desim.decision.Decision.conserving_mask`; ``effective_mask`` applies it or not, here
 and in the learned policies at evaluation, as their checkpoint says.
 

@@ -188,6 +188,50 @@ def inference_latency(policy: LearnedPolicy, n: int) -> tuple[float, float]:
     return float(np.median(arr)), float(np.percentile(arr, 95))
 
 
+def collect_rate(n_envs: int, workers: int, iterations: int) -> float:
+    """Environment steps per wall second of rollout collection alone (``drl``, untrained
+    actor, ``iterations`` x 128 steps of ``n_envs`` envs), in-process or with workers."""
+    from agents.env import observation_layout
+    from agents.ppo import ActorCritic, Collector, env_specs
+    from agents.vec import make_batch
+
+    args = Args(scenario="gas_station", algo="drl", progress=False, tensorboard=False)
+    batch = make_batch(env_specs(args, "physical", "cost", n_envs), workers)
+    try:
+        collector = Collector(batch, list(range(n_envs)), args)
+        model = ActorCritic(observation_layout(batch.scenario), batch.n_actions, args.hidden)
+        rng = torch.Generator().manual_seed(0)
+        t0 = time.perf_counter()
+        for _ in range(iterations):
+            collector.collect(model, 128, rng)
+        return iterations * 128 * n_envs / (time.perf_counter() - t0)
+    finally:
+        batch.close()
+
+
+def _spin(n: int) -> int:
+    total = 0
+    for i in range(n):
+        total += i * i
+    return total
+
+
+def two_process_speedup(n: int) -> float:
+    """Wall time of two pure-Python busy loops one after the other / in two processes: what
+    this machine gives two processes right now (2.0 on two free cores)."""
+    import multiprocessing as mp
+
+    t0 = time.perf_counter()
+    _spin(n), _spin(n)
+    serial = time.perf_counter() - t0
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(_spin, [1000, 1000])  # start-up outside the timing
+        t0 = time.perf_counter()
+        pool.map(_spin, [n, n])
+        parallel = time.perf_counter() - t0
+    return serial / parallel
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=20_000)
@@ -232,6 +276,19 @@ def main() -> int:
         f"{workers_wall:.0f}, MaskablePPO DummyVecEnv {sb3_wall:.0f}, SubprocVecEnv {sub_wall:.0f}"
     )
     print(f"ours with workers / MaskablePPO SubprocVecEnv: {workers_wall / sub_wall:.3f}")
+    iters = 1 if a.quick else 8
+    rates = {
+        (n, w): collect_rate(n, w, iters) for n in (4, 16) for w in (0, a.workers)
+    }  # fmt: skip
+    print(
+        "collection alone, steps per wall second: "
+        + ", ".join(
+            f"{n} envs {'in-process' if not w else f'{w} workers'} {r:.0f}"
+            for (n, w), r in rates.items()
+        )
+    )
+    spin = 2_000_000 if a.quick else 20_000_000
+    print(f"pure-CPU speed-up of two processes over one: {two_process_speedup(spin):.2f}")
     print(f"ratio: {workers_wall / sb3_wall:.3f}")
     return 0
 

@@ -394,5 +394,5 @@ def test_the_software_version_carries_a_digest_of_the_code():
     from agents.experiments.runner import code_digest
 
     digest = code_digest()
-    assert len(digest) == 12 and int(digest, 16) >= 0
+    assert len(digest) == 12 and set(digest) <= set("0123456789abcdef")
     assert software_version().endswith(f"+code.{digest}")
