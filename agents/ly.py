@@ -9,8 +9,6 @@ prediction (the plant's estimates, and its own noise streams as they stand).
 
 from __future__ import annotations
 
-import numpy as np
-
 from agents.lyapunov import reward_terms
 from desim.decision import Decision
 from desim.policy import Policy, make_policy, register_policy
@@ -81,8 +79,7 @@ class LyapunovPolicy:
         return self._base
 
     def act(self, decision: Decision) -> int:
-        mask = decision.conserving_mask() if self.work_conserving else decision.mask
-        valid = [int(a) for a in np.flatnonzero(mask)]
+        valid = decision.valid_actions(decision.conserving_mask() if self.work_conserving else None)
         if len(valid) == 1:
             return valid[0]
         rewards = self.rewards(decision, valid)

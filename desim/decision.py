@@ -71,8 +71,9 @@ class Decision:
     def n_actions(self) -> int:
         return self.n_slots + 2
 
-    def valid_actions(self) -> list[int]:
-        return [int(a) for a in np.flatnonzero(self.mask)]
+    def valid_actions(self, mask: np.ndarray | None = None) -> list[int]:
+        """The valid actions under ``mask`` (default: the decision's own)."""
+        return [int(a) for a in np.flatnonzero(self.mask if mask is None else mask)]
 
     def conserving_mask(self, charge_below_frac: float | None = None) -> np.ndarray:
         """The mask without "wait" while some candidate task is valid (a work-conserving
