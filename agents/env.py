@@ -44,10 +44,11 @@ import numpy as np
 
 from agents.lyapunov import reward_terms
 from agents.networks import ObsLayout
+from agents.set_obs import SetLayout, SetObserver
+from agents.variants import ScenarioRange
 from desim.decision import Decision
 from desim.metrics import MetricsFold
 from desim.records import Status
-from desim.rng import stream
 from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
 from desim.snapshot import Snapshot
@@ -157,7 +158,12 @@ class StationEnv(gym.Env):
         station: StationMap | None = None,
         work_conserving: bool = True,
         charge_below_frac: float | None = 0.8,
+        obs: str = "slot",
+        max_robots: int = 8,
+        randomise: ScenarioRange | None = None,
     ):
+        if obs not in ("slot", "set"):
+            raise ValueError(f"obs: '{obs}' is not one of slot, set")
         if plant not in ("physical", "twin", "both"):
             raise ValueError(f"plant: '{plant}' is not one of physical, twin, both")
         if reward not in ("lyapunov", "cost"):
@@ -166,6 +172,10 @@ class StationEnv(gym.Env):
         if horizon_slots is not None:
             sc = with_overrides(sc, **{"horizon.horizon_slots": horizon_slots})
         self.scenario = sc
+        self.base_scenario = sc  # what ``randomise`` draws variants of
+        self.randomise = randomise
+        self.obs_kind = obs
+        self.max_robots = max_robots
         self.plant = plant
         self.reward_kind = reward
         self.work_conserving = work_conserving
@@ -173,7 +183,13 @@ class StationEnv(gym.Env):
         self.station = station if station is not None else build_station(sc)
         n = sc.tasks.candidates + 2
         self.action_space = gym.spaces.Discrete(n)
-        size = observation_size(sc)
+        if obs == "set":
+            self.set_layout: SetLayout | None = SetLayout(max_robots, sc.tasks.candidates)
+            self._set_observer = SetObserver(self.set_layout)
+            size = self.set_layout.size
+        else:
+            self.set_layout = None
+            size = observation_size(sc)
         self.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(size,), dtype=np.float32)
         self.sim: Simulation | None = None
         self.decision: Decision | None = None
@@ -187,6 +203,15 @@ class StationEnv(gym.Env):
             seed = int(self.np_random.integers(2**31 - 1))
         snapshot: Snapshot | None = options.get("snapshot")
         physical = self.plant != "twin"
+        if snapshot is not None:
+            # a twin keeps its nominal model but follows the plant's fleet size
+            self.scenario = self.base_scenario
+            if len(snapshot.robots) != self.scenario.robots.count:
+                self.scenario = with_overrides(
+                    self.base_scenario, **{"robots.count": len(snapshot.robots)}
+                )
+        elif self.randomise is not None:
+            self.scenario = self.randomise.sample(self.base_scenario, seed)
         # training needs the metrics, not the records: an online fold, no kept trace, no digest
         self._fold = MetricsFold()
         recorder = Recorder(keep=False, digest=False)
@@ -203,7 +228,7 @@ class StationEnv(gym.Env):
                 faults=physical,
                 recorder=recorder,
             )
-            self._resample_arrivals(seed)
+            self.sim.resample_arrivals(seed)
         else:
             self.sim = Simulation(
                 self.scenario, seed=seed, physical=physical, station=self.station, recorder=recorder
@@ -268,6 +293,8 @@ class StationEnv(gym.Env):
             station=self.station,
             work_conserving=self.work_conserving,
             charge_below_frac=self.charge_below_frac,
+            obs=self.obs_kind,
+            max_robots=self.max_robots,
         )
         return env
 
@@ -277,22 +304,12 @@ class StationEnv(gym.Env):
         return self.sim.snapshot()
 
     # ------------------------------------------------------------------ internals
-    def _resample_arrivals(self, seed: int) -> None:
-        sim = self.sim
-        assert sim is not None
-        tasks = self.scenario.tasks
-        sim.rng["routine"] = stream(seed, "routine")
-        sim.rng["emergent"] = stream(seed, "emergent")
-        sim.next_routine_t = sim.next_emergent_t = math.inf
-        if tasks.routine_rate_per_min > 0:
-            sim.next_routine_t = sim._interarrival("routine", tasks.routine_rate_per_min)
-        if tasks.emergent.rate_per_min > 0:
-            sim.next_emergent_t = sim._interarrival("emergent", tasks.emergent.rate_per_min)
-        sim.start_arrivals()
-
     def _obs(self) -> np.ndarray:
         assert self.decision is not None
-        self._last_obs = observe(self.decision)
+        if self.obs_kind == "set":
+            self._last_obs = self._set_observer(self.decision, self.action_masks())
+        else:
+            self._last_obs = observe(self.decision)
         return self._last_obs
 
     def _dead_mask(self) -> np.ndarray:

@@ -18,6 +18,8 @@ from torch import nn
 from agents.checkpoints import CheckpointError, load_checkpoint
 from agents.env import effective_mask, observation_size, observe
 from agents.networks import ObsLayout, SlotScorer, mlp
+from agents.set_net import SetScorer
+from agents.set_obs import SetLayout, SetObserver
 from desim.decision import Decision
 from desim.scenario import Scenario
 
@@ -27,8 +29,12 @@ __all__ = ["LearnedPolicy"]
 def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
     """Rebuild the scoring network of a checkpoint (slot scorer, or a plain MLP)."""
     try:
-        if data.get("net") == "slot":
-            net: nn.Module = SlotScorer(ObsLayout(*data["layout"]), int(data["hidden"]))
+        if data.get("net") == "set":
+            net: nn.Module = SetScorer(
+                SetLayout(*data["layout"]), int(data["d_model"]), int(data["layers"])
+            )
+        elif data.get("net") == "slot":
+            net = SlotScorer(ObsLayout(*data["layout"]), int(data["hidden"]))
         else:
             net = mlp(int(data["obs_dim"]), int(data["n_actions"]), int(data["hidden"]))
         net.load_state_dict(data[key])
@@ -37,6 +43,17 @@ def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
             f"{path}: network weights do not fit ({str(err).splitlines()[0][:120]})"
         ) from None
     return net
+
+
+def _traced(net: nn.Module):
+    """``net`` traced and frozen for one observation at a time (same outputs; a test checks
+    it on real observations)."""
+    import warnings
+
+    example = torch.zeros(1, net.layout.size)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return torch.jit.freeze(torch.jit.trace(net, example))
 
 
 class LearnedPolicy:
@@ -48,7 +65,12 @@ class LearnedPolicy:
     ):
         self.path = FsPath(checkpoint)
         n_actions = scenario.tasks.candidates + 2
-        data = load_checkpoint(self.path, obs_dim=observation_size(scenario), n_actions=n_actions)
+        data = load_checkpoint(self.path)
+        self._observe = self._observer(data, scenario)  # checks the observation's shape
+        if data["n_actions"] != n_actions:
+            raise CheckpointError(
+                f"{self.path}: made for {data['n_actions']} actions, the scenario has {n_actions}"
+            )
         key = "actor" if "actor" in data else "q"
         if key not in data:
             raise CheckpointError(f"{self.path}: has neither 'actor' nor 'q' weights")
@@ -70,15 +92,51 @@ class LearnedPolicy:
         self._rng = np.random.default_rng(0)
         self.net = _scorer_from(data, key, self.path)
         self.net.eval()
+        self._forward = self.net
+        if isinstance(self.net, SetScorer):  # batch-1 inference: a frozen trace halves the
+            self._forward = _traced(self.net)  # Python overhead of the encoder's small ops
+
+    def _observer(self, data: dict, scenario: Scenario):
+        """The observation function the network was trained on, checked against the scenario."""
+        if data.get("net") == "set":
+            try:
+                layout = SetLayout(*data["layout"])
+            except (KeyError, TypeError) as err:
+                raise CheckpointError(f"{self.path}: bad set layout ({err})") from None
+            if layout.slots != scenario.tasks.candidates:
+                raise CheckpointError(
+                    f"{self.path}: made for {layout.slots} candidate tasks, the scenario has "
+                    f"{scenario.tasks.candidates}"
+                )
+            if scenario.robots.count > layout.max_robots:
+                raise CheckpointError(
+                    f"{self.path}: made for at most {layout.max_robots} robots, the scenario "
+                    f"has {scenario.robots.count}"
+                )
+            observer = SetObserver(layout)
+            return lambda d, mask: observer(d, mask)
+        size = observation_size(scenario)
+        if data["obs_dim"] != size:
+            raise CheckpointError(
+                f"{self.path}: made for observations of size {data['obs_dim']}, the scenario "
+                f"has {size}"
+            )
+        return lambda d, _mask: observe(d)
 
     def reset(self, seed: int) -> None:
         self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5, 1)))
 
-    def act(self, decision: Decision) -> int:
-        with torch.no_grad():
-            out = self.net(torch.as_tensor(observe(decision)).unsqueeze(0)).numpy()[0].astype(float)
+    def action_scores(self, decision: Decision) -> np.ndarray:
+        """The network's outputs for every action, masked ones at -inf (the ranking that
+        :mod:`agents.lookahead` uses)."""
         mask = effective_mask(decision, self.work_conserving, self.charge_below_frac)
-        out = np.where(mask, out, -np.inf)
+        obs = self._observe(decision, mask)
+        with torch.no_grad():
+            out = self._forward(torch.as_tensor(obs).unsqueeze(0)).numpy()[0].astype(float)
+        return np.where(mask, out, -np.inf)
+
+    def act(self, decision: Decision) -> int:
+        out = self.action_scores(decision)
         if self.deterministic:
             return int(np.argmax(out))
         probs = np.exp(out - out.max())  # the actor's masked softmax

@@ -17,7 +17,7 @@ from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.trace import Recorder
 
-__all__ = ["LyapunovPolicy"]
+__all__ = ["LyapunovPolicy", "queue_state_running"]
 
 _EPS_S = 1e-6  # past the common end: events at that very instant are included
 
@@ -42,11 +42,16 @@ class LyapunovPolicy:
     task is valid (:meth:`desim.decision.Decision.conserving_mask`, the rule of greedy and of
     the learned allocators): one step of drift-plus-penalty otherwise prefers idling, whose
     energy saving shows within the interval while the backlog it costs shows only later (it
-    waited at 75 % of its decisions and completed fewer tasks than random).
+    waited at 75 % of its decisions and completed fewer tasks than random). The learned
+    allocators' charge rule comes with it: "charge" is not tried beside valid work while the
+    battery is at ``charge_below_frac`` of its capacity or more (without it ``ly`` drove to the
+    dock beside valid work: 264-724 Wh charged where greedy charged none, 12.5 points of
+    completion lost under load).
 
     Parameters (defaults): ``lookahead_s`` 300.0, ``until_decision`` True, ``base`` "greedy",
     ``count_running`` True, ``common_interval`` True (False: each action over its own
-    interval, the literal reading, kept for comparison), ``work_conserving`` True.
+    interval, the literal reading, kept for comparison), ``work_conserving`` True,
+    ``charge_below_frac`` 0.8 (None: the "wait" rule only).
     """
 
     def __init__(
@@ -59,12 +64,14 @@ class LyapunovPolicy:
         count_running: bool = True,
         common_interval: bool = True,
         work_conserving: bool = True,
+        charge_below_frac: float | None = 0.8,
     ):
         self.lookahead_s = lookahead_s
         self.until_decision = until_decision
         self.count_running = count_running
         self.common_interval = common_interval
         self.work_conserving = work_conserving
+        self.charge_below_frac = charge_below_frac
         self._base_name = base
         self._base: Policy | None = make_policy(base, scenario) if scenario is not None else None
         self._seed = 0
@@ -79,7 +86,8 @@ class LyapunovPolicy:
         return self._base
 
     def act(self, decision: Decision) -> int:
-        valid = decision.valid_actions(decision.conserving_mask() if self.work_conserving else None)
+        mask = decision.conserving_mask(self.charge_below_frac) if self.work_conserving else None
+        valid = decision.valid_actions(mask)
         if len(valid) == 1:
             return valid[0]
         rewards = self.rewards(decision, valid)
@@ -119,21 +127,24 @@ class LyapunovPolicy:
         return fork, before
 
     def _state(self, sim: Simulation) -> QueueState:
-        """The fork's queue state; with ``count_running`` the energy of the activities still
-        running is added pro rata to the energy total and to the deficit D."""
-        state = sim.queue_state()
-        if not self.count_running:
-            return state
-        # charging robots gain energy: max(., 0) leaves them out
-        running = sum(max(r.battery_wh - sim.battery_now(r), 0.0) for r in sim.robots)
-        deficit = EnergyDeficit(sim.deficit.budget, sim.deficit.slot_s)
-        deficit.restore(sim.deficit.state())
-        deficit.add(state.t, running)
-        return QueueState(
-            state.t,
-            state.q,
-            state.backlog,
-            deficit.value(state.t),
-            state.energy_wh + running,
-            state.backlog_min,
-        )
+        return queue_state_running(sim) if self.count_running else sim.queue_state()
+
+
+def queue_state_running(sim: Simulation) -> QueueState:
+    """The plant's queue state with the energy of the activities still running added pro rata
+    to the energy total and to the deficit D (the plant accounts an activity's energy only
+    when it ends; a what-if interval that ends mid-activity would otherwise miss it)."""
+    state = sim.queue_state()
+    # charging robots gain energy: max(., 0) leaves them out
+    running = sum(max(r.battery_wh - sim.battery_now(r), 0.0) for r in sim.robots)
+    deficit = EnergyDeficit(sim.deficit.budget, sim.deficit.slot_s)
+    deficit.restore(sim.deficit.state())
+    deficit.add(state.t, running)
+    return QueueState(
+        state.t,
+        state.q,
+        state.backlog,
+        deficit.value(state.t),
+        state.energy_wh + running,
+        state.backlog_min,
+    )

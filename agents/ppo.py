@@ -14,8 +14,21 @@ update, then :func:`train`. Algorithm 1 made concrete::
 
 ``algo`` picks the variant: ``dtppo`` (Lyapunov reward, twin-assisted: the paper's
 Ly+DTPPO), ``dtppo-noly`` (cost reward, twin-assisted: the DTPPO ablation row) and ``drl``
-(cost reward, physical plant only). The horizon ends an episode: its time fraction is part of
-the observation, so truncation is treated as the end of a finite-horizon task (no bootstrap).
+(cost reward, physical plant only). The horizon ends an episode by *truncation* (the env never
+terminates: the plant would run on), and, as in Stable-Baselines3, the trainer bootstraps
+there: the last step's reward gets ``discount * V(last observation)`` added
+(``bootstrap_truncation``, default on), so both trainers learn the same infinite-horizon
+problem.
+
+``net`` picks the network: ``slot`` (:mod:`agents.networks`, the slot observation) or ``set``
+(:mod:`agents.set_net`, an attention encoder over every robot and candidate task with a
+pointer output, the set observation of :mod:`agents.set_obs`). ``init`` starts from a
+checkpoint's weights (the imitation warm start of :mod:`agents.imitation`), with the actor
+frozen for ``critic_warmup`` iterations while the critic catches up; ``randomise`` draws the
+task rate, service times and fleet size of every episode from
+:data:`agents.variants.HEAVY_RANGE`; ``reward_norm`` divides rewards by a running standard
+deviation of the discounted return (SB3's VecNormalize reward scaling). Actor and critic have
+separate Adam optimisers (``lr_actor``, ``lr_critic``) and gradient-norm clips.
 
 Decisions are events, not ticks: with ``time_discount`` (default) a step that spans dt seconds
 is discounted by gamma ** (dt / Delta), gamma per slot. Discounting per decision instead lets
@@ -40,6 +53,9 @@ from torch import nn
 from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
+from agents.set_net import SetCritic, SetScorer
+from agents.set_obs import SetLayout
+from agents.variants import HEAVY_RANGE
 from agents.vec import EnvBatch, EnvSpec, make_batch
 from desim.scenario import Scenario, load_scenario, with_overrides, with_run_options
 
@@ -81,6 +97,15 @@ class Args:
     work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
     charge_below_frac: float | None = 0.8  # nor "charge" at this battery fraction or more
     workers: int = 0  # worker processes for the envs (0: in this process; agents.vec)
+    net: str = "slot"  # slot | set (agents.set_net)
+    max_robots: int = 8  # set net: robot rows of the observation (the most robots it serves)
+    d_model: int = 32  # set net: token width
+    layers: int = 2  # set net: encoder layers
+    randomise: bool = False  # per-episode chi, service times and M (agents.variants)
+    init: str | None = None  # start from this checkpoint's weights (imitation warm start)
+    critic_warmup: int = 0  # iterations with the actor frozen (after init)
+    reward_norm: bool = False  # rewards / running std of the discounted return
+    bootstrap_truncation: bool = True  # V(last obs) at the horizon's truncation
     twin_ratio: float = 1.0  # twin steps per physical step
     actor_data: str = "twin"  # twin | phys | both (only phys for drl)
     critic_data: str = "phys"
@@ -97,15 +122,25 @@ class Args:
         for name in ("actor_data", "critic_data"):
             if getattr(self, name) not in ("twin", "phys", "both"):
                 raise ValueError(f"{name}: '{getattr(self, name)}' is not one of twin, phys, both")
+        if self.net not in ("slot", "set"):
+            raise ValueError(f"net: '{self.net}' is not one of slot, set")
         if not ALGOS[self.algo]["twin"]:
             self.actor_data = self.critic_data = "phys"
 
 
 # ---------------------------------------------------------------------- networks
 class ActorCritic(nn.Module):
-    """A masked categorical actor (a slot scorer, see agents.networks) and an MLP critic."""
+    """A masked categorical actor and a critic: slot scorer and MLP (``layout`` an ObsLayout)
+    or the set network's scorer and critic (``layout`` a SetLayout)."""
 
-    def __init__(self, layout: ObsLayout, n_actions: int, hidden: int = 64):
+    def __init__(
+        self,
+        layout: ObsLayout | SetLayout,
+        n_actions: int,
+        hidden: int = 64,
+        d_model: int = 64,
+        layers: int = 2,
+    ):
         super().__init__()
         if n_actions != layout.slots + 2:
             raise ValueError(f"{n_actions} actions for {layout.slots} candidate slots")
@@ -115,8 +150,14 @@ class ActorCritic(nn.Module):
             n_actions,
             hidden,
         )
-        self.actor = SlotScorer(layout, hidden, out_gain=0.01, fixed_bias=(-2.0, -2.0))
-        self.critic = mlp(layout.size, 1, hidden, 1.0)
+        self.net_kind = "set" if isinstance(layout, SetLayout) else "slot"
+        self.d_model, self.layers = d_model, layers
+        if isinstance(layout, SetLayout):
+            self.actor: nn.Module = SetScorer(layout, d_model, layers, fixed_bias=(-2.0, -2.0))
+            self.critic: nn.Module = SetCritic(layout, d_model, layers)
+        else:
+            self.actor = SlotScorer(layout, hidden, out_gain=0.01, fixed_bias=(-2.0, -2.0))
+            self.critic = mlp(layout.size, 1, hidden, 1.0)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(obs).squeeze(-1)
@@ -191,6 +232,25 @@ class Rollout:
         }
 
 
+class ReturnScale:
+    """Running standard deviation of the discounted return (SB3's VecNormalize reward): a
+    reward is divided by it so that returns are of order one whatever the scenario's scale."""
+
+    def __init__(self, n: int):
+        self.ret = np.zeros(n)
+        self.count, self.mean, self.var = 1e-4, 0.0, 1.0
+
+    def __call__(self, rewards: np.ndarray, discounts: np.ndarray, dones: np.ndarray) -> np.ndarray:
+        self.ret = self.ret * discounts + rewards
+        batch_mean, batch_var, n = float(self.ret.mean()), float(self.ret.var()), self.ret.size
+        delta, total = batch_mean - self.mean, self.count + n
+        self.mean += delta * n / total
+        m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
+        self.var, self.count = m2 / total, total
+        self.ret[dones.astype(bool)] = 0.0
+        return rewards / np.sqrt(self.var + 1e-8)
+
+
 class Collector:
     """Steps a batch of environments (:mod:`agents.vec`) in lock step with the current policy."""
 
@@ -202,6 +262,8 @@ class Collector:
         self.seeds = list(seeds)
         self.gamma = args.gamma
         self.time_discount = args.time_discount
+        self.bootstrap = args.bootstrap_truncation
+        self.scale = ReturnScale(envs.n) if args.reward_norm else None
         self.slot_s = envs.scenario.horizon.slot_s
         self.episodes: list[dict[str, Any]] = []
         self.obs = np.stack(self._reset(list(range(envs.n))))
@@ -245,7 +307,7 @@ class Collector:
                 buf.logprobs[t] = dist.log_prob(action).numpy()
                 buf.values[t] = model.value(obs_t).numpy()
             buf.actions[t] = action.numpy()
-            ended = []
+            ended, final_obs = [], []
             for i, st in enumerate(self.envs.step(buf.actions[t])):
                 buf.rewards[t, i] = st.reward
                 if self.time_discount:  # gamma per slot of simulated time spanned
@@ -255,6 +317,13 @@ class Collector:
                 if st.truncated:
                     self.episodes.append(st.metrics)
                     ended.append(i)
+                    final_obs.append(st.obs)
+            if self.scale is not None:
+                buf.rewards[t] = self.scale(buf.rewards[t], buf.discounts[t], self.done)
+            if ended and self.bootstrap:  # a truncation, not an end: V of where it stopped
+                with torch.no_grad():
+                    tail = model.value(torch.as_tensor(np.stack(final_obs))).numpy()
+                buf.rewards[t, ended] += buf.discounts[t, ended] * tail
             if ended:  # episodes are independent: resetting after the others' steps is the same
                 for i, obs in zip(ended, self._reset(ended), strict=True):
                     self.obs[i] = obs
@@ -278,13 +347,16 @@ def _batch(flat: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tens
 
 def ppo_update(
     model: ActorCritic,
-    optimizer: torch.optim.Optimizer,
+    optimizers: tuple[torch.optim.Optimizer, torch.optim.Optimizer],
     actor_flat: dict[str, np.ndarray],
     critic_flat: dict[str, np.ndarray],
     args: Args,
     rng: np.random.Generator,
+    train_actor: bool = True,
 ) -> dict[str, float]:
-    """``update_epochs`` passes of clipped-surrogate actor and value-loss critic updates."""
+    """``update_epochs`` passes of clipped-surrogate actor and value-loss critic updates, each
+    with its own optimiser and gradient-norm clip (the actor frozen if not ``train_actor``)."""
+    actor_opt, critic_opt = optimizers
     n_actor, n_critic = len(actor_flat["actions"]), len(critic_flat["actions"])
     mb = min(args.minibatch_size, n_actor)
     stats: dict[str, list[float]] = {
@@ -307,11 +379,14 @@ def ppo_update(
             ).mean()
             entropy = dist.entropy().mean()
             v_loss = 0.5 * ((model.value(c["obs"]) - c["returns"]) ** 2).mean()
-            loss = pg_loss - args.ent_coef * entropy + args.vf_coef * v_loss
-            optimizer.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
-            optimizer.step()
+            actor_opt.zero_grad()
+            critic_opt.zero_grad()
+            (pg_loss - args.ent_coef * entropy + args.vf_coef * v_loss).backward()
+            nn.utils.clip_grad_norm_(model.critic.parameters(), args.max_grad_norm)
+            critic_opt.step()
+            if train_actor:
+                nn.utils.clip_grad_norm_(model.actor.parameters(), args.max_grad_norm)
+                actor_opt.step()
             with torch.no_grad():
                 stats["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
                 stats["clipfrac"].append(float(((ratio - 1).abs() > args.clip_coef).float().mean()))
@@ -355,7 +430,14 @@ def training_scenario(args: Any) -> Scenario:
 def env_specs(args: Any, plant: str, reward: str, count: int) -> list[EnvSpec]:
     """``count`` identical env specs of a run (PPO and DQN ``Args``)."""
     spec = EnvSpec(
-        training_scenario(args), plant, reward, args.work_conserving, args.charge_below_frac
+        training_scenario(args),
+        plant,
+        reward,
+        args.work_conserving,
+        args.charge_below_frac,
+        obs=getattr(args, "net", "slot"),
+        max_robots=getattr(args, "max_robots", 8),
+        randomise=HEAVY_RANGE if getattr(args, "randomise", False) and plant != "twin" else None,
     )
     return [spec] * count
 
@@ -377,18 +459,19 @@ def _with_gae(
 
 def checkpoint_dict(
     model: ActorCritic,
-    args: Args,
+    args: Any,
     global_step: int,
     iteration: int,
-    optimizer: torch.optim.Optimizer | None = None,
+    optimizers: tuple[torch.optim.Optimizer, torch.optim.Optimizer] | None = None,
 ) -> dict[str, Any]:
+    """The checkpoint of ``model`` (``args``: a dataclass of training arguments)."""
     data: dict[str, Any] = {
         "algo": args.algo,
         "obs_dim": model.obs_dim,
         "n_actions": model.n_actions,
         "hidden": model.hidden,
         "layout": model.layout.as_list(),
-        "net": "slot",
+        "net": model.net_kind,
         "actor": model.actor.state_dict(),
         "critic": model.critic.state_dict(),
         "args": json.dumps(dataclasses.asdict(args)),
@@ -396,9 +479,20 @@ def checkpoint_dict(
         "iteration": iteration,
         "scenario": args.scenario,
     }
-    if optimizer is not None:
-        data["optimizer"] = optimizer.state_dict()
+    if model.net_kind == "set":
+        data["d_model"], data["layers"] = model.d_model, model.layers
+    if optimizers is not None:
+        data["optimizer"] = optimizers[0].state_dict()
+        data["critic_optimizer"] = optimizers[1].state_dict()
     return data
+
+
+def build_model(args: Any, scenario: Scenario, n_actions: int) -> ActorCritic:
+    """The untrained actor-critic of a run's ``net`` for ``scenario``."""
+    if getattr(args, "net", "slot") == "set":
+        layout: ObsLayout | SetLayout = SetLayout(args.max_robots, scenario.tasks.candidates)
+        return ActorCritic(layout, n_actions, args.hidden, args.d_model, args.layers)
+    return ActorCritic(observation_layout(scenario), n_actions, args.hidden)
 
 
 def train(args: Args) -> TrainResult:
@@ -406,6 +500,12 @@ def train(args: Args) -> TrainResult:
     variant = ALGOS[args.algo]
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
+    if args.init and not args.resume:  # the warm start fixes the network's shape
+        ck = load_checkpoint(args.init)
+        if ck.get("net") == "set":
+            args.net = "set"
+            args.max_robots = int(ck["layout"][0])
+            args.d_model, args.layers = int(ck["d_model"]), int(ck["layers"])
     specs = env_specs(
         args, "both" if variant["twin"] else "physical", variant["reward"], args.num_envs
     )
@@ -432,25 +532,27 @@ def train(args: Args) -> TrainResult:
 def _train(args: Args, phys: Collector, twin: Collector | None) -> TrainResult:
     rng = np.random.default_rng(args.seed)
     sample_rng = torch.Generator().manual_seed(args.seed)
-    layout = observation_layout(phys.envs.scenario)
-    obs_dim = layout.size
-    model = ActorCritic(layout, phys.envs.n_actions, args.hidden)
-    optimizer = torch.optim.Adam(
-        [
-            {"params": model.actor.parameters(), "lr": args.lr_actor},
-            {"params": model.critic.parameters(), "lr": args.lr_critic},
-        ],
-        eps=1e-5,
+    model = build_model(args, phys.envs.scenario, phys.envs.n_actions)
+    obs_dim = model.obs_dim
+    optimizers = (
+        torch.optim.Adam(model.actor.parameters(), lr=args.lr_actor, eps=1e-5),
+        torch.optim.Adam(model.critic.parameters(), lr=args.lr_critic, eps=1e-5),
     )
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
     global_step, start_iter = 0, 0
+    if args.init and not args.resume:  # a warm start: weights only, a fresh run
+        ck = load_checkpoint(args.init, obs_dim=obs_dim, n_actions=model.n_actions)
+        model.actor.load_state_dict(ck["actor"])
+        if "critic" in ck:
+            model.critic.load_state_dict(ck["critic"])
     if args.resume:
         ck = load_checkpoint(args.resume, obs_dim=obs_dim, n_actions=model.n_actions)
         model.actor.load_state_dict(ck["actor"])
         model.critic.load_state_dict(ck["critic"])
-        if "optimizer" in ck:
-            optimizer.load_state_dict(ck["optimizer"])
+        if "critic_optimizer" in ck:
+            optimizers[0].load_state_dict(ck["optimizer"])
+            optimizers[1].load_state_dict(ck["critic_optimizer"])
         global_step, start_iter = int(ck["global_step"]), int(ck["iteration"])
     per_iter = args.num_steps * args.num_envs
     iterations = max(1, args.total_steps // per_iter)
@@ -470,11 +572,12 @@ def _train(args: Args, phys: Collector, twin: Collector | None) -> TrainResult:
             flats["twin"] = _with_gae(t_roll, t_last_v, t_last_d, args)
         stats = ppo_update(
             model,
-            optimizer,
+            optimizers,
             _pick(flats, args.actor_data),
             _pick(flats, args.critic_data),
             args,
             rng,
+            train_actor=iteration > args.critic_warmup,
         )
         row = _log_row(iteration, global_step, time.perf_counter() - t0, roll, stats, phys.episodes)
         history.append(row)
@@ -485,7 +588,7 @@ def _train(args: Args, phys: Collector, twin: Collector | None) -> TrainResult:
         if iteration % args.checkpoint_every == 0 or iteration == iterations:
             save_checkpoint(
                 out / "checkpoint.pt",
-                checkpoint_dict(model, args, global_step, iteration, optimizer),
+                checkpoint_dict(model, args, global_step, iteration, optimizers),
             )
         if bar is not None:
             bar.update(1)

@@ -17,6 +17,7 @@ MODULES: tuple[str, ...] = (
     "agents.matching",
     "agents.patrol",
     "agents.routing",
+    "agents.lookahead",
 )
 
 

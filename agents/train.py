@@ -66,6 +66,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=0,
         help="worker processes stepping the envs (PPO algos; 0: in this process)",
     )
+    p.add_argument(
+        "--net", choices=("slot", "set"), default=None, help="PPO network (default slot)"
+    )
+    p.add_argument("--max-robots", type=int, default=None, help="set net: robot rows")
+    p.add_argument(
+        "--init", default=None, help="start from this checkpoint's weights (imitation warm start)"
+    )
+    p.add_argument(
+        "--critic-warmup", type=int, default=None, help="iterations with the actor frozen"
+    )
+    p.add_argument(
+        "--randomise",
+        action="store_true",
+        help="draw chi, service times and M per episode (agents.variants.HEAVY_RANGE)",
+    )
+    p.add_argument(
+        "--reward-norm", action="store_true", help="scale rewards by the running return std"
+    )
+    p.add_argument("--lr-actor", type=float, default=None)
+    p.add_argument("--lr-critic", type=float, default=None)
     p.add_argument("--device", default="cpu", help="torch device (only the CPU is used here)")
     p.add_argument("--resume", default=None, help="checkpoint to resume from")
     p.add_argument("--no-progress", action="store_true")
@@ -97,6 +117,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.workers and args.algo in PPO_ALGOS:
         common["workers"] = args.workers
+    ppo_only = {
+        "net": args.net,
+        "max_robots": args.max_robots,
+        "init": args.init,
+        "critic_warmup": args.critic_warmup,
+        "randomise": args.randomise or None,
+        "reward_norm": args.reward_norm or None,
+        "lr_actor": args.lr_actor,
+        "lr_critic": args.lr_critic,
+    }
+    given = {k: v for k, v in ppo_only.items() if v is not None}
+    if given and args.algo not in PPO_ALGOS:
+        print(f"error: --{next(iter(given)).replace('_', '-')}: PPO algos only", file=sys.stderr)
+        return 2
+    common.update(given)
     try:
         if args.algo in PPO_ALGOS:
             from agents.ppo import Args, train

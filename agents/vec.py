@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from agents.env import StationEnv
+from agents.variants import ScenarioRange
 from desim.scenario import Scenario
 from desim.snapshot import Snapshot
 
@@ -40,6 +41,9 @@ class EnvSpec:
     reward: str
     work_conserving: bool
     charge_below_frac: float | None = 0.8
+    obs: str = "slot"
+    max_robots: int = 8
+    randomise: ScenarioRange | None = None
 
     def build(self, station=None) -> StationEnv:
         return StationEnv(
@@ -49,6 +53,9 @@ class EnvSpec:
             station=station,
             work_conserving=self.work_conserving,
             charge_below_frac=self.charge_below_frac,
+            obs=self.obs,
+            max_robots=self.max_robots,
+            randomise=self.randomise,
         )
 
 

@@ -19,8 +19,15 @@ Run from the repository root::
 
 The Markdown report goes to ``--out`` (default ``benchmarks/allocators.md``; with ``--quick``
 nothing is written unless ``--out`` is given) and to stdout. The last line printed is
-``ratio: <routing completion rate / greedy completion rate>`` on ``gas_station``, default
-load. ``--quick``: 2 seeds, 20-slot horizons, 10 slots of the 20-robot yard (a smoke run).
+``ratio: <dtppo-lookahead completion / routing completion>`` on ``gas_station_heavy`` (the
+default-load ratio routing / greedy is printed above it). ``--quick``: 2 seeds, 20-slot
+horizons, 10 slots of the 20-robot yard (a smoke run).
+
+4. The heavy regime (docs/heavy_regime.md): the allocators of ``HEAVY_POLICIES`` on
+   ``gas_station_heavy`` and ``pathfinding_heavy`` over the held-out seeds 100.. (``--heavy-seeds``,
+   default 10; T = 300), with completion, time in system, wait, distance, energy, energy
+   from chargers and the latency p50 / p95, and paired differences (seed by seed) against
+   greedy and routing. ``--heavy-only`` runs just this part.
 """
 
 from __future__ import annotations
@@ -66,6 +73,34 @@ METRICS = (
     ("distance_m", "distance m", 0),
     ("mean_backlog", "mean B", 2),
     ("mean_deficit_wh", "mean D", 2),
+)
+HEAVY_SCENARIOS = ("gas_station_heavy", "pathfinding_heavy")
+HEAVY_POLICIES = (
+    "random",
+    "greedy",
+    "nearest",
+    "routing",
+    "pso",
+    "ga",
+    "aco",
+    "ly",
+    "dqn",
+    "ddqn",
+    "drl",
+    "dtppo-noly",
+    "dtppo",
+    "lookahead",
+    "dtppo-lookahead",
+)
+HEAVY_FIRST_SEED = 100
+#: (metric key, column label, decimals) of the heavy tables
+HEAVY_METRICS = (
+    ("completion_pct", "completion %", 1),
+    ("time_in_system_min", "time in system min", 1),
+    ("mean_wait_min", "wait min", 1),
+    ("distance_m", "distance m", 0),
+    ("energy_wh", "energy Wh", 0),
+    ("charged_wh", "charged Wh", 0),
 )
 
 
@@ -122,7 +157,7 @@ def run_job(job: Job) -> Result:
         out.wall_ms.append((time.perf_counter() - w0) * 1e3)
         sim.answer(d, action)
     m = sim.metrics()
-    out.metrics = {key: float(m[key]) for key, _, _ in METRICS}
+    out.metrics = {key: float(m[key]) for key, _, _ in METRICS + HEAVY_METRICS}
     out.digest = sim.recorder.digest()
     return out
 
@@ -324,6 +359,89 @@ def report(
     return lines, ratio
 
 
+def heavy_jobs(args: argparse.Namespace) -> list[Job]:
+    names = [n for n in HEAVY_POLICIES if n in available_policies()]
+    if args.policies:
+        names = [n for n in names if n in args.policies.split(",")]
+    seeds = range(HEAVY_FIRST_SEED, HEAVY_FIRST_SEED + args.heavy_seeds)
+    jobs = [
+        Job(scenario, name, s, None, None, args.horizon_slots)
+        for scenario in HEAVY_SCENARIOS
+        for name in names
+        for s in seeds
+    ]  # the look-ahead ones first: they are the stragglers
+    return sorted(jobs, key=lambda j: "lookahead" not in j.policy)
+
+
+def _paired(runs: dict[tuple[str, int], Result], a: str, b: str, key: str, seeds) -> str:
+    diffs = [
+        runs[(a, s)].metrics[key] - runs[(b, s)].metrics[key]
+        for s in seeds
+        if (a, s) in runs and (b, s) in runs
+    ]
+    mean, half = mean_ci(diffs)
+    if math.isnan(half):
+        return f"{mean:+.2f} (n = {len(diffs)})"
+    return f"{mean:+.2f} [{mean - half:+.2f}, {mean + half:+.2f}]"
+
+
+def heavy_report(results: list[Result], args: argparse.Namespace) -> tuple[list[str], float]:
+    """The heavy-regime tables and the final ratio (dtppo-lookahead / routing completion)."""
+    seeds = list(range(HEAVY_FIRST_SEED, HEAVY_FIRST_SEED + args.heavy_seeds))
+    lines = [
+        "",
+        "## The heavy regime",
+        "",
+        f"Seeds {seeds[0]}-{seeds[-1]}, T = {args.horizon_slots or 300} slots; mean ± 95 % CI; "
+        "latency: CPU ms of `policy.act` per decision, median over the runs of each run's "
+        "p50 and p95. Paired differences are allocator minus reference, seed by seed.",
+    ]
+    skipped = sorted(
+        {
+            r.job.policy + ": " + r.error
+            for r in results
+            if r.error and r.job.scenario in HEAVY_SCENARIOS
+        }
+    )
+    if skipped:
+        lines += ["", "Not run (could not be built): " + "; ".join(skipped)]
+    ratio = math.nan
+    for scenario in HEAVY_SCENARIOS:
+        runs = {
+            (r.job.policy, r.job.seed): r
+            for r in results
+            if r.job.scenario == scenario and not r.error
+        }
+        names = [n for n in HEAVY_POLICIES if any((n, s) in runs for s in seeds)]
+        head = " | ".join(label for _, label, _ in HEAVY_METRICS)
+        lines += [
+            "",
+            f"### {scenario}",
+            "",
+            f"| allocator | {head} | act ms p50 | act ms p95 | vs greedy | vs routing |",
+            "|" + "---|" * (len(HEAVY_METRICS) + 5),
+        ]
+        for name in names:
+            mine = [runs[(name, s)] for s in seeds if (name, s) in runs]
+            cells = [fmt_ci([r.metrics[k] for r in mine], d) for k, _, d in HEAVY_METRICS]
+            cells.append(f"{np.median([percentile(r.cpu_ms, 50) for r in mine]):.2f}")
+            cells.append(f"{np.median([percentile(r.cpu_ms, 95) for r in mine]):.2f}")
+            for ref in ("greedy", "routing"):
+                cells.append(
+                    "" if name == ref else _paired(runs, name, ref, "completion_pct", seeds)
+                )
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        if scenario == "gas_station_heavy" and "dtppo-lookahead" in names and "routing" in names:
+            ratio = completion_of(runs, "dtppo-lookahead", seeds) / completion_of(
+                runs, "routing", seeds
+            )
+    return lines, ratio
+
+
+def completion_of(runs: dict[tuple[str, int], Result], name: str, seeds) -> float:
+    return float(np.mean([runs[(name, s)].metrics["completion_pct"] for s in seeds]))
+
+
 def jobs_for(names: list[str], args: argparse.Namespace) -> list[Job]:
     jobs = []
     seeds = range(1, args.seeds + 1)
@@ -345,7 +463,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--out", default=None, help="Markdown report (default benchmarks/allocators.md)")
     p.add_argument("--policies", default=None, help="comma-separated subset (default: all)")
+    p.add_argument("--heavy-seeds", type=int, default=None, help="heavy-regime seeds (10)")
+    p.add_argument("--heavy-only", action="store_true", help="only the heavy-regime part")
     args = p.parse_args(argv)
+    args.heavy_seeds = args.heavy_seeds or (2 if args.quick else 10)
     args.seeds = args.seeds or (2 if args.quick else 10)
     args.horizon_slots = 20 if args.quick else None
     args.large_slots = 10 if args.quick else 60
@@ -356,8 +477,8 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/allocators.py" + "".join(
         f" {a}" for a in (argv if argv is not None else sys.argv[1:])
     )
-    jobs = jobs_for(names, args)
-    print(f"{len(jobs)} runs of {len(names)} allocators on {args.workers} workers", flush=True)
+    jobs = ([] if args.heavy_only else jobs_for(names, args)) + heavy_jobs(args)
+    print(f"{len(jobs)} runs on {args.workers} workers", flush=True)
     start = time.perf_counter()
     results: list[Result] = []
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
@@ -366,11 +487,34 @@ def main(argv: list[str] | None = None) -> None:
             results.append(res)
             if i % 10 == 0 or i == len(jobs):
                 print(f"  {i}/{len(jobs)} runs, {time.perf_counter() - start:.0f} s", flush=True)
-    lines, ratio = report(results, names, args, command, time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    heavy = [r for r in results if r.job.scenario in HEAVY_SCENARIOS]
+    lines: list[str] = []
+    if not args.heavy_only:
+        lines, default_ratio = report(
+            [r for r in results if r.job.scenario not in HEAVY_SCENARIOS],
+            names,
+            args,
+            command,
+            wall,
+        )
+    else:
+        default_ratio = math.nan
+        lines = [
+            "# Allocator benchmark: the heavy regime",
+            "",
+            f"Made by `{command}`.",
+            "",
+            machine_line(),
+        ]
+    heavy_lines, ratio = heavy_report(heavy, args)
+    lines += heavy_lines
     text = "\n".join(lines) + "\n"
     if out:
         FsPath(out).write_text(text, encoding="utf-8")
     print(text)
+    if not args.heavy_only:
+        print(f"default-load routing / greedy completion: {default_ratio:.4f}")
     print(f"ratio: {ratio:.4f}")
 
 

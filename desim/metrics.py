@@ -41,6 +41,7 @@ METRIC_LABELS: dict[str, str] = {
     "energy_wh": "system energy (Wh)",
     "mean_wait_min": "mean waiting time (min)",
     "completion_min": "completion time F (min)",
+    "time_in_system_min": "mean time in system (min)",
     "cost": "cost C",
     "distance_m": "moving distance (m)",
     "generated": "tasks generated",
@@ -49,6 +50,8 @@ METRIC_LABELS: dict[str, str] = {
     "mean_backlog": "mean B",
     "mean_deficit_wh": "mean D (Wh)",
     "charged_wh": "energy from chargers (Wh)",
+    "charges": "charging sessions",
+    "robots_charged": "robots that charged",
     "utilization": "fleet utilization",
     "makespan_min": "last completion (min)",
     "decisions": "decisions",
@@ -74,6 +77,7 @@ class MetricsFold:
         self.started = 0
         self._ready_t: list[float] = []  # arrival + service of each arrived task
         self.flow_sum = 0.0
+        self.dropped_flow_sum = 0.0  # arrival to drop of the dropped tasks (s)
         self.makespan = 0.0
         self.decisions = self.faults = self.preempted = self.requeued = self.events = 0
         self._q: list[int] = []
@@ -85,6 +89,7 @@ class MetricsFold:
         self._deficit_sum = 0.0
         self._deficit_slots = 0
         self._busy_since: dict[int, float] = {}
+        self.charges: dict[int, int] = {}  # robot -> charging sessions started
         self.busy_s = 0.0
 
     # queue time-averages: integrate the piecewise-constant counts between records
@@ -121,6 +126,8 @@ class MetricsFold:
         self._advance(ev.t)
         if isinstance(ev, LegStart | InspectStart | ChargeStart):
             self._busy(ev.robot, ev.t, True)
+            if isinstance(ev, ChargeStart):
+                self.charges[ev.robot] = self.charges.get(ev.robot, 0) + 1
         elif isinstance(ev, LegEnd | InspectEnd | ChargeEnd):
             self._busy(ev.robot, ev.t, False)
         if isinstance(ev, TaskArrived):
@@ -180,6 +187,7 @@ class MetricsFold:
         elif isinstance(ev, Dropped):
             info = self.tasks.pop(ev.task)
             self.dropped += 1
+            self.dropped_flow_sum += ev.t - info[0]
             self.emergent_resolved += int(info[2])
             self._q[info[1] - 1] -= 1
             self._backlog -= 1
@@ -239,9 +247,20 @@ class MetricsFold:
             ),
             "energy_wh": self.energy,
             "charged_wh": self.charged,
+            "charges": sum(self.charges.values()),
+            "robots_charged": len(self.charges),
             "mean_wait_min": self.wait_sum / self.started / 60.0 if self.started else 0.0,
             "never_started": self.generated - self.started,
             "completion_min": flow_min / self.completed if self.completed else 0.0,
+            # every task, started or not: to its completion or drop, or to the end if open (an
+            # allocator that leaves tasks unstarted gets no credit for their missing waits)
+            "time_in_system_min": (
+                self.flow_sum + self.dropped_flow_sum + sum(end - v[0] for v in self.tasks.values())
+            )
+            / self.generated
+            / 60.0
+            if self.generated
+            else 0.0,
             "cost": s.w_energy * self.energy + s.w_time * s.time_weight_wh_per_min * flow_min,
             "distance_m": self.distance,
             "mean_queue": [a / span if span else 0.0 for a in self._q_area],

@@ -140,3 +140,30 @@ class GreedyPolicy:
         if decision.mask[decision.charge_action]:
             return decision.charge_action
         return decision.wait_action
+
+
+@register_policy("nearest", "nearest feasible task, alarms first, routine priorities ignored")
+class NearestPolicy:
+    """Shortest travel first: among feasible candidates the nearest, alarms before routine
+    tasks but routine priorities ignored (ties: candidate order). With no feasible candidate:
+    charge if allowed, else wait. Under heavy load it completes more tasks than greedy, which
+    drives to the nearest task of the *highest* priority however far (docs/heavy_regime.md)."""
+
+    def __init__(self, scenario: Scenario | None = None):
+        pass
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, decision: Decision) -> int:
+        best: tuple[int, float, int] | None = None
+        for i, c in enumerate(decision.candidates):
+            if decision.mask[i]:
+                key = (-int(c.emergent), c.distance_m, i)
+                if best is None or key < best:
+                    best = key
+        if best is not None:
+            return best[2]
+        if decision.mask[decision.charge_action]:
+            return decision.charge_action
+        return decision.wait_action

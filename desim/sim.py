@@ -195,6 +195,20 @@ class Simulation(Activities, Epochs):
             self.arrivals_on = True
             self._start_arrivals()
 
+    def resample_arrivals(self, seed: int) -> None:
+        """Draw this plant's future task arrivals afresh from ``seed``'s streams and turn
+        arrivals on: a twin or a what-if fork cannot know the real future, so it samples
+        one (the same ``seed`` gives the same future: common random numbers across forks)."""
+        tasks = self.scenario.tasks
+        self.rng["routine"] = stream(seed, "routine")
+        self.rng["emergent"] = stream(seed, "emergent")
+        self.next_routine_t = self.next_emergent_t = math.inf
+        if tasks.routine_rate_per_min > 0:
+            self.next_routine_t = self._interarrival("routine", tasks.routine_rate_per_min)
+        if tasks.emergent.rate_per_min > 0:
+            self.next_emergent_t = self._interarrival("emergent", tasks.emergent.rate_per_min)
+        self.start_arrivals()
+
     # ------------------------------------------------------------------ processes
     def _robot_driver(self, r: RobotRecord):
         """Drive robot ``r`` from its record: wait for the end of its current activity."""

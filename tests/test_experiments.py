@@ -49,6 +49,8 @@ def _quick_tiny(out: Path, *extra: str) -> list[str]:
         "--workers",
         "2",
         "--no-progress",
+        "--regime",
+        "default",
         *extra,
     ]
 
@@ -59,7 +61,11 @@ def test_quick_sweep_on_tiny_writes_every_output(tmp_path, capsys):
     assert main(_quick_tiny(out)) == 0
     printed = capsys.readouterr().out
     options = Options(
-        quick=True, scenario="tiny", allocators=tuple(QUICK_ALLOCATORS.split(",")), seeds=(100, 101)
+        quick=True,
+        scenario="tiny",
+        regime="default",
+        allocators=tuple(QUICK_ALLOCATORS.split(",")),
+        seeds=(100, 101),
     )
     entries = plan_entries(options)
     rows = read_results(out / "results.csv")
@@ -105,6 +111,7 @@ def test_an_interrupted_sweep_resumes_without_recomputing(tmp_path):
         experiments=("table5", "fig9"),
         quick=True,
         scenario="tiny",
+        regime="default",
         allocators=("random", "greedy"),
         seeds=(100, 101),
     )
@@ -143,6 +150,7 @@ def test_the_local_pool_gives_the_inline_results(tmp_path):
         experiments=("table5",),
         quick=True,
         scenario="tiny",
+        regime="default",
         allocators=("random", "ly"),
         seeds=(7,),
     )
@@ -161,6 +169,7 @@ def test_local_and_ray_executors_write_the_same_csv(tmp_path):
             pytest.fail("ray must be installed in CI (it is in the dev extra)")
         pytest.skip("ray is not installed (pip install 'gastwin[ray]')")
     common = ["table5", "--quick", "--scenario", "tiny", "--allocators", "random,greedy"]
+    common += ["--regime", "default"]
     common += ["--seeds", "1", "--workers", "2", "--no-progress"]
     outs = {}
     for executor in ("local", "ray"):
@@ -185,6 +194,7 @@ def test_local_and_ray_executors_write_the_same_csv(tmp_path):
 def test_retrain_trains_per_setting_and_evaluates_each_checkpoint(tmp_path, capsys):
     out = tmp_path / "exp"
     args = ["table5", "--quick", "--scenario", "tiny", "--allocators", "random,dtppo"]
+    args += ["--regime", "default"]
     args += ["--retrain", "--train-seeds", "2", "--total-steps", "512", "--seeds", "2"]
     args += ["--out", str(out), "--workers", "2", "--no-progress"]
     assert main(args) == 0
@@ -370,7 +380,7 @@ def test_the_module_runs_as_a_command():
 
 def test_jobs_shared_by_experiments_have_one_key():
     """Table 4 at T = 300, Table 5, Fig. 8 at chi = 0.3 and Fig. 9 at M = 4 are one setting."""
-    planned = planned_keys(Options(seeds=(100, 101)))
+    planned = planned_keys(Options(seeds=(100, 101), regime="default"))
     key = {}
     for entry, k in planned:
         s = entry.setting
@@ -396,3 +406,26 @@ def test_the_software_version_carries_a_digest_of_the_code():
     digest = code_digest()
     assert len(digest) == 12 and set(digest) <= set("0123456789abcdef")
     assert software_version().endswith(f"+code.{digest}")
+
+
+def test_the_heavy_regime_is_the_headline_and_the_default_regime_the_sanity_case():
+    from agents.experiments.spec import Options, experiment_spec
+
+    heavy = Options()
+    assert heavy.regime == "heavy"
+    t3 = experiment_spec("table3", heavy)
+    t4 = experiment_spec("table4", heavy)
+    f8 = experiment_spec("fig8", heavy)
+    assert {s.scenario for s in t3.settings} == {"pathfinding_heavy"}
+    assert {s.scenario for s in t4.settings} == {"gas_station_heavy"}
+    assert [s.rate for s in f8.settings] == [1.2, 1.5, 1.8, 2.1, 2.4]
+    assert {"nearest", "lookahead", "dtppo-lookahead"} <= set(t4.allocators)
+    default = Options(regime="default")
+    assert {s.scenario for s in experiment_spec("table4", default).settings} == {"gas_station"}
+    assert "nearest" not in experiment_spec("table4", default).allocators
+    assert [s.rate for s in experiment_spec("fig8", default).settings] == [0.1, 0.2, 0.3, 0.4, 0.5]
+
+
+def test_retrain_in_the_heavy_regime_is_refused_with_the_option_named(capsys):
+    assert main(["table5", "--retrain"]) == 2
+    assert "--retrain" in capsys.readouterr().err

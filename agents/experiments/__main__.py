@@ -32,6 +32,7 @@ from agents.experiments.spec import (
     DEFAULT_TRAIN_SEEDS,
     EXPERIMENT_NAMES,
     QUICK_SEEDS,
+    REGIMES,
     Options,
     experiment_spec,
 )
@@ -81,6 +82,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: CPUs)")
     p.add_argument("--out", default="runs/experiments")
+    p.add_argument(
+        "--regime",
+        choices=REGIMES,
+        default="heavy",
+        help="heavy (default: the benchmark, docs/heavy_regime.md) or default (the sanity case)",
+    )
     p.add_argument("--scenario", default=None, help="run every experiment on this scenario")
     p.add_argument(
         "--allocators", default=None, help="comma-separated: these allocators in every experiment"
@@ -139,6 +146,11 @@ def options_from(args: argparse.Namespace) -> Options:
         raise UsageError(f"--workers: {args.workers}: need at least one")
     if args.ray_address and args.executor != "ray":
         raise UsageError("--ray-address: only with --executor ray")
+    if args.retrain and args.regime == "heavy" and args.scenario is None:
+        raise UsageError(
+            "--retrain: the heavy regime's set-network checkpoints come from "
+            "tools/train_heavy.sh (imitation, then PPO); use --regime default or --scenario"
+        )
     if args.executor == "ray" and importlib.util.find_spec("ray") is None:
         raise UsageError(
             "--executor ray: ray is not installed (pip install 'gastwin[ray]', i.e. ray==2.53.0)"
@@ -166,6 +178,7 @@ def options_from(args: argparse.Namespace) -> Options:
         retrain=args.retrain,
         train_seeds=args.train_seeds,
         total_steps=args.total_steps,
+        regime=args.regime,
     )
 
 
@@ -179,6 +192,7 @@ def command_of(options: Options, args: argparse.Namespace) -> str:
         parts += ["--seed-base", str(args.seed_base)]
     if options.quick:
         parts.append("--quick")
+    parts += ["--regime", options.regime]
     if options.scenario:
         parts += ["--scenario", options.scenario]
     if options.allocators:

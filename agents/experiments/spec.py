@@ -25,6 +25,7 @@ __all__ = [
     "PAPER_BASELINES",
     "PAPER_BLOCK",
     "PAPER_METRICS",
+    "REGIMES",
     "REFERENCE_BLOCK",
     "Entry",
     "ExperimentSpec",
@@ -32,6 +33,7 @@ __all__ = [
     "Setting",
     "experiment_spec",
     "label_of",
+    "regime_of",
     "paper_method_of",
 ]
 
@@ -115,12 +117,51 @@ TABLE5_HORIZON = 300
 FIG8_RATES: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5)
 FIG9_ROBOTS: tuple[int, ...] = (2, 3, 4, 5, 6)
 
+#: the heavy regime (docs/heavy_regime.md): figure axes around its operating point
+HEAVY_FIG8_RATES: tuple[float, ...] = (1.2, 1.5, 1.8, 2.1, 2.4)
+HEAVY_QUICK_FIG8_RATES: tuple[float, ...] = (1.2, 1.8, 2.4)
+#: allocators that only the heavy regime adds (the look-ahead ones cost 0.05-0.2 s a decision)
+HEAVY_TABLE_EXTRA: tuple[str, ...] = ("nearest", "lookahead", "dtppo-lookahead")
+HEAVY_FIGURE_EXTRA: tuple[str, ...] = ("nearest",)
+REGIMES: tuple[str, ...] = ("heavy", "default")
+
+
+@dataclass(frozen=True)
+class Regime:
+    """Where a regime's experiments run: the scenario of the map table and of the station
+    tables and figures, the figure's task rates, and the allocators it adds."""
+
+    map_scenario: str
+    station_scenario: str
+    fig8_rates: tuple[float, ...]
+    quick_fig8_rates: tuple[float, ...]
+    table_extra: tuple[str, ...] = ()
+    figure_extra: tuple[str, ...] = ()
+
+
 #: ``--quick``: 2 seeds, short horizons, three points per figure
 QUICK_SEEDS = 2
 QUICK_HORIZON = 60
 QUICK_TABLE4_HORIZONS: tuple[int, ...] = (20, 40, 60)
 QUICK_FIG8_RATES: tuple[float, ...] = (0.1, 0.3, 0.5)
 QUICK_FIG9_ROBOTS: tuple[int, ...] = (2, 4, 6)
+
+
+def regime_of(name: str) -> Regime:
+    """The settings of regime ``name`` (heavy: the benchmark; default: the sanity case)."""
+    if name == "heavy":
+        return Regime(
+            "pathfinding_heavy",
+            "gas_station_heavy",
+            HEAVY_FIG8_RATES,
+            HEAVY_QUICK_FIG8_RATES,
+            HEAVY_TABLE_EXTRA,
+            HEAVY_FIGURE_EXTRA,
+        )
+    if name == "default":
+        return Regime("pathfinding", "gas_station", FIG8_RATES, QUICK_FIG8_RATES)
+    raise ValueError(f"regime '{name}': unknown (have: {', '.join(REGIMES)})")
+
 
 DEFAULT_SEEDS = 10
 DEFAULT_SEED_BASE = 100
@@ -193,6 +234,7 @@ class Options:
     retrain: bool = False
     train_seeds: int = DEFAULT_TRAIN_SEEDS
     total_steps: int | None = None  # training steps with retrain (None: the trainer's default)
+    regime: str = "heavy"  # heavy (the benchmark) or default (the sanity case)
 
     def train_seed_list(self) -> tuple[int, ...]:
         """The training seeds of ``--retrain``: 1..K."""
@@ -233,37 +275,38 @@ def block_of(experiment: str, allocator: str) -> str:
 def experiment_spec(name: str, options: Options) -> ExperimentSpec:
     """The settings and allocators of experiment ``name`` under ``options``."""
     quick = options.quick
-    tables = PAPER_BLOCK + REFERENCE_BLOCK
+    regime = regime_of(options.regime)
+    tables = PAPER_BLOCK + REFERENCE_BLOCK + regime.table_extra
+    figures = FIGURE_ALLOCATORS + regime.figure_extra
+    station = options.scenario or regime.station_scenario
     if name == "table3":
-        scenario = options.scenario or "pathfinding"
+        scenario = options.scenario or regime.map_scenario
         settings: Sequence[Setting] = [Setting(scenario, QUICK_HORIZON if quick else None)]
         allocators, title = tables, "Table 3: the MovingAI map (the paper's Pathfinding data set)"
     elif name == "table4":
-        scenario = options.scenario or "gas_station"
         horizons = QUICK_TABLE4_HORIZONS if quick else TABLE4_HORIZONS
-        settings = [Setting(scenario, t) for t in horizons]
+        settings = [Setting(station, t) for t in horizons]
         allocators = tables
         title = "Table 4: the gas-station map, T = " + ", ".join(map(str, horizons))
     elif name == "table5":
-        scenario = options.scenario or "gas_station"
-        settings = [Setting(scenario, QUICK_HORIZON if quick else TABLE5_HORIZON)]
+        settings = [Setting(station, QUICK_HORIZON if quick else TABLE5_HORIZON)]
         allocators, title = ABLATION_ALLOCATORS, "Table 5: ablation (RA, Ly, DTPPO, Ly+DTPPO)"
     elif name == "fig8":
-        scenario = options.scenario or "gas_station"
-        rates = QUICK_FIG8_RATES if quick else FIG8_RATES
-        settings = [Setting(scenario, QUICK_HORIZON if quick else None, rate=r) for r in rates]
-        allocators, title = FIGURE_ALLOCATORS, "Fig. 8: completion rate vs task quantity chi"
+        rates = regime.quick_fig8_rates if quick else regime.fig8_rates
+        settings = [Setting(station, QUICK_HORIZON if quick else None, rate=r) for r in rates]
+        allocators, title = figures, "Fig. 8: completion rate vs task quantity chi"
     elif name == "fig9":
-        scenario = options.scenario or "gas_station"
         robots = QUICK_FIG9_ROBOTS if quick else FIG9_ROBOTS
-        settings = [Setting(scenario, QUICK_HORIZON if quick else None, robots=m) for m in robots]
-        allocators, title = FIGURE_ALLOCATORS, "Fig. 9: completion rate vs robot count M"
+        settings = [Setting(station, QUICK_HORIZON if quick else None, robots=m) for m in robots]
+        allocators, title = figures, "Fig. 9: completion rate vs robot count M"
     else:
         raise ValueError(f"experiment '{name}': unknown (have: {', '.join(EXPERIMENT_NAMES)}, all)")
     if options.allocators is not None:
         allocators = options.allocators
     if options.scenario is not None:
         title += f", here on scenario `{options.scenario}`"
+    else:
+        title += f" ({options.regime} regime)"
     return ExperimentSpec(name, tuple(settings), tuple(allocators), title)
 
 

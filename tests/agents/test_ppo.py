@@ -140,3 +140,53 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
     torch.save({"format": "x"}, tmp_path / "field.pt")
     with pytest.raises(CheckpointError, match="missing field 'algo'"):
         LearnedPolicy(tmp_path / "field.pt", sc)
+
+
+class _OneStepEnvs:
+    """Two envs whose episodes end (truncate) every second step, reward 1, 60 s a step."""
+
+    n, n_actions = 2, 3
+
+    def __init__(self):
+        self.scenario = load_scenario("tiny")
+        self.t = 0
+
+    def reset(self, idx, seeds, snapshots=None):
+        return [np.full(4, 0.5, np.float32) for _ in idx]
+
+    def masks(self):
+        return np.ones((self.n, self.n_actions), bool)
+
+    def step(self, actions):
+        from agents.vec import Step
+
+        self.t += 1
+        end = self.t % 2 == 0
+        obs = np.full(4, float(self.t), np.float32)
+        return [Step(obs, 1.0, end, {} if end else None, 60.0, self.masks()[0])] * self.n
+
+
+class _ConstCritic(torch.nn.Module):
+    """value(obs) = 10 * obs[0]; uniform actor."""
+
+    def value(self, obs):
+        return 10.0 * obs[:, 0]
+
+    def dist(self, obs, mask):
+        return torch.distributions.Categorical(logits=torch.zeros(obs.shape[0], 3))
+
+
+@pytest.mark.parametrize("bootstrap", [True, False])
+def test_truncation_is_bootstrapped_with_the_value_of_the_last_observation(bootstrap):
+    from agents.ppo import Collector
+
+    args = Args(scenario="tiny", bootstrap_truncation=bootstrap)
+    col = Collector(_OneStepEnvs(), [1, 2], args)
+    roll, _last_v, _last_d = col.collect(_ConstCritic(), 4, torch.Generator().manual_seed(0))
+    disc = args.gamma ** (60.0 / col.slot_s)
+    # steps 0 and 2 go on (reward 1); steps 1 and 3 truncate at obs t = 2 and 4
+    assert roll.rewards[0] == pytest.approx([1.0, 1.0])
+    expected = [1.0 + disc * 10.0 * 2.0, 1.0 + disc * 10.0 * 4.0] if bootstrap else [1.0, 1.0]
+    assert roll.rewards[1, 0] == pytest.approx(expected[0], rel=1e-5)
+    assert roll.rewards[3, 1] == pytest.approx(expected[1], rel=1e-5)
+    assert roll.dones[2].tolist() == [1.0, 1.0]  # the episode boundary stays (no value across)
