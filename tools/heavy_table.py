@@ -107,13 +107,19 @@ def paired(runs: dict[str, dict[int, dict]], a: str, b: str, key: str) -> tuple[
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("entries", nargs="+")
+    p.add_argument("entries", nargs="*")
     p.add_argument("--scenario", default="gas_station_heavy")
     p.add_argument("--seeds", default="100-109")
     p.add_argument("--against", default="greedy,routing", help="references of the paired table")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", required=True)
     p.add_argument("--json", default=None, help="also write the raw runs here")
+    p.add_argument(
+        "--load",
+        action="append",
+        default=[],
+        help="runs written by an earlier --json (repeatable): tabulated beside the new ones",
+    )
     a = p.parse_args()
     seeds = parse_seeds(a.seeds)
     entries = [(e.partition("=")[0], e.partition("=")[2] or e) for e in a.entries]
@@ -121,15 +127,18 @@ def main() -> int:
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as pool:
         rows = list(pool.map(run_one, jobs))
+    loaded = [r for f in a.load for r in json.loads(FsPath(f).read_text(encoding="utf-8"))]
+    rows = [r for r in loaded if r["seed"] in seeds] + rows
     runs: dict[str, dict[int, dict]] = {}
     for row in rows:
         runs.setdefault(row["label"], {})[row["seed"]] = row
-    labels = [label for label, _ in entries]
+    labels = list(dict.fromkeys(r["label"] for r in rows))  # loaded first, in their order
     lines = [
         f"Scenario `{a.scenario}`, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} runs each), "
         f"T = {load_scenario(a.scenario).horizon.horizon_slots} slots, mean ± 95 % CI. Made "
         f"{date.today()} with `python tools/heavy_table.py --scenario {a.scenario} --seeds "
-        f"{a.seeds} --against {a.against} {' '.join(a.entries)}` "
+        f"{a.seeds} --against {a.against}{''.join(' --load ' + f for f in a.load)} "
+        f"{' '.join(a.entries)}` "
         f"({time.perf_counter() - t0:.0f} s wall, {a.workers} workers).",
         "",
         "| allocator | " + " | ".join(c for _, c, _ in COLUMNS) + " | act ms p50 | act ms p95 |",

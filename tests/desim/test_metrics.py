@@ -68,3 +68,42 @@ def test_ceiling_counts_the_tasks_that_fit_before_the_end_and_bounds_completion(
     assert fit < len(arrived)  # this seed has a task too late to finish
     assert m["ceiling_pct"] == pytest.approx(100.0 * fit / len(arrived))
     assert m["completion_pct"] <= m["ceiling_pct"]
+
+
+def test_time_in_system_counts_every_task_by_hand():
+    """Three tasks: one completed (0 -> 60 s), one dropped (10 -> 50 s), one still waiting at
+    the end (20 -> 120 s): (60 + 40 + 100) / 3 s; the wait counts the started one only."""
+    from dataclasses import fields
+
+    from desim.trace import Dropped, InspectEnd, InspectStart, RunEnd, RunStart, TaskArrived
+
+    start_fields = {f.name for f in fields(RunStart)}
+    values = {
+        "t": 0.0,
+        "scenario": "hand",
+        "seed": 0,
+        "robots": 1,
+        "levels": 1,
+        "horizon_s": 120.0,
+        "slot_s": 60.0,
+        "battery_wh": 100.0,
+        "w_energy": 0.5,
+        "w_time": 0.5,
+        "time_weight_wh_per_min": 1.0,
+        "budget_wh_per_slot": 1.0,
+        "physical": True,
+    }
+    events = [
+        RunStart(**{k: v for k, v in values.items() if k in start_fields}),
+        TaskArrived(0.0, 0, 0, "gauge", 1, 30.0, None, False),
+        TaskArrived(10.0, 1, 0, "gauge", 1, 30.0, 50.0, False),
+        TaskArrived(20.0, 2, 0, "gauge", 1, 30.0, None, False),
+        InspectStart(30.0, 0, 0, 30.0, 30.0),
+        Dropped(50.0, 1),
+        InspectEnd(60.0, 0, 0, 1.0, True),
+        RunEnd(120.0),
+    ]
+    m = compute_metrics(events)
+    assert m["time_in_system_min"] == pytest.approx((60.0 + 40.0 + 100.0) / 3 / 60.0)
+    assert m["mean_wait_min"] == pytest.approx(30.0 / 60.0)
+    assert m["never_started"] == 2
