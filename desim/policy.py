@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -129,17 +129,7 @@ class GreedyPolicy:
         pass
 
     def act(self, decision: Decision) -> int:
-        best: tuple[int, float, int] | None = None
-        for i, c in enumerate(decision.candidates):
-            if decision.mask[i]:
-                key = (-c.priority, c.distance_m, i)
-                if best is None or key < best:
-                    best = key
-        if best is not None:
-            return best[2]
-        if decision.mask[decision.charge_action]:
-            return decision.charge_action
-        return decision.wait_action
+        return best_valid_or_idle(decision, lambda i, c: (-c.priority, c.distance_m, i))
 
 
 @register_policy("nearest", "nearest feasible task, alarms first, routine priorities ignored")
@@ -156,14 +146,15 @@ class NearestPolicy:
         pass
 
     def act(self, decision: Decision) -> int:
-        best: tuple[int, float, int] | None = None
-        for i, c in enumerate(decision.candidates):
-            if decision.mask[i]:
-                key = (-int(c.emergent), c.distance_m, i)
-                if best is None or key < best:
-                    best = key
-        if best is not None:
-            return best[2]
-        if decision.mask[decision.charge_action]:
-            return decision.charge_action
-        return decision.wait_action
+        return best_valid_or_idle(decision, lambda i, c: (-int(c.emergent), c.distance_m, i))
+
+
+def best_valid_or_idle(decision: Decision, key: Callable[[int, Any], tuple]) -> int:
+    """The valid candidate of the smallest ``key(slot, candidate)``; with none valid, charge
+    if allowed, else wait (the rule of greedy and nearest)."""
+    valid = [(key(i, c), i) for i, c in enumerate(decision.candidates) if decision.mask[i]]
+    if valid:
+        return min(valid)[1]
+    if decision.mask[decision.charge_action]:
+        return decision.charge_action
+    return decision.wait_action
