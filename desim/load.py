@@ -4,7 +4,9 @@ rho = (arrival rate) x (mean service + mean travel + charging share) / M, where
 - mean service weights each point by its inspection weight, each of its task kinds equally,
   and mixes routine and emergent tasks by their rates;
 - mean travel is the weighted mean exact path length between two task points (a robot comes
-  from its previous task) at the nominal speed;
+  from its previous task) at the nominal speed; over all pairs up to ``EXACT_POINTS`` points,
+  beyond that (the scale yards) over ``SAMPLED_GOALS`` goal points drawn by weight from a
+  fixed seed, so that the estimate needs that many distance fields rather than one a point;
 - charging share is the time at a charger that replaces a task's energy (travel energy plus
   processing energy) at the charging power.
 Fleet utilization measured in a run (``utilization`` metric) should be close to rho below 1.
@@ -19,7 +21,10 @@ import numpy as np
 from desim.scenario import Scenario
 from desim.station import StationMap
 
-__all__ = ["LoadEstimate", "offered_load"]
+__all__ = ["EXACT_POINTS", "SAMPLED_GOALS", "LoadEstimate", "offered_load"]
+
+EXACT_POINTS = 256
+SAMPLED_GOALS = 32
 
 
 @dataclass(frozen=True)
@@ -45,9 +50,7 @@ def offered_load(scenario: Scenario, station: StationMap) -> LoadEstimate:
         w * np.mean([tasks.kinds[k].inspect_wh for k in p.task_kinds])
         for w, p in zip(weights, station.points, strict=True)
     )
-    cells = [p.cell for p in station.points]
-    dist = np.array([[station.distances.distance(a, b) for b in cells] for a in cells])
-    mean_m = float(weights @ dist @ weights)
+    mean_m = _mean_travel_m(station, weights)
     chi, chi_e = tasks.routine_rate_per_min, tasks.emergent.rate_per_min
     rate = chi + chi_e
     if rate == 0:
@@ -60,3 +63,18 @@ def offered_load(scenario: Scenario, station: StationMap) -> LoadEstimate:
     charging = wh / robots.charge_w * 3600.0
     rho = rate / 60.0 * (service + travel + charging) / robots.count
     return LoadEstimate(float(rho), rate, float(service), travel, float(charging))
+
+
+def _mean_travel_m(station: StationMap, weights: np.ndarray) -> float:
+    """Weighted mean path length (m) between two points: exact over all pairs for up to
+    ``EXACT_POINTS`` points, else an importance-sampled mean over ``SAMPLED_GOALS`` goals
+    drawn with probability ``weights`` (an unbiased estimate; a fixed seed, so repeatable)."""
+    cells = [p.cell for p in station.points]
+    if len(cells) <= EXACT_POINTS:
+        dist = np.array([[station.distances.distance(a, b) for b in cells] for a in cells])
+        return float(weights @ dist @ weights)
+    rows = np.array([c.row for c in cells])
+    cols = np.array([c.col for c in cells])
+    goals = np.random.default_rng(0).choice(len(cells), size=SAMPLED_GOALS, p=weights)
+    means = [float(weights @ station.distances.field(cells[g])[rows, cols]) for g in goals]
+    return float(np.mean(means))

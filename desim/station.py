@@ -42,7 +42,15 @@ import numpy as np
 from desim.errors import ScenarioError
 from desim.rng import stream
 from desim.scenario import Scenario
-from planning import Cell, DistanceCache, MapFormatError, OccupancyGrid, largest_component, read_map
+from planning import (
+    Cell,
+    DistanceCache,
+    MapFormatError,
+    OccupancyGrid,
+    connected_components,
+    largest_component,
+    read_map,
+)
 
 __all__ = ["EQUIPMENT", "InspectionPoint", "StationMap", "build_station", "parse_layout"]
 
@@ -86,13 +94,28 @@ class StationMap:
     source: str
 
     def dock_distance(self, cell: Cell) -> tuple[float, int]:
-        """(metres, dock index) of the nearest dock from ``cell``; ties by dock index."""
-        best = (np.inf, -1)
-        for i, dock in enumerate(self.docks):
-            d = self.distances.field(dock)[cell]
-            if d < best[0]:
-                best = (float(d), i)
-        return best
+        """(metres, dock index) of the nearest dock from ``cell``; ties by dock index.
+
+        Read from one table of every cell's nearest dock, made from the docks' fields on first
+        use (the same values as comparing the fields one by one)."""
+        dist, which = self._nearest_dock()
+        i = int(which[cell])
+        return (float(dist[cell]), i)
+
+    def _nearest_dock(self) -> tuple[np.ndarray, np.ndarray]:
+        table = self.__dict__.get("_nearest_dock_table")
+        if table is None:
+            best = np.full(self.grid.shape, np.inf)
+            which = np.full(self.grid.shape, -1, dtype=np.int32)
+            for i, dock in enumerate(self.docks):
+                f = self.distances.field(dock)
+                closer = f < best  # strict: a tie keeps the lower dock index
+                best[closer] = f[closer]
+                which[closer] = i
+            best.flags.writeable = which.flags.writeable = False
+            table = (best, which)
+            self.__dict__["_nearest_dock_table"] = table  # frozen dataclass: cache beside it
+        return table
 
 
 def parse_layout(text: str, source: str) -> tuple[tuple[str, ...], list[tuple[int, str]]]:
@@ -212,17 +235,20 @@ def build_station(scenario: Scenario) -> StationMap:
         raise ScenarioError(f"{path}: {field_name} has no dock")
     if not raw_points:
         raise ScenarioError(f"{path}: {field_name} has no inspection point")
-    distances = DistanceCache(grid)
-    distances.precompute(list(docks) + [cell for cell, _ in raw_points])
-    home = distances.field(docks[0])
+    # fields are computed when first needed (DistanceCache); reachability needs only the
+    # connected components: a cell has a finite distance from dock 0 iff it shares its label
+    _, labels = connected_components(grid)
+    home = labels[docks[0]]
+    reachable = (labels == home) & (home >= 0)
+    distances = DistanceCache(grid, budget_bytes=int(spec.field_cache_mib * 1024 * 1024))
     for i, dock in enumerate(docks):
-        if not np.isfinite(home[dock]):
+        if not reachable[dock]:
             raise ScenarioError(
                 f"{path}: dock {i} at row {dock.row} col {dock.col} is unreachable from dock 0"
             )
     points = []
     for i, (cell, equipment) in enumerate(raw_points):
-        if not np.isfinite(home[cell]):
+        if not reachable[cell]:
             raise ScenarioError(
                 f"{path}: inspection point {i} at row {cell.row} col {cell.col} is unreachable from the docks"
             )

@@ -10,6 +10,7 @@ descent on it recovers an exact shortest path.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Iterable
 
 import numpy as np
@@ -38,6 +39,49 @@ def distance_field(grid: OccupancyGrid, source: Cell) -> np.ndarray:
     return dijkstra(grid.csgraph(), directed=True, indices=i).reshape(grid.shape)
 
 
+def _descent_steps(grid: OccupancyGrid) -> tuple[tuple[tuple[int, float], ...], ...]:
+    """For each of the 256 neighbour masks, the allowed steps ``(flat offset, cost m)`` in
+    :data:`MOVES` order; cached on the grid (it depends on its width and cell size only)."""
+    cached = grid.__dict__.get("_descent_steps")
+    if cached is None:
+        w, cell_m = grid.width, grid.cell_m
+        steps = [
+            (dr * w + dc, cell_m * (SQRT2 if k >= 4 else 1.0)) for k, (dr, dc) in enumerate(MOVES)
+        ]
+        cached = tuple(tuple(steps[k] for k in range(8) if m >> k & 1) for m in range(256))
+        grid.__dict__["_descent_steps"] = cached  # frozen dataclass: cache beside the fields
+    return cached
+
+
+def descend(grid: OccupancyGrid, field: np.ndarray, start: int) -> list[int] | None:
+    """Flat indices of the steepest-descent chain from flat ``start`` to the field's source.
+
+    From each cell it steps to the neighbour n minimising ``step_cost + field[n]`` (the first
+    such neighbour in :data:`MOVES` order) until ``field == 0``; ``None`` if ``field[start]``
+    is inf. Each step reads only the allowed neighbours (a table per neighbour mask).
+    """
+    value = field.ravel().item  # a Python float per read: cheaper than tolist() of the field
+    if math.isinf(value(start)):
+        return None
+    masks = grid.neighbour_mask_list
+    table = _descent_steps(grid)
+    u = start
+    chain = [u]
+    append = chain.append
+    inf = math.inf
+    for _ in range(len(masks)):  # a shortest path visits each cell at most once
+        if value(u) == 0.0:
+            return chain
+        best, best_v = inf, -1
+        for off, cost in table[masks[u]]:
+            d = cost + value(u + off)
+            if d < best:
+                best, best_v = d, u + off
+        u = best_v
+        append(u)
+    raise ValueError("field is not a distance field of this grid (descent did not reach 0)")
+
+
 def path_from_field(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> Path | None:
     """Exact shortest path from ``start`` to the source of ``field`` by steepest descent.
 
@@ -46,45 +90,42 @@ def path_from_field(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> Path
     ``field[start]`` is inf. ``field`` must come from :func:`distance_field` on this grid.
     """
     _source_index(grid, start)
-    # read cells one at a time (ndarray.item gives a Python float): converting the whole field
-    # to a list cost more than the descent itself on every call
-    value = field.ravel().item
-    w = grid.width
-    u = start[0] * w + start[1]
-    if math.isinf(value(u)):
+    chain = descend(grid, field, start[0] * grid.width + start[1])
+    if chain is None:
         return None
-    masks = grid.neighbour_mask_list
-    cell_m = grid.cell_m
-    steps = [(dr * w + dc, cell_m * (SQRT2 if k >= 4 else 1.0)) for k, (dr, dc) in enumerate(MOVES)]
-    chain = [u]
-    for _ in range(len(masks)):  # a shortest path visits each cell at most once
-        if value(u) == 0.0:
-            return Path.from_cells(grid, [Cell(*divmod(i, w)) for i in chain])
-        best, best_v, m = math.inf, -1, masks[u]
-        for k in range(8):
-            if m >> k & 1:
-                off, cost = steps[k]
-                d = cost + value(u + off)
-                if d < best:
-                    best, best_v = d, u + off
-        u = best_v
-        chain.append(u)
-    raise ValueError("field is not a distance field of this grid (descent did not reach 0)")
+    return Path.from_flat_indices(grid, chain)
+
+
+DEFAULT_BUDGET_BYTES = 512 * 1024 * 1024
 
 
 class DistanceCache:
-    """Distance fields of one grid, computed on demand and kept, one per target cell.
+    """Distance fields of one grid, computed on first use and kept within a byte budget.
 
-    Memory: one (H, W) float64 array per cached cell (``nbytes``); 54 fields of a 257x256
-    map take about 28 MB. Fields are read-only.
+    Each field is one (H, W) float64 array (``8 * H * W`` bytes), exactly what
+    :func:`distance_field` returns: the values are those of scipy's dijkstra, bit for bit, so
+    that runs do not depend on when a field was computed. When the cached fields exceed
+    ``budget_bytes``, the least recently used ones are dropped (the newest is always kept);
+    a dropped field is computed again when next asked for, with the same values. Fields are
+    read-only. ``hits``, ``misses`` and ``evictions`` count :meth:`field` look-ups.
     """
 
-    def __init__(self, grid: OccupancyGrid) -> None:
+    def __init__(self, grid: OccupancyGrid, budget_bytes: int = DEFAULT_BUDGET_BYTES) -> None:
+        if budget_bytes <= 0:
+            raise ValueError(f"budget_bytes must be positive, got {budget_bytes!r}")
         self.grid = grid
-        self._fields: dict[Cell, np.ndarray] = {}
+        self.budget_bytes = int(budget_bytes)
+        self._fields: OrderedDict[Cell, np.ndarray] = OrderedDict()
+        self._nbytes = 0
+        self.hits = 0
+        self.misses = 0
+        self.evictions = 0
 
     def precompute(self, cells: Iterable[tuple[int, int]]) -> None:
-        """Compute the fields of all ``cells`` not yet cached, in one batched dijkstra call."""
+        """Compute the fields of all ``cells`` not yet cached, in one batched dijkstra call.
+
+        Within the budget: fields beyond it push out the least recently used ones (and, if
+        ``cells`` alone exceed it, the first of their own)."""
         todo: list[Cell] = []
         for c in cells:
             cell = Cell(int(c[0]), int(c[1]))
@@ -100,32 +141,34 @@ class DistanceCache:
         idx = [self.grid.flat_index(c) for c in free]
         rows = dijkstra(self.grid.csgraph(), directed=True, indices=idx)
         for c, row in zip(free, rows, strict=True):
-            self._store(c, row.reshape(self.grid.shape))
+            self._store(c, row.reshape(self.grid.shape).copy())  # a copy frees the batch
 
     def _store(self, cell: Cell, field: np.ndarray) -> np.ndarray:
         field.flags.writeable = False
         self._fields[cell] = field
+        self._nbytes += field.nbytes
+        while self._nbytes > self.budget_bytes and len(self._fields) > 1:
+            _, old = self._fields.popitem(last=False)
+            self._nbytes -= old.nbytes
+            self.evictions += 1
         return field
 
     def field(self, cell: tuple[int, int]) -> np.ndarray:
-        """Read-only distance field (metres) to ``cell``, computed and cached on first use."""
+        """Read-only distance field (metres) to ``cell``, computed on first use and cached."""
         key = Cell(int(cell[0]), int(cell[1]))
-        found = self._fields.get(key)
+        fields = self._fields
+        found = fields.get(key)
         if found is None:
-            found = self._store(key, distance_field(self.grid, key))
+            self.misses += 1
+            return self._store(key, distance_field(self.grid, key))
+        self.hits += 1
+        fields.move_to_end(key)
         return found
 
     def distance(self, a: tuple[int, int], b: tuple[int, int]) -> float:
-        """Shortest distance in metres between cells ``a`` and ``b`` (inf if unreachable).
-
-        Uses the field of ``b`` if cached, else that of ``a``, else computes the field of b.
-        """
-        fb = self._fields.get(Cell(int(b[0]), int(b[1])))
-        if fb is not None:
-            return float(fb[a[0], a[1]])
-        fa = self._fields.get(Cell(int(a[0]), int(a[1])))
-        if fa is not None:
-            return float(fa[b[0], b[1]])
+        """Shortest distance in metres from cell ``a`` to cell ``b`` (inf if unreachable): the
+        field of ``b`` read at ``a`` (always that field, so the value never depends on what
+        happens to be cached)."""
         return float(self.field(b)[a[0], a[1]])
 
     def path(self, a: tuple[int, int], b: tuple[int, int]) -> Path | None:
@@ -137,11 +180,11 @@ class DistanceCache:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the cached fields."""
-        return sum(f.nbytes for f in self._fields.values())
+        """Bytes held by the cached fields (at most ``budget_bytes`` beyond one field)."""
+        return self._nbytes
 
     def cells(self) -> list[Cell]:
-        """Cells whose field is cached, in insertion order."""
+        """Cells whose field is cached, least recently used first."""
         return list(self._fields)
 
     def __contains__(self, cell: object) -> bool:

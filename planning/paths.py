@@ -67,6 +67,33 @@ class Path:
         return cls(wp, tuple(cells))
 
     @classmethod
+    def from_flat_indices(cls, grid: OccupancyGrid, chain: Sequence[int]) -> Path:
+        """:meth:`from_cells` of the cells at flat indices ``chain`` (``row * W + col``).
+
+        The same waypoints, bit for bit, built with a few array operations instead of one
+        Python tuple per cell (the way descents and searches produce paths)."""
+        idx = np.asarray(chain, dtype=np.int64)
+        rows, cols = np.divmod(idx, grid.width)
+        wp = np.empty((idx.size, 2), dtype=np.float64)
+        wp[:, 0] = (cols + 0.5) * grid.cell_m
+        wp[:, 1] = (rows + 0.5) * grid.cell_m
+        cells = tuple(map(Cell, rows.tolist(), cols.tolist()))
+        return cls._trusted(wp, cells)
+
+    @classmethod
+    def _trusted(cls, wp: np.ndarray, cells: tuple[Cell, ...]) -> Path:
+        """A Path of finite (n, 2) float64 ``wp`` (taken, not copied) and a tuple of
+        :class:`Cell`: what ``__init__`` computes, without re-checking or converting."""
+        self = object.__new__(cls)
+        seg = np.hypot(*np.diff(wp, axis=0).T) if wp.shape[0] > 1 else np.zeros(0)
+        cum = np.concatenate(([0.0], np.cumsum(seg)))
+        object.__setattr__(self, "waypoints", _readonly(wp))
+        object.__setattr__(self, "cells", cells)
+        object.__setattr__(self, "cumulative", _readonly(cum))
+        object.__setattr__(self, "length_m", float(cum[-1]))
+        return self
+
+    @classmethod
     def from_waypoints(
         cls, waypoints: np.ndarray | Sequence[Sequence[float]], cells: Sequence[Cell] = ()
     ) -> Path:
@@ -169,17 +196,54 @@ class Path:
         if float(xy[0]) == first[0] and float(xy[1]) == first[1]:
             return self
         wp = np.vstack((np.array([[float(xy[0]), float(xy[1])]]), self.waypoints))
-        return Path(wp, self.cells)
+        if not np.isfinite(wp[0]).all():
+            raise ValueError("Path waypoints must be finite")
+        return Path._trusted(wp, self.cells)
 
     def simplified(self, tol: float = 1e-9) -> Path:
         """Same geometry and length with collinear interior waypoints (and repeats) dropped.
 
         A waypoint is dropped if it lies on the segment between its kept predecessor and its
         successor, within ``tol`` metres times the segment length, heading the same way.
+        Vectorised: the waypoints kept when each is compared with its own predecessor are
+        checked once against the rule as stated (each with its kept predecessor); where they
+        agree, which is always the case on grid paths, that is the answer, else the rule is
+        applied point by point.
         """
-        wp = self._wp_list
-        if len(wp) < 3:
+        wp = self.waypoints
+        n = wp.shape[0]
+        if n < 3:
             return self
+        step = np.diff(wp, axis=0)  # step[i] = wp[i+1] - wp[i]
+        v = step[1:]  # from each interior waypoint to its successor
+        keep = self._kept(step[:-1], v, tol)
+        # the same rule with u measured from the kept predecessor of each interior waypoint
+        kept_idx = np.flatnonzero(keep) + 1  # indices into wp of the kept interior points
+        anchor = np.zeros(n - 2, dtype=np.int64)
+        anchor[kept_idx[kept_idx < n - 2]] = kept_idx[kept_idx < n - 2]
+        anchor = np.maximum.accumulate(anchor)  # kept predecessor of interior point i + 1
+        u = wp[1:-1] - wp[anchor]
+        if not np.array_equal(self._kept(u, v, tol), keep):
+            return self._simplified_loop(tol)
+        out = np.concatenate((wp[:1], wp[kept_idx]))
+        if len(out) == 1 or not np.array_equal(wp[-1], out[-1]):
+            out = np.concatenate((out, wp[-1:]))
+        return Path._trusted(out, self.cells)
+
+    @staticmethod
+    def _kept(u: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
+        """Which interior points the rule keeps, given ``u`` (from the kept predecessor) and
+        ``v`` (to the successor), the same float operations as :meth:`_simplified_loop`."""
+        ux, uy, vx, vy = u[:, 0], u[:, 1], v[:, 0], v[:, 1]
+        scale = np.hypot(ux, uy) * np.hypot(vx, vy)
+        drop = (scale == 0.0) | (
+            (np.abs(ux * vy - uy * vx) <= tol * scale) & (ux * vx + uy * vy > 0)
+        )
+        return ~drop
+
+    def _simplified_loop(self, tol: float) -> Path:
+        """:meth:`simplified` point by point (the rule as stated)."""
+        wp = self._wp_list
         kept = [wp[0]]
         for i in range(1, len(wp) - 1):
             (ax, ay), (bx, by), (cx, cy) = kept[-1], wp[i], wp[i + 1]

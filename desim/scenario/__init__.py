@@ -62,6 +62,9 @@ class StationSpec(_Frozen):
         default_factory=dict,
         description="inspection weight of a point by equipment kind (default 1.0)",
     )
+    field_cache_mib: float = Field(
+        512.0, gt=0, description="memory budget of the cached distance fields (MiB, LRU)"
+    )
 
     @model_validator(mode="after")
     def _one_source(self) -> StationSpec:

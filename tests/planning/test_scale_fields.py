@@ -1,0 +1,157 @@
+"""Fields on demand within a byte budget, the fast descent and the vectorised simplification,
+each checked against the cell-by-cell code they replace (kept here as the reference)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planning import Cell, DistanceCache, OccupancyGrid, Path, distance_field, path_from_field
+from planning.grid import MOVES, SQRT2
+from tests.planning.strategies import free_cells, grids
+
+
+def reference_descent(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> list[Cell] | None:
+    """The descent as it was written before the tables (one neighbour bit at a time)."""
+    value = field.ravel().item
+    w = grid.width
+    u = start[0] * w + start[1]
+    if math.isinf(value(u)):
+        return None
+    masks = grid.neighbour_mask_list
+    steps = [
+        (dr * w + dc, grid.cell_m * (SQRT2 if k >= 4 else 1.0)) for k, (dr, dc) in enumerate(MOVES)
+    ]
+    chain = [u]
+    while value(u) != 0.0:
+        best, best_v, m = math.inf, -1, masks[u]
+        for k in range(8):
+            if m >> k & 1:
+                off, cost = steps[k]
+                d = cost + value(u + off)
+                if d < best:
+                    best, best_v = d, u + off
+        u = best_v
+        chain.append(u)
+    return [Cell(*divmod(i, w)) for i in chain]
+
+
+def yard(seed: int, side: int = 40, density: float = 0.3) -> OccupancyGrid:
+    return OccupancyGrid(np.random.default_rng(seed).random((side, side)) >= density)
+
+
+@settings(max_examples=60, deadline=None)
+@given(grid=grids(max_side=12), data=st.data())
+def test_descent_gives_the_cells_of_the_reference(grid, data):
+    cells = free_cells(grid)
+    if not cells:
+        return
+    goal = data.draw(st.sampled_from(cells))
+    start = data.draw(st.sampled_from(cells))
+    field = distance_field(grid, goal)
+    ref = reference_descent(grid, field, start)
+    got = path_from_field(grid, field, start)
+    if ref is None:
+        assert got is None
+        return
+    assert list(got.cells) == ref
+    old = Path.from_cells(grid, ref)
+    assert np.array_equal(got.waypoints, old.waypoints)
+    assert got.length_m == old.length_m  # bit for bit
+    assert all(type(c) is Cell for c in got.cells)
+
+
+def test_descent_on_a_cluttered_map_matches_the_reference():
+    grid = yard(3, side=90, density=0.35)
+    cells = free_cells(grid)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        goal, start = (Cell(*cells[i]) for i in rng.choice(len(cells), 2, replace=False))
+        field = distance_field(grid, goal)
+        ref = reference_descent(grid, field, start)
+        got = path_from_field(grid, field, start)
+        assert (got is None) == (ref is None)
+        if ref is not None:
+            assert list(got.cells) == ref
+
+
+def reference_simplified(path: Path, tol: float = 1e-9) -> np.ndarray:
+    """The rule point by point (paths under three points are returned as they are)."""
+    return path.waypoints if len(path) < 3 else path._simplified_loop(tol).waypoints
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    pts=st.lists(st.tuples(st.integers(-3, 3), st.integers(-3, 3)), min_size=1, max_size=12),
+    scale=st.sampled_from([1.0, 0.5, 0.3, 1e-6]),
+    jitter=st.sampled_from([0.0, 1e-12, 1e-9, 1e-3]),
+    seed=st.integers(0, 1000),
+)
+def test_simplified_matches_the_point_by_point_rule(pts, scale, jitter, seed):
+    """Repeats, reversals, near-collinear points (jitter around the tolerance)."""
+    wp = np.array(pts, dtype=float) * scale
+    wp += np.random.default_rng(seed).normal(0.0, jitter, wp.shape)
+    path = Path.from_waypoints(wp)
+    fast = path.simplified()
+    assert np.array_equal(fast.waypoints, reference_simplified(path))
+
+
+def test_simplified_grid_paths_and_prepended_starts():
+    grid = yard(5, side=60, density=0.3)
+    cache = DistanceCache(grid)
+    cells = free_cells(grid)
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        a, b = (Cell(*cells[i]) for i in rng.choice(len(cells), 2, replace=False))
+        path = cache.path(a, b)
+        if path is None:
+            continue
+        for p in (path, path.prepend((path.start[0] + 0.3, path.start[1] + 0.1))):
+            fast = p.simplified()
+            assert np.array_equal(fast.waypoints, reference_simplified(p))
+            assert fast.cells == p.cells
+            assert abs(fast.length_m - p.length_m) <= 1e-9
+
+
+def test_fields_are_computed_on_first_use_and_kept_within_the_budget():
+    grid = yard(7)
+    one = grid.height * grid.width * 8
+    cache = DistanceCache(grid, budget_bytes=3 * one)
+    assert len(cache) == 0 and cache.nbytes == 0
+    cells = [Cell(*c) for c in free_cells(grid)[:6]]
+    first = {c: cache.field(c).copy() for c in cells}
+    assert len(cache) == 3 and cache.nbytes == 3 * one
+    assert cache.cells() == cells[3:] and cache.evictions == 3
+    cache.field(cells[3])  # a hit moves it to the back
+    assert cache.cells() == [cells[4], cells[5], cells[3]]
+    assert cache.hits == 1 and cache.misses == 6
+    for c in cells:  # computed again after eviction: the very same values
+        assert np.array_equal(cache.field(c), first[c])
+    assert cache.nbytes <= 3 * one
+
+
+def test_a_budget_below_one_field_keeps_the_newest():
+    grid = yard(8, side=12)
+    cache = DistanceCache(grid, budget_bytes=1)
+    a, b = (Cell(*c) for c in free_cells(grid)[:2])
+    fa = cache.field(a)
+    assert a in cache
+    cache.field(b)
+    assert b in cache and a not in cache and len(cache) == 1
+    assert np.array_equal(cache.field(a), fa)
+    with pytest.raises(ValueError, match="budget"):
+        DistanceCache(grid, budget_bytes=0)
+
+
+def test_distance_reads_the_goal_field_whatever_is_cached():
+    grid = yard(9)
+    cells = [Cell(*c) for c in free_cells(grid)[:2]]
+    a, b = cells
+    cold = DistanceCache(grid)
+    warm = DistanceCache(grid)
+    warm.field(a)  # a's field cached: the answer still comes from b's
+    assert cold.distance(a, b) == warm.distance(a, b) == float(distance_field(grid, b)[a])
