@@ -71,19 +71,19 @@ class Activities:
     def distance_to(self: Simulation, r: RobotRecord, goal: Cell) -> float:
         """Path distance (m) from the robot's current place to a point or dock cell."""
         anchor, extra = self._anchor(r, goal)
-        return extra + float(self.station.distances.field(goal)[anchor])
+        return extra + self.station.distances.value(goal, anchor)
 
     def _anchor(self: Simulation, r: RobotRecord, goal: Cell) -> tuple[Cell, float]:
         """The path cell to start from (last or next) and the straight metres to reach it."""
         x, y = self.position_now(r)
         grid = self.station.grid
-        field = self.station.distances.field(goal)
+        value = self.station.distances.value
         options = [r.cell] if r.next_cell is None else [r.cell, r.next_cell]
         best: tuple[float, Cell, float] | None = None
         for cell in options:
             cx, cy = grid.cell_center_xy(cell)
             extra = math.hypot(x - cx, y - cy)
-            total = extra + float(field[cell])
+            total = extra + value(goal, cell)
             if best is None or total < best[0]:
                 best = (total, cell, extra)
         assert best is not None

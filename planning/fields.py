@@ -17,6 +17,7 @@ import numpy as np
 from scipy.sparse.csgraph import connected_components as _cc
 from scipy.sparse.csgraph import dijkstra
 
+from . import kernels
 from .grid import MOVES, SQRT2, Cell, OccupancyGrid
 from .paths import Path
 
@@ -35,8 +36,35 @@ def distance_field(grid: OccupancyGrid, source: Cell) -> np.ndarray:
     i = _source_index(grid, source)
     if not grid.passable[source[0], source[1]]:
         return np.full(grid.shape, np.inf)
+    if kernels.NUMBA:
+        out, _ = field_and_parents(grid, i)
+        return out.reshape(grid.shape)
     # directed=True: the matrix already holds both directions; it skips scipy's symmetrising.
     return dijkstra(grid.csgraph(), directed=True, indices=i).reshape(grid.shape)
+
+
+def field_and_parents(grid: OccupancyGrid, source: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat float64 field and uint8 parent codes (:mod:`planning.kernels`) of flat free cell
+    ``source``; needs numba."""
+    masks, offs, costs = _kernel_tables(grid)
+    n = grid.height * grid.width
+    out = np.empty(n)
+    parents = np.empty(n, dtype=np.uint8)
+    kernels.field_tree(masks, offs, costs, source, grid.cell_m / 2.0, out, parents)
+    return out, parents
+
+
+def _kernel_tables(grid: OccupancyGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat neighbour masks, the eight flat offsets and step costs (m) of :data:`MOVES`, the
+    same floats as the weights of :meth:`OccupancyGrid.csgraph`; cached on the grid."""
+    cached = grid.__dict__.get("_kernel_tables")
+    if cached is None:
+        w = grid.width
+        offs = np.array([dr * w + dc for dr, dc in MOVES], dtype=np.int64)
+        costs = np.array([grid.cell_m * (SQRT2 if k >= 4 else 1.0) for k in range(8)])
+        cached = (np.ascontiguousarray(grid.neighbour_masks.ravel()), offs, costs)
+        grid.__dict__["_kernel_tables"] = cached  # frozen dataclass: cache beside the fields
+    return cached
 
 
 def _descent_steps(grid: OccupancyGrid) -> tuple[tuple[tuple[int, float], ...], ...]:
@@ -63,6 +91,17 @@ def descend(grid: OccupancyGrid, field: np.ndarray, start: int) -> list[int] | N
     value = field.ravel().item  # a Python float per read: cheaper than tolist() of the field
     if math.isinf(value(start)):
         return None
+    if kernels.NUMBA:
+        masks_a, offs, costs = _kernel_tables(grid)
+        flat = field.ravel()
+        out = np.empty(min(masks_a.size, 4096), dtype=np.int64)
+        n = kernels.descend_into(masks_a, offs, costs, flat, start, out)
+        if n < 0 and out.size < masks_a.size:  # a long path: room for every cell
+            out = np.empty(masks_a.size, dtype=np.int64)
+            n = kernels.descend_into(masks_a, offs, costs, flat, start, out)
+        if n < 0:
+            raise ValueError("field is not a distance field of this grid (descent did not reach 0)")
+        return out[:n].tolist()
     masks = grid.neighbour_mask_list
     table = _descent_steps(grid)
     u = start
@@ -97,17 +136,20 @@ def path_from_field(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> Path
 
 
 DEFAULT_BUDGET_BYTES = 512 * 1024 * 1024
+_DECODED = 4  # whole float64 fields kept beside the parent codes for field() callers
 
 
 class DistanceCache:
     """Distance fields of one grid, computed on first use and kept within a byte budget.
 
-    Each field is one (H, W) float64 array (``8 * H * W`` bytes), exactly what
-    :func:`distance_field` returns: the values are those of scipy's dijkstra, bit for bit, so
-    that runs do not depend on when a field was computed. When the cached fields exceed
-    ``budget_bytes``, the least recently used ones are dropped (the newest is always kept);
-    a dropped field is computed again when next asked for, with the same values. Fields are
-    read-only. ``hits``, ``misses`` and ``evictions`` count :meth:`field` look-ups.
+    The values are exactly those of :func:`distance_field` (scipy's dijkstra, bit for bit),
+    so a run never depends on when a field was computed or dropped. With numba (the normal
+    case) a field is kept as its parent codes, one byte a cell (:mod:`planning.kernels`):
+    :meth:`value` and :meth:`path` decode what they read, :meth:`field` decodes a whole
+    float64 array (the last few are kept). Without numba fields are kept as float64 arrays.
+    When the kept fields exceed ``budget_bytes`` the least recently used go (the newest
+    always stays) and are computed again when next asked for. ``hits``, ``misses`` and
+    ``evictions`` count look-ups of fields.
     """
 
     def __init__(self, grid: OccupancyGrid, budget_bytes: int = DEFAULT_BUDGET_BYTES) -> None:
@@ -115,23 +157,86 @@ class DistanceCache:
             raise ValueError(f"budget_bytes must be positive, got {budget_bytes!r}")
         self.grid = grid
         self.budget_bytes = int(budget_bytes)
-        self._fields: OrderedDict[Cell, np.ndarray] = OrderedDict()
+        self._fields: OrderedDict[Cell, np.ndarray] = OrderedDict()  # codes or float64
+        self._decoded: OrderedDict[Cell, np.ndarray] = OrderedDict()
         self._nbytes = 0
         self.hits = 0
         self.misses = 0
         self.evictions = 0
+        self._trees = kernels.NUMBA
+        self._scratch: tuple[np.ndarray, ...] | None = None
+
+    # -- storage -------------------------------------------------------------------------------
+    def _work(self) -> tuple[np.ndarray, ...]:
+        """Scratch arrays of the kernels: a float64 memo (all NaN between calls), the touched
+        list, a stack and a chain buffer, one cell each."""
+        if self._scratch is None:
+            n = self.grid.height * self.grid.width
+            self._scratch = (
+                np.full(n, np.nan),
+                np.empty(n, dtype=np.int64),
+                np.empty(n, dtype=np.int64),
+                np.empty(n + 1, dtype=np.int64),
+            )
+        return self._scratch
+
+    def _entry(self, key: Cell) -> np.ndarray:
+        """The kept form of the field of ``key`` (computed now if missing), marked as used."""
+        fields = self._fields
+        found = fields.get(key)
+        if found is not None:
+            self.hits += 1
+            fields.move_to_end(key)
+            return found
+        self.misses += 1
+        _source_index(self.grid, key)
+        if not self._trees:
+            return self._store(key, distance_field(self.grid, key))
+        n = self.grid.height * self.grid.width
+        if not self.grid.passable[key]:
+            return self._store(key, np.full(n, kernels.NONE, dtype=np.uint8))
+        field, parents = field_and_parents(self.grid, self.grid.flat_index(key))
+        self._keep_decoded(key, field)
+        return self._store(key, parents)
+
+    def _store(self, cell: Cell, kept: np.ndarray) -> np.ndarray:
+        kept.flags.writeable = False
+        self._fields[cell] = kept
+        self._nbytes += kept.nbytes
+        self._shrink()
+        return kept
+
+    def _keep_decoded(self, cell: Cell, field: np.ndarray) -> np.ndarray:
+        field = field.reshape(self.grid.shape)
+        field.flags.writeable = False
+        self._decoded[cell] = field
+        self._nbytes += field.nbytes
+        while len(self._decoded) > _DECODED:
+            self._nbytes -= self._decoded.popitem(last=False)[1].nbytes
+        return field
+
+    def _shrink(self) -> None:
+        while self._nbytes > self.budget_bytes and self._decoded:
+            self._nbytes -= self._decoded.popitem(last=False)[1].nbytes
+        while self._nbytes > self.budget_bytes and len(self._fields) > 1:
+            _, old = self._fields.popitem(last=False)
+            self._nbytes -= old.nbytes
+            self.evictions += 1
 
     def precompute(self, cells: Iterable[tuple[int, int]]) -> None:
-        """Compute the fields of all ``cells`` not yet cached, in one batched dijkstra call.
-
-        Within the budget: fields beyond it push out the least recently used ones (and, if
-        ``cells`` alone exceed it, the first of their own)."""
+        """Compute the fields of all ``cells`` not yet cached (without numba, in one batched
+        dijkstra call). Within the budget: beyond it the least recently used fields go."""
         todo: list[Cell] = []
         for c in cells:
             cell = Cell(int(c[0]), int(c[1]))
             _source_index(self.grid, cell)
             if cell not in self._fields and cell not in todo:
                 todo.append(cell)
+        if self._trees:
+            for c in todo:
+                self._entry(c)
+                self.misses -= 1  # asked for ahead, not looked up
+            return
         free = [c for c in todo if self.grid.passable[c]]
         for c in todo:
             if not self.grid.passable[c]:
@@ -143,48 +248,65 @@ class DistanceCache:
         for c, row in zip(free, rows, strict=True):
             self._store(c, row.reshape(self.grid.shape).copy())  # a copy frees the batch
 
-    def _store(self, cell: Cell, field: np.ndarray) -> np.ndarray:
-        field.flags.writeable = False
-        self._fields[cell] = field
-        self._nbytes += field.nbytes
-        while self._nbytes > self.budget_bytes and len(self._fields) > 1:
-            _, old = self._fields.popitem(last=False)
-            self._nbytes -= old.nbytes
-            self.evictions += 1
+    # -- queries -------------------------------------------------------------------------------
+    def field(self, cell: tuple[int, int]) -> np.ndarray:
+        """Read-only (H, W) float64 distance field (metres) to ``cell``."""
+        key = Cell(int(cell[0]), int(cell[1]))
+        kept = self._entry(key)
+        if not self._trees:
+            return kept
+        found = self._decoded.get(key)
+        if found is not None:
+            self._decoded.move_to_end(key)
+            return found
+        _, offs, costs = _kernel_tables(self.grid)
+        out = np.empty(kept.size)
+        kernels.decode_into(kept, offs, costs, out, self._work()[2])
+        field = self._keep_decoded(key, out)
+        self._shrink()
         return field
 
-    def field(self, cell: tuple[int, int]) -> np.ndarray:
-        """Read-only distance field (metres) to ``cell``, computed on first use and cached."""
-        key = Cell(int(cell[0]), int(cell[1]))
-        fields = self._fields
-        found = fields.get(key)
-        if found is None:
-            self.misses += 1
-            return self._store(key, distance_field(self.grid, key))
-        self.hits += 1
-        fields.move_to_end(key)
-        return found
+    def value(self, goal: tuple[int, int], cell: tuple[int, int]) -> float:
+        """``field(goal)[cell]`` as a Python float (metres), without decoding the field."""
+        key = Cell(int(goal[0]), int(goal[1]))
+        kept = self._entry(key)
+        if not self._trees:
+            return float(kept[cell[0], cell[1]])
+        _, offs, costs = _kernel_tables(self.grid)
+        return kernels.value_at(
+            kept, offs, costs, int(cell[0]) * self.grid.width + int(cell[1]), self._work()[2]
+        )
 
     def distance(self, a: tuple[int, int], b: tuple[int, int]) -> float:
         """Shortest distance in metres from cell ``a`` to cell ``b`` (inf if unreachable): the
         field of ``b`` read at ``a`` (always that field, so the value never depends on what
         happens to be cached)."""
-        return float(self.field(b)[a[0], a[1]])
+        return self.value(b, a)
 
     def path(self, a: tuple[int, int], b: tuple[int, int]) -> Path | None:
-        """Exact shortest path from ``a`` to ``b`` by descent on the field of ``b``.
-
-        Not cached: a cache of paths grew with the horizon (about 8 KB a path) while a
-        descent costs tens of microseconds."""
-        return path_from_field(self.grid, self.field(b), Cell(int(a[0]), int(a[1])))
+        """Exact shortest path from ``a`` to ``b`` by descent on the field of ``b`` (the cells
+        and bits of :func:`path_from_field`). Not cached: a descent costs microseconds."""
+        start = Cell(int(a[0]), int(a[1]))
+        if not self._trees:
+            return path_from_field(self.grid, self.field(b), start)
+        _source_index(self.grid, start)
+        key = Cell(int(b[0]), int(b[1]))
+        kept = self._entry(key)
+        u = self.grid.flat_index(start)
+        if kept[u] == kernels.NONE:
+            return None
+        masks, offs, costs = _kernel_tables(self.grid)
+        memo, touched, stack, chain = self._work()
+        n = kernels.descend_tree(kept, masks, offs, costs, u, memo, touched, stack, chain)
+        return Path.from_flat_indices(self.grid, chain[:n])
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the cached fields (at most ``budget_bytes`` beyond one field)."""
+        """Bytes held by the kept fields (at most ``budget_bytes`` beyond one field)."""
         return self._nbytes
 
     def cells(self) -> list[Cell]:
-        """Cells whose field is cached, least recently used first."""
+        """Cells whose field is kept, least recently used first."""
         return list(self._fields)
 
     def __contains__(self, cell: object) -> bool:

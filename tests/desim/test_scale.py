@@ -44,9 +44,9 @@ def test_nearest_dock_table_equals_comparing_every_dock_field():
 
 
 def test_the_budget_comes_from_the_scenario():
-    sc = with_overrides(load_scenario("tiny"), **{"station.field_cache_mib": 0.001})
+    sc = with_overrides(load_scenario("tiny"), **{"station.field_cache_mib": 0.0001})
     st = build_station(sc)
-    assert st.distances.budget_bytes == 1048
+    assert st.distances.budget_bytes == 104  # under two fields of tiny (96 cells)
     run = Simulation(sc, seed=1, station=st)
     policy = make_policy("greedy", sc)
     policy.reset(1)

@@ -9,6 +9,7 @@ from planning import (
     OccupancyGrid,
     astar,
     distance_field,
+    kernels,
     path_from_field,
 )
 
@@ -66,7 +67,12 @@ def test_distance_cache():
     assert Cell(0, 0) not in c and c.nbytes == 0
     c.precompute([(0, 0), Cell(5, 5), (0, 0), (1, 1)])
     assert len(c) == 3 and (0, 0) in c and Cell(5, 5) in c
-    assert c.nbytes == 3 * YARD.height * YARD.width * 8
+    cells = YARD.height * YARD.width
+    if kernels.NUMBA:  # one byte of parent codes a cell, and the free ones decoded beside
+        free = sum(bool(YARD.passable[c]) for c in [(0, 0), (5, 5), (1, 1)])
+        assert c.nbytes == 3 * cells + free * cells * 8
+    else:
+        assert c.nbytes == 3 * cells * 8
     assert c.distance((0, 0), (5, 5)) == pytest.approx(5.0)
     assert c.distance((5, 5), (0, 0)) == pytest.approx(5.0)
     assert math.isinf(c.distance((0, 0), (2, 2)))

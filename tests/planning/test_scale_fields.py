@@ -9,8 +9,17 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.sparse.csgraph import dijkstra
 
-from planning import Cell, DistanceCache, OccupancyGrid, Path, distance_field, path_from_field
+from planning import (
+    Cell,
+    DistanceCache,
+    OccupancyGrid,
+    Path,
+    distance_field,
+    kernels,
+    path_from_field,
+)
 from planning.grid import MOVES, SQRT2
 from tests.planning.strategies import free_cells, grids
 
@@ -119,12 +128,12 @@ def test_simplified_grid_paths_and_prepended_starts():
 
 def test_fields_are_computed_on_first_use_and_kept_within_the_budget():
     grid = yard(7)
-    one = grid.height * grid.width * 8
+    one = grid.height * grid.width * (1 if kernels.NUMBA else 8)
     cache = DistanceCache(grid, budget_bytes=3 * one)
     assert len(cache) == 0 and cache.nbytes == 0
     cells = [Cell(*c) for c in free_cells(grid)[:6]]
     first = {c: cache.field(c).copy() for c in cells}
-    assert len(cache) == 3 and cache.nbytes == 3 * one
+    assert len(cache) == 3 and cache.nbytes <= 3 * one
     assert cache.cells() == cells[3:] and cache.evictions == 3
     cache.field(cells[3])  # a hit moves it to the back
     assert cache.cells() == [cells[4], cells[5], cells[3]]
@@ -155,3 +164,59 @@ def test_distance_reads_the_goal_field_whatever_is_cached():
     warm = DistanceCache(grid)
     warm.field(a)  # a's field cached: the answer still comes from b's
     assert cold.distance(a, b) == warm.distance(a, b) == float(distance_field(grid, b)[a])
+
+
+def scipy_field(grid: OccupancyGrid, goal: Cell) -> np.ndarray:
+    if not grid.passable[goal]:
+        return np.full(grid.shape, np.inf)
+    row = dijkstra(grid.csgraph(), directed=True, indices=grid.flat_index(goal))
+    return row.reshape(grid.shape)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    grid=grids(max_side=14, cell_m=None),
+    cell_m=st.sampled_from([1.0, 0.5, 0.3, 0.7, 2.0]),
+    data=st.data(),
+)
+def test_cache_values_paths_and_fields_are_scipys_bits(grid, cell_m, data):
+    """The kept parent codes decode to scipy's field bit for bit, per cell and whole, and
+    the descent on them gives the reference cells."""
+    grid = OccupancyGrid(grid.passable, cell_m=cell_m)
+    goal = Cell(
+        data.draw(st.integers(0, grid.height - 1)), data.draw(st.integers(0, grid.width - 1))
+    )
+    ref = scipy_field(grid, goal)
+    cache = DistanceCache(grid)
+    for r in range(grid.height):
+        for c in range(grid.width):
+            v = cache.value(goal, (r, c))
+            assert v == ref[r, c] and type(v) is float
+    assert np.array_equal(cache.field(goal), ref)
+    assert np.array_equal(distance_field(grid, goal), ref)
+    for start in free_cells(grid)[:10]:
+        want = reference_descent(grid, ref, Cell(*start))
+        got = cache.path(start, goal)
+        assert (got is None) == (want is None)
+        if want is not None:
+            assert list(got.cells) == want
+            assert got.length_m == Path.from_cells(grid, want).length_m
+
+
+def test_cache_on_a_512_yard_matches_scipy():
+    grid = yard(11, side=512, density=0.25)
+    cache = DistanceCache(grid)
+    rng = np.random.default_rng(4)
+    cells = free_cells(grid)
+    for i in rng.choice(len(cells), 3, replace=False):
+        goal = Cell(*cells[i])
+        ref = scipy_field(grid, goal)
+        assert np.array_equal(cache.field(goal), ref)
+        for j in rng.choice(len(cells), 5, replace=False):
+            start = Cell(*cells[j])
+            assert cache.value(goal, start) == ref[start]
+            want = reference_descent(grid, ref, start)
+            got = cache.path(start, goal)
+            assert (got is None) == (want is None)
+            if want is not None:
+                assert list(got.cells) == want

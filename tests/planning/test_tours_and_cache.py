@@ -3,6 +3,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 
 import planning.fields as fields_module
@@ -29,7 +30,9 @@ POINTS = {
 }
 
 
-def test_precompute_is_one_batched_dijkstra(monkeypatch):
+def test_precompute_is_one_batched_dijkstra_without_numba(monkeypatch):
+    """Without numba (the fallback), fields are float64 rows of one batched scipy call."""
+    monkeypatch.setattr(fields_module.kernels, "NUMBA", False)
     calls = []
     real = fields_module.dijkstra
 
@@ -94,3 +97,12 @@ def test_collinear_ties_do_not_repeat_nodes():
     assert len(tour) == 5 and len(set(tour)) == 4
     assert tour_length_m(g, tour) == pytest.approx(14.0)
     assert math.isclose(g["n0"]["n7"]["length_m"], 7.0)
+
+
+def test_precompute_with_the_kernel_gives_scipys_fields():
+    cache = DistanceCache(YARD)
+    cache.precompute(POINTS.values())
+    assert len(cache) == len(POINTS) and cache.misses == 0
+    for c in POINTS.values():
+        ref = fields_module.dijkstra(YARD.csgraph(), directed=True, indices=YARD.flat_index(c))
+        assert np.array_equal(cache.field(c), ref.reshape(YARD.shape))
