@@ -152,7 +152,9 @@ def _decode_into(parents, offs, costs, out, stack):  # pragma: no cover - compil
             out[c] = d
 
 
-def _descend_tree(parents, masks, offs, costs, start, memo, touched, stack, out):  # pragma: no cover
+def _descend_tree(
+    parents, masks, offs, costs, start, memo, touched, stack, out
+):  # pragma: no cover
     """The steepest descent of :func:`_descend_into` on a field given by parent codes; the
     values it reads are decoded on the way and ``memo`` is left all NaN again. Returns the
     chain length, -1 if ``out`` is too short."""
