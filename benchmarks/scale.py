@@ -1,0 +1,189 @@
+"""Scale benchmark: station build, CPU per simulated robot-hour and decision latency by size.
+
+Run from the repository root::
+
+    python benchmarks/scale.py [--quick] [--hours H] [--routing-hours H] [--dtppo-hours H]
+
+Three sizes, (robots, points, map): (4, 46, gas_station), (20, 126, gas_station_complex) and
+(100, 1000, yard512, the 512 x 512 yard of ``tools/make_scale.py``), each at the same task
+rate per robot (chi = 0.075 per robot per minute, gas_station's 0.3 for its 4 robots), so a
+robot has about as much to do everywhere. For each size, one line a figure:
+
+1. Station build: CPU seconds and peak traced memory (tracemalloc) of ``build_station``.
+2. Greedy and routing over a fixed simulated span (``--hours``, ``--routing-hours``), seed 1,
+   the trace digested but not kept (a long run's way), on a station built beforehand: CPU
+   seconds of the run (``time.process_time``, the allocator included), CPU per simulated
+   robot-hour, the distance fields computed and the bytes the cache holds at the end.
+3. Decision latency of greedy, routing and dtppo: p50 and p95 of the CPU time of
+   ``policy.act`` over the decisions of those runs (dtppo over ``--dtppo-hours``).
+
+The last line is ``ratio: <greedy CPU per robot-hour at 100 robots / greedy CPU per robot-hour
+on gas_station>`` (target: at most 2). The process's peak RSS is printed before it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import sys
+import time
+import tracemalloc
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+
+import numpy as np
+
+ROOT = FsPath(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
+
+from desim.policy import make_policy  # noqa: E402 - after the sys.path line
+from desim.scenario import Scenario, load_scenario, with_overrides  # noqa: E402
+from desim.sim import Simulation  # noqa: E402
+from desim.station import build_station  # noqa: E402
+from desim.trace import Recorder  # noqa: E402
+
+MIB = 1024 * 1024
+CHI_PER_ROBOT = 0.075  # routine tasks per robot per minute (gas_station: 0.3 for 4 robots)
+SIZES = (("gas_station", 4), ("gas_station_complex", 20), ("yard512", 100))
+
+
+@dataclass
+class Run:
+    cpu_s: float
+    robot_hours: float
+    latencies: list[float]
+    fields: int
+    cache_bytes: int
+    digest: str
+
+    @property
+    def per_robot_hour(self) -> float:
+        return self.cpu_s / self.robot_hours
+
+
+def scenario(name: str, robots: int, hours: float) -> Scenario:
+    base = load_scenario(name)
+    slots = max(1, round(hours * 3600.0 / base.horizon.slot_s))
+    return with_overrides(
+        base,
+        **{
+            "robots.count": robots,
+            "tasks.routine_rate_per_min": CHI_PER_ROBOT * robots,
+            "horizon.horizon_slots": slots,
+        },
+    )
+
+
+def build(sc: Scenario) -> tuple[float, int]:
+    """CPU seconds and peak traced bytes of one station build."""
+    tracemalloc.start()
+    c0 = time.process_time()
+    build_station(sc)
+    cpu = time.process_time() - c0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return cpu, peak
+
+
+def run(sc: Scenario, policy_name: str, seed: int = 1) -> Run:
+    """One run to the horizon on a fresh station (built outside the timing)."""
+    station = build_station(sc)
+    policy = make_policy(policy_name, sc)
+    policy.reset(seed)
+    rec = Recorder(keep=False, path=None, digest=True)
+    latencies: list[float] = []
+    clock = time.process_time
+    c0 = clock()
+    sim = Simulation(sc, seed=seed, recorder=rec, station=station)
+    while (decision := sim.run_until_decision()) is not None:
+        t0 = clock()
+        action = policy.act(decision)
+        latencies.append(clock() - t0)
+        sim.answer(decision, action)
+    rec.close()
+    cpu = clock() - c0
+    hours = sim.env.now / 3600.0
+    cache = station.distances
+    return Run(
+        cpu, hours * sc.robots.count, latencies, cache.misses, cache.nbytes, rec.digest()[:12]
+    )
+
+
+def quantiles_ms(values: list[float]) -> tuple[float, float]:
+    if len(values) < 2:
+        v = values[0] * 1e3 if values else float("nan")
+        return v, v
+    q = statistics.quantiles(values, n=20, method="inclusive")
+    return statistics.median(values) * 1e3, q[18] * 1e3
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="short spans (the smoke test)")
+    p.add_argument("--hours", type=float, default=24.0, help="simulated span of greedy (h)")
+    p.add_argument(
+        "--routing-hours",
+        type=float,
+        default=None,
+        help="simulated span of routing on yard512 (h; default 0.1; the others: 1 h)",
+    )
+    p.add_argument("--dtppo-hours", type=float, default=1.0, help="span of dtppo (h)")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.hours, args.dtppo_hours = 0.25, 0.25
+        args.routing_hours = args.routing_hours or 0.02
+    print(machine_line(f"numpy {np.__version__}"))
+    t0 = time.perf_counter()
+    make_policy("greedy", load_scenario("gas_station"))  # imports the plugins (agents, torch)
+    print(f"policy registry first use: {time.perf_counter() - t0:.3f} s")
+    t0 = time.perf_counter()
+    warm = build_station(load_scenario("tiny"))  # loads the compiled kernels (numba's cache)
+    warm.distances.path(warm.points[0].cell, warm.docks[0])
+    warm.distances.field(warm.docks[0])
+    print(f"distance kernels first use: {time.perf_counter() - t0:.3f} s")
+
+    per_hour: dict[str, float] = {}
+    for name, robots in SIZES:
+        sc = scenario(name, robots, args.hours)
+        label = f"{name} ({robots} robots)"
+        cpu, peak = build(sc)
+        station = build_station(sc)
+        points = len(station.points)
+        print(
+            f"{label}: {points} points, {len(station.docks)} docks, "
+            f"{station.grid.height} x {station.grid.width} cells"
+        )
+        print(f"{label} station build: {cpu:.3f} s CPU, peak traced {peak / MIB:.1f} MiB")
+        routing_hours = (args.routing_hours or 0.1) if robots >= 100 else 1.0
+        if args.quick:
+            routing_hours = args.routing_hours if robots >= 100 else 0.25
+        spans = {"greedy": args.hours, "routing": routing_hours, "dtppo": args.dtppo_hours}
+        for policy_name, hours in spans.items():
+            r = run(scenario(name, robots, hours), policy_name)
+            p50, p95 = quantiles_ms(r.latencies)
+            if policy_name != "dtppo":
+                print(
+                    f"{label} {policy_name} {hours:g} h: {r.cpu_s:.3f} s CPU, "
+                    f"{r.per_robot_hour * 1e3:.2f} ms CPU per robot-hour, "
+                    f"{r.fields} fields computed, cache {r.cache_bytes / MIB:.1f} MiB, "
+                    f"digest {r.digest}"
+                )
+            print(
+                f"{label} {policy_name} decision latency: p50 {p50:.3f} ms, p95 {p95:.3f} ms "
+                f"({len(r.latencies)} decisions)"
+            )
+            if policy_name == "greedy":
+                per_hour[name] = r.per_robot_hour
+    base = per_hour["gas_station"]
+    for name, _ in SIZES[1:]:
+        print(f"greedy CPU per robot-hour {name} / gas_station: {per_hour[name] / base:.3f}")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    print(f"peak RSS of this process: {rss:.0f} MiB")
+    print(f"ratio: {per_hour['yard512'] / base:.3f}")
+
+
+if __name__ == "__main__":
+    main()
