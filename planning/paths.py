@@ -13,6 +13,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from itertools import repeat
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -77,7 +78,8 @@ class Path:
         wp = np.empty((idx.size, 2), dtype=np.float64)
         wp[:, 0] = (cols + 0.5) * grid.cell_m
         wp[:, 1] = (rows + 0.5) * grid.cell_m
-        cells = tuple(map(Cell, rows.tolist(), cols.tolist()))
+        # tuple.__new__ straight from C: a Cell each without NamedTuple's Python __new__
+        cells = tuple(map(tuple.__new__, repeat(Cell), zip(rows.tolist(), cols.tolist())))
         return cls._trusted(wp, cells)
 
     @classmethod
