@@ -158,7 +158,7 @@ class Activities:
         r.leg_stop_m = min(path.length_m, reach)
         r.leg_end_t = now + r.leg_stop_m / r.leg_speed_mps
         # a list first: tuple(<generator>) leaves odd-sized tuples on CPython's free lists
-        waypoints = tuple([(float(x), float(y)) for x, y in path.simplified().waypoints])
+        waypoints = tuple(list(map(tuple, path.simplified_waypoints().tolist())))
         purpose = "task" if status is Status.TRAVELLING else "dock"
         self.recorder.emit(
             LegStart(

@@ -137,6 +137,7 @@ def path_from_field(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> Path
 
 DEFAULT_BUDGET_BYTES = 512 * 1024 * 1024
 _DECODED = 4  # whole float64 fields kept beside the parent codes for field() callers
+_VALUES = 1 << 17  # single values remembered by DistanceCache.value (about 16 MiB)
 
 
 class DistanceCache:
@@ -163,6 +164,7 @@ class DistanceCache:
         self.hits = 0
         self.misses = 0
         self.evictions = 0
+        self._values: dict[tuple[int, int, int, int], float] = {}
         self._trees = kernels.NUMBA
         self._scratch: tuple[np.ndarray, ...] | None = None
 
@@ -267,7 +269,20 @@ class DistanceCache:
         return field
 
     def value(self, goal: tuple[int, int], cell: tuple[int, int]) -> float:
-        """``field(goal)[cell]`` as a Python float (metres), without decoding the field."""
+        """``field(goal)[cell]`` as a Python float (metres), without decoding the field.
+
+        The values read are remembered (up to ``_VALUES`` of them, then forgotten at once):
+        a plant asks for the same few robot places and goals again and again."""
+        key = (goal[0], goal[1], cell[0], cell[1])
+        found = self._values.get(key)
+        if found is None:
+            found = self._value(goal, cell)
+            if len(self._values) >= _VALUES:
+                self._values.clear()
+            self._values[key] = found
+        return found
+
+    def _value(self, goal: tuple[int, int], cell: tuple[int, int]) -> float:
         key = Cell(int(goal[0]), int(goal[1]))
         kept = self._entry(key)
         if not self._trees:

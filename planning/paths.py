@@ -79,7 +79,8 @@ class Path:
         wp[:, 0] = (cols + 0.5) * grid.cell_m
         wp[:, 1] = (rows + 0.5) * grid.cell_m
         # tuple.__new__ straight from C: a Cell each without NamedTuple's Python __new__
-        cells = tuple(map(tuple.__new__, repeat(Cell), zip(rows.tolist(), cols.tolist())))
+        pairs = zip(rows.tolist(), cols.tolist(), strict=True)
+        cells = tuple(map(tuple.__new__, repeat(Cell), pairs))
         return cls._trusted(wp, cells)
 
     @classmethod
@@ -207,37 +208,46 @@ class Path:
 
         A waypoint is dropped if it lies on the segment between its kept predecessor and its
         successor, within ``tol`` metres times the segment length, heading the same way.
+        """
+        if len(self) < 3:
+            return self
+        return Path._trusted(self.simplified_waypoints(tol), self.cells)
+
+    def simplified_waypoints(self, tol: float = 1e-9) -> np.ndarray:
+        """The (k, 2) waypoints of :meth:`simplified` (without building its Path).
+
         Vectorised: the waypoints kept when each is compared with its own predecessor are
         checked once against the rule as stated (each with its kept predecessor); where they
         agree, which is always the case on grid paths, that is the answer, else the rule is
-        applied point by point.
-        """
+        applied point by point."""
         wp = self.waypoints
         n = wp.shape[0]
         if n < 3:
-            return self
-        step = np.diff(wp, axis=0)  # step[i] = wp[i+1] - wp[i]
+            return wp
+        step = wp[1:] - wp[:-1]  # step[i] = wp[i+1] - wp[i]
         v = step[1:]  # from each interior waypoint to its successor
-        keep = self._kept(step[:-1], v, tol)
+        v_norm = np.hypot(v[:, 0], v[:, 1])
+        keep = self._kept(step[:-1], v, v_norm, tol)
         # the same rule with u measured from the kept predecessor of each interior waypoint
         kept_idx = np.flatnonzero(keep) + 1  # indices into wp of the kept interior points
         anchor = np.zeros(n - 2, dtype=np.int64)
-        anchor[kept_idx[kept_idx < n - 2]] = kept_idx[kept_idx < n - 2]
+        inner = kept_idx[kept_idx < n - 2]
+        anchor[inner] = inner
         anchor = np.maximum.accumulate(anchor)  # kept predecessor of interior point i + 1
-        u = wp[1:-1] - wp[anchor]
-        if not np.array_equal(self._kept(u, v, tol), keep):
-            return self._simplified_loop(tol)
-        out = np.concatenate((wp[:1], wp[kept_idx]))
-        if len(out) == 1 or not np.array_equal(wp[-1], out[-1]):
-            out = np.concatenate((out, wp[-1:]))
-        return Path._trusted(out, self.cells)
+        if not np.array_equal(self._kept(wp[1:-1] - wp[anchor], v, v_norm, tol), keep):
+            return self._simplified_loop(tol).waypoints
+        last = wp[kept_idx[-1]] if kept_idx.size else wp[0]
+        if kept_idx.size and last[0] == wp[-1, 0] and last[1] == wp[-1, 1]:
+            return wp[np.concatenate(([0], kept_idx))]
+        return wp[np.concatenate(([0], kept_idx, [n - 1]))]
 
     @staticmethod
-    def _kept(u: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
+    def _kept(u: np.ndarray, v: np.ndarray, v_norm: np.ndarray, tol: float) -> np.ndarray:
         """Which interior points the rule keeps, given ``u`` (from the kept predecessor) and
-        ``v`` (to the successor), the same float operations as :meth:`_simplified_loop`."""
+        ``v`` (to the successor, of length ``v_norm``), the float operations of
+        :meth:`_simplified_loop`."""
         ux, uy, vx, vy = u[:, 0], u[:, 1], v[:, 0], v[:, 1]
-        scale = np.hypot(ux, uy) * np.hypot(vx, vy)
+        scale = np.hypot(ux, uy) * v_norm
         drop = (scale == 0.0) | (
             (np.abs(ux * vy - uy * vx) <= tol * scale) & (ux * vx + uy * vy > 0)
         )
