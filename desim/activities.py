@@ -286,11 +286,14 @@ class Activities:
         for o in self.robots:
             if o.dock is not None:
                 claims[o.dock] += 1
-        best = min(
-            range(len(self.station.docks)),
-            key=lambda i: (claims[i] > 0, claims[i], self.distance_to(r, self.station.docks[i]), i),
+        # the order is (claimed, claims, distance, index): distances only for the docks with
+        # the fewest claims, the same choice as ranking every dock by all four
+        fewest = min(claims)
+        docks = self.station.docks
+        return min(
+            (i for i in range(len(docks)) if claims[i] == fewest),
+            key=lambda i: (self.distance_to(r, docks[i]), i),
         )
-        return best
 
     def _go_charge(self: Simulation, r: RobotRecord) -> None:
         r.task = None
