@@ -1,10 +1,13 @@
 """Distance fields, cached per target, and connected components of a grid.
 
 A distance field holds, for every cell, the exact 8-connected shortest distance in metres to
-one source cell (``np.inf`` where unreachable or blocked). It is one
-``scipy.sparse.csgraph.dijkstra`` call over :meth:`OccupancyGrid.csgraph`; since the graph is
-symmetric the field of a goal gives the distance from every start to that goal, and steepest
-descent on it recovers an exact shortest path.
+one source cell (``np.inf`` where unreachable or blocked): the values of one
+``scipy.sparse.csgraph.dijkstra`` call over :meth:`OccupancyGrid.csgraph`, computed by the
+compiled search of :mod:`planning.kernels` (the same bits) when numba is there, by scipy
+otherwise. Since the graph is symmetric the field of a goal gives the distance from every
+start to that goal, and steepest descent on it recovers an exact shortest path.
+:class:`DistanceCache` computes fields on first use and keeps them compactly within a byte
+budget.
 """
 
 from __future__ import annotations
