@@ -71,19 +71,19 @@ class Activities:
     def distance_to(self: Simulation, r: RobotRecord, goal: Cell) -> float:
         """Path distance (m) from the robot's current place to a point or dock cell."""
         anchor, extra = self._anchor(r, goal)
-        return extra + float(self.station.distances.field(goal)[anchor])
+        return extra + self.station.distances.value(goal, anchor)
 
     def _anchor(self: Simulation, r: RobotRecord, goal: Cell) -> tuple[Cell, float]:
         """The path cell to start from (last or next) and the straight metres to reach it."""
         x, y = self.position_now(r)
         grid = self.station.grid
-        field = self.station.distances.field(goal)
+        value = self.station.distances.value
         options = [r.cell] if r.next_cell is None else [r.cell, r.next_cell]
         best: tuple[float, Cell, float] | None = None
         for cell in options:
             cx, cy = grid.cell_center_xy(cell)
             extra = math.hypot(x - cx, y - cy)
-            total = extra + float(field[cell])
+            total = extra + value(goal, cell)
             if best is None or total < best[0]:
                 best = (total, cell, extra)
         assert best is not None
@@ -158,7 +158,7 @@ class Activities:
         r.leg_stop_m = min(path.length_m, reach)
         r.leg_end_t = now + r.leg_stop_m / r.leg_speed_mps
         # a list first: tuple(<generator>) leaves odd-sized tuples on CPython's free lists
-        waypoints = tuple([(float(x), float(y)) for x, y in path.simplified().waypoints])
+        waypoints = tuple(list(map(tuple, path.simplified_waypoints().tolist())))
         purpose = "task" if status is Status.TRAVELLING else "dock"
         self.recorder.emit(
             LegStart(
@@ -286,11 +286,14 @@ class Activities:
         for o in self.robots:
             if o.dock is not None:
                 claims[o.dock] += 1
-        best = min(
-            range(len(self.station.docks)),
-            key=lambda i: (claims[i] > 0, claims[i], self.distance_to(r, self.station.docks[i]), i),
+        # the order is (claimed, claims, distance, index): distances only for the docks with
+        # the fewest claims, the same choice as ranking every dock by all four
+        fewest = min(claims)
+        docks = self.station.docks
+        return min(
+            (i for i in range(len(docks)) if claims[i] == fewest),
+            key=lambda i: (self.distance_to(r, docks[i]), i),
         )
-        return best
 
     def _go_charge(self: Simulation, r: RobotRecord) -> None:
         r.task = None

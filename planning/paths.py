@@ -13,6 +13,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from itertools import repeat
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -65,6 +66,35 @@ class Path:
         arr = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
         wp = (arr[:, ::-1] + 0.5) * grid.cell_m
         return cls(wp, tuple(cells))
+
+    @classmethod
+    def from_flat_indices(cls, grid: OccupancyGrid, chain: Sequence[int]) -> Path:
+        """:meth:`from_cells` of the cells at flat indices ``chain`` (``row * W + col``).
+
+        The same waypoints, bit for bit, built with a few array operations instead of one
+        Python tuple per cell (the way descents and searches produce paths)."""
+        idx = np.asarray(chain, dtype=np.int64)
+        rows, cols = np.divmod(idx, grid.width)
+        wp = np.empty((idx.size, 2), dtype=np.float64)
+        wp[:, 0] = (cols + 0.5) * grid.cell_m
+        wp[:, 1] = (rows + 0.5) * grid.cell_m
+        # tuple.__new__ straight from C: a Cell each without NamedTuple's Python __new__
+        pairs = zip(rows.tolist(), cols.tolist(), strict=True)
+        cells = tuple(map(tuple.__new__, repeat(Cell), pairs))
+        return cls._trusted(wp, cells)
+
+    @classmethod
+    def _trusted(cls, wp: np.ndarray, cells: tuple[Cell, ...]) -> Path:
+        """A Path of finite (n, 2) float64 ``wp`` (taken, not copied) and a tuple of
+        :class:`Cell`: what ``__init__`` computes, without re-checking or converting."""
+        self = object.__new__(cls)
+        seg = np.hypot(*np.diff(wp, axis=0).T) if wp.shape[0] > 1 else np.zeros(0)
+        cum = np.concatenate(([0.0], np.cumsum(seg)))
+        object.__setattr__(self, "waypoints", _readonly(wp))
+        object.__setattr__(self, "cells", cells)
+        object.__setattr__(self, "cumulative", _readonly(cum))
+        object.__setattr__(self, "length_m", float(cum[-1]))
+        return self
 
     @classmethod
     def from_waypoints(
@@ -169,7 +199,9 @@ class Path:
         if float(xy[0]) == first[0] and float(xy[1]) == first[1]:
             return self
         wp = np.vstack((np.array([[float(xy[0]), float(xy[1])]]), self.waypoints))
-        return Path(wp, self.cells)
+        if not np.isfinite(wp[0]).all():
+            raise ValueError("Path waypoints must be finite")
+        return Path._trusted(wp, self.cells)
 
     def simplified(self, tol: float = 1e-9) -> Path:
         """Same geometry and length with collinear interior waypoints (and repeats) dropped.
@@ -177,9 +209,53 @@ class Path:
         A waypoint is dropped if it lies on the segment between its kept predecessor and its
         successor, within ``tol`` metres times the segment length, heading the same way.
         """
-        wp = self._wp_list
-        if len(wp) < 3:
+        if len(self) < 3:
             return self
+        return Path._trusted(self.simplified_waypoints(tol), self.cells)
+
+    def simplified_waypoints(self, tol: float = 1e-9) -> np.ndarray:
+        """The (k, 2) waypoints of :meth:`simplified` (without building its Path).
+
+        Vectorised: the waypoints kept when each is compared with its own predecessor are
+        checked once against the rule as stated (each with its kept predecessor); where they
+        agree, which is always the case on grid paths, that is the answer, else the rule is
+        applied point by point."""
+        wp = self.waypoints
+        n = wp.shape[0]
+        if n < 3:
+            return wp
+        step = wp[1:] - wp[:-1]  # step[i] = wp[i+1] - wp[i]
+        v = step[1:]  # from each interior waypoint to its successor
+        v_norm = np.hypot(v[:, 0], v[:, 1])
+        keep = self._kept(step[:-1], v, v_norm, tol)
+        # the same rule with u measured from the kept predecessor of each interior waypoint
+        kept_idx = np.flatnonzero(keep) + 1  # indices into wp of the kept interior points
+        anchor = np.zeros(n - 2, dtype=np.int64)
+        inner = kept_idx[kept_idx < n - 2]
+        anchor[inner] = inner
+        anchor = np.maximum.accumulate(anchor)  # kept predecessor of interior point i + 1
+        if not np.array_equal(self._kept(wp[1:-1] - wp[anchor], v, v_norm, tol), keep):
+            return self._simplified_loop(tol).waypoints
+        last = wp[kept_idx[-1]] if kept_idx.size else wp[0]
+        if kept_idx.size and last[0] == wp[-1, 0] and last[1] == wp[-1, 1]:
+            return wp[np.concatenate(([0], kept_idx))]
+        return wp[np.concatenate(([0], kept_idx, [n - 1]))]
+
+    @staticmethod
+    def _kept(u: np.ndarray, v: np.ndarray, v_norm: np.ndarray, tol: float) -> np.ndarray:
+        """Which interior points the rule keeps, given ``u`` (from the kept predecessor) and
+        ``v`` (to the successor, of length ``v_norm``), the float operations of
+        :meth:`_simplified_loop`."""
+        ux, uy, vx, vy = u[:, 0], u[:, 1], v[:, 0], v[:, 1]
+        scale = np.hypot(ux, uy) * v_norm
+        drop = (scale == 0.0) | (
+            (np.abs(ux * vy - uy * vx) <= tol * scale) & (ux * vx + uy * vy > 0)
+        )
+        return ~drop
+
+    def _simplified_loop(self, tol: float) -> Path:
+        """:meth:`simplified` point by point (the rule as stated)."""
+        wp = self._wp_list
         kept = [wp[0]]
         for i in range(1, len(wp) - 1):
             (ax, ay), (bx, by), (cx, cy) = kept[-1], wp[i], wp[i + 1]
