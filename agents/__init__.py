@@ -1,1 +1,1 @@
-"""Allocators that learn or search (filled by later issues)."""
+"""Allocators that learn or search: DTPPO and its baselines, the paper's experiments."""

@@ -1,4 +1,4 @@
-"""The Gymnasium environment: the plant seen at its decision epochs (DESIGN.md habit 8).
+"""The Gymnasium environment: the plant seen at its decision epochs (docs/ARCHITECTURE.md habit 8).
 
 A thin adapter: the :class:`~desim.sim.Simulation` owns the dynamics; ``reset`` runs it to its
 first decision and ``step(action)`` answers the pending decision and runs to the next one.

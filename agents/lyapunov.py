@@ -1,4 +1,4 @@
-"""Lyapunov drift-plus-penalty terms of the reward (MODEL.md section 7, DESIGN.md habit 9).
+"""Lyapunov drift-plus-penalty terms of the reward (MODEL.md section 7, docs/ARCHITECTURE.md habit 9).
 
 Pure functions of two queue snapshots (:class:`desim.queues.QueueState`); no torch, no SimPy.
 With theta(t) = (Q_1..Q_K, B, D) and priority weights w_k:

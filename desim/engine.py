@@ -5,7 +5,7 @@ not equal the absolute time it was computed from. A plant rebuilt from a snapsho
 instant would then finish the same leg an ulp apart from the original. :class:`PlantEnv.at`
 schedules an event at an exact absolute time, with an explicit tie-break ``order`` so that
 simultaneous events are processed in a fixed order (time, order, insertion) whoever scheduled
-them first (DESIGN.md habit 5).
+them first (docs/ARCHITECTURE.md habit 5).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Allocators: the :class:`Policy` protocol, the registry, and the two simplest policies.
 
-A policy answers a :class:`~desim.decision.Decision` with an action index (DESIGN.md habit 11).
+A policy answers a :class:`~desim.decision.Decision` with an action index (docs/ARCHITECTURE.md habit 11).
 Policies register by name; other packages extend the registry through the entry-point group
 ``gastwin.policies`` (an entry point names a factory ``f(scenario) -> Policy`` or a Policy
 class), so ``desim`` never imports them.

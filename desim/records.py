@@ -1,4 +1,4 @@
-"""State as data (DESIGN.md habit 17): the task and robot records a snapshot is made of.
+"""State as data (docs/ARCHITECTURE.md habit 17): the task and robot records a snapshot is made of.
 
 SimPy generators cannot be copied, so everything a snapshot needs lives here, updated by the
 plant at every transition; the robot process is only a driver that reads its record.

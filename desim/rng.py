@@ -1,4 +1,4 @@
-"""One seed in, named RNG streams out (DESIGN.md habit 4).
+"""One seed in, named RNG streams out (docs/ARCHITECTURE.md habit 4).
 
 Each source of randomness has a fixed index in :data:`STREAMS`; its generator is seeded from
 ``SeedSequence(seed, spawn_key=(index, *sub))``, so adding a robot (a ``sub`` key of the

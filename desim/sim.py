@@ -1,4 +1,4 @@
-"""The plant: one explicit simulation object per run (DESIGN.md habits 1, 2, 17).
+"""The plant: one explicit simulation object per run (docs/ARCHITECTURE.md habits 1, 2, 17).
 
 Build a :class:`Simulation` from a scenario and a seed, then drive it with any allocator::
 

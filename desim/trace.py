@@ -1,4 +1,4 @@
-"""The event trace: typed frozen records, canonical JSONL, a digest (DESIGN.md habit 6).
+"""The event trace: typed frozen records, canonical JSONL, a digest (docs/ARCHITECTURE.md habit 6).
 
 Every record has the simulated time ``t`` (s) and a kind name (``event`` in JSON). Canonical
 JSONL: one JSON object a line, keys sorted, no spaces, times (``t`` and fields ending in ``_t``

@@ -1,4 +1,4 @@
-"""Every benchmark runs end to end (DESIGN.md habit 16): ``--quick`` in a subprocess, ending
+"""Every benchmark runs end to end (docs/ARCHITECTURE.md habit 16): ``--quick`` in a subprocess, ending
 with its ``ratio:`` line, plus what each one must also print."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What the README shows, a test executes (DESIGN.md habit 14)."""
+"""What the README shows, a test executes (docs/ARCHITECTURE.md habit 14)."""
 
 from __future__ import annotations
 

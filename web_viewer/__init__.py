@@ -1,7 +1,7 @@
 """gastwin web_viewer: the live plant and its digital twin in the browser (viser), and replay of
 trace files. ``python -m web_viewer`` (see :mod:`web_viewer.cli`) serves it.
 
-Pure logic, no viser (DESIGN.md habit 13):
+Pure logic, no viser (docs/ARCHITECTURE.md habit 13):
 
 - :mod:`web_viewer.frames`: what to draw at time t (robots placed along their paths, task
   markers coloured by priority and state, twin ghosts beyond a threshold) from a live plant;

@@ -1,5 +1,5 @@
 """What to draw at time t: plain frozen data computed from a live plant (and its twin) or from a
-trace, with no viser in sight (DESIGN.md habit 13). :mod:`web_viewer.scene` applies a
+trace, with no viser in sight (docs/ARCHITECTURE.md habit 13). :mod:`web_viewer.scene` applies a
 :class:`Frame` to the browser; tests compare frames directly.
 
 Positions are the plant's metres (``x`` east, ``y`` south, as :mod:`desim` has them); a robot

@@ -1,4 +1,4 @@
-"""The station's static geometry for the 3D view: pure data, no viser (DESIGN.md habit 13).
+"""The station's static geometry for the 3D view: pure data, no viser (docs/ARCHITECTURE.md habit 13).
 
 The scene is z-up with the plant's metres on the ground: world ``(X, Y) = (x, H - y)`` where
 ``(x, y)`` is the plant's position (``y`` grows southwards, row 0 is the north edge) and ``H``

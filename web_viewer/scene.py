@@ -1,5 +1,5 @@
 """The viser shell around the frames: the station built once, then every :class:`Frame`
-applied inside ``server.atomic()`` by updating existing handles (DESIGN.md habit 13).
+applied inside ``server.atomic()`` by updating existing handles (docs/ARCHITECTURE.md habit 13).
 
 Everything that moves is a batched mesh with a fixed number of instances (one per robot; a
 capacity for task markers that doubles when outgrown), so a frame is a dozen property

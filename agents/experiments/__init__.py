@@ -1,4 +1,4 @@
-"""The paper's experiments, run as one seeded, cached sweep (GitHub issue #8).
+"""The paper's experiments, run as one seeded, cached sweep.
 
 ``python -m agents.experiments table3|table4|table5|fig8|fig9|all`` (see ``__main__``)
 evaluates every allocator of each experiment over held-out seeds and writes ``results.csv``,

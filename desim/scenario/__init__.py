@@ -1,4 +1,4 @@
-"""Scenarios as frozen, validated data (MODEL.md, DESIGN.md habit 3).
+"""Scenarios as frozen, validated data (MODEL.md, docs/ARCHITECTURE.md habit 3).
 
 A scenario is a TOML file with the sections below; every field carries its unit in its name.
 Built-in scenarios ship as package data in ``desim/data/scenarios``; a scenario may also be any

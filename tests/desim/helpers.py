@@ -89,7 +89,7 @@ _ENDS = {LegEnd: LegStart, InspectEnd: InspectStart, ChargeEnd: ChargeStart}
 
 
 def check_trace(events: list[TraceEvent], sim: Simulation) -> None:
-    """Invariants every trace must hold (DESIGN.md habit 7)."""
+    """Invariants every trace must hold (docs/ARCHITECTURE.md habit 7)."""
     last_t = 0.0
     activity: dict[int, type | None] = defaultdict(lambda: None)
     state: dict[int, str] = {}

@@ -1,4 +1,4 @@
-"""Determinism in layers (DESIGN.md habit 7): golden traces, digests, pinned metrics."""
+"""Determinism in layers (docs/ARCHITECTURE.md habit 7): golden traces, digests, pinned metrics."""
 
 from __future__ import annotations
 

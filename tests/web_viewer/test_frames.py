@@ -1,5 +1,5 @@
 """Pure frame logic: positions along paths, colours by state, ghosts beyond a threshold,
-picking, and replayed frames equal to live ones (DESIGN.md habit 13)."""
+picking, and replayed frames equal to live ones (docs/ARCHITECTURE.md habit 13)."""
 
 from __future__ import annotations
 

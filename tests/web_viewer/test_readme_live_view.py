@@ -1,4 +1,4 @@
-"""The README's "Live view" commands run as written (DESIGN.md habit 14); its picture exists."""
+"""The README's "Live view" commands run as written (docs/ARCHITECTURE.md habit 14); its picture exists."""
 
 from __future__ import annotations
 
