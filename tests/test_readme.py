@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
+
+from desim.metrics import compute_metrics
+from desim.trace import read_trace
 
 ROOT = Path(__file__).parents[1]
 README = (ROOT / "README.md").read_text()
@@ -20,7 +24,17 @@ def test_quick_start_has_two_commands_and_ci_runs_the_test_one():
     assert commands[1] in ci, ".ci/run must run exactly the README's test command"
 
 
-def test_python_example_runs():
+def test_python_example_prints_what_the_readme_says(capsys):
     code = re.search(r"```python\n(.*?)```", README, re.S).group(1)
     code = "\n".join(line[2:] if line.startswith("  ") else line for line in code.splitlines())
     exec(compile(code, "README.md", "exec"), {})
+    printed = capsys.readouterr().out.strip()
+    said = re.search(r"```\n\n  It prints `([^`]+)`", README)
+    assert said, "README must say what its example prints"
+    assert printed == said.group(1)
+    # and that is the golden trace's: its completion rate and the start of its digest
+    golden = ROOT / "tests" / "desim" / "golden" / "tiny_seed1.jsonl"
+    completion = compute_metrics(read_trace(golden))["completion_pct"]
+    assert (
+        printed == f"{round(completion, 1)} {hashlib.sha256(golden.read_bytes()).hexdigest()[:12]}"
+    )

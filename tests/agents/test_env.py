@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from agents.env import ENV_ID, StationEnv, observation_size
+from desim.trace import Assigned, Decided, LegStart
 
 
 def test_check_env_passes():
@@ -64,10 +65,24 @@ def test_cost_reward_and_same_seed_same_episode():
 def test_masked_action_becomes_wait():
     env = StationEnv("tiny")
     env.reset(seed=2)
+    decision = env.decision
+    assert decision is not None and not decision.preemptive
     mask = env.action_masks()
     bad = int(np.flatnonzero(~mask)[0])
+    records: list = []
+    env.sim.recorder.listen(records.append)
     _, _, _, _, info = env.step(bad)
     assert info["masked_action"]
+    # the plant carried out "wait": the decision was answered with the wait action, the robot
+    # was assigned nothing at that instant and holds until the wait ends
+    decided = [ev for ev in records if isinstance(ev, Decided)]
+    assert decided[0].robot == decision.robot and decided[0].action == decision.wait_action
+    assert not any(
+        isinstance(ev, Assigned | LegStart) and ev.robot == decision.robot and ev.t == decision.t
+        for ev in records
+    )
+    later = [ev for ev in decided[1:] if ev.robot == decision.robot]
+    assert not later or later[0].t > decision.t  # it asks again only once the wait is over
 
 
 def test_twin_plant_from_a_physical_snapshot():

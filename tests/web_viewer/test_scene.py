@@ -3,6 +3,7 @@ handles, task markers outgrow their capacity, layers toggle, panel controls reac
 
 from __future__ import annotations
 
+import re
 import time
 from types import SimpleNamespace
 
@@ -11,6 +12,7 @@ import pytest
 
 from desim.scenario import load_scenario, with_overrides
 from desim.station import build_station
+from desim.trace import TaskArrived
 from web_viewer.app import LiveViewer, ReplayViewer
 from web_viewer.cli import load_timeline
 from web_viewer.frames import Frame, RobotFrame, TaskFrame
@@ -78,14 +80,20 @@ def test_layers_toggle_their_nodes(viewer):
 
 def test_panel_alarm_and_allocator_controls_reach_the_plant(viewer):
     runner = viewer.runner
+    arrived: list[TaskArrived] = []
+    runner.recorder.listen(lambda ev: arrived.append(ev) if isinstance(ev, TaskArrived) else None)
     viewer.start()
     viewer.panel.on_alarm(7)
     deadline = time.monotonic() + 10
     while "alarm task" not in viewer.panel.alarm_note.content and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert "at p7" in viewer.panel.alarm_note.content
-    alarms = [t for t in runner.plant.tasks.values() if t.emergent and t.point == 7]
-    assert alarms or runner.plant.completed > 0
+    note = re.fullmatch(r"alarm task (\d+) at p7, t = \d+ s", viewer.panel.alarm_note.content)
+    assert note, viewer.panel.alarm_note.content
+    task_id = int(note.group(1))
+    # the plant recorded the arrival of exactly that task: an emergent one at point 7
+    mine = [ev for ev in arrived if ev.task == task_id]
+    assert len(mine) == 1
+    assert mine[0].emergent and mine[0].point == 7 and mine[0].task_kind == "alarm"
     viewer.panel.on_policy("random")
     deadline = time.monotonic() + 10
     while runner.policy_name != "random" and time.monotonic() < deadline:
