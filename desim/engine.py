@@ -13,7 +13,7 @@ from __future__ import annotations
 from heapq import heappush
 
 import simpy
-from simpy.events import Event
+from simpy.events import Event, EventPriority
 
 __all__ = ["ORDER_ARRIVAL", "ORDER_FAULT", "ORDER_HORIZON", "ORDER_ROBOT", "At", "PlantEnv"]
 
@@ -33,11 +33,21 @@ class At(Event):
         self.callbacks = []
         self._value = None
         self._ok = True
-        heappush(env._queue, (t, order, next(env._eid), self))
+        env.schedule_at(self, t, order)
 
 
 class PlantEnv(simpy.Environment):
-    """A SimPy environment with :meth:`at`."""
+    """A SimPy environment with :meth:`at`.
+
+    SimPy has no public way to schedule at an absolute time (``schedule`` adds a delay to
+    ``now``), so :meth:`schedule_at` is the one place that pushes onto the environment's own
+    event heap, with the entry layout of ``simpy.Environment.schedule``: (time, priority, event
+    id, event). Nothing outside this class touches the heap.
+    """
 
     def at(self, t: float, order: int) -> At:
         return At(self, t, order)
+
+    def schedule_at(self, event: Event, t: float, order: int) -> None:
+        """Schedule ``event`` at exactly time ``t`` with tie-break ``order``."""
+        heappush(self._queue, (t, EventPriority(order), next(self._eid), event))

@@ -33,11 +33,11 @@ def stream(seed: int, name: str, *sub: int) -> np.random.Generator:
 
 def generator_state(gen: np.random.Generator) -> dict[str, Any]:
     """The JSON-serializable state of a PCG64 generator."""
-    return gen.bit_generator.state
+    return dict(gen.bit_generator.state)
 
 
 def restore_generator(state: dict[str, Any]) -> np.random.Generator:
     """A generator that continues exactly from ``state``."""
     bitgen = np.random.PCG64(0)  # seeded: no OS entropy is drawn for a state that is replaced
-    bitgen.state = state
+    bitgen.state = state  # type: ignore[assignment]  # numpy types it as a TypedDict
     return np.random.Generator(bitgen)

@@ -225,12 +225,13 @@ class Simulation(Activities, Epochs):
                 pass  # the record was already changed by whoever interrupted
 
     def _faults(self, r: RobotRecord):
-        sc = self.scenario.faults
+        mtbf_s = self.scenario.faults.mtbf_s
         while math.isfinite(r.next_fault_t):
             yield self.env.at(r.next_fault_t, ORDER_FAULT + r.id)
             if r.status is not Status.FAILED:
                 self._fail(r, "fault")
-            r.next_fault_t = r.repair_end_t + float(self.fault_rng[r.id].exponential(sc.mtbf_s))
+            assert mtbf_s is not None  # a next fault is drawn only when faults have an MTBF
+            r.next_fault_t = r.repair_end_t + float(self.fault_rng[r.id].exponential(mtbf_s))
 
     def _arrivals(self, emergent: bool):
         env = self.env
@@ -271,6 +272,7 @@ class Simulation(Activities, Epochs):
                 f"point {point}: no such inspection point (0..{len(self.station.points) - 1})"
             )
         emergent = kind == "alarm"
+        deadline: float | None
         if emergent:
             spec = sc.emergent
             priority, service, wh, deadline = (
@@ -309,7 +311,8 @@ class Simulation(Activities, Epochs):
         if task.deadline_t >= self.horizon_s:
             return
         ev = self.env.at(task.deadline_t, ORDER_ARRIVAL + 2)
-        ev.callbacks.append(lambda _ev, tid=task.id: self._drop_if_waiting(tid))
+        task_id = task.id
+        ev.callbacks.append(lambda _ev: self._drop_if_waiting(task_id))
 
     def _drop_if_waiting(self, task_id: int) -> None:
         task = self.tasks.get(task_id)

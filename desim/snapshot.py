@@ -106,12 +106,12 @@ def _robot_snapshot(sim: Simulation, r: RobotRecord) -> RobotSnapshot:
     x, y = sim.position_now(r)
     return RobotSnapshot(
         status=r.status.value,
-        cell=tuple(r.cell),
-        next_cell=tuple(r.next_cell) if r.next_cell is not None else None,
+        cell=(r.cell[0], r.cell[1]),
+        next_cell=(r.next_cell[0], r.next_cell[1]) if r.next_cell is not None else None,
         path_waypoints=(
             tuple((float(a), float(b)) for a, b in r.path.waypoints) if r.path is not None else None
         ),
-        path_cells=tuple(tuple(c) for c in r.path_cells),
+        path_cells=tuple((c[0], c[1]) for c in r.path_cells),
         record=tuple((name, getattr(r, name)) for name in _ROBOT_SCALARS),
         x_now=float(x),
         y_now=float(y),

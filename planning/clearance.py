@@ -12,6 +12,7 @@ blocked squares), which is what lets smoothing always fall back to the grid path
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -60,7 +61,7 @@ class ClearanceChecker:
                         return False
         return True
 
-    def segment_ok(self, p: tuple[float, float], q: tuple[float, float]) -> bool:
+    def segment_ok(self, p: Sequence[float], q: Sequence[float]) -> bool:
         """True if every point of the segment ``p -> q`` (metres) is clear."""
         if not (self.point_ok(p[0], p[1]) and self.point_ok(q[0], q[1])):
             return False

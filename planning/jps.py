@@ -196,7 +196,7 @@ def _chain(parent: dict[int, int], t: int) -> list[int]:
 
 def expand_jump_points(points: list[int], w: int) -> list[tuple[int, int]]:
     """Cells ``(row, col)`` of every step between consecutive jump points (flat indices)."""
-    cells = []
+    cells: list[tuple[int, int]] = []
     for a, b in zip(points, points[1:], strict=False):
         ar, ac = divmod(a, w)
         br, bc = divmod(b, w)

@@ -60,7 +60,7 @@ class Path:
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
-    def from_cells(cls, grid: OccupancyGrid, cells: Sequence[tuple[int, int]]) -> Path:
+    def from_cells(cls, grid: OccupancyGrid, cells: Sequence[Cell]) -> Path:
         """Path through the centres of ``cells`` (a non-empty sequence) of ``grid``."""
         arr = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
         wp = (arr[:, ::-1] + 0.5) * grid.cell_m

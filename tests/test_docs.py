@@ -39,3 +39,14 @@ def test_no_reference_to_a_missing_design_file():
 def test_contributing_and_changelog_exist():
     for name in ("CONTRIBUTING.md", "CHANGELOG.md", "docs/ARCHITECTURE.md", "docs/MODEL.md"):
         assert (ROOT / name).is_file(), name
+
+
+def test_ci_lints_and_type_checks_before_the_tests():
+    lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    steps = ["ruff check .", "ruff format --check .", "mypy"]
+    where = [lines.index(step) for step in steps]
+    tests = next(i for i, line in enumerate(lines) if "python -m pytest" in line)
+    assert where == sorted(where) and where[-1] < tests
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert 'files = ["planning", "desim"]' in pyproject
+    assert '"mypy==' in pyproject
