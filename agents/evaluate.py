@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
-
-import numpy as np
-from scipy import stats
 
 from desim.errors import PolicyError, ScenarioError
 from desim.metrics import METRIC_LABELS
@@ -24,6 +22,7 @@ from desim.policy import Policy, make_policy
 from desim.scenario import Scenario, load_scenario, with_run_options
 from desim.sim import Simulation
 from desim.station import build_station
+from desim.stats import ci_text, mean_ci
 
 HEADLINE = (
     "completion_pct",
@@ -60,15 +59,6 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
-    """Mean and half-width of its t-distribution confidence interval."""
-    arr = np.asarray(values, dtype=float)
-    if len(arr) < 2:
-        return float(arr.mean()), 0.0
-    half = stats.t.ppf(0.5 + level / 2, len(arr) - 1) * arr.std(ddof=1) / np.sqrt(len(arr))
-    return float(arr.mean()), float(half)
-
-
 def evaluate(scenario: Scenario, policy: Policy, seeds: Sequence[int]) -> list[dict[str, Any]]:
     """One run per seed; returns the metrics dictionaries."""
     station = build_station(scenario)
@@ -82,6 +72,7 @@ def evaluate(scenario: Scenario, policy: Policy, seeds: Sequence[int]) -> list[d
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
+    """Mean and 95% half-width of each headline metric (half-width NaN for one run)."""
     return {key: mean_ci([m[key] for m in runs]) for key in HEADLINE}
 
 
@@ -113,14 +104,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     table = summary(runs)
     if args.json:
-        print(json.dumps({"seeds": seeds, "summary": table, "runs": runs}, sort_keys=True))
+        # one run has no interval: its half-width is null in JSON (NaN is not JSON)
+        halves = {k: (m, h if math.isfinite(h) else None) for k, (m, h) in table.items()}
+        print(json.dumps({"seeds": seeds, "summary": halves, "runs": runs}, sort_keys=True))
         return 0
     name = args.checkpoint or args.policy
     print(
         f"{name} on {scenario.name}, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs), mean +- 95% CI"
     )
     for key, (mean, half) in table.items():
-        print(f"  {METRIC_LABELS.get(key, key):28s} {mean:10.3f} +- {half:.3f}")
+        print(f"  {METRIC_LABELS.get(key, key):28s} {ci_text(mean, half, digits=3, pm='+-')}")
     return 0
 
 

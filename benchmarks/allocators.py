@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
 import numpy as np
-from scipy import stats
 
 ROOT = FsPath(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -48,6 +47,7 @@ from desim.policy import available_policies, make_policy  # noqa: E402
 from desim.scenario import Scenario, load_scenario, with_run_options  # noqa: E402
 from desim.sim import Simulation  # noqa: E402
 from desim.station import StationMap, build_station  # noqa: E402
+from desim.stats import ci_text, mean_ci  # noqa: E402
 
 QUALITY_SCENARIOS = ("gas_station", "pathfinding")
 HEAVY_RATE = 0.5
@@ -128,20 +128,8 @@ def run_job(job: Job) -> Result:
 
 
 # ---------------------------------------------------------------------- statistics
-def mean_ci(values: list[float]) -> tuple[float, float]:
-    """Mean and half-width of its 95 % t confidence interval (nan with one value)."""
-    a = np.asarray(values, dtype=float)
-    if a.size < 2:
-        return float(a.mean()) if a.size else math.nan, math.nan
-    half = stats.t.ppf(0.975, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size)
-    return float(a.mean()), float(half)
-
-
 def fmt_ci(values: list[float], decimals: int) -> str:
-    mean, half = mean_ci(values)
-    if math.isnan(half):
-        return f"{mean:.{decimals}f}"
-    return f"{mean:.{decimals}f} ± {half:.{decimals}f}"
+    return ci_text(*mean_ci(values), digits=decimals)
 
 
 def percentile(values: list[float], q: float) -> float:

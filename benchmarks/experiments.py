@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
 
 from agents.experiments import LocalExecutor, Options, run_sweep  # noqa: E402
-from agents.experiments.report import write_results_csv  # noqa: E402
+from agents.experiments.results import write_results_csv  # noqa: E402
 
 
 def _cpu() -> float:

@@ -13,10 +13,13 @@ from pathlib import Path
 import pytest
 
 from agents.experiments.__main__ import main
-from agents.experiments.report import (
+from agents.experiments.claims import check_claims
+from agents.experiments.render import report_markdown
+from agents.experiments.results import (
     HEAD_COLUMNS,
-    check_claims,
+    ResultRow,
     load_paper,
+    load_results,
     read_results,
     write_results_csv,
 )
@@ -243,13 +246,13 @@ def _rows(experiment: str, allocator: str, values: list[float], **setting: objec
     ]  # fmt: skip
 
 
-def _through_csv(rows: list[dict], path: Path) -> list[dict[str, str]]:
+def _through_csv(rows: list[dict], path: Path) -> list[ResultRow]:
     columns = sorted({c for r in rows for c in r})
     with open(path, "w", newline="") as fh:
         writer = csv.DictWriter(fh, columns)
         writer.writeheader()
         writer.writerows(rows)
-    return read_results(path)
+    return load_results(path)
 
 
 def test_claim_checker_reads_a_hand_made_csv(tmp_path):
@@ -303,8 +306,11 @@ def test_claim_checker_robustness_and_welch(tmp_path):
         c.number: c for c in check_claims(_through_csv(rows, tmp_path / "r.csv"), load_paper())
     }
     fig8 = claims["3"]
-    assert fig8.verdict == "supported"
-    assert fig8.gap.mean == pytest.approx(0.0)  # the worst point, chi = 0.3
+    # the worst point, chi = 0.3: gap 0.00 [-1.24, +1.24] on 3 seeds; its lower end does not
+    # clear the -1 point margin, so non-inferiority is not shown
+    assert fig8.verdict == "inconclusive"
+    assert fig8.gap.mean == pytest.approx(0.0) and fig8.gap.low < -1.0
+    assert fig8.indicative and "indicative only" in fig8.verdict_text()
     assert any("drops less" in d for d in fig8.details)
     assert any("pso: 18.00" in d for d in fig8.details)  # pso's drop from chi 0.1 to 0.5
     fig9 = claims["4"]
@@ -396,3 +402,43 @@ def test_the_software_version_carries_a_digest_of_the_code():
     digest = code_digest()
     assert len(digest) == 12 and set(digest) <= set("0123456789abcdef")
     assert software_version().endswith(f"+code.{digest}")
+
+
+def test_robustness_is_non_inferiority_and_a_wide_interval_supports_nothing(tmp_path):
+    # issue #16's case, from `--quick`: 2 seeds, gap -4.17 [-57.11, +48.78]; the old rule
+    # ("no baseline significantly above") called it supported
+    rows = _rows("fig8", "pso", [90.0, 92.0], rate=0.3)
+    rows += _rows("fig8", "dtppo", [90.0 - 8.3349, 92.0 - 0.0011], rate=0.3)
+    claim = check_claims(_through_csv(rows, tmp_path / "r.csv"), load_paper())[3]
+    assert claim.ours() == "-4.17 [-57.11, +48.78] (paired by seed, n = 2)"
+    assert claim.verdict == "inconclusive"
+    assert claim.verdict_text() == "inconclusive (indicative only: 2 < 5 seeds)"
+    report = report_markdown(
+        _through_csv(rows, tmp_path / "r.csv"), load_paper(), [claim], "python -m x"
+    )
+    assert "**inconclusive (indicative only: 2 < 5 seeds)**" in report
+    assert "**supported" not in report
+
+
+@pytest.mark.parametrize(
+    ("offsets", "margin", "verdict"),
+    [
+        ([-0.2, 0.1, -0.1, 0.2, 0.0, -0.3], -1.0, "supported"),  # CI about [-0.25, +0.17]
+        ([-0.2, 0.1, -0.1, 0.2, 0.0, -0.3], -0.1, "inconclusive"),  # a stricter margin
+        ([-3.0, -2.5, -3.5, -2.8, -3.2, -3.0], -1.0, "not supported"),  # wholly below -1
+        ([-1.5, 0.5, -2.0, 1.0, -0.5, 0.0], -1.0, "inconclusive"),  # straddles the margin
+    ],
+)
+def test_robustness_verdict_against_the_margin(tmp_path, offsets, margin, verdict):
+    base = [90.0, 91.0, 89.5, 92.0, 90.5, 91.5]
+    rows = []
+    for rate in (0.1, 0.5):
+        rows += _rows("fig8", "ga", base, rate=rate)
+        rows += _rows(
+            "fig8", "dtppo", [b + o for b, o in zip(base, offsets, strict=True)], rate=rate
+        )
+    claims = check_claims(_through_csv(rows, tmp_path / "r.csv"), load_paper(), margin=margin)
+    claim = claims[3]
+    assert claim.verdict == verdict
+    assert not claim.indicative and claim.seeds == 6
+    assert f"{margin:+g} point" in claim.statement

@@ -13,9 +13,10 @@ import json
 from concurrent.futures import ProcessPoolExecutor
 from datetime import date
 
-from agents.evaluate import HEADLINE, evaluate, mean_ci, parse_seeds
+from agents.evaluate import HEADLINE, evaluate, parse_seeds
 from desim.metrics import METRIC_LABELS
 from desim.scenario import load_scenario, with_overrides
+from desim.stats import ci_text, mean_ci
 
 
 def _one(job: tuple[str, str, str, list[int], dict]) -> tuple[str, list[dict]]:
@@ -64,8 +65,7 @@ def main() -> int:
     for label, runs in results.items():
         cells = []
         for c in cols:
-            m, h = mean_ci([r[c] for r in runs])
-            cells.append(f"{m:.2f} +- {h:.2f}")
+            cells.append(ci_text(*mean_ci([r[c] for r in runs]), pm="+-"))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     with open(a.out, "w") as fh:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import os
 import shlex
 import sys
@@ -24,7 +25,9 @@ from pathlib import Path
 from typing import NoReturn
 
 from agents.evaluate import parse_seeds
-from agents.experiments.report import read_results, write_report, write_results_csv
+from agents.experiments.claims import DEFAULT_MARGIN
+from agents.experiments.render import write_report
+from agents.experiments.results import load_results, write_results_csv
 from agents.experiments.runner import LocalExecutor, RayExecutor, check_allocators, run_sweep
 from agents.experiments.spec import (
     DEFAULT_SEED_BASE,
@@ -85,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--allocators", default=None, help="comma-separated: these allocators in every experiment"
     )
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=DEFAULT_MARGIN,
+        help=f"non-inferiority margin of the robustness claims, points ({DEFAULT_MARGIN:+g})",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -135,6 +144,8 @@ def options_from(args: argparse.Namespace) -> Options:
         raise UsageError(f"--train-seeds: {args.train_seeds}: need at least one")
     if args.total_steps is not None and args.total_steps < 1:
         raise UsageError(f"--total-steps: {args.total_steps}: must be positive")
+    if not (math.isfinite(args.margin) and args.margin <= 0):
+        raise UsageError(f"--margin: {args.margin}: must be a finite number of points <= 0")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: {args.workers}: need at least one")
     if args.ray_address and args.executor != "ray":
@@ -177,6 +188,8 @@ def command_of(options: Options, args: argparse.Namespace) -> str:
         parts += ["--seeds", args.seeds]
     if args.seed_base != DEFAULT_SEED_BASE:
         parts += ["--seed-base", str(args.seed_base)]
+    if args.margin != DEFAULT_MARGIN:
+        parts += ["--margin", f"{args.margin:g}"]
     if options.quick:
         parts.append("--quick")
     if options.scenario:
@@ -220,7 +233,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     csv_path = out / "results.csv"
     write_results_csv(result.rows, csv_path)
     titles = {name: experiment_spec(name, options).title for name in options.experiments}
-    written = write_report(read_results(csv_path), out, command_of(options, args), titles)
+    written = write_report(
+        load_results(csv_path), out, command_of(options, args), titles, margin=args.margin
+    )
     wall = time.perf_counter() - start
     print(f"results: {csv_path} ({len(result.rows)} rows)")
     print("written: " + ", ".join(p.name for p in written) + f" in {out}")

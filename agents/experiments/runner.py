@@ -98,7 +98,13 @@ COST_HINT: dict[str, float] = {
 
 #: the packages whose code decides a job's result (the report and the command line do not)
 _RESULT_PACKAGES = ("planning", "desim", "agents")
-_NOT_RESULTS = ("agents/experiments/report.py", "agents/experiments/__main__.py")
+_NOT_RESULTS = (
+    "agents/experiments/__main__.py",
+    "agents/experiments/claims.py",
+    "agents/experiments/render.py",
+    "agents/experiments/results.py",
+    "agents/experiments/stats.py",
+)
 
 
 @functools.cache
