@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from desim.decision import Decision
+from desim.policy import greedy_task
 from desim.records import RobotRecord, Status
 from desim.station import StationMap
 
@@ -373,14 +374,8 @@ class FleetEvaluator:
 
 # ---------------------------------------------------------------------- answering
 def greedy_valid(decision: Decision) -> int | None:
-    """Greedy's pick among the valid task actions (highest priority, then nearest), or None."""
-    best: tuple[int, float, int] | None = None
-    for i, c in enumerate(decision.candidates):
-        if decision.mask[i]:
-            key = (-c.priority, c.distance_m, i)
-            if best is None or key < best:
-                best = key
-    return None if best is None else best[2]
+    """Greedy's pick among the valid task actions (:func:`desim.policy.greedy_task`)."""
+    return greedy_task(decision)
 
 
 def idle_fallback(decision: Decision) -> int:

@@ -9,19 +9,19 @@ Evaluation seeds should be held out from the training seeds (training uses seeds
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import Any
 
+from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
 from desim.metrics import METRIC_LABELS
 from desim.policy import Policy, make_policy
 from desim.scenario import Scenario, load_scenario, with_run_options
 from desim.sim import Simulation
-from desim.station import build_station
+from desim.station import StationMap, build_station
 from desim.stats import ci_text, mean_ci
 
 HEADLINE = (
@@ -36,12 +36,6 @@ HEADLINE = (
     "mean_backlog",
     "mean_deficit_wh",
 )
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -59,16 +53,27 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def evaluate(scenario: Scenario, policy: Policy, seeds: Sequence[int]) -> list[dict[str, Any]]:
-    """One run per seed; returns the metrics dictionaries."""
-    station = build_station(scenario)
-    out = []
-    for seed in seeds:
-        sim = Simulation(scenario, seed=seed, station=station)
-        policy.reset(seed)
-        sim.run(policy)
-        out.append(sim.metrics())
-    return out
+def run_seed(
+    scenario: Scenario, policy: Policy, seed: int, *, station: StationMap | None = None
+) -> Simulation:
+    """One evaluation run, the same for every caller (this command, ``tools/eval_table.py``,
+    ``benchmarks/allocators.py``, the experiment runner): a fresh plant on ``seed``, the policy
+    reset to ``seed``, run to the horizon. ``station`` may be shared between runs."""
+    sim = Simulation(scenario, seed=seed, station=station)
+    policy.reset(seed)
+    return sim.run(policy)
+
+
+def evaluate(
+    scenario: Scenario,
+    policy: Policy,
+    seeds: Sequence[int],
+    *,
+    station: StationMap | None = None,
+) -> list[dict[str, Any]]:
+    """One :func:`run_seed` per seed; returns the metrics dictionaries."""
+    station = station if station is not None else build_station(scenario)
+    return [run_seed(scenario, policy, seed, station=station).metrics() for seed in seeds]
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
@@ -77,7 +82,7 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = _Parser(prog="python -m agents.evaluate", description=__doc__.splitlines()[0])
+    p = CommandParser(prog="python -m agents.evaluate", description=__doc__.splitlines()[0])
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", help="a checkpoint file (PPO or DQN)")
     who.add_argument("--policy", help="a registered allocator name")

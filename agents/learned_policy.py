@@ -19,6 +19,7 @@ from agents.checkpoints import CheckpointError, load_checkpoint
 from agents.env import effective_mask, observation_size, observe
 from agents.networks import ObsLayout, SlotScorer, mlp
 from desim.decision import Decision
+from desim.rng import stream
 from desim.scenario import Scenario
 
 __all__ = ["LearnedPolicy"]
@@ -72,7 +73,7 @@ class LearnedPolicy:
         self.net.eval()
 
     def reset(self, seed: int) -> None:
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5, 1)))
+        self._rng = stream(seed, "policy", 1)
 
     def act(self, decision: Decision) -> int:
         with torch.no_grad():

@@ -7,9 +7,9 @@ finishing feasible robot per task, battery-infeasible tasks penalized, alarms we
 ``lyapunov.priority_weights``). The deciding robot takes its first task of the best plan
 (:func:`agents.assignment.plan_action` says what happens when it has none).
 
-Every search is seeded (``np.random.default_rng`` from ``reset(seed)``), runs a fixed number of
-iterations (never a wall-clock budget) and starts from the candidate order (priority desc,
-arrival asc), so it is never worse than that plan. Default budgets keep a decision under
+Every search is seeded (its own :mod:`desim.rng` stream from ``reset(seed)``), runs a fixed
+number of iterations (never a wall-clock budget) and starts from the candidate order (priority
+desc, arrival asc), so it is never worse than that plan. Default budgets keep a decision under
 50 ms on ``gas_station`` (``benchmarks/allocators.py`` measures them).
 """
 
@@ -27,6 +27,7 @@ from agents.assignment import (
 )
 from desim.decision import Decision
 from desim.policy import register_policy
+from desim.rng import stream
 from desim.scenario import Scenario
 
 __all__ = ["AntColonyPolicy", "GeneticPolicy", "SwarmPolicy"]
@@ -35,7 +36,7 @@ __all__ = ["AntColonyPolicy", "GeneticPolicy", "SwarmPolicy"]
 class _FleetSearch:
     """Shared frame: build the problem, search, let the decider take its first task."""
 
-    spawn_key = 0
+    stream_name = ""  # each search's own stream of desim.rng
 
     def __init__(self, scenario: Scenario | None = None, *, task_factor: int = 3):
         self.task_factor = task_factor
@@ -43,7 +44,7 @@ class _FleetSearch:
         self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int) -> None:
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(self.spawn_key,)))
+        self._rng = stream(seed, self.stream_name)
 
     def act(self, decision: Decision) -> int:
         sim = decision.sim
@@ -84,7 +85,7 @@ class SwarmPolicy(_FleetSearch):
     ``c_personal`` 1.5, ``c_social`` 1.5, ``v_max`` 0.3, ``task_factor`` 3.
     """
 
-    spawn_key = 11
+    stream_name = "pso"
 
     def __init__(
         self,
@@ -175,7 +176,7 @@ class GeneticPolicy(_FleetSearch):
     ``mutation`` 0.3, ``elite`` 2, ``task_factor`` 3.
     """
 
-    spawn_key = 12
+    stream_name = "ga"
 
     def __init__(
         self,
@@ -234,7 +235,7 @@ class AntColonyPolicy(_FleetSearch):
     ``evaporation`` 0.2, ``tau_min`` 0.05, ``tau_max`` 5.0, ``task_factor`` 3.
     """
 
-    spawn_key = 13
+    stream_name = "aco"
 
     def __init__(
         self,

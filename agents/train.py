@@ -8,22 +8,16 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import Any
 
+from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
 
 PPO_ALGOS = ("dtppo", "dtppo-noly", "drl")
 DQN_ALGOS = ("dqn", "ddqn")
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, Any]:
@@ -41,7 +35,7 @@ def parse_sets(items: Sequence[str]) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = _Parser(prog="python -m agents.train", description=__doc__.splitlines()[0])
+    p = CommandParser(prog="python -m agents.train", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="gas_station")
     p.add_argument("--algo", choices=PPO_ALGOS + DQN_ALGOS, default="dtppo")
     p.add_argument("--total-steps", type=int, default=None, help="physical environment steps")

@@ -42,10 +42,11 @@ sys.path.insert(0, str(ROOT))
 
 from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
 
+from agents.evaluate import run_seed  # noqa: E402
+from desim.decision import Decision  # noqa: E402
 from desim.errors import PolicyError  # noqa: E402 - after the sys.path line
-from desim.policy import available_policies, make_policy  # noqa: E402
+from desim.policy import Policy, available_policies, make_policy  # noqa: E402
 from desim.scenario import Scenario, load_scenario, with_run_options  # noqa: E402
-from desim.sim import Simulation  # noqa: E402
 from desim.station import StationMap, build_station  # noqa: E402
 from desim.stats import ci_text, mean_ci  # noqa: E402
 
@@ -101,6 +102,23 @@ def scenario_of(job: Job) -> Scenario:
     )
 
 
+class _Timed:
+    """A policy whose every ``act`` is timed into ``out`` (CPU and wall milliseconds)."""
+
+    def __init__(self, policy: Policy, out: Result):
+        self.policy, self.out = policy, out
+
+    def reset(self, seed: int) -> None:
+        self.policy.reset(seed)
+
+    def act(self, decision: Decision) -> int:
+        w0, c0 = time.perf_counter(), time.process_time()
+        action = self.policy.act(decision)
+        self.out.cpu_ms.append((time.process_time() - c0) * 1e3)
+        self.out.wall_ms.append((time.perf_counter() - w0) * 1e3)
+        return action
+
+
 def run_job(job: Job) -> Result:
     """One run; decision latency measured around every ``policy.act``."""
     sc = scenario_of(job)
@@ -113,14 +131,7 @@ def run_job(job: Job) -> Result:
     except PolicyError as err:
         out.error = str(err)
         return out
-    policy.reset(job.seed)
-    sim = Simulation(sc, seed=job.seed, station=station)
-    while (d := sim.run_until_decision()) is not None:
-        w0, c0 = time.perf_counter(), time.process_time()
-        action = policy.act(d)
-        out.cpu_ms.append((time.process_time() - c0) * 1e3)
-        out.wall_ms.append((time.perf_counter() - w0) * 1e3)
-        sim.answer(d, action)
+    sim = run_seed(sc, _Timed(policy, out), job.seed, station=station)
     m = sim.metrics()
     out.metrics = {key: float(m[key]) for key, _, _ in METRICS}
     out.digest = sim.recorder.digest()

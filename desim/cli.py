@@ -32,14 +32,17 @@ DEFAULT_SCENARIO = "gas_station"
 BEST_SHIPPED = ("routing", "greedy")
 
 
-class _Parser(argparse.ArgumentParser):
+class CommandParser(argparse.ArgumentParser):
+    """The argparse parser of every command: an error is one line ``error: ...`` on stderr and
+    exit status 2, like every other bad input."""
+
     def error(self, message: str) -> NoReturn:
         print(f"error: {message} (see --help)", file=sys.stderr)
         raise SystemExit(2)
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m desim.scenario", description=__doc__.splitlines()[0])
+    p = CommandParser(prog="python -m desim.scenario", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or TOML path")
     p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")

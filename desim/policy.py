@@ -17,6 +17,7 @@ import numpy as np
 
 from desim.decision import Decision
 from desim.errors import PolicyError
+from desim.rng import stream
 from desim.scenario import Scenario
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "PolicyInfo",
     "RandomPolicy",
     "available_policies",
+    "greedy_task",
     "make_policy",
     "register_policy",
 ]
@@ -99,6 +101,18 @@ def make_policy(name: str, scenario: Scenario) -> Policy:
     return policies[name].factory(scenario)
 
 
+def greedy_task(decision: Decision) -> int | None:
+    """Greedy's ranking rule: among the valid task actions, the highest priority, then the
+    nearest, then the first in candidate order; None when no task is valid."""
+    best: tuple[int, float, int] | None = None
+    for i, c in enumerate(decision.candidates):
+        if decision.mask[i]:
+            key = (-c.priority, c.distance_m, i)
+            if best is None or key < best:
+                best = key
+    return None if best is None else best[2]
+
+
 @register_policy("random", "RA: a uniformly random valid action (the paper's random baseline)")
 class RandomPolicy:
     """Uniformly random among the valid actions, from the policy's own seeded stream."""
@@ -107,7 +121,7 @@ class RandomPolicy:
         self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int) -> None:
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5,)))
+        self._rng = stream(seed, "policy")
 
     def act(self, decision: Decision) -> int:
         valid = np.flatnonzero(decision.mask)
@@ -129,14 +143,9 @@ class GreedyPolicy:
         pass
 
     def act(self, decision: Decision) -> int:
-        best: tuple[int, float, int] | None = None
-        for i, c in enumerate(decision.candidates):
-            if decision.mask[i]:
-                key = (-c.priority, c.distance_m, i)
-                if best is None or key < best:
-                    best = key
-        if best is not None:
-            return best[2]
+        pick = greedy_task(decision)
+        if pick is not None:
+            return pick
         if decision.mask[decision.charge_action]:
             return decision.charge_action
         return decision.wait_action

@@ -22,6 +22,10 @@ STREAMS: dict[str, int] = {
     "layout": 4,
     "policy": 5,
     "sync": 6,
+    # the searches' own streams (agents.metaheuristics)
+    "pso": 11,
+    "ga": 12,
+    "aco": 13,
 }
 
 

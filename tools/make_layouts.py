@@ -36,6 +36,8 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
+from desim.station import BLOCKED, EQUIPMENT, PASSABLE
+
 REPO = Path(__file__).resolve().parents[1]
 OUT_DIR = REPO / "desim" / "data" / "layouts"
 
@@ -43,33 +45,10 @@ OUT_DIR = REPO / "desim" / "data" / "layouts"
 # legend
 # --------------------------------------------------------------------------
 FENCE, GATE, GRAVEL, ROAD, HAZARD, DOCK, POINT = "#", "G", ".", "=", "x", "D", "p"
-EQUIPMENT = {
-    "F": "inlet filter-separator",
-    "M": "metering skid",
-    "R": "pressure regulator / reduction skid",
-    "C": "compressor house",
-    "O": "odorization unit",
-    "P": "pipe rack",
-    "K": "control room building",
-    "V": "valve manifold / ESD valves",
-    "H": "heater (line / water-bath)",
-    "T": "storage tank / pig receiver",
-}
-SHORT = {
-    "F": "filter",
-    "M": "meter",
-    "R": "regulator",
-    "C": "compressor",
-    "O": "odorizer",
-    "P": "rack",
-    "K": "building",
-    "V": "valves",
-    "H": "heater",
-    "T": "tank",
-}
-PASSABLE = set("G.=Dp")
-LEGAL = set("#G.=xDp") | set(EQUIPMENT)
+# one legend for the project: the characters and equipment kinds of desim/station.py
+LEGAL = PASSABLE | BLOCKED
 
+# the legend as it is written at the head of each generated file
 LEGEND_LINES = [
     "legend: # fence  G gate  . gravel  = road  x no-go hazard  D dock/charger",
     "        p inspection point (8-adjacent to its equipment)",
@@ -485,7 +464,7 @@ def check(path: Path | str, expect: dict | None = None) -> dict:
     )
     print(
         f"   inspection points {len(points)}: "
-        + "  ".join(f"{k} {SHORT[k]}:{v}" for k, v in summary["points_by_kind"].items())
+        + "  ".join(f"{k} {EQUIPMENT[k]}:{v}" for k, v in summary["points_by_kind"].items())
     )
     print(f"   docks {len(docks)}: " + " ".join(f"({r},{c})" for r, c in docks))
     print(

@@ -14,9 +14,8 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
-from typing import NoReturn
 
-from desim.cli import DEFAULT_SCENARIO, default_policy
+from desim.cli import DEFAULT_SCENARIO, CommandParser, default_policy
 from desim.errors import PolicyError, ScenarioError
 from desim.scenario import builtin_names, load_scenario
 from desim.station import build_station
@@ -30,14 +29,8 @@ from .timeline import TraceTimeline
 __all__ = ["default_policy", "main"]
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m web_viewer", description=__doc__.splitlines()[0])
+    p = CommandParser(prog="python -m web_viewer", description=__doc__.splitlines()[0])
     p.add_argument(
         "--scenario",
         default=None,

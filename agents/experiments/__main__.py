@@ -22,7 +22,6 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
 
 from agents.evaluate import parse_seeds
 from agents.experiments.claims import DEFAULT_MARGIN
@@ -38,6 +37,7 @@ from agents.experiments.spec import (
     Options,
     experiment_spec,
 )
+from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
 from desim.scenario import load_scenario
 
@@ -46,17 +46,9 @@ class UsageError(ValueError):
     """Bad command-line input (exit status 2)."""
 
 
-class _Parser(argparse.ArgumentParser):
-    """An argparse parser whose errors are one line and exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line of ``python -m agents.experiments``."""
-    p = _Parser(prog="python -m agents.experiments", description=__doc__.splitlines()[0])
+    p = CommandParser(prog="python -m agents.experiments", description=__doc__.splitlines()[0])
     p.add_argument(
         "experiments", nargs="+", metavar="EXPERIMENT", help=f"{', '.join(EXPERIMENT_NAMES)} or all"
     )

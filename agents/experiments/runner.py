@@ -256,8 +256,9 @@ def _resolved(scenario_json: str) -> tuple[Scenario, Any]:
 
 
 def _eval(payload: Payload) -> dict[str, Any]:
-    """One seeded run of one allocator; its flattened metrics."""
-    from desim.sim import Simulation
+    """One seeded run of one allocator (:func:`agents.evaluate.run_seed`); its flattened
+    metrics."""
+    from agents.evaluate import run_seed
 
     scenario, station = _resolved(payload["scenario"])
     if payload["checkpoint"]:
@@ -270,10 +271,7 @@ def _eval(payload: Payload) -> dict[str, Any]:
 
         policy = make_policy(payload["allocator"], scenario)
     _one_torch_thread()
-    seed = int(payload["seed"])
-    sim = Simulation(scenario, seed=seed, station=station)
-    policy.reset(seed)
-    sim.run(policy)
+    sim = run_seed(scenario, policy, int(payload["seed"]), station=station)
     return {"key": payload["key"], "metrics": flatten_metrics(sim.metrics())}
 
 
