@@ -149,19 +149,11 @@ def robot_starts(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(free_s, battery_wh, idle, start_m) of every robot for tasks at ``points``.
 
-    Where and when each robot is free, from the fleet manager's estimates: idle (and the
-    decider of a preemptive decision): here, now, its battery now; travelling to or inspecting
-    a task: that task's point, at the estimated end of its service, with the energy of the rest
-    of the leg and of the service spent; going to a dock, queued or charging: its dock, at the
-    end of a full charge (the wait for a busy charger is not predicted), battery full; failed:
-    where it stopped, at the end of the repair (battery swapped if it ran empty).
+    Where and when each robot is free is the plant's :meth:`~desim.sim.Simulation.robot_free_at`
+    (the fleet manager's estimates); the decider of a preemptive decision counts as idle: here,
+    now, its battery now. ``start_m`` is the distance from where it will be free to each point.
     """
     sim = decision.sim
-    now = sim.env.now
-    est = sim.estimates
-    sc = sim.scenario.robots
-    cap = sc.battery_wh
-    charge_s_per_wh = 3600.0 / sc.charge_w
     cells = [sim.station.points[int(p)].cell for p in points]
     m = len(sim.robots)
     free = np.zeros(m)
@@ -170,40 +162,18 @@ def robot_starts(
     start = np.zeros((m, len(points)))
     for r in sim.robots:
         i = r.id
-        st = r.status
-        b_now = sim.battery_now(r)
-        if st is Status.IDLE or (i == decision.robot and decision.preemptive):
+        if r.status is Status.IDLE or (i == decision.robot and decision.preemptive):
             idle[i] = True
-            battery[i] = b_now
+            battery[i] = sim.battery_now(r)
             start[i] = _position_row(decision, r, cells)
-        elif st in (Status.TRAVELLING, Status.INSPECTING) and r.task is not None:
-            task = sim.tasks[r.task]
-            if st is Status.TRAVELLING:
-                rest_m = max(r.leg_stop_m - sim.leg_progress_m(r), 0.0)
-                free[i] = max(r.leg_end_t - now, 0.0) + est.service_s(task)
-                service_wh = task.inspect_wh * task.remaining_s / task.service_s
-                battery[i] = b_now - est.move_wh_per_m * rest_m - service_wh
-            else:
-                span = max(r.service_end_t - r.since_t, 1e-12)
-                done = min(max((now - r.since_t) / span, 0.0), 1.0)
-                free[i] = max(r.service_end_t - now, 0.0)
-                battery[i] = b_now - r.service_wh * (1.0 - done)
-            start[i] = tables.point_m[task.point, points]
-        elif st in (Status.TO_DOCK, Status.QUEUED, Status.CHARGING) and r.dock is not None:
-            if st is Status.CHARGING:
-                free[i] = max(r.charge_end_t - now, 0.0)
-            else:
-                rest_m = (
-                    max(r.leg_stop_m - sim.leg_progress_m(r), 0.0) if st is Status.TO_DOCK else 0.0
-                )
-                arrive_s = max(r.leg_end_t - now, 0.0) if st is Status.TO_DOCK else 0.0
-                b_arrive = max(b_now - est.move_wh_per_m * rest_m, 0.0)
-                free[i] = arrive_s + (cap - b_arrive) * charge_s_per_wh
-            battery[i] = cap
-            start[i] = tables.dock_point_m[r.dock, points]
-        else:  # failed (or a state without a target): where it is, after the repair
-            free[i] = max(r.repair_end_t - now, 0.0) if math.isfinite(r.repair_end_t) else 0.0
-            battery[i] = cap if r.fault_cause == "battery_empty" else b_now
+            continue
+        at = sim.robot_free_at(r)
+        free[i], battery[i] = at.in_s, at.battery_wh
+        if at.point is not None:
+            start[i] = tables.point_m[at.point, points]
+        elif at.dock is not None:
+            start[i] = tables.dock_point_m[at.dock, points]
+        else:
             start[i] = _position_row(decision, r, cells)
     return free, battery, idle, start
 

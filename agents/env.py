@@ -47,7 +47,6 @@ from agents.networks import ObsLayout
 from desim.decision import Decision
 from desim.metrics import MetricsFold
 from desim.records import Status
-from desim.rng import stream
 from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
 from desim.snapshot import Snapshot
@@ -203,7 +202,7 @@ class StationEnv(gym.Env):
                 faults=physical,
                 recorder=recorder,
             )
-            self._resample_arrivals(seed)
+            self.sim.resample_arrivals(seed)
         else:
             self.sim = Simulation(
                 self.scenario, seed=seed, physical=physical, station=self.station, recorder=recorder
@@ -277,19 +276,6 @@ class StationEnv(gym.Env):
         return self.sim.snapshot()
 
     # ------------------------------------------------------------------ internals
-    def _resample_arrivals(self, seed: int) -> None:
-        sim = self.sim
-        assert sim is not None
-        tasks = self.scenario.tasks
-        sim.rng["routine"] = stream(seed, "routine")
-        sim.rng["emergent"] = stream(seed, "emergent")
-        sim.next_routine_t = sim.next_emergent_t = math.inf
-        if tasks.routine_rate_per_min > 0:
-            sim.next_routine_t = sim._interarrival("routine", tasks.routine_rate_per_min)
-        if tasks.emergent.rate_per_min > 0:
-            sim.next_emergent_t = sim._interarrival("emergent", tasks.emergent.rate_per_min)
-        sim.start_arrivals()
-
     def _obs(self) -> np.ndarray:
         assert self.decision is not None
         self._last_obs = observe(self.decision)

@@ -8,7 +8,7 @@ batteries between transitions follow from the record (start values and rates).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from desim.records import RobotRecord, Status, Task, TaskState
 from desim.trace import (
@@ -30,7 +30,22 @@ from planning import Cell
 if TYPE_CHECKING:
     from desim.sim import Simulation
 
-__all__ = ["Activities"]
+__all__ = ["Activities", "RobotFree"]
+
+
+class RobotFree(NamedTuple):
+    """When, where and with what battery a robot will next be free (fleet manager's estimates).
+
+    ``t`` absolute time (s) and ``in_s`` the same from now; ``cell`` where it will stand;
+    ``battery_wh`` its battery then; ``point`` / ``dock``: the inspection point or dock it will
+    be free at (both None: where it stands now)."""
+
+    t: float
+    cell: Cell
+    battery_wh: float
+    in_s: float
+    point: int | None = None
+    dock: int | None = None
 
 
 class Activities:
@@ -67,6 +82,52 @@ class Activities:
             done = dt / max(r.service_end_t - r.since_t, 1e-12)
             return max(r.battery_wh - r.service_wh * min(done, 1.0), 0.0)
         return r.battery_wh
+
+    def robot_free_at(self: Simulation, r: RobotRecord) -> RobotFree:
+        """When, where and with what battery robot ``r`` will next be free, from the fleet
+        manager's estimates: idle: here, now, its battery now; travelling to or inspecting a
+        task: that task's point, at the estimated end of its service, with the energy of the
+        rest of the leg and of the service spent; going to a dock, queued or charging: its
+        dock, at the end of a full charge (the wait for a busy charger is not predicted),
+        battery full; failed: where it stopped, at the end of the repair (battery swapped if
+        it ran empty)."""
+        now = self.env.now
+        est = self.estimates
+        spec = self.scenario.robots
+        cap = spec.battery_wh
+        st = r.status
+        b_now = self.battery_now(r)
+        if st is Status.IDLE:
+            return RobotFree(now, self.position_cell(r), b_now, 0.0)
+        if st in (Status.TRAVELLING, Status.INSPECTING) and r.task is not None:
+            task = self.tasks[r.task]
+            if st is Status.TRAVELLING:
+                rest_m = max(r.leg_stop_m - self.leg_progress_m(r), 0.0)
+                free = max(r.leg_end_t - now, 0.0) + est.service_s(task)
+                service_wh = task.inspect_wh * task.remaining_s / task.service_s
+                battery = b_now - est.move_wh_per_m * rest_m - service_wh
+            else:
+                span = max(r.service_end_t - r.since_t, 1e-12)
+                done = min(max((now - r.since_t) / span, 0.0), 1.0)
+                free = max(r.service_end_t - now, 0.0)
+                battery = b_now - r.service_wh * (1.0 - done)
+            cell = self.station.points[task.point].cell
+            return RobotFree(now + free, cell, battery, free, point=task.point)
+        if st in (Status.TO_DOCK, Status.QUEUED, Status.CHARGING) and r.dock is not None:
+            if st is Status.CHARGING:
+                free = max(r.charge_end_t - now, 0.0)
+            else:
+                moving = st is Status.TO_DOCK
+                rest_m = max(r.leg_stop_m - self.leg_progress_m(r), 0.0) if moving else 0.0
+                arrive_s = max(r.leg_end_t - now, 0.0) if moving else 0.0
+                b_arrive = max(b_now - est.move_wh_per_m * rest_m, 0.0)
+                free = arrive_s + (cap - b_arrive) * (3600.0 / spec.charge_w)
+            cell = self.station.docks[r.dock]
+            return RobotFree(now + free, cell, cap, free, dock=r.dock)
+        # failed (or a state without a target): where it is, after the repair
+        free = max(r.repair_end_t - now, 0.0) if math.isfinite(r.repair_end_t) else 0.0
+        battery = cap if r.fault_cause == "battery_empty" else b_now
+        return RobotFree(now + free, self.position_cell(r), battery, free)
 
     def distance_to(self: Simulation, r: RobotRecord, goal: Cell) -> float:
         """Path distance (m) from the robot's current place to a point or dock cell."""

@@ -13,7 +13,7 @@ from typing import Any
 
 from planning import Cell, Path
 
-__all__ = ["RobotRecord", "Status", "Task", "TaskState"]
+__all__ = ["Counters", "RobotRecord", "Status", "Task", "TaskState"]
 
 
 class Status(enum.Enum):
@@ -26,6 +26,24 @@ class Status(enum.Enum):
     QUEUED = "queued"
     CHARGING = "charging"
     FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class Counters:
+    """The plant's running counters: next task id, next arrival times (s), tasks generated
+    and completed, energy (Wh), the integral of the backlog B (task-minutes) up to
+    ``backlog_t`` (s), whether the horizon was reached, decisions answered."""
+
+    next_task_id: int
+    next_routine_t: float
+    next_emergent_t: float
+    generated: int
+    completed: int
+    energy_wh: float
+    backlog_min: float
+    backlog_t: float
+    finished: bool
+    decisions: int
 
 
 class TaskState(enum.Enum):

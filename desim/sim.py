@@ -34,7 +34,7 @@ from desim.decision import Decision
 from desim.engine import ORDER_ARRIVAL, ORDER_FAULT, ORDER_HORIZON, ORDER_ROBOT, PlantEnv
 from desim.epochs import Epochs
 from desim.queues import EnergyDeficit, QueueState, TaskQueue
-from desim.records import RobotRecord, Status, Task, TaskState
+from desim.records import Counters, RobotRecord, Status, Task, TaskState
 from desim.rng import stream
 from desim.scenario import Scenario
 from desim.snapshot import Snapshot, restore_into, take_snapshot
@@ -81,11 +81,47 @@ class Simulation(Activities, Epochs):
         recorder: Recorder | None = None,
         station: StationMap | None = None,
         estimates: Estimates | None = None,
-        start: bool = True,
-        t0: float = 0.0,
         arrivals: bool = True,
         faults: bool = True,
     ):
+        self._build(scenario, seed, physical, recorder, station, estimates, arrivals, faults)
+        self._start_fresh()
+
+    @classmethod
+    def _unstarted(
+        cls,
+        scenario: Scenario,
+        seed: int,
+        t0: float,
+        *,
+        physical: bool,
+        recorder: Recorder | None,
+        station: StationMap | None,
+        estimates: Estimates | None,
+        arrivals: bool,
+        faults: bool,
+    ) -> Simulation:
+        """A plant at time ``t0`` with no robots, tasks, streams or processes yet: only for
+        :meth:`from_snapshot` to restore a snapshot into."""
+        sim = cls.__new__(cls)
+        sim._build(
+            scenario, seed, physical, recorder, station, estimates, arrivals, faults, t0, False
+        )
+        return sim
+
+    def _build(
+        self,
+        scenario: Scenario,
+        seed: int | None,
+        physical: bool,
+        recorder: Recorder | None,
+        station: StationMap | None,
+        estimates: Estimates | None,
+        arrivals: bool,
+        faults: bool,
+        t0: float = 0.0,
+        start: bool = True,
+    ) -> None:
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.physical = physical
@@ -123,8 +159,6 @@ class Simulation(Activities, Epochs):
         self.decisions = 0
         self.arrivals_on = arrivals
         self.faults_on = faults
-        if start:
-            self._start_fresh()
 
     # ------------------------------------------------------------------ construction
     def _start_fresh(self) -> None:
@@ -194,6 +228,20 @@ class Simulation(Activities, Epochs):
         if not self.arrivals_on:
             self.arrivals_on = True
             self._start_arrivals()
+
+    def resample_arrivals(self, seed: int) -> None:
+        """Draw this plant's future task arrivals afresh from ``seed``'s streams and turn
+        arrivals on: a twin or a what-if fork cannot know the real future, so it samples
+        one (the same ``seed`` gives the same future: common random numbers across forks)."""
+        tasks = self.scenario.tasks
+        self.rng["routine"] = stream(seed, "routine")
+        self.rng["emergent"] = stream(seed, "emergent")
+        self.next_routine_t = self.next_emergent_t = math.inf
+        if tasks.routine_rate_per_min > 0:
+            self.next_routine_t = self._interarrival("routine", tasks.routine_rate_per_min)
+        if tasks.emergent.rate_per_min > 0:
+            self.next_emergent_t = self._interarrival("emergent", tasks.emergent.rate_per_min)
+        self.start_arrivals()
 
     # ------------------------------------------------------------------ processes
     def _robot_driver(self, r: RobotRecord):
@@ -378,19 +426,19 @@ class Simulation(Activities, Epochs):
         ``arrivals`` / ``faults`` off: the copy generates no new tasks / faults (a tracking
         twin learns of those from the plant). The new trace starts with ``run_start`` and one
         ``task_carried`` per open task."""
-        sim = cls(
+        sim = cls._unstarted(
             scenario,
             snapshot.seed,
+            snapshot.t,
             physical=snapshot.physical if physical is None else physical,
             recorder=recorder,
             station=station,
             estimates=estimates,
-            start=False,
-            t0=snapshot.t,
             arrivals=arrivals,
             faults=faults,
         )
         restore_into(sim, snapshot)
+        sim._start_processes()
         sim._emit_run_start()
         for task in sorted(sim.tasks.values(), key=lambda t: t.id):
             sim.recorder.emit(
@@ -426,6 +474,35 @@ class Simulation(Activities, Epochs):
             arrivals=self.arrivals_on if arrivals is None else arrivals,
             faults=self.faults_on if faults is None else faults,
         )
+
+    # ------------------------------------------------------------------ counters
+    def counters(self) -> Counters:
+        """The running counters now (what a snapshot keeps beside records and queues)."""
+        return Counters(
+            self.next_task_id,
+            self.next_routine_t,
+            self.next_emergent_t,
+            self.generated,
+            self.completed,
+            self.energy_wh,
+            self._backlog_min,
+            self._backlog_t,
+            self.finished,
+            self.decisions,
+        )
+
+    def restore_counters(self, counters: Counters) -> None:
+        """Set the running counters (a plant being restored from a snapshot)."""
+        self.next_task_id = counters.next_task_id
+        self.next_routine_t = counters.next_routine_t
+        self.next_emergent_t = counters.next_emergent_t
+        self.generated = counters.generated
+        self.completed = counters.completed
+        self.energy_wh = counters.energy_wh
+        self._backlog_min = counters.backlog_min
+        self._backlog_t = counters.backlog_t
+        self.finished = counters.finished
+        self.decisions = counters.decisions
 
     # ------------------------------------------------------------------ queue values
     def _backlog_tick(self) -> None:

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
 
 from desim.errors import SnapshotError
-from desim.records import RobotRecord, Status, Task, TaskState
+from desim.records import Counters, RobotRecord, Status, Task, TaskState
 from planning import Cell, Path
 
 if TYPE_CHECKING:
@@ -88,20 +88,6 @@ class Snapshot:
         return dict(self.counters)[name]
 
 
-_COUNTERS = (
-    "next_task_id",
-    "next_routine_t",
-    "next_emergent_t",
-    "generated",
-    "completed",
-    "energy_wh",
-    "_backlog_min",
-    "_backlog_t",
-    "finished",
-    "decisions",
-)
-
-
 def _robot_snapshot(sim: Simulation, r: RobotRecord) -> RobotSnapshot:
     x, y = sim.position_now(r)
     return RobotSnapshot(
@@ -148,7 +134,7 @@ def take_snapshot(sim: Simulation) -> Snapshot:
         tasks=tasks,
         waiting=tuple(tuple(w) for w in waiting),
         dock_queues=tuple(_dock_queue(sim, i) for i in range(len(sim.docks))),
-        counters=tuple((name, getattr(sim, name)) for name in _COUNTERS),
+        counters=tuple(asdict(sim.counters()).items()),
         deficit=sim.deficit.state(),
         rng=tuple((name, gen.bit_generator.state) for name, gen in sorted(sim.rng.items())),
         fault_rng=tuple(g.bit_generator.state for g in sim.fault_rng),
@@ -211,13 +197,17 @@ def validate(snap: Snapshot, sim: Simulation) -> None:
 
 # ---------------------------------------------------------------------- restore
 def restore_into(sim: Simulation, snap: Snapshot) -> None:
-    """Fill a fresh, unstarted ``sim`` with the state of ``snap`` and start its processes."""
+    """Fill a fresh, unstarted ``sim`` with the state of ``snap`` (its processes are started
+    by :meth:`desim.sim.Simulation.from_snapshot`)."""
     from desim.rng import restore_generator
 
     validate(snap, sim)
     sim.env._now = snap.t  # a fresh environment starts at the snapshot's instant
-    for name, value in snap.counters:
-        setattr(sim, name, value)
+    try:
+        counters = Counters(**dict(snap.counters))
+    except TypeError as err:
+        raise SnapshotError(f"counters: {err}") from None
+    sim.restore_counters(counters)
     sim.deficit.restore(snap.deficit)
     sim.rng = {name: restore_generator(state) for name, state in snap.rng}
     sim.fault_rng = [restore_generator(state) for state in snap.fault_rng]
@@ -233,7 +223,6 @@ def restore_into(sim: Simulation, snap: Snapshot) -> None:
     for dock, robots in enumerate(snap.dock_queues):
         for rid in robots:  # re-request in order: the charging robot gets the dock at once
             sim.robots[rid].dock_request = sim.docks[dock].request()
-    sim._start_processes()
 
 
 def _robot_from(rs: RobotSnapshot) -> RobotRecord:

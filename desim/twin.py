@@ -264,18 +264,9 @@ class Twin:
             ):
                 raise ValueError("arrivals='replay' needs a fork right after a sync (see sync_now)")
             if arrivals == "sample":
-                ahead.rng["routine"] = stream(seed, "routine")
-                ahead.rng["emergent"] = stream(seed, "emergent")
-                tasks = self.physical.scenario.tasks
-                if tasks.routine_rate_per_min > 0:
-                    ahead.next_routine_t = ahead._interarrival(
-                        "routine", tasks.routine_rate_per_min
-                    )
-                if tasks.emergent.rate_per_min > 0:
-                    ahead.next_emergent_t = ahead._interarrival(
-                        "emergent", tasks.emergent.rate_per_min
-                    )
-            ahead.start_arrivals()
+                ahead.resample_arrivals(seed)
+            else:
+                ahead.start_arrivals()
         return ahead
 
     def lookahead(self, policy: Policy, horizon_s: float, arrivals: str = "sample", seed: int = 0):

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 from desim.metrics import MetricsFold
 from desim.queues import EnergyDeficit
+from desim.records import Status
 from desim.scenario import Scenario
 from desim.station import StationMap
 from desim.trace import (
@@ -74,7 +75,7 @@ class _Leg:
 @dataclass(slots=True)
 class _RobotLog:
     status_t: list[float] = field(default_factory=list)
-    status_v: list[tuple[str, int | None]] = field(default_factory=list)
+    status_v: list[tuple[Status, int | None]] = field(default_factory=list)
     legs: list[_Leg] = field(default_factory=list)
     leg_t: list[float] = field(default_factory=list)
     knot_t: list[float] = field(default_factory=list)
@@ -82,12 +83,12 @@ class _RobotLog:
     knot_after: list[float] = field(default_factory=list)
     battery: float = 0.0  # running value while reading
     tail_rate_wh_s: float = 0.0  # battery change after the last knot (an activity left open)
-    status: str = "idle"
+    status: Status = Status.IDLE
     task: int | None = None
     purpose: str = "task"
     empty_fault: bool = False
 
-    def set(self, t: float, status: str | None = None, task: int | None | str = "keep") -> None:
+    def set(self, t: float, status: Status | None = None, task: int | None | str = "keep") -> None:
         if status is not None:
             self.status = status
         if task != "keep":
@@ -179,7 +180,7 @@ class TraceTimeline:
             r.knot(t, r.battery)
             r.legs.append(_Leg(t, Path.from_waypoints(ev.waypoints), ev.speed_mps))
             r.leg_t.append(t)
-            moving = "travelling" if ev.purpose == "task" else "to_dock"
+            moving = Status.TRAVELLING if ev.purpose == "task" else Status.TO_DOCK
             r.set(t, moving, ev.task if ev.purpose == "task" else None)
             r.tail_rate_wh_s = (
                 -self._move_wh_per_m * ev.speed_mps
@@ -191,19 +192,19 @@ class TraceTimeline:
             r.knot(t, r.battery - ev.energy_wh)
             r.tail_rate_wh_s = -self._idle_wh_s
             if ev.interrupted:
-                r.set(t, "idle", None)
+                r.set(t, Status.IDLE, None)
             else:
-                r.set(t, "queued" if r.purpose == "dock" else "idle")
+                r.set(t, Status.QUEUED if r.purpose == "dock" else Status.IDLE)
         elif isinstance(ev, InspectStart):
             self._task_state(ev.task, t, "in_service", ev.robot)
             r = self.robots[ev.robot]
             r.knot(t, r.battery)
-            r.set(t, "inspecting")
+            r.set(t, Status.INSPECTING)
             r.tail_rate_wh_s = -self._service_wh(ev) / ev.service_s if ev.service_s > 0 else 0.0
         elif isinstance(ev, InspectEnd):
             r = self.robots[ev.robot]
             r.knot(t, r.battery - ev.energy_wh)
-            r.set(t, "idle", None)
+            r.set(t, Status.IDLE, None)
             r.tail_rate_wh_s = -self._idle_wh_s
             if ev.completed and ev.task in self.tasks:
                 self.tasks[ev.task].end_t = t
@@ -213,24 +214,24 @@ class TraceTimeline:
         elif isinstance(ev, ChargeStart):
             r = self.robots[ev.robot]
             r.knot(t, ev.battery_wh)
-            r.set(t, "charging")
+            r.set(t, Status.CHARGING)
             r.tail_rate_wh_s = self._charge_wh_s
         elif isinstance(ev, ChargeEnd):
             r = self.robots[ev.robot]
             r.knot(t, ev.battery_wh)
-            r.set(t, "idle")
+            r.set(t, Status.IDLE)
             r.tail_rate_wh_s = -self._idle_wh_s
         elif isinstance(ev, Fault):
             r = self.robots[ev.robot]
             r.empty_fault = ev.cause == "battery_empty"
             r.knot(t, r.battery)
-            r.set(t, "failed", None)
+            r.set(t, Status.FAILED, None)
             r.tail_rate_wh_s = 0.0
         elif isinstance(ev, Repaired):
             r = self.robots[ev.robot]
             r.knot(t, r.battery, self.capacity_wh if r.empty_fault else r.battery)
             r.empty_fault = False
-            r.set(t, "idle")
+            r.set(t, Status.IDLE)
             r.tail_rate_wh_s = -self._idle_wh_s
         elif isinstance(ev, RunEnd):
             self.end_t = t
@@ -295,7 +296,7 @@ class TraceTimeline:
 
     def _robot_at(self, i: int, r: _RobotLog, t: float) -> RobotFrame:
         k = bisect.bisect_left(r.status_t, t) - 1
-        status, task = r.status_v[k] if k >= 0 else ("idle", None)
+        status, task = r.status_v[k] if k >= 0 else (Status.IDLE, None)
         heading, rest = None, ()
         j = bisect.bisect_left(r.leg_t, t) - 1
         if j < 0:
@@ -311,7 +312,7 @@ class TraceTimeline:
             else:
                 x, y = leg.end  # type: ignore[misc]
         return RobotFrame(
-            i, x, y, heading, status, self._battery_at(r, t) / self.capacity_wh, task, rest
+            i, x, y, heading, status.value, self._battery_at(r, t) / self.capacity_wh, task, rest
         )
 
     def _battery_at(self, r: _RobotLog, t: float) -> float:
