@@ -83,45 +83,12 @@ class Simulation(Activities, Epochs):
         estimates: Estimates | None = None,
         arrivals: bool = True,
         faults: bool = True,
+        _restore_at: float | None = None,
     ):
-        self._build(scenario, seed, physical, recorder, station, estimates, arrivals, faults)
-        self._start_fresh()
-
-    @classmethod
-    def _unstarted(
-        cls,
-        scenario: Scenario,
-        seed: int,
-        t0: float,
-        *,
-        physical: bool,
-        recorder: Recorder | None,
-        station: StationMap | None,
-        estimates: Estimates | None,
-        arrivals: bool,
-        faults: bool,
-    ) -> Simulation:
-        """A plant at time ``t0`` with no robots, tasks, streams or processes yet: only for
-        :meth:`from_snapshot` to restore a snapshot into."""
-        sim = cls.__new__(cls)
-        sim._build(
-            scenario, seed, physical, recorder, station, estimates, arrivals, faults, t0, False
-        )
-        return sim
-
-    def _build(
-        self,
-        scenario: Scenario,
-        seed: int | None,
-        physical: bool,
-        recorder: Recorder | None,
-        station: StationMap | None,
-        estimates: Estimates | None,
-        arrivals: bool,
-        faults: bool,
-        t0: float = 0.0,
-        start: bool = True,
-    ) -> None:
+        # ``_restore_at`` (private, for from_snapshot only): an unstarted plant at that time,
+        # with no robots, tasks, streams or processes yet, for a snapshot to be restored into
+        start = _restore_at is None
+        t0 = 0.0 if _restore_at is None else _restore_at
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.physical = physical
@@ -159,6 +126,8 @@ class Simulation(Activities, Epochs):
         self.decisions = 0
         self.arrivals_on = arrivals
         self.faults_on = faults
+        if start:
+            self._start_fresh()
 
     # ------------------------------------------------------------------ construction
     def _start_fresh(self) -> None:
@@ -426,16 +395,16 @@ class Simulation(Activities, Epochs):
         ``arrivals`` / ``faults`` off: the copy generates no new tasks / faults (a tracking
         twin learns of those from the plant). The new trace starts with ``run_start`` and one
         ``task_carried`` per open task."""
-        sim = cls._unstarted(
+        sim = cls(
             scenario,
             snapshot.seed,
-            snapshot.t,
             physical=snapshot.physical if physical is None else physical,
             recorder=recorder,
             station=station,
             estimates=estimates,
             arrivals=arrivals,
             faults=faults,
+            _restore_at=snapshot.t,
         )
         restore_into(sim, snapshot)
         sim._start_processes()
