@@ -21,6 +21,7 @@ from agents.networks import ObsLayout, SlotScorer, mlp
 from agents.set_net import SetScorer
 from agents.set_obs import SetLayout, SetObserver
 from desim.decision import Decision
+from desim.rng import stream
 from desim.scenario import Scenario
 
 __all__ = ["LearnedPolicy"]
@@ -124,7 +125,7 @@ class LearnedPolicy:
         return lambda d, _mask: observe(d)
 
     def reset(self, seed: int) -> None:
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5, 1)))
+        self._rng = stream(seed, "policy", 1)
 
     def action_scores(self, decision: Decision) -> np.ndarray:
         """The network's outputs for every action, masked ones at -inf (the ranking that

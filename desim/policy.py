@@ -1,6 +1,6 @@
 """Allocators: the :class:`Policy` protocol, the registry, and the two simplest policies.
 
-A policy answers a :class:`~desim.decision.Decision` with an action index (DESIGN.md habit 11).
+A policy answers a :class:`~desim.decision.Decision` with an action index (docs/ARCHITECTURE.md habit 11).
 Policies register by name; other packages extend the registry through the entry-point group
 ``gastwin.policies`` (an entry point names a factory ``f(scenario) -> Policy`` or a Policy
 class), so ``desim`` never imports them.
@@ -17,6 +17,7 @@ import numpy as np
 
 from desim.decision import Decision
 from desim.errors import PolicyError
+from desim.rng import stream
 from desim.scenario import Scenario
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "PolicyInfo",
     "RandomPolicy",
     "available_policies",
+    "greedy_task",
     "make_policy",
     "register_policy",
 ]
@@ -99,6 +101,19 @@ def make_policy(name: str, scenario: Scenario) -> Policy:
     return policies[name].factory(scenario)
 
 
+def best_task(decision: Decision, key: Callable[[int, Any], tuple]) -> int | None:
+    """The valid task action of the smallest ``key(slot, candidate)``; None when no task is
+    valid."""
+    valid = [(key(i, c), i) for i, c in enumerate(decision.candidates) if decision.mask[i]]
+    return min(valid)[1] if valid else None
+
+
+def greedy_task(decision: Decision) -> int | None:
+    """Greedy's ranking rule: among the valid task actions, the highest priority, then the
+    nearest, then the first in candidate order; None when no task is valid."""
+    return best_task(decision, lambda i, c: (-c.priority, c.distance_m, i))
+
+
 @register_policy("random", "RA: a uniformly random valid action (the paper's random baseline)")
 class RandomPolicy:
     """Uniformly random among the valid actions, from the policy's own seeded stream."""
@@ -107,7 +122,7 @@ class RandomPolicy:
         self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int) -> None:
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5,)))
+        self._rng = stream(seed, "policy")
 
     def act(self, decision: Decision) -> int:
         valid = np.flatnonzero(decision.mask)
@@ -129,7 +144,7 @@ class GreedyPolicy:
         pass
 
     def act(self, decision: Decision) -> int:
-        return best_valid_or_idle(decision, lambda i, c: (-c.priority, c.distance_m, i))
+        return task_or_idle(decision, greedy_task(decision))
 
 
 @register_policy("nearest", "nearest feasible task, alarms first, routine priorities ignored")
@@ -146,15 +161,15 @@ class NearestPolicy:
         pass
 
     def act(self, decision: Decision) -> int:
-        return best_valid_or_idle(decision, lambda i, c: (-int(c.emergent), c.distance_m, i))
+        return task_or_idle(
+            decision, best_task(decision, lambda i, c: (-int(c.emergent), c.distance_m, i))
+        )
 
 
-def best_valid_or_idle(decision: Decision, key: Callable[[int, Any], tuple]) -> int:
-    """The valid candidate of the smallest ``key(slot, candidate)``; with none valid, charge
-    if allowed, else wait (the rule of greedy and nearest)."""
-    valid = [(key(i, c), i) for i, c in enumerate(decision.candidates) if decision.mask[i]]
-    if valid:
-        return min(valid)[1]
+def task_or_idle(decision: Decision, pick: int | None) -> int:
+    """``pick`` if it is a task; with none, charge if allowed, else wait."""
+    if pick is not None:
+        return pick
     if decision.mask[decision.charge_action]:
         return decision.charge_action
     return decision.wait_action

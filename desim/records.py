@@ -1,4 +1,4 @@
-"""State as data (DESIGN.md habit 17): the task and robot records a snapshot is made of.
+"""State as data (docs/ARCHITECTURE.md habit 17): the task and robot records a snapshot is made of.
 
 SimPy generators cannot be copied, so everything a snapshot needs lives here, updated by the
 plant at every transition; the robot process is only a driver that reads its record.
@@ -13,7 +13,7 @@ from typing import Any
 
 from planning import Cell, Path
 
-__all__ = ["RobotRecord", "Status", "Task", "TaskState"]
+__all__ = ["Counters", "RobotRecord", "Status", "Task", "TaskState"]
 
 
 class Status(enum.Enum):
@@ -26,6 +26,24 @@ class Status(enum.Enum):
     QUEUED = "queued"
     CHARGING = "charging"
     FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class Counters:
+    """The plant's running counters: next task id, next arrival times (s), tasks generated
+    and completed, energy (Wh), the integral of the backlog B (task-minutes) up to
+    ``backlog_t`` (s), whether the horizon was reached, decisions answered."""
+
+    next_task_id: int
+    next_routine_t: float
+    next_emergent_t: float
+    generated: int
+    completed: int
+    energy_wh: float
+    backlog_min: float
+    backlog_t: float
+    finished: bool
+    decisions: int
 
 
 class TaskState(enum.Enum):

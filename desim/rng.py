@@ -1,4 +1,4 @@
-"""One seed in, named RNG streams out (DESIGN.md habit 4).
+"""One seed in, named RNG streams out (docs/ARCHITECTURE.md habit 4).
 
 Each source of randomness has a fixed index in :data:`STREAMS`; its generator is seeded from
 ``SeedSequence(seed, spawn_key=(index, *sub))``, so adding a robot (a ``sub`` key of the
@@ -22,6 +22,10 @@ STREAMS: dict[str, int] = {
     "layout": 4,
     "policy": 5,
     "sync": 6,
+    # the searches' own streams (agents.metaheuristics)
+    "pso": 11,
+    "ga": 12,
+    "aco": 13,
 }
 
 
@@ -33,11 +37,11 @@ def stream(seed: int, name: str, *sub: int) -> np.random.Generator:
 
 def generator_state(gen: np.random.Generator) -> dict[str, Any]:
     """The JSON-serializable state of a PCG64 generator."""
-    return gen.bit_generator.state
+    return dict(gen.bit_generator.state)
 
 
 def restore_generator(state: dict[str, Any]) -> np.random.Generator:
     """A generator that continues exactly from ``state``."""
     bitgen = np.random.PCG64(0)  # seeded: no OS entropy is drawn for a state that is replaced
-    bitgen.state = state
+    bitgen.state = state  # type: ignore[assignment]  # numpy types it as a TypedDict
     return np.random.Generator(bitgen)

@@ -1,4 +1,4 @@
-"""The plant: one explicit simulation object per run (DESIGN.md habits 1, 2, 17).
+"""The plant: one explicit simulation object per run (docs/ARCHITECTURE.md habits 1, 2, 17).
 
 Build a :class:`Simulation` from a scenario and a seed, then drive it with any allocator::
 
@@ -34,7 +34,7 @@ from desim.decision import Decision
 from desim.engine import ORDER_ARRIVAL, ORDER_FAULT, ORDER_HORIZON, ORDER_ROBOT, PlantEnv
 from desim.epochs import Epochs
 from desim.queues import EnergyDeficit, QueueState, TaskQueue
-from desim.records import RobotRecord, Status, Task, TaskState
+from desim.records import Counters, RobotRecord, Status, Task, TaskState
 from desim.rng import stream
 from desim.scenario import Scenario
 from desim.snapshot import Snapshot, restore_into, take_snapshot
@@ -81,11 +81,14 @@ class Simulation(Activities, Epochs):
         recorder: Recorder | None = None,
         station: StationMap | None = None,
         estimates: Estimates | None = None,
-        start: bool = True,
-        t0: float = 0.0,
         arrivals: bool = True,
         faults: bool = True,
+        _restore_at: float | None = None,
     ):
+        # ``_restore_at`` (private, for from_snapshot only): an unstarted plant at that time,
+        # with no robots, tasks, streams or processes yet, for a snapshot to be restored into
+        start = _restore_at is None
+        t0 = 0.0 if _restore_at is None else _restore_at
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.physical = physical
@@ -239,12 +242,13 @@ class Simulation(Activities, Epochs):
                 pass  # the record was already changed by whoever interrupted
 
     def _faults(self, r: RobotRecord):
-        sc = self.scenario.faults
+        mtbf_s = self.scenario.faults.mtbf_s
         while math.isfinite(r.next_fault_t):
             yield self.env.at(r.next_fault_t, ORDER_FAULT + r.id)
             if r.status is not Status.FAILED:
                 self._fail(r, "fault")
-            r.next_fault_t = r.repair_end_t + float(self.fault_rng[r.id].exponential(sc.mtbf_s))
+            assert mtbf_s is not None  # a next fault is drawn only when faults have an MTBF
+            r.next_fault_t = r.repair_end_t + float(self.fault_rng[r.id].exponential(mtbf_s))
 
     def _arrivals(self, emergent: bool):
         env = self.env
@@ -285,6 +289,7 @@ class Simulation(Activities, Epochs):
                 f"point {point}: no such inspection point (0..{len(self.station.points) - 1})"
             )
         emergent = kind == "alarm"
+        deadline: float | None
         if emergent:
             spec = sc.emergent
             priority, service, wh, deadline = (
@@ -323,7 +328,8 @@ class Simulation(Activities, Epochs):
         if task.deadline_t >= self.horizon_s:
             return
         ev = self.env.at(task.deadline_t, ORDER_ARRIVAL + 2)
-        ev.callbacks.append(lambda _ev, tid=task.id: self._drop_if_waiting(tid))
+        task_id = task.id
+        ev.callbacks.append(lambda _ev: self._drop_if_waiting(task_id))
 
     def _drop_if_waiting(self, task_id: int) -> None:
         task = self.tasks.get(task_id)
@@ -396,12 +402,12 @@ class Simulation(Activities, Epochs):
             recorder=recorder,
             station=station,
             estimates=estimates,
-            start=False,
-            t0=snapshot.t,
             arrivals=arrivals,
             faults=faults,
+            _restore_at=snapshot.t,
         )
         restore_into(sim, snapshot)
+        sim._start_processes()
         sim._emit_run_start()
         for task in sorted(sim.tasks.values(), key=lambda t: t.id):
             sim.recorder.emit(
@@ -437,6 +443,35 @@ class Simulation(Activities, Epochs):
             arrivals=self.arrivals_on if arrivals is None else arrivals,
             faults=self.faults_on if faults is None else faults,
         )
+
+    # ------------------------------------------------------------------ counters
+    def counters(self) -> Counters:
+        """The running counters now (what a snapshot keeps beside records and queues)."""
+        return Counters(
+            self.next_task_id,
+            self.next_routine_t,
+            self.next_emergent_t,
+            self.generated,
+            self.completed,
+            self.energy_wh,
+            self._backlog_min,
+            self._backlog_t,
+            self.finished,
+            self.decisions,
+        )
+
+    def restore_counters(self, counters: Counters) -> None:
+        """Set the running counters (a plant being restored from a snapshot)."""
+        self.next_task_id = counters.next_task_id
+        self.next_routine_t = counters.next_routine_t
+        self.next_emergent_t = counters.next_emergent_t
+        self.generated = counters.generated
+        self.completed = counters.completed
+        self.energy_wh = counters.energy_wh
+        self._backlog_min = counters.backlog_min
+        self._backlog_t = counters.backlog_t
+        self.finished = counters.finished
+        self.decisions = counters.decisions
 
     # ------------------------------------------------------------------ queue values
     def _backlog_tick(self) -> None:

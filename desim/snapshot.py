@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
 
 from desim.errors import SnapshotError
-from desim.records import RobotRecord, Status, Task, TaskState
+from desim.records import Counters, RobotRecord, Status, Task, TaskState
 from planning import Cell, Path
 
 if TYPE_CHECKING:
@@ -88,30 +88,16 @@ class Snapshot:
         return dict(self.counters)[name]
 
 
-_COUNTERS = (
-    "next_task_id",
-    "next_routine_t",
-    "next_emergent_t",
-    "generated",
-    "completed",
-    "energy_wh",
-    "_backlog_min",
-    "_backlog_t",
-    "finished",
-    "decisions",
-)
-
-
 def _robot_snapshot(sim: Simulation, r: RobotRecord) -> RobotSnapshot:
     x, y = sim.position_now(r)
     return RobotSnapshot(
         status=r.status.value,
-        cell=tuple(r.cell),
-        next_cell=tuple(r.next_cell) if r.next_cell is not None else None,
+        cell=(r.cell[0], r.cell[1]),
+        next_cell=(r.next_cell[0], r.next_cell[1]) if r.next_cell is not None else None,
         path_waypoints=(
             tuple((float(a), float(b)) for a, b in r.path.waypoints) if r.path is not None else None
         ),
-        path_cells=tuple(tuple(c) for c in r.path_cells),
+        path_cells=tuple((c[0], c[1]) for c in r.path_cells),
         record=tuple((name, getattr(r, name)) for name in _ROBOT_SCALARS),
         x_now=float(x),
         y_now=float(y),
@@ -148,7 +134,7 @@ def take_snapshot(sim: Simulation) -> Snapshot:
         tasks=tasks,
         waiting=tuple(tuple(w) for w in waiting),
         dock_queues=tuple(_dock_queue(sim, i) for i in range(len(sim.docks))),
-        counters=tuple((name, getattr(sim, name)) for name in _COUNTERS),
+        counters=tuple(asdict(sim.counters()).items()),
         deficit=sim.deficit.state(),
         rng=tuple((name, gen.bit_generator.state) for name, gen in sorted(sim.rng.items())),
         fault_rng=tuple(g.bit_generator.state for g in sim.fault_rng),
@@ -211,13 +197,17 @@ def validate(snap: Snapshot, sim: Simulation) -> None:
 
 # ---------------------------------------------------------------------- restore
 def restore_into(sim: Simulation, snap: Snapshot) -> None:
-    """Fill a fresh, unstarted ``sim`` with the state of ``snap`` and start its processes."""
+    """Fill a fresh, unstarted ``sim`` with the state of ``snap`` (its processes are started
+    by :meth:`desim.sim.Simulation.from_snapshot`)."""
     from desim.rng import restore_generator
 
     validate(snap, sim)
     sim.env._now = snap.t  # a fresh environment starts at the snapshot's instant
-    for name, value in snap.counters:
-        setattr(sim, name, value)
+    try:
+        counters = Counters(**dict(snap.counters))
+    except TypeError as err:
+        raise SnapshotError(f"counters: {err}") from None
+    sim.restore_counters(counters)
     sim.deficit.restore(snap.deficit)
     sim.rng = {name: restore_generator(state) for name, state in snap.rng}
     sim.fault_rng = [restore_generator(state) for state in snap.fault_rng]
@@ -233,7 +223,6 @@ def restore_into(sim: Simulation, snap: Snapshot) -> None:
     for dock, robots in enumerate(snap.dock_queues):
         for rid in robots:  # re-request in order: the charging robot gets the dock at once
             sim.robots[rid].dock_request = sim.docks[dock].request()
-    sim._start_processes()
 
 
 def _robot_from(rs: RobotSnapshot) -> RobotRecord:
