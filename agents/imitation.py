@@ -288,9 +288,9 @@ def _append_csv(path: FsPath, row: dict[str, float]) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from agents.train import _Parser
+    from desim.cli import CommandParser
 
-    p = _Parser(prog="python -m agents.imitation", description=__doc__.splitlines()[0])
+    p = CommandParser(prog="python -m agents.imitation", description=__doc__.splitlines()[0])
     for f in dataclasses.fields(ImitationArgs):
         flag = "--" + f.name.replace("_", "-")
         default = f.default

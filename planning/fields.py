@@ -316,7 +316,7 @@ class DistanceCache:
         masks, offs, costs = _kernel_tables(self.grid)
         memo, touched, stack, chain = self._work()
         n = kernels.descend_tree(kept, masks, offs, costs, u, memo, touched, stack, chain)
-        return Path.from_flat_indices(self.grid, chain[:n])
+        return Path.from_flat_indices(self.grid, chain[:n])  # type: ignore[arg-type]
 
     @property
     def nbytes(self) -> int:

@@ -31,7 +31,7 @@ import numpy as np
 try:  # numba is a dependency; the fallback keeps a broken install usable
     import numba as _numba
 except ImportError:  # pragma: no cover - exercised only without numba
-    _numba = None
+    _numba = None  # type: ignore[assignment]
 
 NUMBA = _numba is not None
 
@@ -219,4 +219,4 @@ if NUMBA:
     descend_tree = _jit(_descend_tree)
     descend_into = _jit(_descend_into)
 else:  # pragma: no cover
-    field_tree = value_at = decode_into = descend_tree = descend_into = None
+    field_tree = value_at = decode_into = descend_tree = descend_into = None  # type: ignore[assignment]

@@ -18,11 +18,12 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
-from agents.evaluate import evaluate, mean_ci, parse_seeds
+from agents.evaluate import evaluate, parse_seeds
 from desim.load import offered_load
 from desim.policy import make_policy
 from desim.scenario import Scenario, load_scenario
 from desim.station import build_station
+from desim.stats import mean_ci
 
 SCENARIOS = ("gas_station_heavy", "pathfinding_heavy")
 TARGETS = (

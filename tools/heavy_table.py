@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from agents.evaluate import mean_ci, parse_seeds
+from agents.evaluate import parse_seeds, run_seed
 from desim.scenario import load_scenario
-from desim.sim import Simulation
 from desim.station import build_station
+from desim.stats import mean_ci
 
 COLUMNS = (
     ("completion_pct", "completion %", 1),
@@ -77,10 +77,7 @@ def run_one(job: tuple[str, str, str, int]) -> dict[str, Any]:
     label, what, scenario_name, seed = job
     scenario = load_scenario(scenario_name)
     policy = _Timed(_policy(what, scenario))
-    sim = Simulation(scenario, seed=seed, station=build_station(scenario))
-    policy.reset(seed)
-    sim.run(policy)
-    m = sim.metrics()
+    m = run_seed(scenario, policy, seed, station=build_station(scenario)).metrics()
     lat = np.asarray(policy.cpu_s) * 1e3
     return {
         "label": label,
