@@ -117,6 +117,13 @@ def main() -> int:
         default=[],
         help="runs written by an earlier --json (repeatable): tabulated beside the new ones",
     )
+    p.add_argument(
+        "--pool",
+        action="append",
+        default=[],
+        metavar="LABEL=A,B,...",
+        help="a row whose every seed is the mean of rows A, B, ... (e.g. training seeds)",
+    )
     a = p.parse_args()
     seeds = parse_seeds(a.seeds)
     entries = [(e.partition("=")[0], e.partition("=")[2] or e) for e in a.entries]
@@ -126,6 +133,15 @@ def main() -> int:
         rows = list(pool.map(run_one, jobs))
     loaded = [r for f in a.load for r in json.loads(FsPath(f).read_text(encoding="utf-8"))]
     rows = [r for r in loaded if r["seed"] in seeds] + rows
+    for spec in a.pool:
+        label, _, members = spec.partition("=")
+        names = members.split(",")
+        for seed in seeds:
+            mine = [r for r in rows if r["label"] in names and r["seed"] == seed]
+            pooled = {k: float(np.mean([r[k] for r in mine])) for k, _, _ in COLUMNS}
+            for k in ("latency_p50_ms", "latency_p95_ms"):
+                pooled[k] = float(np.median([r[k] for r in mine]))
+            rows.append({"label": label, "seed": seed, **pooled})
     runs: dict[str, dict[int, dict]] = {}
     for row in rows:
         runs.setdefault(row["label"], {})[row["seed"]] = row
@@ -134,9 +150,9 @@ def main() -> int:
         f"Scenario `{a.scenario}`, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} runs each), "
         f"T = {load_scenario(a.scenario).horizon.horizon_slots} slots, mean ± 95 % CI. Made "
         f"{date.today()} with `python tools/heavy_table.py --scenario {a.scenario} --seeds "
-        f"{a.seeds} --against {a.against}{''.join(' --load ' + f for f in a.load)} "
-        f"{' '.join(a.entries)}` "
-        f"({time.perf_counter() - t0:.0f} s wall, {a.workers} workers).",
+        f"{a.seeds} --against {a.against}{''.join(' --load ' + f for f in a.load)}"
+        f"{''.join(' --pool ' + x for x in a.pool)}{''.join(' ' + e for e in a.entries)}`"
+        + (f" ({time.perf_counter() - t0:.0f} s wall, {a.workers} workers)." if jobs else "."),
         "",
         "| allocator | " + " | ".join(c for _, c, _ in COLUMNS) + " | act ms p50 | act ms p95 |",
         "|---|" + "---|" * (len(COLUMNS) + 2),
