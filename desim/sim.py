@@ -308,6 +308,8 @@ class Simulation(Activities, Epochs):
             return
         if task.deadline_t >= self.horizon_s:
             return
+        if task.deadline_t < self.env.now:
+            return  # restored past its deadline: the original plant's watch has already fired
         ev = self.env.at(task.deadline_t, ORDER_ARRIVAL + 2)
         ev.callbacks.append(lambda _ev, tid=task.id: self._drop_if_waiting(tid))
 
