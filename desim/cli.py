@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -197,6 +198,18 @@ def _print_table(metrics: dict[str, Any], scenario: Scenario, digest: str) -> No
     console.print(f"record:  python -m desim.scenario --scenario {scenario.name} --trace run.jsonl")
 
 
+def finite_json(value: Any) -> Any:
+    """``value`` with every NaN or infinity replaced by None: ``--json`` prints strict JSON
+    (an undefined figure, such as a mean over nothing, reads as null)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.view:
@@ -214,9 +227,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ScenarioError, PolicyError, MapFormatError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # an unwritable --trace file, an unreadable station file
+        print(f"error: {err.filename or 'file'}: {err.strerror or err}", file=sys.stderr)
+        return 2
     if args.json:
         metrics["digest"] = digest
-        print(json.dumps(metrics, sort_keys=True))
+        print(json.dumps(finite_json(metrics), sort_keys=True, allow_nan=False))
     else:
         _print_table(metrics, scenario, digest)
     return 0

@@ -16,8 +16,9 @@ import numpy as np
 
 from desim.decision import Candidate, Decision
 from desim.engine import ORDER_ROBOT
-from desim.errors import PolicyError
+from desim.errors import PolicyError, ScenarioError
 from desim.records import RobotRecord, Status, Task, TaskState
+from desim.scenario import MIN_STEP_S
 from desim.trace import Decided
 
 if TYPE_CHECKING:
@@ -133,6 +134,12 @@ class Epochs:
         if action == decision.wait_action:
             if not decision.preemptive:
                 r.hold_until_t = self.env.now + self.scenario.tasks.wait_s
+                if not r.hold_until_t >= self.env.now + MIN_STEP_S * 0.5:
+                    # a 'wait' that does not move the clock would be asked again at once
+                    raise ScenarioError(
+                        f"tasks.wait_s: {self.scenario.tasks.wait_s:g} s does not let the clock "
+                        f"advance at t={self.env.now:g} (at least {MIN_STEP_S:g} s)"
+                    )
                 self._hold_timer(r)
             return
         if action == decision.charge_action:

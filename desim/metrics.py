@@ -7,6 +7,7 @@ it. Times in the result are minutes where the name says ``_min``, energies Wh, l
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -96,11 +97,29 @@ class MetricsFold:
             self._backlog_area += self._backlog * dt
             self._last_t = t
         if self._deficit is not None:
-            while self._deficit.slot < int(t // self._deficit.slot_s):
-                self._deficit_sum += self._deficit.value(
-                    (self._deficit.slot + 1) * self._deficit.slot_s
-                )
-                self._deficit_slots += 1
+            self._close_slots(int(t // self._deficit.slot_s))
+
+    # slots closed one by one at most this many times per record; the empty ones after
+    # them are summed in closed form (no loop runs once per slot of a long quiet span)
+    _SLOTS_ONE_BY_ONE = 64
+
+    def _close_slots(self, target: int) -> None:
+        d = self._deficit
+        assert d is not None
+        for _ in range(self._SLOTS_ONE_BY_ONE):
+            if d.slot >= target:
+                return
+            self._deficit_sum += d.value((d.slot + 1) * d.slot_s)
+            self._deficit_slots += 1
+        m = target - d.slot
+        if m <= 0:
+            return
+        # no energy is pending now: slot j of the m empty ones closes at max(D - j*budget, 0)
+        start, budget = d.value(d.slot * d.slot_s), d.budget
+        n = m if budget <= 0 else min(m, math.floor(start / budget))
+        self._deficit_sum += n * start - budget * n * (n + 1) / 2.0
+        self._deficit_slots += m
+        d.value(target * d.slot_s)
 
     def _energy(self, t: float, wh: float) -> None:
         self.energy += wh

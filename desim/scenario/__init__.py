@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import math
 import tomllib
+import types
+import typing
 from importlib import resources
 from pathlib import Path as FsPath
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -40,26 +42,80 @@ __all__ = [
 ]
 
 
+# Physical bounds (issue 15): every accepted scenario runs to its horizon in time bounded by
+# its events, never by a time span divided by a tiny step, and every number is finite.
+MAX_NAME = 64  # characters of a scenario, kind, equipment or policy name
+MAX_FILE_NAME = 255  # characters of a station file name (one path component on most systems)
+MAX_HORIZON_S = 1.0e7  # about 116 days
+MAX_EXPECTED_TASKS = 1.0e6  # expected arrivals over the horizon
+MIN_STEP_S = 1.0  # shortest slot, 'wait', sync period, time between faults, repair (s)
+
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME, pattern=r"^[^\x00-\x1f\x7f]+$")]
+
+
+def _numeric(annotation: Any) -> bool:
+    """Whether a field's annotation holds numbers (int or float, maybe in a list or dict)."""
+    if annotation is bool:
+        return False
+    if annotation in (int, float):
+        return True
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _numeric(typing.get_args(annotation)[0])
+    if origin in (list, dict, typing.Union, types.UnionType):
+        return any(_numeric(a) for a in typing.get_args(annotation))
+    return False
+
+
+def _has_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return True
+    if isinstance(value, list | tuple):
+        return any(_has_bool(v) for v in value)
+    if isinstance(value, dict):
+        return any(_has_bool(v) for v in value.values())
+    return False
+
+
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_numbers(cls, value: Any, info: Any) -> Any:
+        # pydantic's lax mode reads true as 1: a boolean is never a count, rate or weight here
+        field = cls.model_fields.get(info.field_name)
+        if field is not None and _numeric(field.annotation) and _has_bool(value):
+            raise ValueError("expected a number, not a boolean")
+        return value
 
 
 class StationSpec(_Frozen):
     """Where the station comes from: a layout in the project's legend, or a MovingAI map."""
 
     layout: str | None = Field(
-        None, description="station layout file (project legend), name or path"
+        None,
+        min_length=1,
+        max_length=MAX_FILE_NAME,
+        description="station layout file (project legend), name or path",
     )
-    map: str | None = Field(None, description="MovingAI .map file, name or path")
-    cell_m: float = Field(1.0, gt=0, description="cell edge length in metres")
-    n_points: int = Field(30, ge=1, description="inspection points drawn on a MovingAI map")
-    n_docks: int = Field(3, ge=1, description="docks drawn on a MovingAI map")
-    point_kinds: list[str] = Field(
+    map: str | None = Field(
+        None, min_length=1, max_length=MAX_FILE_NAME, description="MovingAI .map file, name or path"
+    )
+    cell_m: float = Field(1.0, gt=0, le=100.0, description="cell edge length in metres")
+    n_points: int = Field(
+        30, ge=1, le=10_000, description="inspection points drawn on a MovingAI map"
+    )
+    n_docks: int = Field(3, ge=1, le=1000, description="docks drawn on a MovingAI map")
+    point_kinds: list[Name] = Field(
         default_factory=lambda: ["valve", "meter", "regulator", "filter"],
+        min_length=1,
+        max_length=64,
         description="equipment kinds assigned round-robin to points drawn on a MovingAI map",
     )
-    equipment_weights: dict[str, float] = Field(
+    equipment_weights: dict[Name, Annotated[float, Field(gt=0, le=1e6)]] = Field(
         default_factory=dict,
+        max_length=64,
         description="inspection weight of a point by equipment kind (default 1.0)",
     )
 
@@ -74,12 +130,14 @@ class RobotSpec(_Frozen):
     """The fleet: speed, battery and power figures (MODEL.md section 5)."""
 
     count: int = Field(4, ge=1, le=500, description="number of robots M")
-    speed_mps: float = Field(1.0, gt=0, description="nominal speed v (m/s)")
-    battery_wh: float = Field(500.0, gt=0, description="battery capacity (Wh)")
+    speed_mps: float = Field(1.0, gt=0, le=100.0, description="nominal speed v (m/s)")
+    battery_wh: float = Field(500.0, gt=0, le=1e6, description="battery capacity (Wh)")
     initial_battery_frac: float = Field(1.0, gt=0, le=1.0, description="battery at t=0 / capacity")
-    move_wh_per_m: float = Field(0.05, ge=0, description="energy per metre moved eta (Wh/m)")
-    idle_w: float = Field(10.0, ge=0, description="power drawn while idle (W)")
-    charge_w: float = Field(250.0, gt=0, description="charging power at a dock (W)")
+    move_wh_per_m: float = Field(
+        0.05, ge=0, le=1e3, description="energy per metre moved eta (Wh/m)"
+    )
+    idle_w: float = Field(10.0, ge=0, le=1e5, description="power drawn while idle (W)")
+    charge_w: float = Field(250.0, gt=0, le=1e6, description="charging power at a dock (W)")
     reserve_frac: float = Field(0.15, ge=0, lt=1.0, description="battery reserve kept after a task")
     auto_charge_frac: float = Field(
         0.5,
@@ -92,36 +150,50 @@ class RobotSpec(_Frozen):
 class TaskKindSpec(_Frozen):
     """One kind of inspection: its nominal service time, energy and priority."""
 
-    service_s: float = Field(gt=0, description="nominal service time (s)")
-    inspect_wh: float = Field(ge=0, description="information-processing energy theta (Wh)")
-    priority: int = Field(1, ge=1, description="priority level k (1 = lowest)")
-    equipment: list[str] = Field(
-        default_factory=list, description="equipment kinds whose points need this inspection"
+    service_s: float = Field(gt=0, le=604_800.0, description="nominal service time (s)")
+    inspect_wh: float = Field(ge=0, le=1e4, description="information-processing energy theta (Wh)")
+    priority: int = Field(1, ge=1, le=9, description="priority level k (1 = lowest)")
+    equipment: list[Name] = Field(
+        default_factory=list,
+        max_length=64,
+        description="equipment kinds whose points need this inspection",
     )
 
 
 class EmergentSpec(_Frozen):
     """Emergent alarms: Poisson arrivals of top-priority tasks with a deadline."""
 
-    rate_per_min: float = Field(0.05, ge=0, description="alarm arrival rate (1/min)")
-    deadline_s: float = Field(600.0, gt=0, description="deadline after arrival (s)")
-    service_s: float = Field(240.0, gt=0, description="nominal service time of an alarm (s)")
-    inspect_wh: float = Field(3.0, ge=0, description="processing energy of an alarm (Wh)")
+    rate_per_min: float = Field(0.05, ge=0, le=60.0, description="alarm arrival rate (1/min)")
+    deadline_s: float = Field(
+        600.0, gt=0, le=MAX_HORIZON_S, description="deadline after arrival (s)"
+    )
+    service_s: float = Field(
+        240.0, gt=0, le=604_800.0, description="nominal service time of an alarm (s)"
+    )
+    inspect_wh: float = Field(3.0, ge=0, le=1e4, description="processing energy of an alarm (Wh)")
 
 
 class TaskSpec(_Frozen):
     """Routine inspection tasks and the queue (MODEL.md section 4)."""
 
-    routine_rate_per_min: float = Field(0.3, ge=0, description="routine arrival rate chi (1/min)")
+    routine_rate_per_min: float = Field(
+        0.3, ge=0, le=60.0, description="routine arrival rate chi (1/min)"
+    )
     levels: int = Field(3, ge=1, le=9, description="priority levels K; emergent tasks get K")
-    kinds: dict[str, TaskKindSpec] = Field(description="routine task kinds by name")
+    kinds: dict[Name, TaskKindSpec] = Field(max_length=64, description="routine task kinds by name")
     emergent: EmergentSpec = Field(default_factory=EmergentSpec)
-    routine_deadline_s: float | None = Field(None, gt=0, description="routine deadline (s) or none")
+    routine_deadline_s: float | None = Field(
+        None, gt=0, le=MAX_HORIZON_S, description="routine deadline (s) or none"
+    )
     preempt: bool = Field(False, description="an alarm may interrupt a robot on a routine task")
     drop_late: bool = Field(False, description="drop a waiting task once past its deadline")
     candidates: int = Field(8, ge=1, le=64, description="candidate tasks shown per decision")
     wait_s: float = Field(
-        60.0, gt=0, description="longest 'wait' before the robot decides again (s)"
+        60.0,
+        ge=MIN_STEP_S,
+        le=86_400.0,
+        description="longest 'wait' before the robot decides again (s); at least 1 s, so that "
+        "a 'wait' always lets the clock advance",
     )
 
     @model_validator(mode="after")
@@ -140,9 +212,12 @@ class FaultSpec(_Frozen):
     """Robot faults: exponential time between failures, fixed repair time."""
 
     mtbf_s: float | None = Field(
-        None, gt=0, description="mean time between failures (s); none = off"
+        None,
+        ge=MIN_STEP_S,
+        le=1e12,
+        description="mean time between failures (s); none = off",
     )
-    repair_s: float = Field(600.0, gt=0, description="repair time (s)")
+    repair_s: float = Field(600.0, ge=MIN_STEP_S, le=MAX_HORIZON_S, description="repair time (s)")
 
 
 class NoiseSpec(_Frozen):
@@ -164,31 +239,41 @@ class EnergySpec(_Frozen):
     """The energy budget behind the deficit queue D."""
 
     budget_wh_per_slot: float = Field(
-        1.5, ge=0, description="energy budget per slot E-bar (Wh); D grows when a slot uses more"
+        1.5,
+        ge=0,
+        le=1e6,
+        description="energy budget per slot E-bar (Wh); D grows when a slot uses more",
     )
 
 
 class LyapunovSpec(_Frozen):
     """Constants of the drift-plus-penalty reward (MODEL.md section 7)."""
 
-    priority_weights: list[float] = Field(
+    priority_weights: list[Annotated[float, Field(ge=0, le=1e6)]] = Field(
         default_factory=lambda: [1.0, 2.0, 4.0], description="w_k of Q_k, one per level"
     )
-    backlog_weight: float = Field(1.0, ge=0, description="w_B of the buffer queue B")
-    v: float = Field(1.0, ge=0, description="penalty weight V")
-    w_energy: float = Field(0.5, ge=0, description="alpha, weight of energy in the cost")
-    w_time: float = Field(0.5, ge=0, description="beta, weight of time in the cost")
-    time_weight_wh_per_min: float = Field(1.0, ge=0, description="phi, minutes to Wh-equivalent")
-    reward_scale: float = Field(100.0, gt=0, description="R, reward normalizer")
+    backlog_weight: float = Field(1.0, ge=0, le=1e6, description="w_B of the buffer queue B")
+    v: float = Field(1.0, ge=0, le=1e6, description="penalty weight V")
+    w_energy: float = Field(0.5, ge=0, le=1e6, description="alpha, weight of energy in the cost")
+    w_time: float = Field(0.5, ge=0, le=1e6, description="beta, weight of time in the cost")
+    time_weight_wh_per_min: float = Field(
+        1.0, ge=0, le=1e6, description="phi, minutes to Wh-equivalent"
+    )
+    reward_scale: float = Field(100.0, ge=1e-6, le=1e12, description="R, reward normalizer")
 
 
 class TwinSpec(_Frozen):
     """How the twin follows the physical plant (MODEL.md section 9)."""
 
     sync_s: float | None = Field(
-        None, gt=0, description="sync period (s); none = at every decision epoch"
+        None,
+        ge=MIN_STEP_S,
+        le=MAX_HORIZON_S,
+        description="sync period (s); none = at every decision epoch",
     )
-    sync_latency_s: float = Field(0.0, ge=0, description="age of a snapshot when it arrives (s)")
+    sync_latency_s: float = Field(
+        0.0, ge=0, le=86_400.0, description="age of a snapshot when it arrives (s)"
+    )
     sync_loss: float = Field(0.0, ge=0, le=1.0, description="probability that a sync is lost")
     calibrate: bool = Field(True, description="estimate speed, energy and service from reports")
     calibration_rate: float = Field(
@@ -197,6 +282,7 @@ class TwinSpec(_Frozen):
     forecast_s: float = Field(
         1800.0,
         ge=0,
+        le=86_400.0,
         description="look-ahead of the completion-time forecast at a sync (s); 0 = off",
     )
 
@@ -204,8 +290,19 @@ class TwinSpec(_Frozen):
 class HorizonSpec(_Frozen):
     """Slots of length Delta; a run simulates horizon_slots * slot_s seconds."""
 
-    slot_s: float = Field(60.0, gt=0, description="slot length Delta (s)")
-    horizon_slots: int = Field(300, ge=1, description="number of slots T")
+    slot_s: float = Field(
+        60.0, ge=MIN_STEP_S, le=3600.0, description="slot length Delta (s), 1 s to 1 h"
+    )
+    horizon_slots: int = Field(300, ge=1, le=1_000_000, description="number of slots T")
+
+    @model_validator(mode="after")
+    def _horizon_bounded(self) -> HorizonSpec:
+        if self.slot_s * self.horizon_slots > MAX_HORIZON_S:
+            raise ValueError(
+                f"horizon: slot_s x horizon_slots = {self.slot_s * self.horizon_slots:g} s "
+                f"is above {MAX_HORIZON_S:g} s"
+            )
+        return self
 
     @property
     def horizon_s(self) -> float:
@@ -216,9 +313,9 @@ class HorizonSpec(_Frozen):
 class Scenario(_Frozen):
     """A whole scenario: station, fleet, tasks, faults, noise, Lyapunov constants, horizon."""
 
-    name: str = Field(description="scenario name")
-    description: str = ""
-    seed: int = Field(0, ge=0, description="default seed of a run")
+    name: Name = Field(description="scenario name")
+    description: str = Field("", max_length=2000)
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="default seed of a run")
     station: StationSpec
     robots: RobotSpec = Field(default_factory=RobotSpec)
     tasks: TaskSpec
@@ -229,7 +326,7 @@ class Scenario(_Frozen):
     horizon: HorizonSpec = Field(default_factory=HorizonSpec)
     twin: TwinSpec = Field(default_factory=TwinSpec)
     base_dir: str = Field("", description="folder that relative station files are read from")
-    policy: str = Field("greedy", description="default allocator of this scenario")
+    policy: Name = Field("greedy", description="default allocator of this scenario")
 
     @field_validator("name")
     @classmethod
@@ -245,19 +342,30 @@ class Scenario(_Frozen):
                 f"lyapunov.priority_weights: {len(self.lyapunov.priority_weights)} weights "
                 f"for tasks.levels={self.tasks.levels}"
             )
+        rate = self.tasks.routine_rate_per_min + self.tasks.emergent.rate_per_min
+        expected = rate * self.horizon.horizon_s / 60.0
+        if expected > MAX_EXPECTED_TASKS:
+            raise ValueError(
+                f"tasks: about {expected:.3g} tasks expected over the horizon "
+                f"(limit {MAX_EXPECTED_TASKS:g}); lower the rates or the horizon"
+            )
         return self
 
     def resolve(self, name: str, kind: Literal["layouts", "maps"]) -> FsPath:
         """Find a station file: a path relative to the scenario, or a shipped one by name."""
-        candidate = FsPath(self.base_dir, name) if self.base_dir else FsPath(name)
-        if candidate.is_file():
-            return candidate
-        shipped = resources.files("desim") / "data" / kind / name
-        if shipped.is_file():
-            return FsPath(str(shipped))
         field = "station.layout" if kind == "layouts" else "station.map"
+        candidate = FsPath(self.base_dir, name) if self.base_dir else FsPath(name)
+        shipped = resources.files("desim") / "data" / kind / name
+        try:
+            if candidate.is_file():
+                return candidate
+            if shipped.is_file():
+                return FsPath(str(shipped))
+        except (OSError, ValueError) as err:  # a name too long, a NUL byte
+            raise ScenarioError(f"{field}: cannot look up file {excerpt(name)} ({err})") from None
         raise ScenarioError(
-            f"{field}: file '{name}' not found (looked in '{candidate}' and shipped {kind})"
+            f"{field}: file {excerpt(name)} not found (looked in {excerpt(str(candidate))} "
+            f"and shipped {kind})"
         )
 
 
@@ -268,6 +376,12 @@ def _scenario_dir() -> FsPath:
 def builtin_names() -> list[str]:
     """Names of the shipped scenarios, sorted."""
     return sorted(p.stem for p in _scenario_dir().glob("*.toml"))
+
+
+def excerpt(text: str, limit: int = 60) -> str:
+    """A short, escaped, quoted excerpt of ``text`` for an error message (never a whole file)."""
+    shown = repr(text[:limit])
+    return shown + ("..." if len(text) > limit else "")
 
 
 def _format_validation(err: ValidationError, source: str) -> str:
