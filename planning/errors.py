@@ -20,3 +20,13 @@ class MapFormatError(ValueError):
 
     def __reduce__(self):  # keep pickling (multiprocessing, pytest-xdist) working
         return (type(self), (self.path, self.line, self.what))
+
+
+EXCERPT_CHARS = 40
+
+
+def excerpt(text: str, limit: int = EXCERPT_CHARS) -> str:
+    """A short, escaped, quoted excerpt of a line of an input file for an error message: a
+    file named by mistake (a key, a password file) is never echoed whole."""
+    shown = repr(text[:limit])
+    return shown + (f"... ({len(text)} characters)" if len(text) > limit else "")

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MapFormatError
+from .errors import MapFormatError, excerpt
 from .grid import Cell, OccupancyGrid
 
 PASSABLE_CHARS = ".GS"
@@ -33,9 +33,18 @@ def read_map(path: str | os.PathLike[str], cell_m: float = 1.0) -> OccupancyGrid
     Raises :class:`MapFormatError` (file and line) on malformed content, ``OSError`` if the
     file cannot be read.
     """
+    return parse_map(_read_text(path), source=os.fspath(path), cell_m=cell_m)
+
+
+MAX_FILE_BYTES = 64 * 2**20  # far above the largest MovingAI benchmark map (about 1 MB)
+
+
+def _read_text(path: str | os.PathLike[str]) -> str:
     with open(path, encoding="ascii", errors="replace", newline="") as fh:
-        text = fh.read()
-    return parse_map(text, source=os.fspath(path), cell_m=cell_m)
+        text = fh.read(MAX_FILE_BYTES + 1)
+    if len(text) > MAX_FILE_BYTES:
+        raise MapFormatError(os.fspath(path), None, f"file is larger than {MAX_FILE_BYTES} bytes")
+    return text
 
 
 def _header_int(lines: list[str], i: int, key: str, source: str) -> int:
@@ -44,7 +53,7 @@ def _header_int(lines: list[str], i: int, key: str, source: str) -> int:
     parts = lines[i].split()
     if len(parts) != 2 or parts[0] != key or not parts[1].isdigit() or int(parts[1]) < 1:
         raise MapFormatError(
-            source, i + 1, f"expected '{key} <positive integer>', found {lines[i]!r}"
+            source, i + 1, f"expected '{key} <positive integer>', found {excerpt(lines[i])}"
         )
     return int(parts[1])
 
@@ -53,12 +62,12 @@ def parse_map(text: str, source: str = "<string>", cell_m: float = 1.0) -> Occup
     """Parse the text of a MovingAI map (see the module docstring) into a grid."""
     lines = [ln[:-1] if ln.endswith("\r") else ln for ln in text.split("\n")]
     if not lines[0].startswith("type ") or len(lines[0].split()) != 2:
-        raise MapFormatError(source, 1, f"expected 'type octile', found {lines[0]!r}")
+        raise MapFormatError(source, 1, f"expected 'type octile', found {excerpt(lines[0])}")
     height = _header_int(lines, 1, "height", source)
     width = _header_int(lines, 2, "width", source)
     if len(lines) < 4 or lines[3].strip() != "map":
         found = lines[3] if len(lines) > 3 else "end of file"
-        raise MapFormatError(source, 4, f"expected 'map', found {found!r}")
+        raise MapFormatError(source, 4, f"expected 'map', found {excerpt(found)}")
     while len(lines) > 4 and lines[-1].strip() == "":  # trailing blank lines are harmless
         lines.pop()
     rows = lines[4 : 4 + height]
@@ -128,10 +137,12 @@ def _parse_scen_row(fields: list[str], source: str, line: int) -> ScenarioRow:
         optimal = float(fields[8])
     except ValueError:
         raise MapFormatError(
-            source, line, f"expected a number for optimal-length, found {fields[8]!r}"
+            source, line, f"expected a number for optimal-length, found {excerpt(fields[8])}"
         ) from None
     if not np.isfinite(optimal) or optimal < 0:
-        raise MapFormatError(source, line, f"expected optimal-length >= 0, found {fields[8]!r}")
+        raise MapFormatError(
+            source, line, f"expected optimal-length >= 0, found {excerpt(fields[8])}"
+        )
     return ScenarioRow(bucket, fields[1], width, height, Cell(sy, sx), Cell(gy, gx), optimal, line)
 
 
@@ -158,15 +169,16 @@ def _check_against_grid(row: ScenarioRow, grid: OccupancyGrid, source: str) -> N
 def read_scen(path: str | os.PathLike[str], grid: OccupancyGrid | None = None) -> list[ScenarioRow]:
     """Read a MovingAI ``.scen`` file; with ``grid``, also check every row against the map."""
     source = os.fspath(path)
-    with open(path, encoding="ascii", errors="replace", newline="") as fh:
-        lines = fh.read().split("\n")
+    lines = _read_text(path).split("\n")
     head = lines[0].strip().split()
     if len(head) != 2 or head[0] != "version":
-        raise MapFormatError(source, 1, f"expected 'version 1', found {lines[0]!r}")
+        raise MapFormatError(source, 1, f"expected 'version 1', found {excerpt(lines[0])}")
     try:
         float(head[1])
     except ValueError:
-        raise MapFormatError(source, 1, f"expected 'version 1', found {lines[0]!r}") from None
+        raise MapFormatError(
+            source, 1, f"expected 'version 1', found {excerpt(lines[0])}"
+        ) from None
     rows = []
     for number, text in enumerate(lines[1:], start=2):
         text = text.rstrip("\r")
