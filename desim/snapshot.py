@@ -166,6 +166,7 @@ def validate(snap: Snapshot, sim: Simulation) -> None:
         raise SnapshotError(
             f"snapshot has {len(snap.robots)} robots, scenario has {sc.robots.count}"
         )
+    _validate_against_station(snap, sim)
     task_ids = {t.id for t in snap.tasks}
     if len(task_ids) != len(snap.tasks):
         raise SnapshotError("snapshot lists a task twice")
@@ -207,6 +208,43 @@ def validate(snap: Snapshot, sim: Simulation) -> None:
             raise SnapshotError(
                 f"task {ts.id}.priority: {ts.priority} outside 1..{sc.tasks.levels}"
             )
+
+
+def _validate_against_station(snap: Snapshot, sim: Simulation) -> None:
+    """What the JSON check cannot know: map cells, docks, points, levels and kinds."""
+    sc = sim.scenario
+    grid = sim.station.grid
+    n_docks, n_points = len(sim.station.docks), len(sim.station.points)
+    if len(snap.waiting) != sc.tasks.levels:
+        raise SnapshotError(f"waiting: {len(snap.waiting)} levels, scenario has {sc.tasks.levels}")
+    if len(snap.dock_queues) != n_docks:
+        raise SnapshotError(f"dock_queues: {len(snap.dock_queues)} docks, station has {n_docks}")
+    if len(snap.fault_rng) != sc.robots.count:
+        raise SnapshotError(f"fault_rng: {len(snap.fault_rng)} states for {sc.robots.count} robots")
+    for i, rs in enumerate(snap.robots):
+        cells = [("next_cell", rs.next_cell)] if rs.next_cell is not None else []
+        cells += [(f"path_cells[{k}]", c) for k, c in enumerate(rs.path_cells)]
+        for name, cell in cells:
+            if not grid.in_bounds(Cell(*cell)):
+                raise SnapshotError(f"robots[{i}].{name}: {tuple(cell)} is outside the map")
+        dock = rs.value("dock")
+        if dock is not None and not 0 <= dock < n_docks:
+            raise SnapshotError(f"robots[{i}].record.dock: no dock {dock} (0..{n_docks - 1})")
+        for name in ("x", "y"):
+            v = rs.value(name)
+            size = grid.width if name == "x" else grid.height
+            if not -1.0 <= v / grid.cell_m <= size + 1.0:
+                raise SnapshotError(f"robots[{i}].record.{name}: {v} is off the map")
+    kinds = set(sc.tasks.kinds) | {"alarm"}
+    for ts in snap.tasks:
+        if not 0 <= ts.point < n_points:
+            raise SnapshotError(f"task {ts.id}.point: no point {ts.point} (0..{n_points - 1})")
+        if ts.kind not in kinds:
+            raise SnapshotError(
+                f"task {ts.id}.kind: {ts.kind[:40]!r} is not a kind of the scenario"
+            )
+        if ts.robot is not None and not 0 <= ts.robot < sc.robots.count:
+            raise SnapshotError(f"task {ts.id}.robot: no robot {ts.robot}")
 
 
 # ---------------------------------------------------------------------- restore
@@ -283,7 +321,11 @@ def _state_dict(value: Any) -> Any:
 
 
 def from_dict(data: dict[str, Any]) -> Snapshot:
-    """The inverse of :func:`to_dict`; raises SnapshotError naming a missing or bad field."""
+    """The inverse of :func:`to_dict`; raises only SnapshotError, naming a missing, unknown or
+    bad field (the whole dictionary is checked first, see :mod:`desim.snapshot_schema`)."""
+    from desim.snapshot_schema import check_snapshot_dict
+
+    check_snapshot_dict(data)
     try:
         d = {k: _unjson(v) for k, v in data.items()}
         robots = tuple(
@@ -306,7 +348,7 @@ def from_dict(data: dict[str, Any]) -> Snapshot:
             fault_rng=tuple(_state_dict(_unjson_keep(s)) for s in data["fault_rng"]),
             preempt_requests=d["preempt_requests"],
         )
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as err:
         raise SnapshotError(f"snapshot data: missing or malformed field ({err})") from None
 
 

@@ -135,5 +135,5 @@ def test_inconsistent_snapshots_are_refused():
     twice = dataclasses.replace(snap, waiting=(snap.waiting[0] * 2, *snap.waiting[1:]))
     with pytest.raises(SnapshotError, match="twice in the waiting queue"):
         Simulation.from_snapshot(twice, sc)
-    with pytest.raises(SnapshotError, match="snapshot data: missing or malformed"):
+    with pytest.raises(SnapshotError, match="snapshot field .scenario.: missing"):
         from_dict({"t": 1.0})
