@@ -10,8 +10,7 @@ line naming the file and what is wrong, never an error from deep inside torch.
 
 from __future__ import annotations
 
-import pickle
-import zipfile
+import math
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -40,25 +39,33 @@ def save_checkpoint(path: str | FsPath, data: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
+MAX_FILE_BYTES = 512 * 2**20  # the shipped checkpoints are well under 1 MB
+MAX_HIDDEN = 4096
+MAX_OBS_DIM = 100_000
+MAX_ACTIONS = 1026  # tasks.candidates <= 64 in any scenario; generous for other envs
+MAX_PARAMETERS = 50_000_000
+_WEIGHTS = ("actor", "critic", "q")
+
+
 def load_checkpoint(
     path: str | FsPath, *, obs_dim: int | None = None, n_actions: int | None = None
 ) -> dict[str, Any]:
-    """Load and validate a checkpoint; ``obs_dim`` / ``n_actions``: what the scenario needs."""
+    """Load and validate a checkpoint; ``obs_dim`` / ``n_actions``: what the scenario needs.
+
+    Everything is checked before any network is built: the fields' types and ranges (sizes
+    capped), ``args`` (JSON of an object), the weights' names and shapes against the network
+    the fields describe (built on torch's meta device, so nothing is allocated) and that every
+    weight is finite. Any failure is one :class:`CheckpointError`."""
     path = FsPath(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found")
+    if path.stat().st_size > MAX_FILE_BYTES:
+        raise CheckpointError(f"{path}: larger than {MAX_FILE_BYTES} bytes, not a checkpoint")
     import torch
 
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except (
-        RuntimeError,
-        pickle.UnpicklingError,
-        EOFError,
-        zipfile.BadZipFile,
-        OSError,
-        ValueError,
-    ) as err:
+    except Exception as err:  # noqa: BLE001 - torch raises anything from a corrupt archive
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(f"{path}: not a readable checkpoint ({first[:160]})") from None
     if not isinstance(data, dict):
@@ -67,7 +74,8 @@ def load_checkpoint(
     if missing:
         raise CheckpointError(f"{path}: missing field '{missing[0]}'")
     if data["format"] != FORMAT:
-        raise CheckpointError(f"{path}: format '{data['format']}', expected '{FORMAT}'")
+        raise CheckpointError(f"{path}: format {str(data['format'])[:40]!r}, expected '{FORMAT}'")
+    _check_fields(path, data)
     if obs_dim is not None and data["obs_dim"] != obs_dim:
         raise CheckpointError(
             f"{path}: made for observations of size {data['obs_dim']}, the scenario has {obs_dim}"
@@ -76,4 +84,96 @@ def load_checkpoint(
         raise CheckpointError(
             f"{path}: made for {data['n_actions']} actions, the scenario has {n_actions}"
         )
+    _check_weights(path, data)
     return data
+
+
+def _int_field(path: FsPath, data: dict[str, Any], name: str, lo: int, hi: int) -> None:
+    value = data[name]
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise CheckpointError(f"{path}: field '{name}' is {str(value)[:40]}, expected {lo}..{hi}")
+
+
+def _check_fields(path: FsPath, data: dict[str, Any]) -> None:
+    if not isinstance(data["algo"], str) or not 0 < len(data["algo"]) <= 64:
+        raise CheckpointError(f"{path}: field 'algo' is not a name")
+    _int_field(path, data, "obs_dim", 1, MAX_OBS_DIM)
+    _int_field(path, data, "n_actions", 2, MAX_ACTIONS)
+    _int_field(path, data, "hidden", 1, MAX_HIDDEN)
+    net = data.get("net")
+    if net not in (None, "slot", "mlp"):
+        raise CheckpointError(f"{path}: field 'net' is {str(net)[:40]!r}, expected 'slot' or none")
+    if net == "slot":
+        layout = data.get("layout")
+        if (
+            not isinstance(layout, list | tuple)
+            or len(layout) != 4
+            or any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in layout)
+            or layout[0] + layout[1] * layout[2] + layout[3] != data["obs_dim"]
+            or layout[1] + 2 != data["n_actions"]
+        ):
+            raise CheckpointError(
+                f"{path}: field 'layout' does not describe observations of size "
+                f"{data['obs_dim']} and {data['n_actions']} actions"
+            )
+    args = data.get("args")
+    if args is not None:
+        import json
+
+        try:
+            parsed = json.loads(args) if isinstance(args, str) and len(args) < 2**20 else None
+        except ValueError:
+            parsed = None
+        if not isinstance(parsed, dict):
+            raise CheckpointError(f"{path}: field 'args' is not the JSON of an object")
+    if not any(k in data for k in ("actor", "q")):
+        raise CheckpointError(f"{path}: has neither 'actor' nor 'q' weights")
+
+
+def _expected_shapes(data: dict[str, Any]) -> dict[str, dict[str, tuple[int, ...]]]:
+    """The state-dict shapes of the networks the fields describe (nothing allocated)."""
+    import torch
+
+    from agents.networks import ObsLayout, SlotScorer, mlp
+
+    hidden, obs, n = data["hidden"], data["obs_dim"], data["n_actions"]
+    with torch.device("meta"):
+        if data.get("net") == "slot":
+            scorer = SlotScorer(ObsLayout(*data["layout"]), hidden)
+        else:
+            scorer = mlp(obs, n, hidden)
+        critic = mlp(obs, 1, hidden)
+    shapes = {k: tuple(v.shape) for k, v in scorer.state_dict().items()}
+    return {
+        "actor": shapes,
+        "q": shapes,
+        "critic": {k: tuple(v.shape) for k, v in critic.state_dict().items()},
+    }
+
+
+def _check_weights(path: FsPath, data: dict[str, Any]) -> None:
+    import torch
+
+    expected = _expected_shapes(data)
+    if sum(math.prod(s) for s in expected["actor"].values()) > MAX_PARAMETERS:
+        raise CheckpointError(f"{path}: a network of more than {MAX_PARAMETERS} parameters")
+    for key in _WEIGHTS:
+        if key not in data:
+            continue
+        weights = data[key]
+        if not isinstance(weights, dict):
+            raise CheckpointError(f"{path}: '{key}' is not a dictionary of weights")
+        want = expected[key]
+        if set(weights) != set(want):
+            odd = sorted(str(k) for k in set(weights) ^ set(want))[0]
+            raise CheckpointError(f"{path}: '{key}' weights do not fit (name {odd[:60]!r})")
+        for name, shape in want.items():
+            tensor = weights[name]
+            if not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point():
+                raise CheckpointError(f"{path}: '{key}.{name}' is not a float tensor")
+            if tuple(tensor.shape) != shape:
+                raise CheckpointError(
+                    f"{path}: '{key}.{name}' has shape {tuple(tensor.shape)}, expected {shape}"
+                )
+            if not bool(torch.isfinite(tensor).all()):
+                raise CheckpointError(f"{path}: '{key}.{name}' holds NaN or infinite weights")
