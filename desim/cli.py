@@ -115,7 +115,7 @@ def run_scenario(
     plant runs with a synced digital twin and ``metrics["twin"]`` holds its errors."""
     policy = make_policy(policy_name, scenario)
     try:
-        recorder = Recorder(keep=True, path=trace_path)
+        recorder = Recorder(keep=True, path=trace_path, allocator=policy_name)
     except OSError as err:
         raise ScenarioError(f"--trace: cannot write '{trace_path}' ({err.strerror})") from None
     policy.reset(seed)

@@ -17,3 +17,9 @@ class SnapshotError(ValueError):
 
 class PolicyError(ValueError):
     """An unknown policy name, or a policy that answered a decision with a masked action."""
+
+
+class TraceError(ValueError):
+    """A trace file that is not a valid trace: the message names the file and line and what
+    is wrong (a bad record, a reference to a task or robot that does not exist, time running
+    back, a digest that does not match)."""

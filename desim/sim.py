@@ -36,7 +36,7 @@ from desim.epochs import Epochs
 from desim.queues import EnergyDeficit, QueueState, TaskQueue
 from desim.records import RobotRecord, Status, Task, TaskState
 from desim.rng import stream
-from desim.scenario import Scenario
+from desim.scenario import Scenario, scenario_digest
 from desim.snapshot import Snapshot, restore_into, take_snapshot
 from desim.station import StationMap, build_station
 from desim.trace import (
@@ -161,6 +161,7 @@ class Simulation(Activities, Epochs):
                 sc.lyapunov.time_weight_wh_per_min,
                 sc.energy.budget_wh_per_slot,
                 self.physical,
+                scenario_digest=scenario_digest(sc),
             )
         )
 

@@ -7,10 +7,19 @@ those bytes, so equal digests mean byte-identical traces.
 
 The :class:`Recorder` keeps records in memory (``keep=True``), streams them to a file, and
 feeds listeners (the online metrics fold, the twin, the viewer) - any combination.
+
+Format version 2 (:data:`TRACE_FORMAT`): ``run_start`` carries ``trace_format``, the
+``allocator``'s name (as the caller told the recorder; empty if it did not) and the
+``scenario_digest`` (:func:`desim.scenario.scenario_digest`); the final ``run_end`` carries
+``trace_digest``, the SHA-256 of every line before it, so a trace checks itself.
+:func:`read_trace` validates every record (:mod:`desim.trace_check`) and raises
+:class:`~desim.errors.TraceError` naming the line; a version-1 trace (no ``trace_format``)
+still reads, with a note.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from collections.abc import Callable, Iterable, Iterator
@@ -20,6 +29,7 @@ from typing import IO, Any, ClassVar
 
 __all__ = [
     "EVENT_TYPES",
+    "TRACE_FORMAT",
     "Assigned",
     "ChargeEnd",
     "ChargeStart",
@@ -45,6 +55,8 @@ __all__ = [
     "digest_of",
     "read_trace",
 ]
+
+TRACE_FORMAT = 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +91,9 @@ class RunStart(TraceEvent):
     time_weight_wh_per_min: float
     budget_wh_per_slot: float
     physical: bool
+    trace_format: int = TRACE_FORMAT
+    allocator: str = ""
+    scenario_digest: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -255,9 +270,10 @@ class Sync(TraceEvent):
 
 @dataclass(frozen=True, slots=True)
 class RunEnd(TraceEvent):
-    """The horizon was reached."""
+    """The horizon was reached. ``trace_digest``: SHA-256 of every line before this one."""
 
     kind: ClassVar[str] = "run_end"
+    trace_digest: str = ""
 
 
 EVENT_TYPES: dict[str, type[TraceEvent]] = {
@@ -307,23 +323,20 @@ def canonical_line(event: TraceEvent) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
-def _from_dict(obj: dict[str, Any]) -> TraceEvent:
-    cls = EVENT_TYPES[obj.pop("event")]
-    if cls is LegStart:
-        obj["waypoints"] = tuple(tuple(p) for p in obj["waypoints"])
-    return cls(**obj)
+def read_trace(path: str | FsPath, check: Any = None) -> Iterator[TraceEvent]:
+    """Stream the records of a JSONL trace file, each validated (see :mod:`desim.trace_check`);
+    a bad line raises TraceError (a ValueError) naming file and line. ``check``: a
+    :class:`desim.trace_check.TraceCheck` to use (its ``notes`` and ``version`` tell what it
+    found, e.g. that the trace is of format 1)."""
+    from desim.trace_check import TraceCheck
 
-
-def read_trace(path: str | FsPath) -> Iterator[TraceEvent]:
-    """Stream the records of a JSONL trace file; a bad line raises ValueError naming file and line."""
+    check = TraceCheck(str(path)) if check is None else check
     with open(path, encoding="utf-8") as fh:
         for lineno, line in enumerate(fh, 1):
             if not line.strip():
                 continue
-            try:
-                yield _from_dict(json.loads(line))
-            except (ValueError, KeyError, TypeError) as err:
-                raise ValueError(f"{path}:{lineno}: not a trace record ({err})") from None
+            yield check.feed(line, lineno)
+    check.finish()
 
 
 def digest_of(events: Iterable[TraceEvent]) -> str:
@@ -343,8 +356,15 @@ class Recorder:
     Listeners are called with each record as it is emitted.
     """
 
-    def __init__(self, keep: bool = True, path: str | FsPath | None = None, digest: bool = True):
+    def __init__(
+        self,
+        keep: bool = True,
+        path: str | FsPath | None = None,
+        digest: bool = True,
+        allocator: str = "",
+    ):
         self.keep = keep
+        self.allocator = allocator  # written into run_start (trace format 2)
         self.events: list[TraceEvent] = []
         self.count = 0
         self._listeners: list[Callable[[TraceEvent], None]] = []
@@ -362,6 +382,14 @@ class Recorder:
             self._listeners.remove(fn)
 
     def emit(self, event: TraceEvent) -> None:
+        if isinstance(event, RunStart) and self.allocator and not event.allocator:
+            event = dataclasses.replace(event, allocator=self.allocator)
+        elif (
+            isinstance(event, RunEnd)
+            and not event.trace_digest
+            and (self._hash is not None or self.keep)
+        ):
+            event = dataclasses.replace(event, trace_digest=self.digest())
         self.count += 1
         if self.keep:
             self.events.append(event)

@@ -18,9 +18,10 @@ from typing import NoReturn
 
 from desim.cli import DEFAULT_SCENARIO, default_policy
 from desim.errors import PolicyError, ScenarioError
-from desim.scenario import builtin_names, load_scenario
+from desim.scenario import builtin_names, excerpt, load_scenario, scenario_digest
 from desim.station import build_station
 from desim.trace import RunStart, TaskArrived, read_trace
+from desim.trace_check import TraceCheck
 from planning import MapFormatError
 
 from .app import LiveViewer, PortInUse, ReplayViewer
@@ -79,22 +80,30 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     return LiveViewer(runner, args.host, args.port)
 
 
-def load_timeline(trace: str, scenario_name: str | None) -> TraceTimeline:
-    """Read ``trace`` and the scenario it ran on (its own, unless one is given)."""
+def load_timeline(
+    trace: str, scenario_name: str | None, notes: list[str] | None = None
+) -> TraceTimeline:
+    """Read and check ``trace`` and the scenario it ran on (its own, unless one is given).
+
+    Every record is validated (:mod:`desim.trace_check`); a trace that fails is one
+    ScenarioError naming its line. What the check could not verify (a trace of format 1, a run
+    without ``run_end``, a scenario whose digest differs) is appended to ``notes``."""
+    check = TraceCheck(trace)
     try:
-        events = list(read_trace(trace))
+        events = list(read_trace(trace, check))
     except OSError as err:
-        raise ScenarioError(f"--trace: cannot read '{trace}' ({err.strerror})") from None
+        raise ScenarioError(f"--trace: cannot read {excerpt(trace)} ({err.strerror})") from None
     except UnicodeDecodeError:
-        raise ScenarioError(f"--trace: '{trace}' is not a text file") from None
-    except ValueError as err:
+        raise ScenarioError(f"--trace: {excerpt(trace)} is not a text file") from None
+    except ValueError as err:  # TraceError
         raise ScenarioError(f"--trace: {err}") from None
-    if not events or not isinstance(events[0], RunStart):
-        raise ScenarioError(f"--trace: '{trace}' does not start with a run_start record")
-    name = scenario_name or events[0].scenario
+    start = events[0]
+    assert isinstance(start, RunStart)
+    name = scenario_name or start.scenario
     if scenario_name is None and name not in builtin_names():
         raise ScenarioError(
-            f"--trace: the trace ran on scenario '{name}', not a built-in one; pass --scenario PATH"
+            f"--trace: the trace ran on scenario {excerpt(name)}, not a built-in one; "
+            "pass --scenario PATH"
         )
     scenario = load_scenario(name)
     station = build_station(scenario)
@@ -104,7 +113,21 @@ def load_timeline(trace: str, scenario_name: str | None) -> TraceTimeline:
             f"--trace: '{trace}' names inspection point {points}, but scenario '{scenario.name}' "
             f"has {len(station.points)}; pass the --scenario it ran on"
         )
-    return TraceTimeline(events, station, scenario)
+    found = list(check.notes)
+    if start.scenario_digest and start.scenario_digest != scenario_digest(scenario):
+        found.append(
+            f"the trace ran on a variant of scenario '{scenario.name}' (its digest differs): "
+            "drawn on that scenario's station"
+        )
+    try:
+        timeline = TraceTimeline(events, station, scenario)
+        timeline.frame_at(timeline.t_start)
+        timeline.frame_at(timeline.t_end)
+    except (ArithmeticError, IndexError, KeyError, ValueError) as err:
+        raise ScenarioError(f"--trace: {excerpt(trace)} cannot be replayed ({err})") from None
+    if notes is not None:
+        notes.extend(found)
+    return timeline
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -112,7 +135,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _check(args)
         if args.trace is not None:
-            timeline = load_timeline(args.trace, args.scenario)
+            notes: list[str] = []
+            timeline = load_timeline(args.trace, args.scenario, notes)
+            for note in notes:
+                print(f"note: {note}", file=sys.stderr)
             viewer: LiveViewer | ReplayViewer = ReplayViewer(
                 timeline, args.host, args.port, speed=args.speed
             )

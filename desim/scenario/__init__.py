@@ -37,6 +37,7 @@ __all__ = [
     "TwinSpec",
     "builtin_names",
     "load_scenario",
+    "scenario_digest",
     "with_overrides",
     "with_run_options",
 ]
@@ -425,6 +426,16 @@ def load_scenario(name_or_path: str) -> Scenario:
     except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: cannot read ({err})") from None
     return parse_scenario(data, str(path), base_dir=str(path.parent))
+
+
+def scenario_digest(scenario: Scenario) -> str:
+    """SHA-256 of the scenario's fields as canonical JSON, without ``base_dir`` (where the file
+    was read from), so one scenario has one digest on any machine. Station files are named,
+    not hashed."""
+    import hashlib
+
+    text = scenario.model_dump_json(exclude={"base_dir"})
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def with_overrides(scenario: Scenario, **dotted: Any) -> Scenario:

@@ -40,7 +40,13 @@ def busy_tiny(**extra):
 def _continuation(sim: Simulation, policy, until: float) -> list[str]:
     n0 = len(sim.recorder.events)
     sim.advance(until, policy)
-    return [canonical_line(e) for e in sim.recorder.events[n0:] if e.kind not in HEADER]
+    return [canonical_line(_body(e)) for e in sim.recorder.events[n0:] if e.kind not in HEADER]
+
+
+def _body(e):
+    """A record without what depends on the records before the continuation (run_end's digest
+    of the whole trace)."""
+    return dataclasses.replace(e, trace_digest="") if e.kind == "run_end" else e
 
 
 def check_snapshot_at(sc, seed: int, t: float, policy_name: str = "greedy") -> Simulation:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -24,7 +25,11 @@ def _drive(physical: Simulation, twin: Twin, policy, until: float) -> None:
 
 
 def _lines(events, start=0):
-    return [canonical_line(e) for e in events[start:] if e.kind not in NOT_COMPARED]
+    return [
+        canonical_line(dataclasses.replace(e, trace_digest="") if e.kind == "run_end" else e)
+        for e in events[start:]
+        if e.kind not in NOT_COMPARED
+    ]
 
 
 @pytest.mark.parametrize("scenario", ["tiny", "gas_station"])
