@@ -187,7 +187,9 @@ class TraceTimeline:
         elif isinstance(ev, LegEnd):
             r = self.robots[ev.robot]
             if not r.legs:  # a leg already running when a resumed run's trace starts
-                r.legs.append(_Leg(self.t_start, Path.from_waypoints([(ev.x, ev.y), (ev.x, ev.y)]), 0.0))
+                r.legs.append(
+                    _Leg(self.t_start, Path.from_waypoints([(ev.x, ev.y), (ev.x, ev.y)]), 0.0)
+                )
                 r.leg_t.append(self.t_start)
             leg = r.legs[-1]
             leg.t1, leg.end, leg.distance_m = t, (ev.x, ev.y), ev.distance_m
