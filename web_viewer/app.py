@@ -19,6 +19,7 @@ import viser
 
 from desim.policy import available_policies
 
+from .auth import BadFrames, guarded_server
 from .frames import Frame, nearest_point, ray_to_ground
 from .layout import build_layout
 from .live import LiveRunner
@@ -44,9 +45,13 @@ def check_port(host: str, port: int) -> None:
             raise PortInUse(f"--port: {host}:{port} is in use ({err.strerror})") from None
 
 
-def _start_server(host: str, port: int) -> viser.ViserServer:
+def _start_server(host: str, port: int, token: str | None = None) -> viser.ViserServer:
     check_port(host, port)
-    with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: we print our own line
+    BadFrames.install()
+    with (
+        contextlib.redirect_stdout(io.StringIO()),  # viser's banner: we print our own line
+        guarded_server(token),
+    ):
         server = viser.ViserServer(host=host, port=port, verbose=False)
     if port and server.get_port() != port:  # taken between the check and the bind
         server.stop()
@@ -56,10 +61,18 @@ def _start_server(host: str, port: int) -> viser.ViserServer:
 
 class _Viewer:
     server: viser.ViserServer
+    token: str | None = None
 
     @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.server.get_port()}/"
+        """The address to open (with the token, when one is needed)."""
+        query = f"?token={self.token}" if self.token else ""
+        return f"http://{self.server.get_host()}:{self.server.get_port()}/{query}"
+
+    @property
+    def bad_frames(self) -> int:
+        """Browser connections dropped after a malformed websocket message (this process)."""
+        return BadFrames.install().count
 
     @property
     def clients(self) -> int:
@@ -67,11 +80,19 @@ class _Viewer:
 
 
 class LiveViewer(_Viewer):
-    """Serve ``runner``'s plant on ``host:port`` (port 0: a free one)."""
+    """Serve ``runner``'s plant on ``host:port`` (port 0: a free one); with ``token``, only
+    to a browser that opened :attr:`url` (see :mod:`web_viewer.auth`)."""
 
-    def __init__(self, runner: LiveRunner, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(
+        self,
+        runner: LiveRunner,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        token: str | None = None,
+    ):
         self.runner = runner
-        self.server = _start_server(host, port)
+        self.token = token
+        self.server = _start_server(host, port, token)
         plant = runner.plant
         self.layout = build_layout(plant.station)
         t0 = time.monotonic()
@@ -171,9 +192,11 @@ class ReplayViewer(_Viewer):
         speed: float = 60.0,
         frame_hz: float = 20.0,
         title: str = "",
+        token: str | None = None,
     ):
         self.timeline = timeline
-        self.server = _start_server(host, port)
+        self.token = token
+        self.server = _start_server(host, port, token)
         self.layout = build_layout(timeline.station)
         start = timeline.start
         t0 = time.monotonic()

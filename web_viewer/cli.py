@@ -25,6 +25,7 @@ from desim.trace_check import TraceCheck
 from planning import MapFormatError
 
 from .app import LiveViewer, PortInUse, ReplayViewer
+from .auth import is_loopback, new_token
 from .live import LiveRunner
 from .timeline import TraceTimeline
 
@@ -47,7 +48,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
     p.add_argument("--speed", type=float, default=60.0, help="simulated seconds per wall second")
-    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to serve on (default 127.0.0.1); any other needs the printed token URL",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="serve a non-loopback --host without a token (anyone who reaches it controls it)",
+    )
     p.add_argument("--port", type=int, default=8080, help="port to serve on (0: any free one)")
     p.add_argument("--trace", default=None, help="replay this JSONL trace instead of a live run")
     p.add_argument(
@@ -70,6 +80,20 @@ def _check(args: argparse.Namespace) -> None:
         raise ScenarioError(f"--ghost-threshold: {args.ghost_threshold:g} is negative")
 
 
+def _token(args: argparse.Namespace) -> str | None:
+    """A fresh token when the viewer is reachable from elsewhere (unless --insecure)."""
+    if is_loopback(args.host):
+        return None
+    if args.insecure:
+        print(
+            f"warning: --insecure: serving {args.host} without a token; anyone who can reach "
+            "the port can switch the allocator and raise alarms",
+            file=sys.stderr,
+        )
+        return None
+    return new_token()
+
+
 def _live(args: argparse.Namespace) -> LiveViewer:
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
     policy = args.policy or default_policy(scenario)
@@ -77,7 +101,7 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     runner = LiveRunner(
         scenario, policy, seed, speed=args.speed, ghost_threshold_m=args.ghost_threshold
     )
-    return LiveViewer(runner, args.host, args.port)
+    return LiveViewer(runner, args.host, args.port, token=_token(args))
 
 
 def load_timeline(
@@ -140,7 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for note in notes:
                 print(f"note: {note}", file=sys.stderr)
             viewer: LiveViewer | ReplayViewer = ReplayViewer(
-                timeline, args.host, args.port, speed=args.speed
+                timeline, args.host, args.port, speed=args.speed, token=_token(args)
             )
             what = f"replay of {args.trace}"
         else:
