@@ -49,6 +49,7 @@ MAX_NAME = 64  # characters of a scenario, kind, equipment or policy name
 MAX_FILE_NAME = 255  # characters of a station file name (one path component on most systems)
 MAX_HORIZON_S = 1.0e7  # about 116 days
 MAX_EXPECTED_TASKS = 1.0e6  # expected arrivals over the horizon
+MAX_STATION_FILE_BYTES = 64 * 2**20  # layouts and maps are far smaller
 MIN_STEP_S = 1.0  # shortest slot, 'wait', sync period, time between faults, repair (s)
 
 Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME, pattern=r"^[^\x00-\x1f\x7f]+$")]
@@ -357,13 +358,21 @@ class Scenario(_Frozen):
         field = "station.layout" if kind == "layouts" else "station.map"
         candidate = FsPath(self.base_dir, name) if self.base_dir else FsPath(name)
         shipped = resources.files("desim") / "data" / kind / name
+        found, size = None, 0
         try:
-            if candidate.is_file():
-                return candidate
-            if shipped.is_file():
-                return FsPath(str(shipped))
+            for path in (candidate, FsPath(str(shipped))):
+                if path.is_file():
+                    found, size = path, path.stat().st_size
+                    break
         except (OSError, ValueError) as err:  # a name too long, a NUL byte
             raise ScenarioError(f"{field}: cannot look up file {excerpt(name)} ({err})") from None
+        if found is not None:
+            if size > MAX_STATION_FILE_BYTES:
+                raise ScenarioError(
+                    f"{field}: file {excerpt(name)} is larger than {MAX_STATION_FILE_BYTES} "
+                    "bytes, not a station file"
+                )
+            return found
         raise ScenarioError(
             f"{field}: file {excerpt(name)} not found (looked in {excerpt(str(candidate))} "
             f"and shipped {kind})"

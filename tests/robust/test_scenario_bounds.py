@@ -139,3 +139,13 @@ def test_cli_refuses_a_bad_scenario_file_with_status_2(tmp_path, capsys):
     assert main(["--scenario", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "robots.count" in err and err.count("\n") == 1
+
+
+def test_a_huge_station_file_is_refused_before_reading(tmp_path, monkeypatch):
+    import desim.scenario as scenario_module
+
+    monkeypatch.setattr(scenario_module, "MAX_STATION_FILE_BYTES", 100)
+    (tmp_path / "big.txt").write_text("#" * 500)
+    sc = with_overrides(tiny(), **{"station.layout": str(tmp_path / "big.txt")})
+    with pytest.raises(ScenarioError, match="larger than 100 bytes"):
+        sc.resolve(sc.station.layout, "layouts")
