@@ -194,8 +194,15 @@ class Twin:
         if due:
             self._pending.append((now + self.spec.sync_latency_s, self.physical.snapshot()))
             if self.spec.sync_s is not None:
-                while self.next_sync_t <= now:
+                for _ in range(64):  # as before for a few periods; a long gap is jumped
+                    if self.next_sync_t > now:
+                        break
                     self.next_sync_t += self.spec.sync_s
+                else:
+                    skipped = math.floor((now - self.next_sync_t) / self.spec.sync_s) + 1
+                    self.next_sync_t += max(skipped, 0) * self.spec.sync_s
+                    while self.next_sync_t <= now:  # rounding: at most a step or two
+                        self.next_sync_t += self.spec.sync_s
         while self._pending and self._pending[0][0] <= now:
             _, snapshot = self._pending.popleft()
             self._deliver(snapshot, now)

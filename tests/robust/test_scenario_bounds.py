@@ -149,3 +149,22 @@ def test_a_huge_station_file_is_refused_before_reading(tmp_path, monkeypatch):
     sc = with_overrides(tiny(), **{"station.layout": str(tmp_path / "big.txt")})
     with pytest.raises(ScenarioError, match="larger than 100 bytes"):
         sc.resolve(sc.station.layout, "layouts")
+
+
+def test_the_twin_jumps_over_sync_periods_of_a_long_gap():
+    from desim.twin import Twin
+
+    sc = tiny(
+        **{
+            "twin.sync_s": 1.0,
+            "tasks.routine_rate_per_min": 0.0,
+            "tasks.emergent.rate_per_min": 0.0,
+        }
+    )
+    physical = Simulation(sc, seed=1)
+    policy = make_policy("greedy", sc)
+    twin = Twin(physical, policy)
+    physical.run_until_decision(until=1000.25)  # nothing happens: one gap of 1000 periods
+    twin.tick()
+    assert physical.env.now < twin.next_sync_t <= physical.env.now + 1.0
+    assert twin.next_sync_t == pytest.approx(1001.0)
