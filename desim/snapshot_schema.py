@@ -196,7 +196,7 @@ def _cell(value: Any, where: str) -> tuple[int, int]:
     return (_int(p[0], f"{where}[0]", 0, 10**6), _int(p[1], f"{where}[1]", 0, 10**6))
 
 
-def _robot(rs: Any, i: int, t: float, n_robots: int) -> dict[str, Any]:
+def _robot(rs: Any, i: int, t: float) -> dict[str, Any]:
     where = f"robots[{i}]"
     _keys(rs, where, _ROBOT)
     status = rs["status"]
@@ -287,7 +287,7 @@ def check_snapshot_dict(data: Any) -> None:
     if not robots_data:
         raise _fail("robots", "no robot")
     n = len(robots_data)
-    robots = [_robot(rs, i, t, n) for i, rs in enumerate(robots_data)]
+    robots = [_robot(rs, i, t) for i, rs in enumerate(robots_data)]
     tasks = [_task(ts, k, t, n) for k, ts in enumerate(_list(data["tasks"], "tasks"))]
     by_id: dict[int, dict[str, Any]] = {}
     for k, task in enumerate(tasks):
