@@ -7,7 +7,8 @@ Each kind starts from a valid input and mutates it (fields set to junk, numbers 
 lines dropped, duplicated, swapped or cut, bytes flipped), ``--n`` inputs per kind, each drawn
 from ``random.Random(f"{seed}:{kind}:{i}")`` so a round repeats exactly. Every input goes
 through the path the command line takes, in a worker process with a per-input ``--timeout``
-(a worker that overruns is killed and counted as a hang):
+(a worker that overruns is killed and counted as a hang; a worker imports everything and
+builds its valid inputs before the clock of its first input starts):
 
 - ``scenario``: a TOML file (written with tomli-w, or its text cut or edited) run by
   ``desim.cli.main([--scenario F --json --horizon-slots K])`` with K slots covering at most one
@@ -188,6 +189,17 @@ class Bases:
         self._trace: list[str] | None = None
         self._snapshot: tuple[Any, dict] | None = None
         self._checkpoint: dict | None = None
+
+    def warm(self) -> None:
+        """Build every base and import every module a case uses, before any input is timed."""
+        import tomli_w  # noqa: F401
+
+        import agents.learned_policy  # noqa: F401
+        import web_viewer.cli  # noqa: F401
+
+        self.trace_lines()
+        self.snapshot()
+        self.checkpoint()
 
     def trace_lines(self) -> list[str]:
         if self._trace is None:
@@ -469,6 +481,8 @@ def _worker(conn: Any, seed: int) -> None:
     warnings.simplefilter("ignore")
     work = Path(tempfile.mkdtemp(prefix="gastwin-fuzz-"))
     bases = Bases(work)
+    bases.warm()
+    conn.send("ready")  # the per-input clock starts only now (imports and bases are slow)
     while True:
         job = conn.recv()
         if job is None:
@@ -492,10 +506,13 @@ class Pool:
         self.ctx = mp.get_context("spawn")
         self.slots = [self._spawn() for _ in range(workers)]
 
-    def _spawn(self) -> tuple[Any, Any]:
+    def _spawn(self, ready_timeout: float = 600.0) -> tuple[Any, Any]:
         parent, child = self.ctx.Pipe()
         proc = self.ctx.Process(target=_worker, args=(child, self.seed), daemon=True)
         proc.start()
+        if not parent.poll(ready_timeout) or parent.recv() != "ready":
+            proc.kill()
+            raise RuntimeError("a fuzz worker did not start")
         return proc, parent
 
     def run(self, jobs: list[tuple[str, int]], timeout: float, report) -> None:
