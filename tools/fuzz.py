@@ -113,7 +113,7 @@ def mutate_tree(data: Any, rng: random.Random, junk: list[Any] = JUNK) -> Any:
         elif op == 1 and number:
             node[key] = type(old)(old * rng.choice([-1, 0, 2, 10, 1000, 1e6])) + rng.choice([0, 1])
         elif op == 2 and isinstance(node, dict):
-            node[f"extra_{rng.randrange(100)}"] = rng.choice(junk)
+            node[f"extra_{rng.randrange(100)}"] = copy.deepcopy(rng.choice(junk))
         else:
             node[key] = copy.deepcopy(rng.choice(junk))
     return out
