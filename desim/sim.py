@@ -36,7 +36,7 @@ from desim.epochs import Epochs
 from desim.queues import EnergyDeficit, QueueState, TaskQueue
 from desim.records import Counters, RobotRecord, Status, Task, TaskState
 from desim.rng import stream
-from desim.scenario import Scenario
+from desim.scenario import Scenario, scenario_digest
 from desim.snapshot import Snapshot, restore_into, take_snapshot
 from desim.station import StationMap, build_station
 from desim.trace import (
@@ -164,6 +164,7 @@ class Simulation(Activities, Epochs):
                 sc.lyapunov.time_weight_wh_per_min,
                 sc.energy.budget_wh_per_slot,
                 self.physical,
+                scenario_digest=scenario_digest(sc),
             )
         )
 
@@ -327,6 +328,8 @@ class Simulation(Activities, Epochs):
             return
         if task.deadline_t >= self.horizon_s:
             return
+        if task.deadline_t < self.env.now:
+            return  # restored past its deadline: the original plant's watch has already fired
         ev = self.env.at(task.deadline_t, ORDER_ARRIVAL + 2)
         task_id = task.id
         ev.callbacks.append(lambda _ev: self._drop_if_waiting(task_id))
