@@ -101,8 +101,12 @@ def _check_fields(path: FsPath, data: dict[str, Any]) -> None:
     _int_field(path, data, "n_actions", 2, MAX_ACTIONS)
     _int_field(path, data, "hidden", 1, MAX_HIDDEN)
     net = data.get("net")
-    if net not in (None, "slot", "mlp"):
-        raise CheckpointError(f"{path}: field 'net' is {str(net)[:40]!r}, expected 'slot' or none")
+    if net not in (None, "slot", "mlp", "set"):
+        raise CheckpointError(
+            f"{path}: field 'net' is {str(net)[:40]!r}, expected 'slot', 'set' or none"
+        )
+    if net == "set":
+        _check_set_fields(path, data)
     if net == "slot":
         layout = data.get("layout")
         if (
@@ -130,6 +134,30 @@ def _check_fields(path: FsPath, data: dict[str, Any]) -> None:
         raise CheckpointError(f"{path}: has neither 'actor' nor 'q' weights")
 
 
+def _check_set_fields(path: FsPath, data: dict[str, Any]) -> None:
+    """The set network's layout [max_robots, slots, robot, task, global features], width and
+    depth (agents.set_net): whole numbers in range that describe the observation size."""
+    layout = data.get("layout")
+    if (
+        not isinstance(layout, list | tuple)
+        or len(layout) != 5
+        or any(isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= 4096 for v in layout)
+        or layout[4] + layout[0] * layout[2] + layout[1] * layout[3] != data["obs_dim"]
+        or layout[1] + 2 != data["n_actions"]
+    ):
+        raise CheckpointError(
+            f"{path}: field 'layout' does not describe a set observation of size "
+            f"{data['obs_dim']} and {data['n_actions']} actions"
+        )
+    for name in ("d_model", "layers"):
+        if name not in data:
+            raise CheckpointError(f"{path}: missing field '{name}'")
+    _int_field(path, data, "d_model", 4, MAX_HIDDEN)
+    _int_field(path, data, "layers", 1, 16)
+    if data["d_model"] % 4:
+        raise CheckpointError(f"{path}: field 'd_model' is {data['d_model']}, not a multiple of 4")
+
+
 def _expected_shapes(data: dict[str, Any]) -> dict[str, dict[str, tuple[int, ...]]]:
     """The state-dict shapes of the networks the fields describe (nothing allocated)."""
     import torch
@@ -137,6 +165,20 @@ def _expected_shapes(data: dict[str, Any]) -> dict[str, dict[str, tuple[int, ...
     from agents.networks import ObsLayout, SlotScorer, mlp
 
     hidden, obs, n = data["hidden"], data["obs_dim"], data["n_actions"]
+    if data.get("net") == "set":
+        from agents.set_net import SetCritic, SetScorer
+        from agents.set_obs import SetLayout
+
+        lay = SetLayout(*data["layout"])
+        with torch.device("meta"):
+            actor = SetScorer(lay, data["d_model"], data["layers"])
+            set_critic = SetCritic(lay, data["d_model"], data["layers"])
+        shapes = {k: tuple(v.shape) for k, v in actor.state_dict().items()}
+        return {
+            "actor": shapes,
+            "q": shapes,
+            "critic": {k: tuple(v.shape) for k, v in set_critic.state_dict().items()},
+        }
     with torch.device("meta"):
         if data.get("net") == "slot":
             scorer = SlotScorer(ObsLayout(*data["layout"]), hidden)
