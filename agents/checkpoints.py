@@ -11,6 +11,7 @@ line naming the file and what is wrong, never an error from deep inside torch.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -48,9 +49,13 @@ _WEIGHTS = ("actor", "critic", "q")
 
 
 def load_checkpoint(
-    path: str | FsPath, *, obs_dim: int | None = None, n_actions: int | None = None
+    path: str | FsPath,
+    *,
+    obs_dim: int | Callable[[dict[str, Any]], int | None] | None = None,
+    n_actions: int | None = None,
 ) -> dict[str, Any]:
-    """Load and validate a checkpoint; ``obs_dim`` / ``n_actions``: what the scenario needs.
+    """Load and validate a checkpoint; ``obs_dim`` / ``n_actions``: what the scenario needs
+    (``obs_dim`` may be a function of the checkpoint's fields: the size depends on its net).
 
     Everything is checked before any network is built: the fields' types and ranges (sizes
     capped), ``args`` (JSON of an object), the weights' names and shapes against the network
@@ -76,6 +81,8 @@ def load_checkpoint(
     if data["format"] != FORMAT:
         raise CheckpointError(f"{path}: format {str(data['format'])[:40]!r}, expected '{FORMAT}'")
     _check_fields(path, data)
+    if callable(obs_dim):
+        obs_dim = obs_dim(data)
     if obs_dim is not None and data["obs_dim"] != obs_dim:
         raise CheckpointError(
             f"{path}: made for observations of size {data['obs_dim']}, the scenario has {obs_dim}"

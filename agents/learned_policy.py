@@ -66,12 +66,13 @@ class LearnedPolicy:
     ):
         self.path = FsPath(checkpoint)
         n_actions = scenario.tasks.candidates + 2
-        data = load_checkpoint(self.path)
-        self._observe = self._observer(data, scenario)  # checks the observation's shape
-        if data["n_actions"] != n_actions:
-            raise CheckpointError(
-                f"{self.path}: made for {data['n_actions']} actions, the scenario has {n_actions}"
-            )
+        slot_size = observation_size(scenario)
+        data = load_checkpoint(
+            self.path,
+            obs_dim=lambda d: None if d.get("net") == "set" else slot_size,
+            n_actions=n_actions,
+        )
+        self._observe = self._observer(data, scenario)  # a set net: checks its layout
         key = "actor" if "actor" in data else "q"
         if key not in data:
             raise CheckpointError(f"{self.path}: has neither 'actor' nor 'q' weights")
@@ -116,12 +117,6 @@ class LearnedPolicy:
                 )
             observer = SetObserver(layout)
             return lambda d, mask: observer(d, mask)
-        size = observation_size(scenario)
-        if data["obs_dim"] != size:
-            raise CheckpointError(
-                f"{self.path}: made for observations of size {data['obs_dim']}, the scenario "
-                f"has {size}"
-            )
         return lambda d, _mask: observe(d)
 
     def reset(self, seed: int) -> None:
