@@ -54,8 +54,8 @@ _COUNTERS = {
     "generated": "id",
     "completed": "id",
     "energy_wh": "nonneg",
-    "_backlog_min": "nonneg",
-    "_backlog_t": "past",
+    "backlog_min": "nonneg",
+    "backlog_t": "past",
     "finished": "bool",
     "decisions": "id",
 }

@@ -442,11 +442,12 @@ def load_scenario(name_or_path: str) -> Scenario:
 
 def scenario_digest(scenario: Scenario) -> str:
     """SHA-256 of the scenario's fields as canonical JSON, without ``base_dir`` (where the file
-    was read from), so one scenario has one digest on any machine. Station files are named,
-    not hashed."""
+    was read from), so one scenario has one digest on any machine, nor
+    ``station.field_cache_mib`` (a memory budget of the distance-field cache, which changes
+    no result). Station files are named, not hashed."""
     import hashlib
 
-    text = scenario.model_dump_json(exclude={"base_dir"})
+    text = scenario.model_dump_json(exclude={"base_dir": True, "station": {"field_cache_mib"}})
     return hashlib.sha256(text.encode()).hexdigest()
 
 
