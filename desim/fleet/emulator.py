@@ -1,0 +1,527 @@
+"""The plant's robots as VDA 5050 AGVs, without a broker.
+
+:class:`EmulatedAgv` executes orders node by node: it drives each edge at the plant's speed
+(nominal speed times the scenario's bias and a per-order noise factor, as the plant draws per
+leg), spends the plant's energy per metre, idle power when standing, the task's inspection
+energy over its service time, charges at ``robots.charge_w`` until full after ``startCharging``,
+and fails with the scenario's MTBF (a FATAL error for ``faults.repair_s``; an empty battery is
+swapped during that repair). It accepts an order whose first node lies within its allowed
+deviation of where it stands, rejects others with an ``orderError``, and obeys the instant
+actions ``cancelOrder``, ``startCharging`` and ``stopCharging``.
+
+:class:`FleetEmulator` holds the fleet and the station's alarm system (the plant's emergent
+arrivals for the seed, :class:`~desim.fleet.common.TaskSchedule`), and turns time into
+messages: a state on every change and at least every ``state_period_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import ValidationError
+
+from desim.fleet.common import (
+    ALARM_TOPIC,
+    INTERFACE,
+    MANUFACTURER,
+    MAP_ID,
+    Outgoing,
+    SimClock,
+    TaskSchedule,
+    agv_serials,
+    only_alarms,
+    topic,
+)
+from desim.fleet.messages import (
+    ActionState,
+    AgvPosition,
+    BatteryState,
+    Connection,
+    EdgeState,
+    Error,
+    InstantActions,
+    NodeState,
+    Order,
+    SafetyState,
+    State,
+    Velocity,
+    dump,
+    iso_timestamp,
+)
+from desim.rng import stream
+from desim.scenario import Scenario
+from desim.station import StationMap, build_station
+
+__all__ = ["EmulatedAgv", "FleetEmulator"]
+
+
+@dataclass
+class _Running:
+    action_id: str
+    kind: str
+    end_t: float
+    wh_per_s: float
+
+
+@dataclass
+class EmulatedAgv:
+    """One AGV. Positions m, battery Wh, times simulated s."""
+
+    serial: str
+    index: int
+    scenario: Scenario
+    x: float
+    y: float
+    battery_wh: float
+    seed: int
+    theta: float = 0.0
+    t: float = 0.0
+    order: Order | None = None
+    order_update: int = 0
+    last_node: str = ""
+    last_seq: int = 0
+    next_node: int = 0  # index into order.nodes of the node being driven to
+    action_status: dict[str, str] = field(default_factory=dict)
+    action_type: dict[str, str] = field(default_factory=dict)
+    running: _Running | None = None
+    charging: bool = False
+    driving: bool = False
+    speed_mps: float = 0.0
+    wh_per_m: float = 0.0
+    fault_until: float = -math.inf
+    next_fault_t: float = math.inf
+    errors: list[Error] = field(default_factory=list)
+    changed: bool = True
+    distance_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        self._noise = stream(self.seed, "noise", self.index)
+        self._faults = stream(self.seed, "faults", self.index)
+        mtbf = self.scenario.faults.mtbf_s
+        if mtbf is not None:
+            self.next_fault_t = float(self._faults.exponential(mtbf))
+
+    # ------------------------------------------------------------------ orders
+    def accept_order(self, order: Order) -> bool:
+        """Take ``order`` (an update of the current one, or a new one once this is done)."""
+        if self.faulted:
+            return self._reject(order, "AGV is faulted")
+        if self.order is not None and order.orderId == self.order.orderId:
+            if order.orderUpdateId <= self.order_update:
+                return True  # a resend or duplicate of what runs: nothing to do
+            return self._reject(order, "order updates are not supported by the emulator")
+        if self.order is not None and self._active():
+            return self._reject(order, "an order is still running (cancel it first)")
+        first = order.nodes[0]
+        pos = first.nodePosition
+        if pos is not None:
+            dev = pos.allowedDeviationXy if pos.allowedDeviationXy is not None else 0.5
+            if math.hypot(pos.x - self.x, pos.y - self.y) > dev + 1e-6:
+                return self._reject(order, "first node is not where the AGV stands")
+        if any(n.nodePosition is None for n in order.nodes):
+            return self._reject(order, "nodes without position")
+        self.errors = [e for e in self.errors if e.errorType != "orderError"]
+        self.order, self.order_update = order, order.orderUpdateId
+        self.next_node = 0
+        for n in order.nodes:
+            for a in n.actions:
+                self.action_status[a.actionId] = "WAITING"
+                self.action_type[a.actionId] = a.actionType
+        self._draw_leg_noise()
+        self.changed = True
+        self._arrive(0)
+        return True
+
+    def _reject(self, order: Order, why: str) -> bool:
+        self.errors = [e for e in self.errors if e.errorType != "orderError"]
+        self.errors.append(
+            Error(
+                errorType="orderError",
+                errorLevel="WARNING",
+                errorDescription=f"order {order.orderId}: {why}",
+            )
+        )
+        self.changed = True
+        return False
+
+    def _draw_leg_noise(self) -> None:
+        sc = self.scenario
+        eps_v, eps_e = self._noise.normal(0.0, 1.0, size=2)
+        self.speed_mps = float(
+            sc.robots.speed_mps
+            * (1 + sc.noise.speed_bias)
+            * max(0.2, 1 + sc.noise.speed_noise * eps_v)
+        )
+        self.wh_per_m = float(
+            sc.robots.move_wh_per_m
+            * (1 + sc.noise.energy_bias)
+            * max(0.2, 1 + sc.noise.energy_noise * eps_e)
+        )
+
+    def _active(self) -> bool:
+        if self.order is None:
+            return False
+        return (
+            self.next_node < len(self.order.nodes)
+            or self.running is not None
+            or any(s in ("WAITING", "RUNNING", "INITIALIZING") for s in self.action_status.values())
+        )
+
+    @property
+    def faulted(self) -> bool:
+        return self.t < self.fault_until
+
+    def _arrive(self, i: int) -> None:
+        """Node ``i`` reached: it becomes the last node; start its actions."""
+        node = self.order.nodes[i]  # type: ignore[union-attr]
+        self.last_node, self.last_seq = node.nodeId, node.sequenceId
+        self.next_node = i + 1
+        self.changed = True
+        for a in node.actions:
+            self._start_action(a.actionId, a.actionType, a)
+
+    def _start_action(self, action_id: str, kind: str, action=None) -> None:
+        sc = self.scenario
+        if kind == "inspect":
+            nominal = float(action.parameter("serviceTime", 0.0)) if action is not None else 0.0
+            kind_name = action.parameter("kind", "") if action is not None else ""
+            wh = (
+                sc.tasks.emergent.inspect_wh
+                if kind_name == "alarm"
+                else (sc.tasks.kinds[kind_name].inspect_wh if kind_name in sc.tasks.kinds else 0.0)
+            )
+            eps = float(self._noise.normal())
+            service = max(nominal, 0.0) * max(0.2, 1 + sc.noise.service_noise * eps)
+            self.running = _Running(
+                action_id, kind, self.t + service, wh / service if service > 0 else 0.0
+            )
+            self.action_status[action_id] = "RUNNING"
+            if service <= 0:
+                self._finish_running()
+        elif kind == "startCharging":
+            self.charging = True
+            self.action_status[action_id] = "FINISHED"
+        elif kind == "stopCharging":
+            self.charging = False
+            self.action_status[action_id] = "FINISHED"
+        else:
+            self.action_status[action_id] = "FAILED"
+        self.changed = True
+
+    def _finish_running(self) -> None:
+        run = self.running
+        assert run is not None
+        self.action_status[run.action_id] = "FINISHED"
+        self.running = None
+        self.changed = True
+
+    def instant(self, msg: InstantActions) -> None:
+        for a in msg.actions:
+            self.action_type[a.actionId] = a.actionType
+            if a.actionType == "cancelOrder":
+                self._cancel()
+                self.action_status[a.actionId] = "FINISHED"
+            elif a.actionType in ("startCharging", "stopCharging"):
+                self._start_action(a.actionId, a.actionType, a)
+            else:
+                self.action_status[a.actionId] = "FAILED"
+            self.changed = True
+
+    def _cancel(self) -> None:
+        """Stop where it is; the order's unfinished actions fail; its nodes are dropped."""
+        if self.running is not None:
+            self.action_status[self.running.action_id] = "FAILED"
+            self.running = None
+        for aid, s in self.action_status.items():
+            if s in ("WAITING", "RUNNING", "INITIALIZING"):
+                self.action_status[aid] = "FAILED"
+        if self.order is not None:
+            self.next_node = len(self.order.nodes)
+        self.driving = False
+        self.changed = True
+
+    # ------------------------------------------------------------------ time
+    def advance(self, t: float) -> None:
+        """Run this AGV to simulated time ``t``."""
+        while self.t < t - 1e-12:
+            if self.faulted:
+                step_end = min(t, self.fault_until)
+                self.t = step_end
+                if not self.faulted:
+                    self._repaired()
+                continue
+            if self.t >= self.next_fault_t:
+                self._fail("robotFault")
+                continue
+            horizon = min(t, self.next_fault_t)
+            if self.running is not None:
+                end = min(horizon, self.running.end_t)
+                self._spend(self.running.wh_per_s * (end - self.t))
+                self.t = end
+                if self.running is not None and self.t >= self.running.end_t - 1e-12:
+                    self._finish_running()
+                continue
+            if self.order is not None and self.next_node < len(self.order.nodes):
+                self._drive(horizon)
+                continue
+            self._stand(horizon)
+
+    def _drive(self, until: float) -> None:
+        target = self.order.nodes[self.next_node].nodePosition  # type: ignore[union-attr]
+        dx, dy = target.x - self.x, target.y - self.y
+        dist = math.hypot(dx, dy)
+        if not self.driving:
+            self.driving = True
+            self.changed = True
+        if dist > 1e-9:
+            self.theta = math.atan2(dy, dx)
+        reach = self.battery_wh / self.wh_per_m if self.wh_per_m > 0 else math.inf
+        step = min(dist, self.speed_mps * (until - self.t), reach)
+        if step < dist:
+            frac = step / dist
+            self.x += dx * frac
+            self.y += dy * frac
+            self.t = until if step < reach else self.t + step / self.speed_mps
+        else:
+            self.x, self.y = target.x, target.y
+            self.t += dist / self.speed_mps
+        self.distance_m += step
+        self._spend(self.wh_per_m * step)
+        if self.battery_wh <= 1e-9 and step < dist:
+            self._fail("batteryEmpty")
+            return
+        if step >= dist - 1e-12:
+            self._arrive(self.next_node)
+            if self.next_node >= len(self.order.nodes):  # type: ignore[union-attr]
+                self.driving = False
+                self.changed = True
+
+    def _stand(self, until: float) -> None:
+        sc = self.scenario.robots
+        dt = until - self.t
+        if self.charging:
+            need_s = (sc.battery_wh - self.battery_wh) / sc.charge_w * 3600.0
+            if need_s <= dt:
+                self.battery_wh = sc.battery_wh
+                self.t += need_s
+                self.charging = False  # full: charging ends by itself, as in the plant
+                self.changed = True
+            else:
+                self.battery_wh += sc.charge_w * dt / 3600.0
+                self.t = until
+            return
+        self._spend(sc.idle_w * dt / 3600.0)
+        self.t = until
+
+    def _spend(self, wh: float) -> None:
+        self.battery_wh = max(self.battery_wh - wh, 0.0)
+
+    def _fail(self, cause: str) -> None:
+        self._cancel()
+        self.charging = False
+        self.fault_until = self.t + self.scenario.faults.repair_s
+        self.errors.append(
+            Error(errorType=cause, errorLevel="FATAL", errorDescription=f"{cause}: repair")
+        )
+        mtbf = self.scenario.faults.mtbf_s
+        if mtbf is not None:
+            self.next_fault_t = self.fault_until + float(self._faults.exponential(mtbf))
+        else:
+            self.next_fault_t = math.inf
+        self.changed = True
+
+    def _repaired(self) -> None:
+        if any(e.errorType == "batteryEmpty" for e in self.errors):
+            self.battery_wh = self.scenario.robots.battery_wh
+        self.errors = [e for e in self.errors if e.errorLevel != "FATAL"]
+        self.changed = True
+
+    # ------------------------------------------------------------------ report
+    def state(self, header: dict) -> State:
+        o = self.order
+        nodes, edges = [], []
+        if o is not None and self.next_node < len(o.nodes):
+            nodes = [
+                NodeState(
+                    nodeId=n.nodeId,
+                    sequenceId=n.sequenceId,
+                    released=n.released,
+                    nodePosition=n.nodePosition,
+                )
+                for n in o.nodes[self.next_node :]
+            ]
+            edges = [
+                EdgeState(edgeId=e.edgeId, sequenceId=e.sequenceId, released=e.released)
+                for e in o.edges
+                if e.sequenceId > self.last_seq
+            ]
+        cap = self.scenario.robots.battery_wh
+        v = self.speed_mps if self.driving else 0.0
+        return State(
+            **header,
+            orderId=o.orderId if o is not None else "",
+            orderUpdateId=self.order_update,
+            lastNodeId=self.last_node,
+            lastNodeSequenceId=self.last_seq,
+            nodeStates=nodes,
+            edgeStates=edges,
+            driving=self.driving,
+            actionStates=[
+                ActionState(actionId=a, actionStatus=s, actionType=self.action_type.get(a))
+                for a, s in self.action_status.items()
+            ],
+            batteryState=BatteryState(
+                batteryCharge=100.0 * self.battery_wh / cap,
+                charging=self.charging,
+                reach=self.battery_wh / self.scenario.robots.move_wh_per_m,
+            ),
+            operatingMode="AUTOMATIC",
+            errors=list(self.errors),
+            safetyState=SafetyState(),
+            agvPosition=AgvPosition(
+                x=self.x, y=self.y, theta=self.theta, mapId=MAP_ID, positionInitialized=True
+            ),
+            velocity=Velocity(vx=v, vy=0.0, omega=0.0),
+            distanceSinceLastNode=0.0,
+        )
+
+    def forget_finished(self, keep: int = 16) -> None:
+        """Drop the oldest FINISHED/FAILED action states beyond ``keep`` of them."""
+        done = [a for a, s in self.action_status.items() if s in ("FINISHED", "FAILED")]
+        for a in done[:-keep] if len(done) > keep else []:
+            del self.action_status[a]
+            self.action_type.pop(a, None)
+
+
+def _bus_stream(seed: int) -> np.random.Generator:
+    """The emulator's lossy-link stream: spawn key 100, outside :data:`desim.rng.STREAMS`
+    (whose indices stay the plant's), so drops and duplicates never move the plant's numbers."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(100,))))
+
+
+class FleetEmulator:
+    """The fleet of ``scenario`` as AGVs ``agv0..`` plus the station's alarm system.
+
+    ``drop``: probability that an incoming order/instant action or an outgoing state is lost;
+    ``duplicate``: probability that an outgoing message is sent twice (both from the ``bus``
+    RNG stream, so a run repeats)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        seed: int,
+        clock: SimClock,
+        *,
+        station: StationMap | None = None,
+        manufacturer: str = MANUFACTURER,
+        state_period_s: float = 1.0,
+        drop: float = 0.0,
+        duplicate: float = 0.0,
+        alarms: bool = True,
+    ):
+        self.scenario = scenario
+        self.clock = clock
+        self.station = station if station is not None else build_station(scenario)
+        self.manufacturer = manufacturer
+        self.state_period_s = state_period_s
+        self.drop, self.duplicate = drop, duplicate
+        self._bus_rng = _bus_stream(seed)
+        grid = self.station.grid
+        sc = scenario.robots
+        self.agvs: list[EmulatedAgv] = []
+        for i, serial in enumerate(agv_serials(sc.count)):
+            dock = self.station.docks[i % len(self.station.docks)]
+            x, y = grid.cell_center_xy(dock)
+            agv = EmulatedAgv(
+                serial, i, scenario, x, y, sc.battery_wh * sc.initial_battery_frac, seed
+            )
+            agv.last_node = f"c{dock[0]}-{dock[1]}"
+            self.agvs.append(agv)
+        self._by_serial = {a.serial: a for a in self.agvs}
+        self._last_sent = [-math.inf] * len(self.agvs)
+        self._header_id: Counter[str] = Counter()
+        self.schedule = TaskSchedule(only_alarms(scenario), seed, self.station) if alarms else None
+        self.counts: Counter[str] = Counter()
+        self.now = 0.0
+
+    def header(self, agv: EmulatedAgv, sub: str) -> dict:
+        key = f"{agv.serial}/{sub}"
+        hid = self._header_id[key]
+        self._header_id[key] += 1
+        return {
+            "headerId": hid,
+            "timestamp": iso_timestamp(self.clock.wall(self.now)),
+            "manufacturer": self.manufacturer,
+            "serialNumber": agv.serial,
+        }
+
+    def connection(self, agv: EmulatedAgv, state: str = "ONLINE") -> Outgoing:
+        msg = Connection(**self.header(agv, "connection"), connectionState=state)
+        return Outgoing(topic(self.manufacturer, agv.serial, "connection"), dump(msg), "connection")
+
+    def receive(self, topic_: str, payload: bytes) -> None:
+        """An order or instant actions for one of the AGVs (bad messages are counted)."""
+        parts = topic_.split("/")
+        if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE or parts[3] not in self._by_serial:
+            self.counts["rejected"] += 1
+            return
+        if self.drop and self._bus_rng.random() < self.drop:
+            self.counts["dropped_in"] += 1
+            return
+        agv = self._by_serial[parts[3]]
+        try:
+            data = json.loads(payload)
+            if parts[4] == "order":
+                msg = Order.model_validate(data)
+                self.counts["orders"] += 1
+                if not agv.accept_order(msg):
+                    self.counts["orders_rejected"] += 1
+            elif parts[4] == "instantActions":
+                agv.instant(InstantActions.model_validate(data))
+                self.counts["instant_actions"] += 1
+            else:
+                self.counts["ignored"] += 1
+        except (ValueError, ValidationError):
+            self.counts["rejected"] += 1
+
+    def step(self, now: float) -> list[Outgoing]:
+        """Run every AGV to ``now``; the states due (changed, or older than the period) and
+        the alarms that arose."""
+        self.now = max(self.now, now)
+        out: list[Outgoing] = []
+        if self.schedule is not None:
+            for ev in self.schedule.advance(self.now):
+                payload = json.dumps(
+                    {
+                        "point": ev.point,
+                        "kind": "alarm",
+                        "priority": ev.priority,
+                        "deadline_s": self.scenario.tasks.emergent.deadline_s,
+                        "timestamp": iso_timestamp(self.clock.wall(ev.t)),
+                    }
+                ).encode()
+                out.append(Outgoing(ALARM_TOPIC, payload, "alarm"))
+                self.counts["alarms"] += 1
+        for i, agv in enumerate(self.agvs):
+            agv.advance(self.now)
+            if agv.changed or self.now - self._last_sent[i] >= self.state_period_s:
+                agv.changed = False
+                self._last_sent[i] = self.now
+                agv.forget_finished()
+                msg = agv.state(self.header(agv, "state"))
+                if self.drop and self._bus_rng.random() < self.drop:
+                    self.counts["dropped_out"] += 1
+                    continue
+                o = Outgoing(topic(self.manufacturer, agv.serial, "state"), dump(msg), "state")
+                out.append(o)
+                if self.duplicate and self._bus_rng.random() < self.duplicate:
+                    out.append(o)
+                    self.counts["duplicated"] += 1
+        return out
+
+    def positions(self) -> np.ndarray:
+        return np.array([(a.x, a.y) for a in self.agvs])

@@ -1,0 +1,818 @@
+"""Master control's state logic, without a broker: a twin of the fleet fed by VDA 5050 messages.
+
+:class:`MasterCore` takes messages in (:meth:`~MasterCore.receive`: topic, raw payload) and
+gives messages out (a list of :class:`Outgoing`); :meth:`~MasterCore.tick` brings it to a
+simulated instant. It keeps:
+
+- the **tasks**: routine ones from the scenario's schedule (the same arrivals the plant draws
+  for the seed, :class:`~desim.fleet.common.TaskSchedule`), alarms from the alarm topic, in the
+  plant's multi-level queue; each is completed by the FINISHED ``inspect`` action that names it;
+- the **twin of each AGV** (:class:`AgvTwin`): position, heading, battery, what it runs, and a
+  prediction of its position between reports (along the order's path at the calibrated speed);
+  the error of that prediction at each report is the twin's tracking error;
+- a :class:`desim.twin.Calibrator` fed with the legs and inspections the reports show, whose
+  estimates the allocators see.
+
+At a decision epoch (an AGV free and tasks waiting, as in the plant) it builds the plant's own
+:class:`~desim.decision.Decision` through a :class:`~desim.sim.Simulation` set to the fleet's
+state (:mod:`desim.fleet.decide`), asks the policy, and turns the answer into an order.
+
+Faults on the bus: an AGV whose connection breaks (last will), whose state goes stale or that
+reports a FATAL error is faulted: its task goes back to the queue; a fresh state recovers it
+(and reclaims the task if the AGV still runs it and nobody took it). Duplicate, late or
+out-of-order messages (headerId, timestamp) are ignored and counted; messages that do not parse,
+fail the model, name an unknown AGV or carry absurd values are rejected and counted. An order
+that the AGV's state does not show after ``resend_s`` is sent again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+from desim.fleet.common import (
+    ALARM_TOPIC,
+    INTERFACE,
+    MANUFACTURER,
+    MAP_ID,
+    Outgoing,
+    SimClock,
+    TaskSchedule,
+    agv_serials,
+    only_routine,
+    path_to,
+    topic,
+)
+from desim.fleet.decide import DecisionBoard
+from desim.fleet.messages import (
+    Action,
+    ActionParameter,
+    Connection,
+    Edge,
+    InstantActions,
+    Node,
+    NodePosition,
+    Order,
+    State,
+    dump,
+    iso_timestamp,
+    parse_timestamp,
+)
+from desim.policy import Policy
+from desim.queues import TaskQueue
+from desim.records import Task, TaskState
+from desim.scenario import Scenario
+from desim.station import StationMap, build_station
+from desim.trace import InspectStart, LegEnd, LegStart, TaskArrived
+from desim.twin import Calibrator
+from planning import Path
+
+__all__ = ["AgvTwin", "MasterCore"]
+
+
+@dataclass
+class AgvTwin:
+    """The master's twin of one AGV (times in simulated s, battery Wh, lengths m)."""
+
+    serial: str
+    index: int
+    x: float = math.nan
+    y: float = math.nan
+    theta: float = 0.0
+    battery_wh: float = math.nan
+    charging: bool = False
+    driving: bool = False
+    seen: bool = False
+    t_state: float = -math.inf
+    fault: str = ""
+    fatal: bool = False
+    reported_order: str = ""
+    pending_nodes: int = 0
+    action_status: dict[str, str] = field(default_factory=dict)
+    # what the master asked of it
+    order: Order | None = None
+    order_kind: str = ""  # "task" | "charge" | ""
+    task: int | None = None
+    dock: int | None = None
+    order_sent_t: float = -math.inf
+    path: Path | None = None
+    path_s: float = 0.0
+    hold_until_t: float = -math.inf
+    # calibration bookkeeping
+    leg_start_t: float | None = None
+    leg_battery_wh: float = math.nan
+    inspect_start_t: float | None = None
+    free_wall: float | None = None  # when its state first showed it free (dispatch latency)
+
+
+class MasterCore:
+    """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
+    timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        policy: Policy,
+        seed: int,
+        clock: SimClock,
+        *,
+        serials: list[str] | None = None,
+        manufacturer: str = MANUFACTURER,
+        station: StationMap | None = None,
+        stale_s: float = 60.0,
+        resend_s: float = 15.0,
+        validate_incoming: bool = False,
+    ):
+        self.scenario = scenario
+        self.policy = policy
+        self.seed = seed
+        self.clock = clock
+        self.station = station if station is not None else build_station(scenario)
+        self.manufacturer = manufacturer
+        serials = serials if serials is not None else agv_serials(scenario.robots.count)
+        self.agvs = [AgvTwin(s, i) for i, s in enumerate(serials)]
+        self._by_serial = {a.serial: a for a in self.agvs}
+        self.schedule = TaskSchedule(only_routine(scenario), seed, self.station)
+        self.queue = TaskQueue(scenario.tasks.levels)
+        self.tasks: dict[int, Task] = {}
+        self.next_task_id = 0
+        self.calibrator = Calibrator(scenario, scenario.twin.calibration_rate)
+        self.board = DecisionBoard(scenario, seed, self.station)
+        self.stale_s = stale_s
+        self.resend_s = resend_s
+        self.validate_incoming = validate_incoming
+        self.counts: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.ignored: Counter[str] = Counter()
+        self.position_errors: list[float] = []
+        self.dispatch_latency_s: list[float] = []  # wall seconds, free report -> order out
+        self.completed: list[int] = []
+        self.dropped: list[int] = []
+        self.now = 0.0
+        self._last_header: dict[tuple[str, str], tuple[int, float]] = {}
+        self._task_of_action: dict[str, int] = {}
+        self._order_seq = 0
+        self._header_id: Counter[str] = Counter()
+        self._preempt_asked: set[int] = set()
+        self._cancel_pending: list[AgvTwin] = []
+
+    # ------------------------------------------------------------------ input
+    def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:
+        """Handle one message from the bus; never raises for bad input (it is counted)."""
+        self.counts["received"] += 1
+        try:
+            data = json.loads(payload)
+        except (ValueError, UnicodeDecodeError):
+            return self._reject("not_json")
+        if topic_ == ALARM_TOPIC:
+            return self._on_alarm(data)
+        parts = topic_.split("/")
+        if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE:
+            return self._reject("unknown_topic")
+        _, _, manufacturer, serial, sub = parts
+        agv = self._by_serial.get(serial)
+        if agv is None or manufacturer != self.manufacturer:
+            return self._reject("unknown_agv")
+        if sub == "state":
+            msg = self._parse(State, data, sub)
+            if msg is None:
+                return []
+            if not self._plausible(msg):
+                return self._reject("implausible")
+            if not self._fresh(agv, sub, msg.headerId, msg.timestamp):
+                return []
+            return self._on_state(agv, msg, wall)
+        if sub == "connection":
+            msg = self._parse(Connection, data, sub)
+            if msg is None or not self._fresh(agv, sub, msg.headerId, msg.timestamp):
+                return []
+            return self._on_connection(agv, msg)
+        if sub in ("visualization", "factsheet", "order", "instantActions"):
+            self.ignored["not_for_master"] += 1
+            return []
+        return self._reject("unknown_topic")
+
+    def _reject(self, why: str) -> list[Outgoing]:
+        self.rejected[why] += 1
+        return []
+
+    def _parse(self, model: type[BaseModel], data: Any, sub: str) -> Any:
+        if self.validate_incoming:
+            from desim.fleet.schema import schema_errors
+
+            if schema_errors(sub, data):
+                self._reject("schema")
+                return None
+        try:
+            return model.model_validate(data)
+        except ValidationError:
+            self._reject("schema")
+            return None
+        except (TypeError, ValueError, OverflowError, RecursionError):
+            self._reject("schema")
+            return None
+
+    def _plausible(self, msg: State) -> bool:
+        b = msg.batteryState.batteryCharge
+        if not (math.isfinite(b) and -1.0 <= b <= 101.0):
+            return False
+        p = msg.agvPosition
+        if p is None:
+            return True
+        grid = self.station.grid
+        h, w = grid.passable.shape
+        span = 10.0 * grid.cell_m * max(h, w)
+        return all(math.isfinite(v) and abs(v) < span for v in (p.x, p.y, p.theta))
+
+    def _fresh(self, agv: AgvTwin, sub: str, header_id: int, stamp: str) -> bool:
+        """Dedup and ordering per AGV and topic: a headerId not above the last one, or a
+        timestamp before the last one, is ignored (counted)."""
+        try:
+            t = self.clock.at(parse_timestamp(stamp))
+        except (ValueError, OverflowError, TypeError):
+            self._reject("bad_timestamp")
+            return False
+        if not math.isfinite(t):
+            self._reject("bad_timestamp")
+            return False
+        last = self._last_header.get((agv.serial, sub))
+        if last is not None:
+            if header_id == last[0]:
+                self.ignored["duplicate"] += 1
+                return False
+            if header_id < last[0] or t < last[1]:
+                self.ignored["out_of_order"] += 1
+                return False
+        self._last_header[(agv.serial, sub)] = (header_id, t)
+        return True
+
+    # ------------------------------------------------------------------ connection
+    def _on_connection(self, agv: AgvTwin, msg: Connection) -> list[Outgoing]:
+        if msg.connectionState == "ONLINE":
+            self.counts["online"] += 1
+            # a restarted AGV counts its headerIds from 0 again
+            self._last_header.pop((agv.serial, "state"), None)
+            return []
+        self.counts[
+            "connection_broken" if msg.connectionState == "CONNECTIONBROKEN" else "offline"
+        ] += 1
+        self._fault(agv, msg.connectionState.lower())
+        return []
+
+    def _fault(self, agv: AgvTwin, cause: str) -> None:
+        if agv.fault:
+            return
+        agv.fault = cause
+        self.counts["faults"] += 1
+        self.counts[f"fault_{cause}"] += 1
+        if agv.task is not None:
+            task = self.tasks.get(agv.task)
+            if task is not None and task.state is not TaskState.DONE:
+                self._requeue(task)
+        agv.driving = False
+
+    def _requeue(self, task: Task) -> None:
+        task.state = TaskState.WAITING
+        task.robot = None
+        self.queue.push(task)
+        self.counts["requeued"] += 1
+        for a in self.agvs:
+            a.hold_until_t = min(a.hold_until_t, self.now)
+
+    # ------------------------------------------------------------------ state
+    def _on_state(self, agv: AgvTwin, msg: State, wall: float | None) -> list[Outgoing]:
+        t = self.clock.at(parse_timestamp(msg.timestamp))
+        self.counts["states"] += 1
+        if msg.agvPosition is not None:
+            if agv.seen and not agv.fault:
+                px, py = self.predict_xy(agv, t)
+                self.position_errors.append(
+                    math.hypot(px - msg.agvPosition.x, py - msg.agvPosition.y)
+                )
+            agv.x, agv.y, agv.theta = msg.agvPosition.x, msg.agvPosition.y, msg.agvPosition.theta
+        cap = self.scenario.robots.battery_wh
+        battery = cap * min(max(msg.batteryState.batteryCharge, 0.0), 100.0) / 100.0
+        was_driving = agv.driving
+        agv.driving = msg.driving
+        agv.charging = msg.batteryState.charging
+        agv.reported_order = msg.orderId
+        agv.pending_nodes = len(msg.nodeStates)
+        agv.t_state = t
+        agv.seen = True
+        fatal = any(e.errorLevel == "FATAL" for e in msg.errors)
+        out: list[Outgoing] = []
+        self._track_leg(agv, was_driving, msg, t, battery)
+        agv.battery_wh = battery
+        self._project(agv)
+        statuses = {s.actionId: s.actionStatus for s in msg.actionStates}
+        for action_id, status in statuses.items():
+            if agv.action_status.get(action_id) != status:
+                self._on_action(agv, action_id, status, t)
+        agv.action_status = statuses
+        if fatal and not agv.fatal:
+            self._fault(agv, "error")
+        agv.fatal = fatal
+        if agv.fault and not fatal:
+            out += self._recover(agv)
+        if agv.order is not None and self._order_done(agv):
+            self._close_order(agv)
+        if wall is not None and agv.free_wall is None and self.is_free(agv):
+            agv.free_wall = wall
+        return out
+
+    def _track_leg(
+        self, agv: AgvTwin, was_driving: bool, msg: State, t: float, battery: float
+    ) -> None:
+        """Feed the calibrator: a leg is the span an AGV drives one order's path."""
+        if msg.driving and not was_driving and agv.path is not None:
+            agv.leg_start_t, agv.leg_battery_wh = t, battery
+            self.calibrator.feed(
+                LegStart(t, agv.index, agv.task, "task", agv.path.length_m, 0.0, t, ())
+            )
+        elif (
+            not msg.driving and was_driving and agv.leg_start_t is not None and agv.path is not None
+        ):
+            if not msg.nodeStates and agv.reported_order == (
+                agv.order.orderId if agv.order else ""
+            ):
+                used = max(agv.leg_battery_wh - battery, 0.0)
+                self.calibrator.feed(
+                    LegEnd(t, agv.index, agv.task, agv.x, agv.y, agv.path.length_m, used, False)
+                )
+            agv.leg_start_t = None
+
+    def _on_action(self, agv: AgvTwin, action_id: str, status: str, t: float) -> None:
+        task_id = self._task_of_action.get(action_id)
+        if task_id is None:
+            return
+        task = self.tasks.get(task_id)
+        if status == "RUNNING" and agv.inspect_start_t is None:
+            agv.inspect_start_t = t
+            if task is not None and task.robot == agv.index:
+                task.state = TaskState.IN_SERVICE
+                if task.start_t is None:
+                    task.start_t = t
+        elif status == "FINISHED":
+            if task is not None and task.state is not TaskState.DONE:
+                if agv.inspect_start_t is not None and task.service_s > 0:
+                    self.calibrator.feed(
+                        TaskArrived(t, task.id, task.point, task.kind, 1, 0.0, None, False)
+                    )
+                    self.calibrator.feed(
+                        InspectStart(
+                            agv.inspect_start_t,
+                            agv.index,
+                            task.id,
+                            t - agv.inspect_start_t,
+                            task.remaining_s,
+                        )
+                    )
+                self._complete(task, agv)
+            agv.inspect_start_t = None
+        elif status == "FAILED":
+            agv.inspect_start_t = None
+            if task is not None and task.robot == agv.index and task.state is not TaskState.DONE:
+                self._requeue(task)
+                if agv.task == task.id:
+                    agv.task = None
+
+    def _complete(self, task: Task, agv: AgvTwin) -> None:
+        if task.state is TaskState.WAITING:
+            self.queue.remove(task)
+        other = task.robot
+        task.state = TaskState.DONE
+        del self.tasks[task.id]
+        self.completed.append(task.id)
+        if other is not None and other != agv.index:
+            # finished by an AGV that had lost it (fault) while another took it over
+            self.counts["completed_by_recovered"] += 1
+            self._cancel_pending.append(self.agvs[other])
+        if agv.task == task.id:
+            agv.task = None
+
+    def _recover(self, agv: AgvTwin) -> list[Outgoing]:
+        cause = agv.fault
+        agv.fault = ""
+        self.counts["recovered"] += 1
+        if cause in ("connectionbroken", "offline", "stale"):
+            self.counts["reconnects"] += 1
+        out: list[Outgoing] = []
+        if agv.order is None:
+            return out
+        running = agv.reported_order == agv.order.orderId and not self._order_done(agv)
+        task = self.tasks.get(agv.task) if agv.task is not None else None
+        if (
+            running
+            and agv.order_kind == "task"
+            and task is not None
+            and task.state is TaskState.WAITING
+        ):
+            self.queue.remove(task)  # nobody took it meanwhile: it carries on
+            task.state = TaskState.ASSIGNED
+            task.robot = agv.index
+            self.counts["reclaimed"] += 1
+        elif running and agv.order_kind == "task":
+            out.append(self._cancel(agv))
+        elif not running and cause == "error":
+            agv.order, agv.order_kind, agv.task, agv.path = None, "", None, None
+        return out
+
+    def _order_done(self, agv: AgvTwin) -> bool:
+        order = agv.order
+        if order is None or agv.reported_order != order.orderId or agv.pending_nodes:
+            return False
+        ids = [a.actionId for n in order.nodes for a in n.actions]
+        return all(agv.action_status.get(i) in ("FINISHED", "FAILED") for i in ids)
+
+    def _close_order(self, agv: AgvTwin) -> None:
+        agv.order, agv.order_kind, agv.path = None, "", None
+        agv.task = None
+
+    # ------------------------------------------------------------------ prediction
+    def _project(self, agv: AgvTwin) -> None:
+        """Arc length of the reported position on the order's path (nearest segment)."""
+        if agv.path is None:
+            return
+        wp = np.asarray(agv.path.waypoints, dtype=float)
+        if len(wp) < 2:
+            agv.path_s = 0.0
+            return
+        a, b = wp[:-1], wp[1:]
+        d = b - a
+        seg2 = np.maximum((d * d).sum(axis=1), 1e-12)
+        p = np.array([agv.x, agv.y])
+        u = np.clip(((p - a) * d).sum(axis=1) / seg2, 0.0, 1.0)
+        dist = np.hypot(*(a + d * u[:, None] - p).T)
+        i = int(np.argmin(dist))
+        agv.path_s = float(agv.path.cumulative[i] + u[i] * math.sqrt(seg2[i]))
+
+    def predict_xy(self, agv: AgvTwin, t: float) -> tuple[float, float]:
+        """Where the twin believes the AGV is at simulated time ``t``."""
+        if not agv.driving or agv.path is None or t <= agv.t_state:
+            return (agv.x, agv.y)
+        s = agv.path_s + self.calibrator.speed_mps * (t - agv.t_state)
+        return agv.path.position_at(min(s, agv.path.length_m))
+
+    def predict_battery(self, agv: AgvTwin, t: float) -> float:
+        dt = max(t - agv.t_state, 0.0)
+        sc = self.scenario.robots
+        if agv.charging:
+            return min(agv.battery_wh + sc.charge_w * dt / 3600.0, sc.battery_wh)
+        if agv.driving:
+            return max(
+                agv.battery_wh - self.calibrator.move_wh_per_m * self.calibrator.speed_mps * dt, 0.0
+            )
+        return agv.battery_wh
+
+    # ------------------------------------------------------------------ alarms
+    def _on_alarm(self, data: Any) -> list[Outgoing]:
+        spec = self.scenario.tasks.emergent
+        try:
+            point = data["point"]
+            if not isinstance(point, int) or isinstance(point, bool):
+                raise TypeError
+            if not 0 <= point < len(self.station.points):
+                raise ValueError
+            deadline = data.get("deadline_s", spec.deadline_s)
+            if deadline is not None and (
+                not isinstance(deadline, int | float) or not 0 < deadline < 1e9
+            ):
+                raise ValueError
+        except (KeyError, TypeError, ValueError, AttributeError):
+            return self._reject("bad_alarm")
+        self.counts["alarms"] += 1
+        self._add_task(
+            point,
+            "alarm",
+            self.scenario.tasks.levels,
+            spec.service_s,
+            spec.inspect_wh,
+            None if deadline is None else self.now + float(deadline),
+            True,
+        )
+        return []
+
+    def _add_task(self, point, kind, priority, service_s, inspect_wh, deadline_t, emergent) -> Task:
+        task = Task(
+            self.next_task_id,
+            point,
+            kind,
+            priority,
+            self.now,
+            service_s,
+            inspect_wh,
+            deadline_t,
+            emergent,
+            service_s,
+        )
+        self.next_task_id += 1
+        self.tasks[task.id] = task
+        self.queue.push(task)
+        self.counts["generated"] += 1
+        for a in self.agvs:  # a new task ends every "wait"
+            a.hold_until_t = min(a.hold_until_t, self.now)
+        return task
+
+    # ------------------------------------------------------------------ time
+    def tick(self, now: float, wall: float | None = None) -> list[Outgoing]:
+        """Bring the master to simulated time ``now``: new routine tasks, stale AGVs, late
+        tasks, orders to resend, and decisions for free AGVs."""
+        self.now = max(self.now, now)
+        kinds = self.scenario.tasks.kinds
+        for ev in self.schedule.advance(self.now):
+            spec = kinds[ev.task_kind]
+            self._add_task(
+                ev.point,
+                ev.task_kind,
+                ev.priority,
+                ev.service_s,
+                spec.inspect_wh,
+                ev.deadline_t,
+                False,
+            )
+        out: list[Outgoing] = [self._cancel(a) for a in self._cancel_pending]
+        self._cancel_pending = []
+        for agv in self.agvs:
+            if agv.seen and not agv.fault and self.now - agv.t_state > self.stale_s:
+                self._fault(agv, "stale")
+        self._drop_late()
+        out += self._resend()
+        out += self._dispatch(wall)
+        return out
+
+    def _drop_late(self) -> None:
+        if not self.scenario.tasks.drop_late:
+            return
+        for task in list(self.queue.ordered()):
+            if task.deadline_t is not None and task.deadline_t < self.now:
+                self.queue.remove(task)
+                task.state = TaskState.DROPPED
+                del self.tasks[task.id]
+                self.dropped.append(task.id)
+
+    def _resend(self) -> list[Outgoing]:
+        out = []
+        for agv in self.agvs:
+            o = agv.order
+            if o is None or agv.fault or agv.reported_order == o.orderId:
+                continue
+            if agv.t_state > agv.order_sent_t + self.resend_s:
+                self.counts["resent"] += 1
+                out.append(self._send_order(agv, o, resend=True))
+        return out
+
+    def is_free(self, agv: AgvTwin) -> bool:
+        """Connected, reporting, no FATAL error, no open order, not driving nor charging."""
+        return (
+            agv.seen
+            and not agv.fault
+            and not agv.fatal
+            and agv.order is None
+            and not agv.driving
+            and not agv.charging
+            and agv.pending_nodes == 0
+        )
+
+    def _dispatch(self, wall: float | None) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        sc = self.scenario.robots
+        while True:
+            free = [a for a in self.agvs if self.is_free(a) and a.hold_until_t <= self.now]
+            if not free:
+                break
+            if not self.queue:
+                for a in free:  # the plant's rule: an idle robot low on battery goes to charge
+                    if a.battery_wh < sc.auto_charge_frac * sc.battery_wh:
+                        out.append(self._charge_order(a, wall))
+                break
+            agv = free[0]
+            decision = self.board.decision(self, agv)
+            action = int(self.policy.act(decision))
+            self.counts["decisions"] += 1
+            if not decision.mask[action] if 0 <= action < decision.n_actions else True:
+                self.counts["policy_masked"] += 1
+                action = decision.wait_action
+            if action == decision.wait_action:
+                agv.hold_until_t = self.now + self.scenario.tasks.wait_s
+            elif action == decision.charge_action:
+                out.append(self._charge_order(agv, wall))
+            else:
+                task = self.tasks[decision.candidates[action].task]
+                out.append(self._task_order(agv, task, wall))
+        out += self._preemptions(wall)
+        return out
+
+    def _preemptions(self, wall: float | None) -> list[Outgoing]:
+        """An alarm waiting with no AGV free: offer the nearest AGV on a routine task the
+        choice (the plant's preemptive decision); if it takes the alarm: cancelOrder, then the
+        new order."""
+        if not self.scenario.tasks.preempt or any(self.is_free(a) for a in self.agvs):
+            return []
+        out = []
+        for task in [
+            t for t in self.queue.ordered() if t.emergent and t.id not in self._preempt_asked
+        ]:
+            self._preempt_asked.add(task.id)
+            busy = [
+                a
+                for a in self.agvs
+                if not a.fault
+                and a.order_kind == "task"
+                and a.task is not None
+                and a.task in self.tasks
+                and not self.tasks[a.task].emergent
+            ]
+            if not busy:
+                continue
+            cell = self.station.points[task.point].cell
+            field_ = self.station.distances.field(cell)
+            agv = min(
+                busy, key=lambda a: (float(field_[self.station.grid.cell_at_xy(a.x, a.y)]), a.index)
+            )
+            decision = self.board.decision(self, agv, preemptive=True)
+            action = int(self.policy.act(decision))
+            self.counts["decisions"] += 1
+            if 0 <= action < decision.n_slots and decision.mask[action]:
+                chosen = self.tasks[decision.candidates[action].task]
+                old = self.tasks[agv.task]
+                out.append(self._cancel(agv))
+                self._requeue(old)
+                self.counts["preempted"] += 1
+                agv.x, agv.y = self.predict_xy(agv, self.now)
+                out.append(self._task_order(agv, chosen, wall))
+        return out
+
+    # ------------------------------------------------------------------ orders
+    def _header(self, agv: AgvTwin, sub: str) -> dict:
+        key = f"{agv.serial}/{sub}"
+        hid = self._header_id[key]
+        self._header_id[key] += 1
+        return {
+            "headerId": hid,
+            "timestamp": iso_timestamp(self.clock.wall(self.now)),
+            "manufacturer": self.manufacturer,
+            "serialNumber": agv.serial,
+        }
+
+    def _order(self, agv: AgvTwin, goal_cell, final: Action) -> tuple[Order, Path]:
+        path = path_to(self.station, (agv.x, agv.y), goal_cell)
+        grid = self.station.grid
+        self._order_seq += 1
+        order_id = f"{agv.serial}-{self._order_seq}"
+        nodes, edges = [], []
+        for i, (x, y) in enumerate(path.waypoints):
+            r, c = grid.cell_at_xy(float(x), float(y))
+            last = i == len(path.waypoints) - 1
+            nodes.append(
+                Node(
+                    nodeId=f"c{r}-{c}" if i else f"{order_id}-start",
+                    sequenceId=2 * i,
+                    released=True,
+                    actions=[final] if last else [],
+                    nodePosition=NodePosition(
+                        x=float(x), y=float(y), mapId=MAP_ID, allowedDeviationXy=0.5 * grid.cell_m
+                    ),
+                )
+            )
+            if i:
+                prev = nodes[-2]
+                edges.append(
+                    Edge(
+                        edgeId=f"{order_id}-e{i}",
+                        sequenceId=2 * i - 1,
+                        released=True,
+                        startNodeId=prev.nodeId,
+                        endNodeId=nodes[-1].nodeId,
+                        actions=[],
+                        length=float(path.cumulative[i] - path.cumulative[i - 1]),
+                    )
+                )
+        order = Order(
+            **self._header(agv, "order"),
+            orderId=order_id,
+            orderUpdateId=0,
+            nodes=nodes,
+            edges=edges,
+        )
+        return order, path
+
+    def _task_order(self, agv: AgvTwin, task: Task, wall: float | None) -> Outgoing:
+        self.queue.remove(task)
+        task.state = TaskState.ASSIGNED
+        task.robot = agv.index
+        order_id_next = f"{agv.serial}-{self._order_seq + 1}"
+        action = Action(
+            actionType="inspect",
+            actionId=f"{order_id_next}-inspect-t{task.id}",
+            blockingType="HARD",
+            actionDescription=f"inspect point {task.point} ({task.kind})",
+            actionParameters=[
+                ActionParameter(key="taskId", value=task.id),
+                ActionParameter(key="kind", value=task.kind),
+                ActionParameter(key="serviceTime", value=float(task.remaining_s)),
+                ActionParameter(key="point", value=task.point),
+            ],
+        )
+        self._task_of_action[action.actionId] = task.id
+        order, path = self._order(agv, self.station.points[task.point].cell, action)
+        agv.task, agv.order_kind, agv.dock = task.id, "task", None
+        return self._start(agv, order, path, wall)
+
+    def _charge_order(self, agv: AgvTwin, wall: float | None) -> Outgoing:
+        dock = self._choose_dock(agv)
+        action = Action(
+            actionType="startCharging",
+            actionId=f"{agv.serial}-{self._order_seq + 1}-charge",
+            blockingType="HARD",
+        )
+        order, path = self._order(agv, self.station.docks[dock], action)
+        agv.task, agv.order_kind, agv.dock = None, "charge", dock
+        self.counts["charge_orders"] += 1
+        return self._start(agv, order, path, wall)
+
+    def _choose_dock(self, agv: AgvTwin) -> int:
+        claims = [0] * len(self.station.docks)
+        for o in self.agvs:
+            if o is not agv and o.dock is not None and (o.order_kind == "charge" or o.charging):
+                claims[o.dock] += 1
+        cell = self.station.grid.cell_at_xy(agv.x, agv.y)
+        return min(
+            range(len(claims)),
+            key=lambda i: (
+                claims[i],
+                float(self.station.distances.field(self.station.docks[i])[cell]),
+                i,
+            ),
+        )
+
+    def _start(self, agv: AgvTwin, order: Order, path: Path, wall: float | None) -> Outgoing:
+        agv.order, agv.path, agv.path_s = order, path, 0.0
+        agv.inspect_start_t = None
+        if wall is not None and agv.free_wall is not None:
+            self.dispatch_latency_s.append(max(wall - agv.free_wall, 0.0))
+        agv.free_wall = None
+        self.counts["orders"] += 1
+        return self._send_order(agv, order)
+
+    def _send_order(self, agv: AgvTwin, order: Order, resend: bool = False) -> Outgoing:
+        if resend:  # a new headerId and timestamp, same order
+            order = order.model_copy(update=self._header(agv, "order"))
+        agv.order_sent_t = self.now
+        return Outgoing(topic(self.manufacturer, agv.serial, "order"), dump(order), "order")
+
+    def _cancel(self, agv: AgvTwin) -> Outgoing:
+        self.counts["cancels"] += 1
+        msg = InstantActions(
+            **self._header(agv, "instantActions"),
+            actions=[
+                Action(
+                    actionType="cancelOrder",
+                    actionId=f"{agv.serial}-cancel-{self.counts['cancels']}",
+                    blockingType="HARD",
+                )
+            ],
+        )
+        agv.order, agv.order_kind, agv.path, agv.task = None, "", None, None
+        return Outgoing(
+            topic(self.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
+        )
+
+    # ------------------------------------------------------------------ report
+    def summary(self) -> dict[str, Any]:
+        """Every task accounted for (completed + dropped + open = generated) and the counts."""
+        open_by_state = Counter(t.state.value for t in self.tasks.values())
+        generated = self.counts["generated"]
+        pe = self.position_errors
+        lat = self.dispatch_latency_s
+        return {
+            "t_s": round(self.now, 3),
+            "generated": generated,
+            "completed": len(self.completed),
+            "dropped": len(self.dropped),
+            "open": len(self.tasks),
+            "open_by_state": dict(sorted(open_by_state.items())),
+            "accounted": len(self.completed) + len(self.dropped) + len(self.tasks) == generated,
+            "completion_pct": 100.0 * len(self.completed) / generated if generated else 0.0,
+            "counts": dict(sorted((k, v) for k, v in self.counts.items() if k != "generated")),
+            "rejected": dict(sorted(self.rejected.items())),
+            "ignored": dict(sorted(self.ignored.items())),
+            "position_err_m_p95": float(np.percentile(pe, 95)) if pe else 0.0,
+            "position_err_m_mean": float(np.mean(pe)) if pe else 0.0,
+            "dispatch_latency_ms_p50": 1000 * float(np.percentile(lat, 50)) if lat else None,
+            "dispatch_latency_ms_p95": 1000 * float(np.percentile(lat, 95)) if lat else None,
+            "speed_estimate_mps": self.calibrator.speed_mps,
+            "energy_estimate_wh_per_m": self.calibrator.move_wh_per_m,
+            "agvs": {
+                a.serial: {
+                    "fault": a.fault,
+                    "battery_wh": round(a.battery_wh, 3) if math.isfinite(a.battery_wh) else None,
+                }
+                for a in self.agvs
+            },
+        }

@@ -1,0 +1,215 @@
+"""Pydantic models of the VDA 5050 2.0 messages gastwin sends and reads.
+
+Only the fields gastwin uses are modelled; incoming messages may carry more (ignored), and
+outgoing ones are dumped without ``None`` fields (:func:`dump`), so that everything gastwin
+publishes validates against the official schemas (:mod:`desim.fleet.schema`). Units follow
+the standard: metres, radians, m/s, percent of battery.
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "VERSION",
+    "Action",
+    "ActionParameter",
+    "ActionState",
+    "AgvPosition",
+    "BatteryState",
+    "Connection",
+    "Edge",
+    "EdgeState",
+    "Error",
+    "Header",
+    "InstantActions",
+    "Node",
+    "NodePosition",
+    "NodeState",
+    "Order",
+    "SafetyState",
+    "State",
+    "Velocity",
+    "Visualization",
+    "dump",
+    "iso_timestamp",
+    "parse_timestamp",
+]
+
+VERSION = "2.0.0"
+
+BlockingType = Literal["NONE", "SOFT", "HARD"]
+ActionStatus = Literal["WAITING", "INITIALIZING", "PAUSED", "RUNNING", "FINISHED", "FAILED"]
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="ignore", populate_by_name=True)
+
+
+def iso_timestamp(t: datetime | None = None) -> str:
+    """ISO 8601 UTC with milliseconds and a ``Z``, as the standard's examples write it."""
+    t = datetime.now(UTC) if t is None else t.astimezone(UTC)
+    return t.strftime("%Y-%m-%dT%H:%M:%S.") + f"{t.microsecond // 1000:03d}Z"
+
+
+def parse_timestamp(text: str) -> datetime:
+    """The instant of an ISO 8601 timestamp (``Z`` or an offset; naive means UTC)."""
+    t = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
+
+
+class Header(_Msg):
+    headerId: int = Field(ge=0)
+    timestamp: str
+    version: str = VERSION
+    manufacturer: str
+    serialNumber: str
+
+
+class ActionParameter(_Msg):
+    key: str
+    value: list | bool | float | int | str
+
+
+class Action(_Msg):
+    actionType: str
+    actionId: str
+    blockingType: BlockingType
+    actionDescription: str | None = None
+    actionParameters: list[ActionParameter] | None = None
+
+    def parameter(self, key: str, default: Any = None) -> Any:
+        for p in self.actionParameters or ():
+            if p.key == key:
+                return p.value
+        return default
+
+
+class NodePosition(_Msg):
+    x: float
+    y: float
+    mapId: str
+    theta: float | None = None
+    allowedDeviationXy: float | None = Field(default=None, ge=0)
+    allowedDeviationTheta: float | None = Field(default=None, ge=0)
+
+
+class Node(_Msg):
+    nodeId: str
+    sequenceId: int = Field(ge=0)
+    released: bool
+    actions: list[Action]
+    nodePosition: NodePosition | None = None
+    nodeDescription: str | None = None
+
+
+class Edge(_Msg):
+    edgeId: str
+    sequenceId: int = Field(ge=0)
+    released: bool
+    startNodeId: str
+    endNodeId: str
+    actions: list[Action]
+    maxSpeed: float | None = None
+    length: float | None = None
+
+
+class Order(Header):
+    orderId: str
+    orderUpdateId: int = Field(ge=0)
+    nodes: list[Node] = Field(min_length=1)
+    edges: list[Edge]
+
+
+class InstantActions(Header):
+    actions: list[Action]
+
+
+class AgvPosition(_Msg):
+    x: float
+    y: float
+    theta: float
+    mapId: str
+    positionInitialized: bool
+    localizationScore: float | None = Field(default=None, ge=0, le=1)
+    deviationRange: float | None = None
+
+
+class Velocity(_Msg):
+    vx: float | None = None
+    vy: float | None = None
+    omega: float | None = None
+
+
+class NodeState(_Msg):
+    nodeId: str
+    sequenceId: int = Field(ge=0)
+    released: bool
+    nodePosition: NodePosition | None = None
+
+
+class EdgeState(_Msg):
+    edgeId: str
+    sequenceId: int = Field(ge=0)
+    released: bool
+
+
+class ActionState(_Msg):
+    actionId: str
+    actionStatus: ActionStatus
+    actionType: str | None = None
+    resultDescription: str | None = None
+
+
+class BatteryState(_Msg):
+    batteryCharge: float
+    charging: bool
+    reach: float | None = Field(default=None, ge=0)
+
+
+class Error(_Msg):
+    errorType: str
+    errorLevel: Literal["WARNING", "FATAL"]
+    errorDescription: str | None = None
+
+
+class SafetyState(_Msg):
+    eStop: Literal["AUTOACK", "MANUAL", "REMOTE", "NONE"] = "NONE"
+    fieldViolation: bool = False
+
+
+class State(Header):
+    orderId: str
+    orderUpdateId: int = Field(ge=0)
+    lastNodeId: str
+    lastNodeSequenceId: int = Field(ge=0)
+    nodeStates: list[NodeState]
+    edgeStates: list[EdgeState]
+    driving: bool
+    actionStates: list[ActionState]
+    batteryState: BatteryState
+    operatingMode: Literal["AUTOMATIC", "SEMIAUTOMATIC", "MANUAL", "SERVICE", "TEACHIN"]
+    errors: list[Error]
+    safetyState: SafetyState
+    agvPosition: AgvPosition | None = None
+    velocity: Velocity | None = None
+    paused: bool | None = None
+    distanceSinceLastNode: float | None = None
+
+
+class Connection(Header):
+    connectionState: Literal["ONLINE", "OFFLINE", "CONNECTIONBROKEN"]
+
+
+class Visualization(Header):
+    agvPosition: AgvPosition | None = None
+    velocity: Velocity | None = None
+
+
+def dump(message: BaseModel) -> bytes:
+    """The JSON payload of a message as published (no ``None`` fields)."""
+    return json.dumps(message.model_dump(mode="json", exclude_none=True)).encode()
