@@ -161,6 +161,7 @@ class MasterCore:
         self._header_id: Counter[str] = Counter()
         self._preempt_asked: set[int] = set()
         self._cancel_pending: list[AgvTwin] = []
+        self._wills: set[tuple[str, int, str]] = set()
 
     # ------------------------------------------------------------------ input
     def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:
@@ -190,7 +191,17 @@ class MasterCore:
             return self._on_state(agv, msg, wall)
         if sub == "connection":
             msg = self._parse(Connection, data, sub)
-            if msg is None or not self._fresh(agv, sub, msg.headerId, msg.timestamp):
+            if msg is None:
+                return []
+            if msg.connectionState == "CONNECTIONBROKEN":
+                # the last will was registered (header and all) before the ONLINE that
+                # followed it, so only an exact repeat of it is a duplicate
+                key = (agv.serial, msg.headerId, msg.timestamp)
+                if key in self._wills:
+                    self.ignored["duplicate"] += 1
+                    return []
+                self._wills.add(key)
+            elif not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
             return self._on_connection(agv, msg)
         if sub in ("visualization", "factsheet", "order", "instantActions"):
@@ -322,8 +333,8 @@ class MasterCore:
             out += self._recover(agv)
         if agv.order is not None and self._order_done(agv):
             self._close_order(agv)
-        if wall is not None and agv.free_wall is None and self.is_free(agv):
-            agv.free_wall = wall
+        if wall is not None and agv.free_wall is None and self.is_free(agv) and self.queue:
+            agv.free_wall = wall  # free with work waiting: the dispatch latency starts
         return out
 
     def _track_leg(

@@ -1,0 +1,5 @@
+import sys
+
+from desim.fleet.cli import main
+
+sys.exit(main())

@@ -1,0 +1,261 @@
+"""The MQTT edge (paho-mqtt 2.x): the master control and the emulated fleet on a real broker.
+
+Each side runs its core (:class:`~desim.fleet.master.MasterCore`,
+:class:`~desim.fleet.emulator.FleetEmulator`) in one thread: paho's network threads only put
+incoming messages on a queue, the loop hands them to the core and publishes what it returns,
+and steps it on the simulated clock every ``tick_s`` wall seconds. Clients reconnect by
+themselves after a broker restart (and subscribe again in ``on_connect``); each emulated AGV
+is its own client with the VDA 5050 last will (``CONNECTIONBROKEN``, retained, QoS 1) and says
+``ONLINE`` whenever it (re)connects. Topic QoS follows the standard: 0 for order,
+instantActions and state, 1 for connection.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import ssl
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from urllib.parse import urlparse
+
+import paho.mqtt.client as mqtt
+
+from desim.fleet.common import ALARM_TOPIC, INTERFACE, Outgoing, SimClock, topic
+from desim.fleet.emulator import FleetEmulator
+from desim.fleet.master import MasterCore
+from desim.fleet.messages import Connection, dump
+
+__all__ = ["BrokerAddress", "EmulatorNode", "MasterNode", "make_client"]
+
+
+@dataclass(frozen=True)
+class BrokerAddress:
+    """Where the broker is: ``mqtt://[user:pass@]host:port`` (``mqtts://`` for TLS)."""
+
+    host: str
+    port: int
+    username: str | None = None
+    password: str | None = None
+    tls: bool = False
+    ca_file: str | None = None
+
+    @classmethod
+    def parse(
+        cls,
+        url: str,
+        username: str | None = None,
+        password: str | None = None,
+        tls: bool = False,
+        ca_file: str | None = None,
+    ) -> BrokerAddress:
+        u = urlparse(url if "://" in url else f"mqtt://{url}")
+        if u.scheme not in ("mqtt", "mqtts", "tcp", "ssl"):
+            raise ValueError(f"--broker: scheme '{u.scheme}' is not mqtt or mqtts")
+        if not u.hostname:
+            raise ValueError(f"--broker: no host in '{url}'")
+        secure = tls or u.scheme in ("mqtts", "ssl")
+        try:
+            port = u.port or (8883 if secure else 1883)
+        except ValueError as err:
+            raise ValueError(f"--broker: bad port in '{url}'") from err
+        return cls(
+            u.hostname, port, username or u.username, password or u.password, secure, ca_file
+        )
+
+
+def make_client(addr: BrokerAddress, client_id: str) -> mqtt.Client:
+    """A paho 2.x client for ``addr`` (MQTT 3.1.1, clean session, quick reconnects)."""
+    client = mqtt.Client(
+        mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv311
+    )
+    if addr.username:
+        client.username_pw_set(addr.username, addr.password)
+    if addr.tls:
+        client.tls_set(ca_certs=addr.ca_file, cert_reqs=ssl.CERT_REQUIRED)
+    client.reconnect_delay_set(min_delay=1, max_delay=2)
+    client.max_queued_messages_set(0)
+    return client
+
+
+class _Inbox:
+    """Messages from paho's threads to the core's loop."""
+
+    def __init__(self) -> None:
+        self.q: queue.SimpleQueue[tuple[str, bytes, float]] = queue.SimpleQueue()
+
+    def on_message(self, _client, _userdata, msg) -> None:
+        self.q.put((msg.topic, msg.payload, time.monotonic()))
+
+
+class MasterNode:
+    """The master control on a broker. ``run(until_s)`` returns when the simulated clock
+    reaches ``until_s`` (or ``stop()`` is called); the core's summary is then final."""
+
+    def __init__(
+        self,
+        core: MasterCore,
+        addr: BrokerAddress,
+        *,
+        tick_s: float = 0.02,
+        on_publish: Callable[[Outgoing], None] | None = None,
+    ):
+        self.core = core
+        self.tick_s = tick_s
+        self.inbox = _Inbox()
+        self.on_publish = on_publish
+        self.connects = 0
+        self._stop = threading.Event()
+        self.client = make_client(addr, f"gastwin-master-{id(self):x}")
+        self.client.on_message = self.inbox.on_message
+        self.client.on_connect = self._on_connect
+        self.client.connect_async(addr.host, addr.port, keepalive=5)
+
+    def _on_connect(self, client, _userdata, _flags, reason_code, _props) -> None:
+        if reason_code.is_failure:
+            return
+        self.connects += 1
+        m = self.core.manufacturer
+        client.subscribe(
+            [
+                (f"{INTERFACE}/{m}/+/state", 0),
+                (f"{INTERFACE}/{m}/+/connection", 1),
+                (ALARM_TOPIC, 1),
+            ]
+        )
+
+    def publish(self, o: Outgoing) -> None:
+        self.client.publish(o.topic, o.payload, qos=0)
+        if self.on_publish is not None:
+            self.on_publish(o)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self, until_s: float) -> dict:
+        core, clock = self.core, self.core.clock
+        self.client.loop_start()
+        try:
+            next_tick = time.monotonic()
+            while not self._stop.is_set():
+                now_wall = time.monotonic()
+                if now_wall >= next_tick:
+                    t = clock.now()
+                    for o in core.tick(min(t, until_s), now_wall):
+                        self.publish(o)
+                    if t >= until_s:
+                        break
+                    next_tick = now_wall + self.tick_s
+                try:
+                    topic_, payload, wall = self.inbox.q.get(
+                        timeout=max(next_tick - time.monotonic(), 0.0)
+                    )
+                except queue.Empty:
+                    continue
+                for o in core.receive(topic_, payload, wall):
+                    self.publish(o)
+        finally:
+            core.counts["broker_connects"] = self.connects
+            self.client.disconnect()
+            self.client.loop_stop()
+        return core.summary()
+
+
+class EmulatorNode:
+    """The emulated fleet on a broker: one client per AGV (with its last will) and one for
+    the station's alarm system."""
+
+    def __init__(self, emu: FleetEmulator, addr: BrokerAddress, *, tick_s: float = 0.02):
+        self.emu = emu
+        self.tick_s = tick_s
+        self.inbox = _Inbox()
+        self._stop = threading.Event()
+        self.connects = 0
+        self._lock = threading.Lock()
+        self.clients: dict[str, mqtt.Client] = {}
+        tag = f"{id(self):x}"
+        for agv in emu.agvs:
+            c = make_client(addr, f"gastwin-{emu.manufacturer}-{agv.serial}-{tag}")
+            will = Connection(**emu.header(agv, "connection"), connectionState="CONNECTIONBROKEN")
+            c.will_set(
+                topic(emu.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
+            )
+            c.on_message = self.inbox.on_message
+            c.on_connect = self._connected(agv)
+            c.connect_async(addr.host, addr.port, keepalive=5)
+            self.clients[agv.serial] = c
+        self.alarm_client = make_client(addr, f"gastwin-alarms-{tag}")
+        self.alarm_client.connect_async(addr.host, addr.port, keepalive=5)
+
+    def _connected(self, agv):
+        def on_connect(client, _userdata, _flags, reason_code, _props) -> None:
+            if reason_code.is_failure:
+                return
+            with self._lock:
+                self.connects += 1
+                online = self.emu.connection(agv, "ONLINE")
+            base = f"{INTERFACE}/{self.emu.manufacturer}/{agv.serial}"
+            client.subscribe([(f"{base}/order", 0), (f"{base}/instantActions", 0)])
+            client.publish(online.topic, online.payload, qos=1, retain=True)
+
+        return on_connect
+
+    def publish(self, o: Outgoing) -> None:
+        if o.topic == ALARM_TOPIC:
+            self.alarm_client.publish(o.topic, o.payload, qos=1)
+            return
+        serial = o.topic.split("/")[3]
+        self.clients[serial].publish(o.topic, o.payload, qos=0)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def disconnect_agv(self, serial: str) -> None:
+        """Drop one AGV's connection without DISCONNECT (the broker then sends its will)."""
+        c = self.clients[serial]
+        sock = c.socket()
+        if sock is not None:
+            sock.close()
+
+    def run(self, until_s: float) -> dict:
+        for c in [*self.clients.values(), self.alarm_client]:
+            c.loop_start()
+        try:
+            next_tick = time.monotonic()
+            while not self._stop.is_set():
+                now_wall = time.monotonic()
+                if now_wall >= next_tick:
+                    t = self.emu.clock.now()
+                    with self._lock:
+                        out = self.emu.step(min(t, until_s))
+                    for o in out:
+                        self.publish(o)
+                    if t >= until_s:
+                        break
+                    next_tick = now_wall + self.tick_s
+                try:
+                    topic_, payload, _ = self.inbox.q.get(
+                        timeout=max(next_tick - time.monotonic(), 0.0)
+                    )
+                except queue.Empty:
+                    continue
+                with self._lock:
+                    self.emu.receive(topic_, payload)
+        finally:
+            for agv in self.emu.agvs:  # a coordinated goodbye: OFFLINE, then disconnect
+                off = self.emu.connection(agv, "OFFLINE")
+                self.clients[agv.serial].publish(off.topic, off.payload, qos=1, retain=True)
+            for c in [*self.clients.values(), self.alarm_client]:
+                c.disconnect()
+                c.loop_stop()
+        return dict(self.emu.counts, connects=self.connects)
+
+
+def json_line(summary: dict) -> str:
+    return json.dumps(summary, sort_keys=True)
+
+
+def clock_for(speed: float) -> SimClock:
+    return SimClock(speed)

@@ -1,0 +1,178 @@
+"""``python -m desim.fleet master|emulate|demo``: the fleet bus from the command line.
+
+- ``master --broker URL --scenario NAME --policy NAME [--seed S] [--speed X] [--horizon-slots T] [--json]``
+- ``emulate --broker URL --scenario NAME --seed S [--speed X] [--drop P] [--duplicate P]``
+- ``demo --scenario NAME --policy NAME [...]``: a private broker on a free loopback port
+  (Mosquitto if on the PATH, else amqtt), the emulator and the master in one process; prints
+  the master's summary.
+
+Bad input prints one ``error: ...`` line and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+from collections.abc import Sequence
+
+from desim.errors import PolicyError, ScenarioError
+from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
+from desim.fleet.common import SimClock
+from desim.fleet.emulator import FleetEmulator
+from desim.fleet.master import MasterCore
+from desim.policy import make_policy
+from desim.scenario import load_scenario, with_run_options
+from desim.station import build_station
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m desim.fleet", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp: argparse.ArgumentParser, broker: bool) -> None:
+        if broker:
+            sp.add_argument(
+                "--broker", required=True, help="mqtt://[user:pass@]HOST:PORT (mqtts:// for TLS)"
+            )
+            sp.add_argument("--username")
+            sp.add_argument("--password")
+            sp.add_argument("--tls", action="store_true", help="TLS to the broker")
+            sp.add_argument("--ca-file", help="CA certificates for --tls")
+        sp.add_argument("--scenario", default="gas_station", help="scenario name or TOML path")
+        sp.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
+        sp.add_argument(
+            "--speed", type=float, default=1.0, help="simulated seconds per wall second"
+        )
+        sp.add_argument("--horizon-slots", type=int, default=None, help="run length in slots")
+        sp.add_argument("--robots", type=int, default=None, help="fleet size M")
+
+    def master_opts(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--policy", default=None, help="allocator (default: the scenario's)")
+        sp.add_argument("--json", action="store_true", help="print the summary as JSON")
+        sp.add_argument(
+            "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
+        )
+
+    def emu_opts(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--drop", type=float, default=0.0, help="probability a message is lost")
+        sp.add_argument(
+            "--duplicate", type=float, default=0.0, help="probability a state is sent twice"
+        )
+        sp.add_argument(
+            "--state-period-s", type=float, default=1.0, help="state at least this often (sim s)"
+        )
+
+    m = sub.add_parser("master", help="master control on a broker")
+    common(m, True)
+    master_opts(m)
+    e = sub.add_parser("emulate", help="the scenario's robots as VDA 5050 AGVs")
+    common(e, True)
+    emu_opts(e)
+    d = sub.add_parser("demo", help="private broker + emulator + master; prints the summary")
+    common(d, False)
+    master_opts(d)
+    emu_opts(d)
+    d.add_argument("--broker-kind", default="auto", choices=["auto", "mosquitto", "amqtt"])
+    return p
+
+
+def _check(args: argparse.Namespace) -> None:
+    if not args.speed > 0:
+        raise ValueError(f"--speed: must be > 0, got {args.speed}")
+    for name in ("drop", "duplicate"):
+        v = getattr(args, name, 0.0)
+        if not 0.0 <= v < 1.0:
+            raise ValueError(f"--{name}: must be in [0, 1), got {v}")
+
+
+def _scenario(args):
+    sc = load_scenario(args.scenario)
+    sc = with_run_options(sc, horizon_slots=args.horizon_slots, robots=args.robots)
+    seed = sc.seed if args.seed is None else args.seed
+    return sc, seed
+
+
+def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
+    policy = make_policy(args.policy or sc.policy, sc)
+    policy.reset(seed)
+    core = MasterCore(sc, policy, seed, SimClock(args.speed), station=station, stale_s=args.stale_s)
+    return MasterNode(core, addr)
+
+
+def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
+    emu = FleetEmulator(
+        sc,
+        seed,
+        SimClock(args.speed),
+        station=station,
+        drop=args.drop,
+        duplicate=args.duplicate,
+        state_period_s=args.state_period_s,
+    )
+    return EmulatorNode(emu, addr)
+
+
+def _print(summary: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(summary, sort_keys=True))
+        return
+    keys = (
+        "generated",
+        "completed",
+        "dropped",
+        "open",
+        "accounted",
+        "completion_pct",
+        "position_err_m_p95",
+        "dispatch_latency_ms_p50",
+        "dispatch_latency_ms_p95",
+    )
+    for k in keys:
+        v = summary[k]
+        print(f"{k:26s} {v:.2f}" if isinstance(v, float) else f"{k:26s} {v}")
+    for group in ("counts", "rejected", "ignored"):
+        print(f"{group:26s} " + (", ".join(f"{k}={v}" for k, v in summary[group].items()) or "-"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        _check(args)
+        sc, seed = _scenario(args)
+        station = build_station(sc)
+        if args.command == "demo":
+            from desim.fleet.brokers import Broker
+
+            with Broker(args.broker_kind) as broker:
+                addr = BrokerAddress.parse(broker.url)
+                emu = _emulator(args, sc, seed, station, addr)
+                master = _master(args, sc, seed, station, addr)
+                horizon = sc.horizon.horizon_s
+                t = threading.Thread(target=emu.run, args=(horizon + 5 * args.speed,), daemon=True)
+                t.start()
+                summary = master.run(horizon)
+                emu.stop()
+                t.join(10)
+                summary["broker"] = broker.kind
+            _print(summary, args.json)
+            return 0
+        addr = BrokerAddress.parse(
+            args.broker, args.username, args.password, args.tls, args.ca_file
+        )
+        if args.command == "master":
+            _print(_master(args, sc, seed, station, addr).run(sc.horizon.horizon_s), args.json)
+        else:
+            counts = _emulator(args, sc, seed, station, addr).run(
+                sc.horizon.horizon_s + 5 * args.speed
+            )
+            print(json.dumps(counts, sort_keys=True))
+        return 0
+    except (ScenarioError, PolicyError, ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
