@@ -137,6 +137,7 @@ class MasterNode:
     def run(self, until_s: float) -> dict:
         core, clock = self.core, self.core.clock
         self.client.loop_start()
+        started = time.monotonic()
         try:
             next_tick = time.monotonic()
             while not self._stop.is_set():
@@ -160,7 +161,10 @@ class MasterNode:
             core.counts["broker_connects"] = self.connects
             self.client.disconnect()
             self.client.loop_stop()
-        return core.summary()
+        summary = core.summary()
+        summary["wall_s"] = time.monotonic() - started
+        summary["inbox_left"] = self.inbox.q.qsize()  # received but not processed by the end
+        return summary
 
 
 class EmulatorNode:

@@ -162,6 +162,7 @@ class MasterCore:
         self._preempt_asked: set[int] = set()
         self._cancel_pending: list[AgvTwin] = []
         self._wills: set[tuple[str, int, str]] = set()
+        self._seen_errors: set[tuple[str, str, str, str]] = set()
 
     # ------------------------------------------------------------------ input
     def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:
@@ -326,6 +327,7 @@ class MasterCore:
             if agv.action_status.get(action_id) != status:
                 self._on_action(agv, action_id, status, t)
         agv.action_status = statuses
+        self._order_errors(agv, msg)
         if fatal and not agv.fatal:
             self._fault(agv, "error")
         agv.fatal = fatal
@@ -336,6 +338,26 @@ class MasterCore:
         if wall is not None and agv.free_wall is None and self.is_free(agv) and self.queue:
             agv.free_wall = wall  # free with work waiting: the dispatch latency starts
         return out
+
+    def _order_errors(self, agv: AgvTwin, msg: State) -> None:
+        """An order error the AGV reports (VDA 5050 errorTypes orderError, orderNoRouteError,
+        validationError, ...) for the order the master sent: counted once; if the AGV does not
+        run that order, it was rejected: its task goes back to the queue."""
+        for e in msg.errors:
+            if not (e.errorType.startswith("order") or e.errorType == "validationError"):
+                continue
+            key = (agv.serial, e.errorType, e.errorDescription or "", json.dumps(e.errorReferences))
+            if key in self._seen_errors:
+                continue
+            self._seen_errors.add(key)
+            self.counts["orders_rejected"] += 1
+            order = agv.order
+            if order is not None and agv.reported_order != order.orderId:
+                task = self.tasks.get(agv.task) if agv.task is not None else None
+                if task is not None and task.robot == agv.index:
+                    self._requeue(task)
+                self._close_order(agv)
+                agv.hold_until_t = self.now + self.scenario.tasks.wait_s
 
     def _track_leg(
         self, agv: AgvTwin, was_driving: bool, msg: State, t: float, battery: float

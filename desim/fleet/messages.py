@@ -175,6 +175,7 @@ class Error(_Msg):
     errorType: str
     errorLevel: Literal["WARNING", "FATAL"]
     errorDescription: str | None = None
+    errorReferences: list[dict[str, Any]] | None = None
 
 
 class SafetyState(_Msg):

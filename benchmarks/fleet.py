@@ -1,0 +1,180 @@
+"""Fleet-bus benchmark: how many AGVs one master control follows over Mosquitto on loopback.
+
+Run from the repository root::
+
+    python benchmarks/fleet.py [--quick] [--wall-s 20]
+
+For 4, 20 and 100 emulated AGVs (``gas_station`` with ``--robots N``, greedy), each reporting
+its state at 1 Hz of simulated time (and on every change), at increasing ``--speed``: a private
+Mosquitto on a free 127.0.0.1 port, the emulator (``python -m desim.fleet emulate``) and the
+master (``python -m desim.fleet master --json``) as two processes, and in this process a bare
+paho subscriber to the same state topics. Per run: the state messages per second the master
+processed (twin updated) and those the bare subscriber received over the master's run, their
+ratio, the messages left unprocessed in the master's inbox at the end, and the dispatch latency
+(a state showing an AGV free with work waiting, to its next order published) p50/p95.
+
+Every run lasts ``--wall-s`` wall seconds (the horizon is set to ``wall_s * speed`` simulated
+seconds, rounded up to whole slots). Final line ``ratio: <master msgs/s / bare subscriber
+msgs/s>`` at 100 AGVs and the highest speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks._common import machine_line  # noqa: E402
+from desim.fleet.brokers import Broker  # noqa: E402
+from desim.fleet.bus import BrokerAddress, make_client  # noqa: E402
+
+
+class BareSubscriber:
+    """Counts state messages, nothing else (the reference)."""
+
+    def __init__(self, url: str):
+        self.count = 0
+        self.counting = False
+        self._lock = threading.Lock()
+        ready = threading.Event()
+        addr = BrokerAddress.parse(url)
+        self.client = make_client(addr, f"bare-{os.getpid()}")
+        self.client.on_connect = lambda c, *_: (c.subscribe("uagv/v2/+/+/state", 0), ready.set())
+        self.client.on_message = self._on_message
+        self.client.connect_async(addr.host, addr.port)
+        self.client.loop_start()
+        if not ready.wait(10):
+            raise RuntimeError("bare subscriber did not connect")
+
+    def _on_message(self, *_):
+        if self.counting:
+            with self._lock:
+                self.count += 1
+
+    def close(self):
+        self.client.disconnect()
+        self.client.loop_stop()
+
+
+def one_run(robots: int, speed: float, wall_s: float) -> dict:
+    slots = max(1, math.ceil(wall_s * speed / 60.0))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    with Broker("mosquitto") as broker:
+        bare = BareSubscriber(broker.url)
+        common = [
+            "--broker",
+            broker.url,
+            "--scenario",
+            "gas_station",
+            "--robots",
+            str(robots),
+            "--seed",
+            "1",
+            "--speed",
+            str(speed),
+            "--horizon-slots",
+            str(slots),
+        ]
+        emu = subprocess.Popen(
+            [sys.executable, "-m", "desim.fleet", "emulate", *common],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            cwd=ROOT,
+        )
+        time.sleep(1.0)  # the fleet connects first; the master then sees every AGV from its start
+        bare.counting = True
+        t0 = time.monotonic()
+        master = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "desim.fleet",
+                "master",
+                *common,
+                "--policy",
+                "greedy",
+                "--json",
+                "--stale-s",
+                "1e9",
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
+        elapsed = time.monotonic() - t0
+        bare.counting = False
+        emu.terminate()
+        emu.wait(30)
+        bare.close()
+    if master.returncode != 0:
+        raise RuntimeError(master.stderr[-2000:])
+    s = json.loads(master.stdout)
+    master_rate = s["counts"].get("states", 0) / s["wall_s"]
+    bare_rate = bare.count / elapsed
+    return {
+        "robots": robots,
+        "speed": speed,
+        "master_msgs_s": master_rate,
+        "bare_msgs_s": bare_rate,
+        "ratio": master_rate / bare_rate if bare_rate else float("nan"),
+        "inbox_left": s["inbox_left"],
+        "lat_p50_ms": s["dispatch_latency_ms_p50"],
+        "lat_p95_ms": s["dispatch_latency_ms_p95"],
+        "orders": s["counts"].get("orders", 0),
+        "accounted": s["accounted"],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="short runs, fewer speeds")
+    ap.add_argument(
+        "--wall-s", type=float, default=None, help="wall seconds per run (default 20; 6 quick)"
+    )
+    args = ap.parse_args()
+    if shutil.which("mosquitto") is None:
+        print("error: mosquitto is not on the PATH (apt-get install mosquitto)", file=sys.stderr)
+        return 2
+    wall_s = args.wall_s or (6.0 if args.quick else 20.0)
+    plan = (
+        {4: [10, 60], 20: [10, 30], 100: [3, 10]}
+        if args.quick
+        else {4: [10, 30, 120], 20: [10, 30, 60], 100: [3, 10, 20]}
+    )
+    import paho.mqtt
+
+    print(machine_line(f"paho-mqtt {paho.mqtt.__version__}"))
+    print(f"each run {wall_s:.0f} wall s; state at 1 Hz of simulated time per AGV (and on change)")
+    print(
+        f"{'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} {'ratio':>6} {'left':>5} "
+        f"{'lat p50 ms':>11} {'lat p95 ms':>11} {'orders':>6}"
+    )
+    last = None
+    for robots, speeds in plan.items():
+        for speed in speeds:
+            r = one_run(robots, speed, wall_s)
+            fmt = lambda v: f"{v:11.1f}" if v is not None else f"{'-':>11}"  # noqa: E731
+            print(
+                f"{robots:5d} {speed:6.0f} {r['master_msgs_s']:13.1f} {r['bare_msgs_s']:11.1f} {r['ratio']:6.3f} "
+                f"{r['inbox_left']:5d} {fmt(r['lat_p50_ms'])} {fmt(r['lat_p95_ms'])} {r['orders']:6d}",
+                flush=True,
+            )
+            last = r
+    print(f"ratio: {last['ratio']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
