@@ -4,7 +4,8 @@ Run from the repository root::
 
     python benchmarks/fleet.py [--quick] [--wall-s 20]
 
-For 4, 20 and 100 emulated AGVs (``gas_station`` with ``--robots N``, greedy), each reporting
+For 4, 20 and 100 emulated AGVs (``gas_station`` with ``--robots N``, greedy, routine tasks
+at 20 times the default rate per robot and 20 s long, so that short runs dispatch), each reporting
 its state at 1 Hz of simulated time (and on every change), at increasing ``--speed``: a private
 Mosquitto on a free 127.0.0.1 port, the emulator (``python -m desim.fleet emulate``) and the
 master (``python -m desim.fleet master --json``) as two processes, and in this process a bare
@@ -39,13 +40,26 @@ from desim.fleet.brokers import Broker  # noqa: E402
 from desim.fleet.bus import BrokerAddress, make_client  # noqa: E402
 
 
+def _short_tasks() -> list[str]:
+    """``--set`` options making every task 20 s long, so that short runs finish tasks and AGVs
+    report themselves free while others wait (what the dispatch latency needs)."""
+    from desim.scenario import load_scenario
+
+    sc = load_scenario("gas_station")
+    out = ["--set", "tasks.emergent.service_s=20"]
+    for kind in sorted(sc.tasks.kinds):
+        out += ["--set", f"tasks.kinds.{kind}.service_s=20"]
+    return out
+
+
+SHORT_TASKS = _short_tasks()
+
+
 class BareSubscriber:
     """Counts state messages, nothing else (the reference)."""
 
     def __init__(self, url: str):
-        self.count = 0
-        self.counting = False
-        self._lock = threading.Lock()
+        self.arrivals: list[float] = []
         ready = threading.Event()
         addr = BrokerAddress.parse(url)
         self.client = make_client(addr, f"bare-{os.getpid()}")
@@ -57,9 +71,7 @@ class BareSubscriber:
             raise RuntimeError("bare subscriber did not connect")
 
     def _on_message(self, *_):
-        if self.counting:
-            with self._lock:
-                self.count += 1
+        self.arrivals.append(time.monotonic())  # list.append is atomic under the GIL
 
     def close(self):
         self.client.disconnect()
@@ -84,6 +96,9 @@ def one_run(robots: int, speed: float, wall_s: float) -> dict:
             str(speed),
             "--horizon-slots",
             str(slots),
+            "--rate",
+            str(20 * 0.3 * robots / 4),
+            *SHORT_TASKS,
         ]
         emu = subprocess.Popen(
             [sys.executable, "-m", "desim.fleet", "emulate", *common],
@@ -93,8 +108,6 @@ def one_run(robots: int, speed: float, wall_s: float) -> dict:
             cwd=ROOT,
         )
         time.sleep(1.0)  # the fleet connects first; the master then sees every AGV from its start
-        bare.counting = True
-        t0 = time.monotonic()
         master = subprocess.run(
             [
                 sys.executable,
@@ -113,16 +126,17 @@ def one_run(robots: int, speed: float, wall_s: float) -> dict:
             text=True,
             cwd=ROOT,
         )
-        elapsed = time.monotonic() - t0
-        bare.counting = False
         emu.terminate()
         emu.wait(30)
         bare.close()
     if master.returncode != 0:
         raise RuntimeError(master.stderr[-2000:])
     s = json.loads(master.stdout)
-    master_rate = s["counts"].get("states", 0) / s["wall_s"]
-    bare_rate = bare.count / elapsed
+    if os.environ.get("FLEET_BENCH_DEBUG"):
+        print(json.dumps(s)[:3000], file=sys.stderr)
+    start, end = s["wall_window"]  # the master's loop, on the shared monotonic clock
+    master_rate = s["counts"].get("states", 0) / (end - start)
+    bare_rate = sum(1 for t in bare.arrivals if start <= t <= end) / (end - start)
     return {
         "robots": robots,
         "speed": speed,
@@ -156,7 +170,10 @@ def main() -> int:
     import paho.mqtt
 
     print(machine_line(f"paho-mqtt {paho.mqtt.__version__}"))
-    print(f"each run {wall_s:.0f} wall s; state at 1 Hz of simulated time per AGV (and on change)")
+    print(
+        f"each run {wall_s:.0f} wall s; a state per AGV at 1 Hz of simulated time and on change, "
+        "at most one per emulator tick (20 ms wall)"
+    )
     print(
         f"{'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} {'ratio':>6} {'left':>5} "
         f"{'lat p50 ms':>11} {'lat p95 ms':>11} {'orders':>6}"

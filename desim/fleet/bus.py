@@ -162,7 +162,9 @@ class MasterNode:
             self.client.disconnect()
             self.client.loop_stop()
         summary = core.summary()
-        summary["wall_s"] = time.monotonic() - started
+        ended = time.monotonic()
+        summary["wall_s"] = ended - started
+        summary["wall_window"] = [started, ended]  # time.monotonic(): comparable across processes
         summary["inbox_left"] = self.inbox.q.qsize()  # received but not processed by the end
         return summary
 

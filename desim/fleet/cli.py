@@ -23,7 +23,7 @@ from desim.fleet.common import SimClock
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.policy import make_policy
-from desim.scenario import load_scenario, with_run_options
+from desim.scenario import load_scenario, with_overrides, with_run_options
 from desim.station import build_station
 
 __all__ = ["main"]
@@ -49,6 +49,14 @@ def _parser() -> argparse.ArgumentParser:
         )
         sp.add_argument("--horizon-slots", type=int, default=None, help="run length in slots")
         sp.add_argument("--robots", type=int, default=None, help="fleet size M")
+        sp.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
+        sp.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="FIELD=VALUE",
+            help="override a scenario field, e.g. tasks.preempt=true (repeatable)",
+        )
 
     def master_opts(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--policy", default=None, help="allocator (default: the scenario's)")
@@ -91,7 +99,18 @@ def _check(args: argparse.Namespace) -> None:
 
 def _scenario(args):
     sc = load_scenario(args.scenario)
-    sc = with_run_options(sc, horizon_slots=args.horizon_slots, robots=args.robots)
+    if args.set:
+        overrides = {}
+        for item in args.set:
+            key, sep, value = item.partition("=")
+            if not sep:
+                raise ValueError(f"--set '{item}': expected FIELD=VALUE")
+            try:
+                overrides[key.strip()] = json.loads(value)
+            except ValueError:
+                overrides[key.strip()] = value
+        sc = with_overrides(sc, **overrides)
+    sc = with_run_options(sc, horizon_slots=args.horizon_slots, robots=args.robots, rate=args.rate)
     seed = sc.seed if args.seed is None else args.seed
     return sc, seed
 

@@ -150,7 +150,8 @@ class MasterCore:
         self.counts: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self.ignored: Counter[str] = Counter()
-        self.position_errors: list[float] = []
+        self.position_errors: list[float] = []  # twin's prediction vs each report (m)
+        self.position_errors_moving: list[float] = []  # the same, reports of a moving AGV
         self.dispatch_latency_s: list[float] = []  # wall seconds, free report -> order out
         self.completed: list[int] = []
         self.dropped: list[int] = []
@@ -304,9 +305,10 @@ class MasterCore:
         if msg.agvPosition is not None:
             if agv.seen and not agv.fault:
                 px, py = self.predict_xy(agv, t)
-                self.position_errors.append(
-                    math.hypot(px - msg.agvPosition.x, py - msg.agvPosition.y)
-                )
+                err = math.hypot(px - msg.agvPosition.x, py - msg.agvPosition.y)
+                self.position_errors.append(err)
+                if agv.driving or msg.driving:
+                    self.position_errors_moving.append(err)
             agv.x, agv.y, agv.theta = msg.agvPosition.x, msg.agvPosition.y, msg.agvPosition.theta
         cap = self.scenario.robots.battery_wh
         battery = cap * min(max(msg.batteryState.batteryCharge, 0.0), 100.0) / 100.0
@@ -822,6 +824,7 @@ class MasterCore:
         open_by_state = Counter(t.state.value for t in self.tasks.values())
         generated = self.counts["generated"]
         pe = self.position_errors
+        pm = self.position_errors_moving
         lat = self.dispatch_latency_s
         return {
             "t_s": round(self.now, 3),
@@ -837,6 +840,8 @@ class MasterCore:
             "ignored": dict(sorted(self.ignored.items())),
             "position_err_m_p95": float(np.percentile(pe, 95)) if pe else 0.0,
             "position_err_m_mean": float(np.mean(pe)) if pe else 0.0,
+            "position_err_m_p95_moving": float(np.percentile(pm, 95)) if pm else 0.0,
+            "position_err_m_max": float(np.max(pe)) if pe else 0.0,
             "dispatch_latency_ms_p50": 1000 * float(np.percentile(lat, 50)) if lat else None,
             "dispatch_latency_ms_p95": 1000 * float(np.percentile(lat, 95)) if lat else None,
             "speed_estimate_mps": self.calibrator.speed_mps,

@@ -177,7 +177,7 @@ def test_acceptance_four_agvs_sixty_minutes_speed_30(mosquitto):
     s = json.loads(master.stdout)
     assert s["accounted"] and s["generated"] >= 10
     assert abs(s["completion_pct"] - _in_process(sc, 1)) <= 5.0, s
-    assert s["position_err_m_p95"] <= 1.0
+    assert s["position_err_m_p95"] <= 1.0 and s["position_err_m_p95_moving"] <= 1.0
     assert s["rejected"] == {}
     msgs = rec.decoded()
     assert len(msgs) > 5000 and _schema_invalid(msgs) == []
