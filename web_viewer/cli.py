@@ -50,6 +50,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="port to serve on (0: any free one)")
     p.add_argument("--trace", default=None, help="replay this JSONL trace instead of a live run")
     p.add_argument(
+        "--broker",
+        default=None,
+        help="mqtt://HOST:PORT: show the twin of a master control on this broker (desim.fleet)",
+    )
+    p.add_argument(
         "--ghost-threshold",
         type=float,
         default=0.5,
@@ -117,10 +122,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 timeline, args.host, args.port, speed=args.speed
             )
             what = f"replay of {args.trace}"
+        elif args.broker is not None:
+            from .bus import BusRunner
+
+            runner = BusRunner(load_scenario(args.scenario or DEFAULT_SCENARIO), args.broker)
+            viewer = LiveViewer(runner, args.host, args.port)  # type: ignore[arg-type]
+            what = f"live view of the fleet bus at {args.broker}"
         else:
             viewer = _live(args)
             what = "live view"
-    except (ScenarioError, PolicyError, MapFormatError, PortInUse) as err:
+    except (ScenarioError, PolicyError, MapFormatError, PortInUse, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     stop = threading.Event()

@@ -23,7 +23,7 @@ from urllib.parse import urlparse
 
 import paho.mqtt.client as mqtt
 
-from desim.fleet.common import ALARM_TOPIC, INTERFACE, Outgoing, SimClock, topic
+from desim.fleet.common import ALARM_TOPIC, INTERFACE, TWIN_TOPIC, Outgoing, SimClock, topic
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
@@ -101,9 +101,11 @@ class MasterNode:
         *,
         tick_s: float = 0.02,
         on_publish: Callable[[Outgoing], None] | None = None,
+        twin_every_s: float = 0.25,
     ):
         self.core = core
         self.tick_s = tick_s
+        self.twin_every_s = twin_every_s  # the twin's view for the live view (0: not published)
         self.inbox = _Inbox()
         self.on_publish = on_publish
         self.connects = 0
@@ -139,13 +141,17 @@ class MasterNode:
         self.client.loop_start()
         started = time.monotonic()
         try:
-            next_tick = time.monotonic()
+            next_tick = next_view = time.monotonic()
             while not self._stop.is_set():
                 now_wall = time.monotonic()
                 if now_wall >= next_tick:
                     t = clock.now()
                     for o in core.tick(min(t, until_s), now_wall):
                         self.publish(o)
+                    if self.twin_every_s and now_wall >= next_view:
+                        view = json.dumps(core.twin_view()).encode()
+                        self.client.publish(TWIN_TOPIC, view, qos=0)
+                        next_view = now_wall + self.twin_every_s
                     if t >= until_s:
                         break
                     next_tick = now_wall + self.tick_s

@@ -20,6 +20,7 @@ __all__ = [
     "MANUFACTURER",
     "MAP_ID",
     "Outgoing",
+    "TWIN_TOPIC",
     "SimClock",
     "TaskSchedule",
     "agv_serials",
@@ -34,6 +35,8 @@ MANUFACTURER = "gastwin"
 MAP_ID = "station"
 #: gastwin's own topic for alarms (JSON: point, kind, priority, deadline_s)
 ALARM_TOPIC = "gastwin/v1/alarm"
+#: where the master publishes its twin of the fleet for the live view (JSON, see MasterCore.twin_view)
+TWIN_TOPIC = "gastwin/v1/twin"
 
 
 @dataclass(frozen=True)

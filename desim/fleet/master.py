@@ -819,6 +819,79 @@ class MasterCore:
         )
 
     # ------------------------------------------------------------------ report
+    def twin_view(self) -> dict[str, Any]:
+        """The master's twin now, as JSON-ready data (published on ``TWIN_TOPIC`` for the live
+        view): each AGV where the twin believes it is, its battery, what it does and the rest
+        of its order's path; the open tasks; the running counts."""
+        cap = self.scenario.robots.battery_wh
+        robots = []
+        for a in self.agvs:
+            if not a.seen:
+                continue
+            x, y = self.predict_xy(a, self.now)
+            if a.fault or a.fatal:
+                status = "failed"
+            elif a.charging:
+                status = "charging"
+            elif a.order_kind == "charge":
+                status = "to_dock"
+            elif a.order_kind == "task":
+                task = self.tasks.get(a.task) if a.task is not None else None
+                in_service = task is not None and task.state is TaskState.IN_SERVICE
+                status = "inspecting" if in_service else "travelling"
+            else:
+                status = "idle"
+            rest: list[list[float]] = []
+            if a.path is not None and a.driving:
+                s = min(
+                    a.path_s + self.calibrator.speed_mps * max(self.now - a.t_state, 0.0),
+                    a.path.length_m,
+                )
+                rest = [[float(x), float(y)]] + [
+                    [float(px), float(py)]
+                    for px, py, c in zip(
+                        a.path.waypoints[:, 0],
+                        a.path.waypoints[:, 1],
+                        a.path.cumulative,
+                        strict=True,
+                    )
+                    if c > s
+                ]
+            robots.append(
+                {
+                    "id": a.index,
+                    "serial": a.serial,
+                    "x": float(x),
+                    "y": float(y),
+                    "heading": float(a.theta) if a.driving else None,
+                    "status": status,
+                    "battery_frac": float(self.predict_battery(a, self.now) / cap),
+                    "task": a.task,
+                    "path": rest,
+                }
+            )
+        tasks = [
+            {
+                "id": t.id,
+                "point": t.point,
+                "priority": t.priority,
+                "emergent": t.emergent,
+                "state": t.state.value,
+                "robot": t.robot,
+                "deadline_t": t.deadline_t,
+            }
+            for t in sorted(self.tasks.values(), key=lambda t: t.id)
+        ]
+        return {
+            "t": self.now,
+            "robots": robots,
+            "tasks": tasks,
+            "generated": self.counts["generated"],
+            "completed": len(self.completed),
+            "queue": list(self.queue.lengths()),
+            "horizon_s": self.scenario.horizon.horizon_s,
+        }
+
     def summary(self) -> dict[str, Any]:
         """Every task accounted for (completed + dropped + open = generated) and the counts."""
         open_by_state = Counter(t.state.value for t in self.tasks.values())

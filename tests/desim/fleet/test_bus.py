@@ -41,7 +41,7 @@ def _in_process(sc, seed):
 def _schema_invalid(messages):
     bad = []
     for t, data in messages:
-        if t == ALARM_TOPIC:
+        if not t.startswith("uagv/"):  # gastwin's own topics (alarms, the twin's view)
             continue
         errors = schema_errors(t.rsplit("/", 1)[1], data)
         if errors:
