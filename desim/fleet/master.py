@@ -244,8 +244,10 @@ class MasterCore:
         return all(math.isfinite(v) and abs(v) < span for v in (p.x, p.y, p.theta))
 
     def _fresh(self, agv: AgvTwin, sub: str, header_id: int, stamp: str) -> bool:
-        """Dedup and ordering per AGV and topic: a headerId not above the last one, or a
-        timestamp before the last one, is ignored (counted)."""
+        """Dedup and ordering per AGV and topic (counted when ignored): the last headerId
+        again is a duplicate; a timestamp before the last one, or the same timestamp with a
+        lower headerId, is out of order. Time decides otherwise, so that one bogus message
+        with a huge headerId cannot shadow the AGV's true reports."""
         try:
             t = self.clock.at(parse_timestamp(stamp))
         except (ValueError, OverflowError, TypeError):
@@ -254,14 +256,22 @@ class MasterCore:
         if not math.isfinite(t):
             self._reject("bad_timestamp")
             return False
+        if t > self.now + max(self.stale_s, 10.0 * self.clock.speed):
+            # from the future: accepting it would make every true message after it look late
+            self._reject("future_timestamp")
+            return False
         last = self._last_header.get((agv.serial, sub))
         if last is not None:
-            if header_id == last[0]:
+            if header_id == last[0] and t <= last[1]:
                 self.ignored["duplicate"] += 1
                 return False
-            if header_id < last[0] or t < last[1]:
+            if t < last[1] or (t == last[1] and header_id < last[0]):
                 self.ignored["out_of_order"] += 1
                 return False
+            if header_id <= last[0]:
+                # newer but numbered lower: the AGV counts again (a restart), or the higher
+                # number came from a bogus message; either way time decides
+                self.counts["header_resets"] += 1
         self._last_header[(agv.serial, sub)] = (header_id, t)
         return True
 

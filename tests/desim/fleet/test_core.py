@@ -173,6 +173,9 @@ def test_fuzzed_messages_never_crash_and_are_counted():
                 msg["agvPosition"]["x"] = junk[int(rng.integers(len(junk)))]
             elif kind == 4:
                 msg["batteryState"]["batteryCharge"] = 1e300
+                if (i // 6) % 2:
+                    msg["batteryState"]["batteryCharge"] = 50
+                    msg["timestamp"] = "2999-01-01T00:00:00.000Z"  # would shadow every later state
             else:
                 t = [ALARM_TOPIC, "uagv/v2/gastwin", topic("gastwin", serial, "bogus")][i % 3]
             payload = json.dumps(msg, allow_nan=True).encode()
@@ -182,7 +185,10 @@ def test_fuzzed_messages_never_crash_and_are_counted():
     assert handled == 1000
     counted = sum(m.rejected.values()) + sum(m.ignored.values())
     assert counted >= 900, (m.rejected, m.ignored)
-    lb.run(lb.t + 60)  # and the master goes on
+    assert m.rejected["future_timestamp"] >= 50
+    states = m.counts["states"]
+    lb.run(lb.t + 60)  # and the master goes on, taking agv1's true states again
+    assert m.counts["states"] >= states + 4 * 60 * 0.9
     _accounted(m)
 
 
