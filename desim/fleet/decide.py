@@ -15,7 +15,7 @@ import math
 from typing import TYPE_CHECKING
 
 from desim.decision import Decision
-from desim.records import Status, Task
+from desim.records import RobotRecord, Status, Task
 from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.station import StationMap
@@ -34,7 +34,8 @@ class DecisionBoard:
         self.station = station
 
     def plant(self, master: MasterCore) -> Simulation:
-        """A plant at the master's time holding the fleet's state."""
+        """A plant at the master's time holding the fleet's state (built without starting it:
+        no RNG streams, no processes, so one costs little even for a large fleet)."""
         sim = Simulation(
             self.scenario,
             self.seed,
@@ -42,19 +43,27 @@ class DecisionBoard:
             recorder=Recorder(keep=False, digest=False),
             station=self.station,
             estimates=master.calibrator.estimates(),
+            start=False,
             t0=master.now,
             arrivals=False,
             faults=False,
         )
         grid = self.station.grid
-        for agv, r in zip(master.agvs, sim.robots, strict=True):
+        docks = self.station.docks
+        for agv in master.agvs:
             if agv.seen and math.isfinite(agv.x):
-                r.x, r.y = master.predict_xy(agv, master.now)
-                r.cell = grid.cell_at_xy(r.x, r.y)
-                cx, cy = grid.cell_center_xy(r.cell)
-                r.x, r.y = (r.x, r.y) if math.hypot(r.x - cx, r.y - cy) > 1e-9 else (cx, cy)
-                r.battery_wh = master.predict_battery(agv, master.now)
-            r.since_t = master.now
+                x, y = master.predict_xy(agv, master.now)
+                battery = master.predict_battery(agv, master.now)
+            else:  # not heard of yet: where the plant would start it
+                x, y = grid.cell_center_xy(docks[agv.index % len(docks)])
+                battery = (
+                    self.scenario.robots.battery_wh * self.scenario.robots.initial_battery_frac
+                )
+            cell = grid.cell_at_xy(x, y)
+            cx, cy = grid.cell_center_xy(cell)
+            if math.hypot(x - cx, y - cy) <= 1e-9:
+                x, y = cx, cy
+            r = RobotRecord(agv.index, Status.IDLE, x, y, cell, battery, since_t=master.now)
             r.hold_until_t = agv.hold_until_t
             if master.is_free(agv):
                 r.status = Status.IDLE
@@ -65,12 +74,14 @@ class DecisionBoard:
                 r.task = agv.task
             else:
                 r.status = Status.TO_DOCK if agv.order_kind == "charge" else Status.FAILED
+            sim.robots.append(r)
         for task in master.queue.ordered():
-            sim.queue.push(_copy(task))
+            copy = _copy(task)
+            sim.queue.push(copy)
+            sim.tasks[copy.id] = copy
         for task in master.tasks.values():
-            sim.tasks[task.id] = _copy(task) if task.id not in sim.tasks else sim.tasks[task.id]
-        for task in sim.queue.ordered():
-            sim.tasks[task.id] = task
+            if task.id not in sim.tasks:
+                sim.tasks[task.id] = _copy(task)
         sim.next_task_id = master.next_task_id
         return sim
 

@@ -103,6 +103,9 @@ class AgvTwin:
     order_sent_t: float = -math.inf
     path: Path | None = None
     path_s: float = 0.0
+    path_xy: list | None = None  # the path's corners as floats (cache of _project)
+    path_cum: list = field(default_factory=list)
+    path_xy_of: Path | None = None
     hold_until_t: float = -math.inf
     # calibration bookkeeping
     leg_start_t: float | None = None
@@ -169,11 +172,11 @@ class MasterCore:
     def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:
         """Handle one message from the bus; never raises for bad input (it is counted)."""
         self.counts["received"] += 1
-        try:
-            data = json.loads(payload)
-        except (ValueError, UnicodeDecodeError):
-            return self._reject("not_json")
         if topic_ == ALARM_TOPIC:
+            try:
+                data = json.loads(payload)
+            except (ValueError, UnicodeDecodeError, RecursionError):
+                return self._reject("not_json")
             return self._on_alarm(data)
         parts = topic_.split("/")
         if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE:
@@ -182,6 +185,7 @@ class MasterCore:
         agv = self._by_serial.get(serial)
         if agv is None or manufacturer != self.manufacturer:
             return self._reject("unknown_agv")
+        data = payload
         if sub == "state":
             msg = self._parse(State, data, sub)
             if msg is None:
@@ -215,19 +219,28 @@ class MasterCore:
         self.rejected[why] += 1
         return []
 
-    def _parse(self, model: type[BaseModel], data: Any, sub: str) -> Any:
-        if self.validate_incoming:
-            from desim.fleet.schema import schema_errors
-
-            if schema_errors(sub, data):
-                self._reject("schema")
-                return None
+    def _parse(self, model: type[BaseModel], payload: bytes, sub: str) -> Any:
+        """The message of ``payload`` (pydantic parses the JSON itself, the fast path), or
+        None, counted as not JSON or failing the model (``validate_incoming``: the official
+        schema too)."""
         try:
-            return model.model_validate(data)
-        except ValidationError:
-            self._reject("schema")
+            if self.validate_incoming:
+                from desim.fleet.schema import schema_errors
+
+                data = json.loads(payload)
+                if schema_errors(sub, data):
+                    self._reject("schema")
+                    return None
+                return model.model_validate(data)
+            return model.model_validate_json(payload)
+        except ValidationError as err:
+            kinds = {e["type"] for e in err.errors()}
+            self._reject("not_json" if "json_invalid" in kinds else "schema")
             return None
-        except (TypeError, ValueError, OverflowError, RecursionError):
+        except (UnicodeDecodeError, RecursionError):
+            self._reject("not_json")
+            return None
+        except (TypeError, ValueError, OverflowError):
             self._reject("schema")
             return None
 
@@ -481,21 +494,32 @@ class MasterCore:
 
     # ------------------------------------------------------------------ prediction
     def _project(self, agv: AgvTwin) -> None:
-        """Arc length of the reported position on the order's path (nearest segment)."""
-        if agv.path is None:
+        """Arc length of the reported position on the order's path (nearest segment; plain
+        Python: a path has a handful of corners, where numpy's call overhead dominates)."""
+        path = agv.path
+        if path is None:
             return
-        wp = np.asarray(agv.path.waypoints, dtype=float)
-        if len(wp) < 2:
-            agv.path_s = 0.0
-            return
-        a, b = wp[:-1], wp[1:]
-        d = b - a
-        seg2 = np.maximum((d * d).sum(axis=1), 1e-12)
-        p = np.array([agv.x, agv.y])
-        u = np.clip(((p - a) * d).sum(axis=1) / seg2, 0.0, 1.0)
-        dist = np.hypot(*(a + d * u[:, None] - p).T)
-        i = int(np.argmin(dist))
-        agv.path_s = float(agv.path.cumulative[i] + u[i] * math.sqrt(seg2[i]))
+        wp = agv.path_xy
+        if wp is None or agv.path_xy_of is not path:
+            wp = agv.path_xy = [(float(x), float(y)) for x, y in path.waypoints]
+            agv.path_cum = [float(c) for c in path.cumulative]
+            agv.path_xy_of = path
+        px, py = agv.x, agv.y
+        best, best_s = math.inf, 0.0
+        for i in range(len(wp) - 1):
+            (ax, ay), (bx, by) = wp[i], wp[i + 1]
+            dx, dy = bx - ax, by - ay
+            seg2 = dx * dx + dy * dy
+            u = (
+                0.0
+                if seg2 <= 1e-12
+                else min(max(((px - ax) * dx + (py - ay) * dy) / seg2, 0.0), 1.0)
+            )
+            ex, ey = ax + dx * u - px, ay + dy * u - py
+            d2 = ex * ex + ey * ey
+            if d2 < best:
+                best, best_s = d2, agv.path_cum[i] + u * math.sqrt(seg2)
+        agv.path_s = best_s
 
     def predict_xy(self, agv: AgvTwin, t: float) -> tuple[float, float]:
         """Where the twin believes the AGV is at simulated time ``t``."""
