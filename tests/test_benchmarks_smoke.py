@@ -21,6 +21,7 @@ BENCHMARKS = {
     "training.py": ["MaskablePPO steps per CPU second"],
     "planning.py": ["distance field"],
     "experiments.py": ["speed-up of 2 workers over 1", "same results.csv bytes: yes"],
+    "fleet.py": ["master msg/s"],
 }
 # how each script makes its short run
 QUICK = {"planning.py": ["--rows", "10", "--ompl-rows", "3"]}

@@ -208,6 +208,9 @@ class EmulatorNode:
             with self._lock:
                 self.connects += 1
                 online = self.emu.connection(agv, "ONLINE")
+                # a fresh will (header) for the next connection, so that each break is news
+                will = self.emu.connection(agv, "CONNECTIONBROKEN")
+            client.will_set(will.topic, will.payload, qos=1, retain=True)
             base = f"{INTERFACE}/{self.emu.manufacturer}/{agv.serial}"
             client.subscribe([(f"{base}/order", 0), (f"{base}/instantActions", 0)])
             client.publish(online.topic, online.payload, qos=1, retain=True)

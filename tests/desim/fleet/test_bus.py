@@ -283,3 +283,20 @@ def test_thousand_fuzzed_messages_on_the_bus(mosquitto):
         s["ignored"],
     )  # the rest: stale-by-timestamp states, ignored
     assert s["counts"]["states"] > 100
+
+
+@pytest.mark.slow
+def test_broken_connection_sends_the_last_will_and_the_agv_recovers(mosquitto):
+    sc = with_run_options(load_scenario("gas_station"), horizon_slots=20)
+    emu, master = _nodes(sc, 4, mosquitto.url, speed=30)
+
+    def breaks():
+        time.sleep(8)
+        emu.disconnect_agv("agv1")
+        time.sleep(8)
+        emu.disconnect_agv("agv1")  # a second break is news too (a fresh will each time)
+
+    s = _run(emu, master, sc.horizon.horizon_s, 30, during=breaks)
+    assert s["accounted"], s
+    assert s["counts"]["fault_connectionbroken"] == 2, s["counts"]
+    assert s["counts"]["reconnects"] >= 2 and s["agvs"]["agv1"]["fault"] == ""
