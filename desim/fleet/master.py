@@ -659,6 +659,7 @@ class MasterCore:
                 for a in free:  # the plant's rule: an idle robot low on battery goes to charge
                     if a.battery_wh < sc.auto_charge_frac * sc.battery_wh:
                         out.append(self._charge_order(a, wall))
+                    a.free_wall = None  # from here on it waits for work, not for dispatch
                 break
             agv = free[0]
             decision = self.board.decision(self, agv)
@@ -669,6 +670,7 @@ class MasterCore:
                 action = decision.wait_action
             if action == decision.wait_action:
                 agv.hold_until_t = self.now + self.scenario.tasks.wait_s
+                agv.free_wall = None  # the allocator chose to wait: not a dispatch delay
             elif action == decision.charge_action:
                 out.append(self._charge_order(agv, wall))
             else:
