@@ -66,7 +66,7 @@ from desim.fleet.messages import (
 )
 from desim.policy import Policy
 from desim.queues import TaskQueue
-from desim.records import Task, TaskState
+from desim.records import Status, Task, TaskState
 from desim.scenario import Scenario
 from desim.station import StationMap, build_station
 from desim.trace import InspectStart, LegEnd, LegStart, TaskArrived
@@ -360,7 +360,13 @@ class MasterCore:
             out += self._recover(agv)
         if agv.order is not None and self._order_done(agv):
             self._close_order(agv)
-        if wall is not None and agv.free_wall is None and self.is_free(agv) and self.queue:
+        if (
+            wall is not None
+            and agv.free_wall is None
+            and self.queue
+            and agv.hold_until_t <= self.now
+            and self.is_free(agv)
+        ):
             agv.free_wall = wall  # free with work waiting: the dispatch latency starts
         return out
 
@@ -651,6 +657,7 @@ class MasterCore:
     def _dispatch(self, wall: float | None) -> list[Outgoing]:
         out: list[Outgoing] = []
         sc = self.scenario.robots
+        board = None
         while True:
             free = [a for a in self.agvs if self.is_free(a) and a.hold_until_t <= self.now]
             if not free:
@@ -662,7 +669,10 @@ class MasterCore:
                     a.free_wall = None  # from here on it waits for work, not for dispatch
                 break
             agv = free[0]
-            decision = self.board.decision(self, agv)
+            if board is None:  # one plant per tick, kept in step with the answers below
+                board = self.board.plant(self)
+            robot = board.robots[agv.index]
+            decision = board.build_decision(robot)
             action = int(self.policy.act(decision))
             self.counts["decisions"] += 1
             if not decision.mask[action] if 0 <= action < decision.n_actions else True:
@@ -671,11 +681,18 @@ class MasterCore:
             if action == decision.wait_action:
                 agv.hold_until_t = self.now + self.scenario.tasks.wait_s
                 agv.free_wall = None  # the allocator chose to wait: not a dispatch delay
+                self.counts["waits"] += 1
+                robot.hold_until_t = agv.hold_until_t
             elif action == decision.charge_action:
                 out.append(self._charge_order(agv, wall))
+                robot.status = Status.TO_DOCK
             else:
                 task = self.tasks[decision.candidates[action].task]
                 out.append(self._task_order(agv, task, wall))
+                copy = board.tasks[task.id]
+                board.queue.remove(copy)
+                copy.state, copy.robot = TaskState.ASSIGNED, agv.index
+                robot.status, robot.task = Status.TRAVELLING, task.id
         out += self._preemptions(wall)
         return out
 
