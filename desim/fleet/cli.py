@@ -22,6 +22,7 @@ from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
 from desim.fleet.common import SimClock
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
+from desim.fleet.messages import iso_timestamp, parse_timestamp
 from desim.policy import make_policy
 from desim.scenario import load_scenario, with_overrides, with_run_options
 from desim.station import build_station
@@ -46,6 +47,12 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
         sp.add_argument(
             "--speed", type=float, default=1.0, help="simulated seconds per wall second"
+        )
+        sp.add_argument(
+            "--epoch",
+            default=None,
+            help="wall-clock instant of simulated t = 0 (ISO 8601, UTC); give master and "
+            "emulator the same one so that their schedules line up (default: start of the process)",
         )
         sp.add_argument("--horizon-slots", type=int, default=None, help="run length in slots")
         sp.add_argument("--robots", type=int, default=None, help="fleet size M")
@@ -97,6 +104,16 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(f"--{name}: must be in [0, 1), got {v}")
 
 
+def _clock(args) -> SimClock:
+    if args.epoch is None:
+        return SimClock(args.speed)
+    try:
+        start = parse_timestamp(args.epoch)
+    except ValueError as err:
+        raise ValueError(f"--epoch: '{args.epoch}' is not an ISO 8601 instant") from err
+    return SimClock(args.speed, start)
+
+
 def _scenario(args):
     sc = load_scenario(args.scenario)
     if args.set:
@@ -118,7 +135,7 @@ def _scenario(args):
 def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     policy = make_policy(args.policy or sc.policy, sc)
     policy.reset(seed)
-    core = MasterCore(sc, policy, seed, SimClock(args.speed), station=station, stale_s=args.stale_s)
+    core = MasterCore(sc, policy, seed, _clock(args), station=station, stale_s=args.stale_s)
     return MasterNode(core, addr)
 
 
@@ -126,7 +143,7 @@ def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
     emu = FleetEmulator(
         sc,
         seed,
-        SimClock(args.speed),
+        _clock(args),
         station=station,
         drop=args.drop,
         duplicate=args.duplicate,
@@ -168,6 +185,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             with Broker(args.broker_kind) as broker:
                 addr = BrokerAddress.parse(broker.url)
+                if args.epoch is None:  # one clock for both sides
+                    args.epoch = iso_timestamp()
                 emu = _emulator(args, sc, seed, station, addr)
                 master = _master(args, sc, seed, station, addr)
                 horizon = sc.horizon.horizon_s

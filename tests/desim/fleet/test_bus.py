@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
 from desim.fleet.common import ALARM_TOPIC, SimClock, topic
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
+from desim.fleet.messages import iso_timestamp
 from desim.fleet.schema import schema_errors
 from desim.policy import make_policy
 from desim.scenario import load_scenario, with_run_options
@@ -54,11 +56,14 @@ def _nodes(sc, seed, url, speed, drop=0.0, duplicate=0.0, stale_s=60.0):
     pol = make_policy("greedy", sc)
     pol.reset(seed)
     addr = BrokerAddress.parse(url)
+    epoch = datetime.now(UTC)  # one simulated clock for both sides
     emu = EmulatorNode(
-        FleetEmulator(sc, seed, SimClock(speed), station=station, drop=drop, duplicate=duplicate),
+        FleetEmulator(
+            sc, seed, SimClock(speed, epoch), station=station, drop=drop, duplicate=duplicate
+        ),
         addr,
     )
-    core = MasterCore(sc, pol, seed, SimClock(speed), station=station, stale_s=stale_s)
+    core = MasterCore(sc, pol, seed, SimClock(speed, epoch), station=station, stale_s=stale_s)
     return emu, MasterNode(core, addr)
 
 
@@ -145,7 +150,10 @@ def test_acceptance_four_agvs_sixty_minutes_speed_30(mosquitto):
     plant, twin position error p95 <= 1 m, every message on the bus schema-valid."""
     sc = with_run_options(load_scenario("gas_station"), horizon_slots=60)
     rec = Recorder(mosquitto.url)
+    epoch = iso_timestamp(datetime.now(UTC) + timedelta(seconds=8))  # both processes up by then
     common = [
+        "--epoch",
+        epoch,
         "--broker",
         mosquitto.url,
         "--scenario",
