@@ -13,6 +13,9 @@ simulated instant. It keeps:
 - a :class:`desim.twin.Calibrator` fed with the legs and inspections the reports show, whose
   estimates the allocators see.
 
+The orders it sends are built in :mod:`desim.fleet.orders`, its reports in
+:mod:`desim.fleet.report` (mixins of :class:`MasterCore`).
+
 At a decision epoch (an AGV free and tasks waiting, as in the plant) it builds the plant's own
 :class:`~desim.decision.Decision` through a :class:`~desim.sim.Simulation` set to the fleet's
 state (:mod:`desim.fleet.decide`), asks the policy, and turns the answer into an order.
@@ -33,37 +36,27 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from desim.fleet.common import (
     ALARM_TOPIC,
     INTERFACE,
     MANUFACTURER,
-    MAP_ID,
     Outgoing,
     SimClock,
     TaskSchedule,
     agv_serials,
     only_routine,
-    path_to,
-    topic,
 )
 from desim.fleet.decide import DecisionBoard
 from desim.fleet.messages import (
-    Action,
-    ActionParameter,
     Connection,
-    Edge,
-    InstantActions,
-    Node,
-    NodePosition,
     Order,
     State,
-    dump,
-    iso_timestamp,
     parse_timestamp,
 )
+from desim.fleet.orders import Orders
+from desim.fleet.report import Reports
 from desim.policy import Policy
 from desim.queues import TaskQueue
 from desim.records import Status, Task, TaskState
@@ -114,7 +107,7 @@ class AgvTwin:
     free_wall: float | None = None  # when its state first showed it free (dispatch latency)
 
 
-class MasterCore:
+class MasterCore(Orders, Reports):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
     timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``."""
 
@@ -735,248 +728,3 @@ class MasterCore:
                 agv.x, agv.y = self.predict_xy(agv, self.now)
                 out.append(self._task_order(agv, chosen, wall))
         return out
-
-    # ------------------------------------------------------------------ orders
-    def _header(self, agv: AgvTwin, sub: str) -> dict:
-        key = f"{agv.serial}/{sub}"
-        hid = self._header_id[key]
-        self._header_id[key] += 1
-        return {
-            "headerId": hid,
-            "timestamp": iso_timestamp(self.clock.wall(self.now)),
-            "manufacturer": self.manufacturer,
-            "serialNumber": agv.serial,
-        }
-
-    def _order(self, agv: AgvTwin, goal_cell, final: Action) -> tuple[Order, Path]:
-        path = path_to(self.station, (agv.x, agv.y), goal_cell)
-        grid = self.station.grid
-        self._order_seq += 1
-        order_id = f"{agv.serial}-{self._order_seq}"
-        nodes, edges = [], []
-        for i, (x, y) in enumerate(path.waypoints):
-            r, c = grid.cell_at_xy(float(x), float(y))
-            last = i == len(path.waypoints) - 1
-            nodes.append(
-                Node(
-                    nodeId=f"c{r}-{c}" if i else f"{order_id}-start",
-                    sequenceId=2 * i,
-                    released=True,
-                    actions=[final] if last else [],
-                    nodePosition=NodePosition(
-                        x=float(x), y=float(y), mapId=MAP_ID, allowedDeviationXy=0.5 * grid.cell_m
-                    ),
-                )
-            )
-            if i:
-                prev = nodes[-2]
-                edges.append(
-                    Edge(
-                        edgeId=f"{order_id}-e{i}",
-                        sequenceId=2 * i - 1,
-                        released=True,
-                        startNodeId=prev.nodeId,
-                        endNodeId=nodes[-1].nodeId,
-                        actions=[],
-                        length=float(path.cumulative[i] - path.cumulative[i - 1]),
-                    )
-                )
-        order = Order(
-            **self._header(agv, "order"),
-            orderId=order_id,
-            orderUpdateId=0,
-            nodes=nodes,
-            edges=edges,
-        )
-        return order, path
-
-    def _task_order(self, agv: AgvTwin, task: Task, wall: float | None) -> Outgoing:
-        self.queue.remove(task)
-        task.state = TaskState.ASSIGNED
-        task.robot = agv.index
-        order_id_next = f"{agv.serial}-{self._order_seq + 1}"
-        action = Action(
-            actionType="inspect",
-            actionId=f"{order_id_next}-inspect-t{task.id}",
-            blockingType="HARD",
-            actionDescription=f"inspect point {task.point} ({task.kind})",
-            actionParameters=[
-                ActionParameter(key="taskId", value=task.id),
-                ActionParameter(key="kind", value=task.kind),
-                ActionParameter(key="serviceTime", value=float(task.remaining_s)),
-                ActionParameter(key="point", value=task.point),
-            ],
-        )
-        self._task_of_action[action.actionId] = task.id
-        order, path = self._order(agv, self.station.points[task.point].cell, action)
-        agv.task, agv.order_kind, agv.dock = task.id, "task", None
-        return self._start(agv, order, path, wall)
-
-    def _charge_order(self, agv: AgvTwin, wall: float | None) -> Outgoing:
-        dock = self._choose_dock(agv)
-        action = Action(
-            actionType="startCharging",
-            actionId=f"{agv.serial}-{self._order_seq + 1}-charge",
-            blockingType="HARD",
-        )
-        order, path = self._order(agv, self.station.docks[dock], action)
-        agv.task, agv.order_kind, agv.dock = None, "charge", dock
-        self.counts["charge_orders"] += 1
-        return self._start(agv, order, path, wall)
-
-    def _choose_dock(self, agv: AgvTwin) -> int:
-        claims = [0] * len(self.station.docks)
-        for o in self.agvs:
-            if o is not agv and o.dock is not None and (o.order_kind == "charge" or o.charging):
-                claims[o.dock] += 1
-        cell = self.station.grid.cell_at_xy(agv.x, agv.y)
-        return min(
-            range(len(claims)),
-            key=lambda i: (
-                claims[i],
-                float(self.station.distances.field(self.station.docks[i])[cell]),
-                i,
-            ),
-        )
-
-    def _start(self, agv: AgvTwin, order: Order, path: Path, wall: float | None) -> Outgoing:
-        agv.order, agv.path, agv.path_s = order, path, 0.0
-        agv.inspect_start_t = None
-        if wall is not None and agv.free_wall is not None:
-            self.dispatch_latency_s.append(max(wall - agv.free_wall, 0.0))
-        agv.free_wall = None
-        self.counts["orders"] += 1
-        return self._send_order(agv, order)
-
-    def _send_order(self, agv: AgvTwin, order: Order, resend: bool = False) -> Outgoing:
-        if resend:  # a new headerId and timestamp, same order
-            order = order.model_copy(update=self._header(agv, "order"))
-        agv.order_sent_t = self.now
-        return Outgoing(topic(self.manufacturer, agv.serial, "order"), dump(order), "order")
-
-    def _cancel(self, agv: AgvTwin) -> Outgoing:
-        self.counts["cancels"] += 1
-        msg = InstantActions(
-            **self._header(agv, "instantActions"),
-            actions=[
-                Action(
-                    actionType="cancelOrder",
-                    actionId=f"{agv.serial}-cancel-{self.counts['cancels']}",
-                    blockingType="HARD",
-                )
-            ],
-        )
-        agv.order, agv.order_kind, agv.path, agv.task = None, "", None, None
-        return Outgoing(
-            topic(self.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
-        )
-
-    # ------------------------------------------------------------------ report
-    def twin_view(self) -> dict[str, Any]:
-        """The master's twin now, as JSON-ready data (published on ``TWIN_TOPIC`` for the live
-        view): each AGV where the twin believes it is, its battery, what it does and the rest
-        of its order's path; the open tasks; the running counts."""
-        cap = self.scenario.robots.battery_wh
-        robots = []
-        for a in self.agvs:
-            if not a.seen:
-                continue
-            x, y = self.predict_xy(a, self.now)
-            if a.fault or a.fatal:
-                status = "failed"
-            elif a.charging:
-                status = "charging"
-            elif a.order_kind == "charge":
-                status = "to_dock"
-            elif a.order_kind == "task":
-                task = self.tasks.get(a.task) if a.task is not None else None
-                in_service = task is not None and task.state is TaskState.IN_SERVICE
-                status = "inspecting" if in_service else "travelling"
-            else:
-                status = "idle"
-            rest: list[list[float]] = []
-            if a.path is not None and a.driving:
-                s = min(
-                    a.path_s + self.calibrator.speed_mps * max(self.now - a.t_state, 0.0),
-                    a.path.length_m,
-                )
-                rest = [[float(x), float(y)]] + [
-                    [float(px), float(py)]
-                    for px, py, c in zip(
-                        a.path.waypoints[:, 0],
-                        a.path.waypoints[:, 1],
-                        a.path.cumulative,
-                        strict=True,
-                    )
-                    if c > s
-                ]
-            robots.append(
-                {
-                    "id": a.index,
-                    "serial": a.serial,
-                    "x": float(x),
-                    "y": float(y),
-                    "heading": float(a.theta) if a.driving else None,
-                    "status": status,
-                    "battery_frac": float(self.predict_battery(a, self.now) / cap),
-                    "task": a.task,
-                    "path": rest,
-                }
-            )
-        tasks = [
-            {
-                "id": t.id,
-                "point": t.point,
-                "priority": t.priority,
-                "emergent": t.emergent,
-                "state": t.state.value,
-                "robot": t.robot,
-                "deadline_t": t.deadline_t,
-            }
-            for t in sorted(self.tasks.values(), key=lambda t: t.id)
-        ]
-        return {
-            "t": self.now,
-            "robots": robots,
-            "tasks": tasks,
-            "generated": self.counts["generated"],
-            "completed": len(self.completed),
-            "queue": list(self.queue.lengths()),
-            "horizon_s": self.scenario.horizon.horizon_s,
-        }
-
-    def summary(self) -> dict[str, Any]:
-        """Every task accounted for (completed + dropped + open = generated) and the counts."""
-        open_by_state = Counter(t.state.value for t in self.tasks.values())
-        generated = self.counts["generated"]
-        pe = self.position_errors
-        pm = self.position_errors_moving
-        lat = self.dispatch_latency_s
-        return {
-            "t_s": round(self.now, 3),
-            "generated": generated,
-            "completed": len(self.completed),
-            "dropped": len(self.dropped),
-            "open": len(self.tasks),
-            "open_by_state": dict(sorted(open_by_state.items())),
-            "accounted": len(self.completed) + len(self.dropped) + len(self.tasks) == generated,
-            "completion_pct": 100.0 * len(self.completed) / generated if generated else 0.0,
-            "counts": dict(sorted((k, v) for k, v in self.counts.items() if k != "generated")),
-            "rejected": dict(sorted(self.rejected.items())),
-            "ignored": dict(sorted(self.ignored.items())),
-            "position_err_m_p95": float(np.percentile(pe, 95)) if pe else 0.0,
-            "position_err_m_mean": float(np.mean(pe)) if pe else 0.0,
-            "position_err_m_p95_moving": float(np.percentile(pm, 95)) if pm else 0.0,
-            "position_err_m_max": float(np.max(pe)) if pe else 0.0,
-            "dispatch_latency_ms_p50": 1000 * float(np.percentile(lat, 50)) if lat else None,
-            "dispatch_latency_ms_p95": 1000 * float(np.percentile(lat, 95)) if lat else None,
-            "speed_estimate_mps": self.calibrator.speed_mps,
-            "energy_estimate_wh_per_m": self.calibrator.move_wh_per_m,
-            "agvs": {
-                a.serial: {
-                    "fault": a.fault,
-                    "battery_wh": round(a.battery_wh, 3) if math.isfinite(a.battery_wh) else None,
-                }
-                for a in self.agvs
-            },
-        }

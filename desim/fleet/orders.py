@@ -1,0 +1,172 @@
+"""Turning decisions into VDA 5050 messages: orders along planned paths, cancelOrder.
+
+A mixin of :class:`desim.fleet.master.MasterCore`. A task becomes an order whose nodes are the
+corners of the exact shortest path from where the AGV stands (its first node), ending in the
+node action ``inspect`` (blocking HARD; parameters taskId, kind, serviceTime, point); charging
+is an order to a dock ending in ``startCharging``. Node ids name grid cells (``c{row}-{col}``),
+sequence ids count 0, 2, 4, ... for nodes and 1, 3, ... for edges, everything released.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from desim.fleet.common import MAP_ID, Outgoing, path_to, topic
+from desim.fleet.messages import (
+    Action,
+    ActionParameter,
+    Edge,
+    InstantActions,
+    Node,
+    NodePosition,
+    Order,
+    dump,
+    iso_timestamp,
+)
+from desim.records import Task, TaskState
+from planning import Path
+
+if TYPE_CHECKING:
+    from desim.fleet.master import AgvTwin, MasterCore
+
+__all__ = ["Orders"]
+
+
+class Orders:
+    """Mixin of :class:`~desim.fleet.master.MasterCore`: the orders it sends."""
+
+    def _header(self: MasterCore, agv: AgvTwin, sub: str) -> dict:
+        key = f"{agv.serial}/{sub}"
+        hid = self._header_id[key]
+        self._header_id[key] += 1
+        return {
+            "headerId": hid,
+            "timestamp": iso_timestamp(self.clock.wall(self.now)),
+            "manufacturer": self.manufacturer,
+            "serialNumber": agv.serial,
+        }
+
+    def _order(self: MasterCore, agv: AgvTwin, goal_cell, final: Action) -> tuple[Order, Path]:
+        path = path_to(self.station, (agv.x, agv.y), goal_cell)
+        grid = self.station.grid
+        self._order_seq += 1
+        order_id = f"{agv.serial}-{self._order_seq}"
+        nodes, edges = [], []
+        for i, (x, y) in enumerate(path.waypoints):
+            r, c = grid.cell_at_xy(float(x), float(y))
+            last = i == len(path.waypoints) - 1
+            nodes.append(
+                Node(
+                    nodeId=f"c{r}-{c}" if i else f"{order_id}-start",
+                    sequenceId=2 * i,
+                    released=True,
+                    actions=[final] if last else [],
+                    nodePosition=NodePosition(
+                        x=float(x), y=float(y), mapId=MAP_ID, allowedDeviationXy=0.5 * grid.cell_m
+                    ),
+                )
+            )
+            if i:
+                prev = nodes[-2]
+                edges.append(
+                    Edge(
+                        edgeId=f"{order_id}-e{i}",
+                        sequenceId=2 * i - 1,
+                        released=True,
+                        startNodeId=prev.nodeId,
+                        endNodeId=nodes[-1].nodeId,
+                        actions=[],
+                        length=float(path.cumulative[i] - path.cumulative[i - 1]),
+                    )
+                )
+        order = Order(
+            **self._header(agv, "order"),
+            orderId=order_id,
+            orderUpdateId=0,
+            nodes=nodes,
+            edges=edges,
+        )
+        return order, path
+
+    def _task_order(self: MasterCore, agv: AgvTwin, task: Task, wall: float | None) -> Outgoing:
+        self.queue.remove(task)
+        task.state = TaskState.ASSIGNED
+        task.robot = agv.index
+        order_id_next = f"{agv.serial}-{self._order_seq + 1}"
+        action = Action(
+            actionType="inspect",
+            actionId=f"{order_id_next}-inspect-t{task.id}",
+            blockingType="HARD",
+            actionDescription=f"inspect point {task.point} ({task.kind})",
+            actionParameters=[
+                ActionParameter(key="taskId", value=task.id),
+                ActionParameter(key="kind", value=task.kind),
+                ActionParameter(key="serviceTime", value=float(task.remaining_s)),
+                ActionParameter(key="point", value=task.point),
+            ],
+        )
+        self._task_of_action[action.actionId] = task.id
+        order, path = self._order(agv, self.station.points[task.point].cell, action)
+        agv.task, agv.order_kind, agv.dock = task.id, "task", None
+        return self._start(agv, order, path, wall)
+
+    def _charge_order(self: MasterCore, agv: AgvTwin, wall: float | None) -> Outgoing:
+        dock = self._choose_dock(agv)
+        action = Action(
+            actionType="startCharging",
+            actionId=f"{agv.serial}-{self._order_seq + 1}-charge",
+            blockingType="HARD",
+        )
+        order, path = self._order(agv, self.station.docks[dock], action)
+        agv.task, agv.order_kind, agv.dock = None, "charge", dock
+        self.counts["charge_orders"] += 1
+        return self._start(agv, order, path, wall)
+
+    def _choose_dock(self: MasterCore, agv: AgvTwin) -> int:
+        claims = [0] * len(self.station.docks)
+        for o in self.agvs:
+            if o is not agv and o.dock is not None and (o.order_kind == "charge" or o.charging):
+                claims[o.dock] += 1
+        cell = self.station.grid.cell_at_xy(agv.x, agv.y)
+        return min(
+            range(len(claims)),
+            key=lambda i: (
+                claims[i],
+                float(self.station.distances.field(self.station.docks[i])[cell]),
+                i,
+            ),
+        )
+
+    def _start(
+        self: MasterCore, agv: AgvTwin, order: Order, path: Path, wall: float | None
+    ) -> Outgoing:
+        agv.order, agv.path, agv.path_s = order, path, 0.0
+        agv.inspect_start_t = None
+        if wall is not None and agv.free_wall is not None:
+            self.dispatch_latency_s.append(max(wall - agv.free_wall, 0.0))
+        agv.free_wall = None
+        self.counts["orders"] += 1
+        return self._send_order(agv, order)
+
+    def _send_order(self: MasterCore, agv: AgvTwin, order: Order, resend: bool = False) -> Outgoing:
+        if resend:  # a new headerId and timestamp, same order
+            order = order.model_copy(update=self._header(agv, "order"))
+        agv.order_sent_t = self.now
+        return Outgoing(topic(self.manufacturer, agv.serial, "order"), dump(order), "order")
+
+    def _cancel(self: MasterCore, agv: AgvTwin) -> Outgoing:
+        self.counts["cancels"] += 1
+        msg = InstantActions(
+            **self._header(agv, "instantActions"),
+            actions=[
+                Action(
+                    actionType="cancelOrder",
+                    actionId=f"{agv.serial}-cancel-{self.counts['cancels']}",
+                    blockingType="HARD",
+                )
+            ],
+        )
+        agv.order, agv.order_kind, agv.path, agv.task = None, "", None, None
+        return Outgoing(
+            topic(self.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
+        )
