@@ -1,0 +1,108 @@
+"""Decisions of a bus fleet: the plant's own :class:`~desim.decision.Decision`, built from a
+:class:`~desim.sim.Simulation` set to the fleet's state as the master's twin sees it.
+
+The board is a plant with no arrivals and no faults, started at the master's time, whose robot
+records and task queue are overwritten with the twin's values (positions, batteries, who is
+busy with what, the waiting tasks with their ids and arrival times) and the calibrated
+estimates; ``build_decision`` then computes candidates, features and mask exactly as in the
+in-process plant, so every registered allocator answers a bus decision as it would answer the
+plant's. Busy AGVs appear as robots travelling on their task (path unknown to the board).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from desim.decision import Decision
+from desim.records import RobotRecord, Status, Task
+from desim.scenario import Scenario
+from desim.sim import Simulation
+from desim.station import StationMap
+from desim.trace import Recorder
+
+if TYPE_CHECKING:
+    from desim.fleet.master import AgvTwin, MasterCore
+
+__all__ = ["DecisionBoard"]
+
+
+class DecisionBoard:
+    def __init__(self, scenario: Scenario, seed: int, station: StationMap):
+        self.scenario = scenario
+        self.seed = seed
+        self.station = station
+
+    def plant(self, master: MasterCore) -> Simulation:
+        """A plant at the master's time holding the fleet's state (built without starting it:
+        no RNG streams, no processes, so one costs little even for a large fleet)."""
+        sim = Simulation(
+            self.scenario,
+            self.seed,
+            physical=False,
+            recorder=Recorder(keep=False, digest=False),
+            station=self.station,
+            estimates=master.calibrator.estimates(),
+            start=False,
+            t0=master.now,
+            arrivals=False,
+            faults=False,
+        )
+        grid = self.station.grid
+        docks = self.station.docks
+        for agv in master.agvs:
+            if agv.seen and math.isfinite(agv.x):
+                x, y = master.predict_xy(agv, master.now)
+                battery = master.predict_battery(agv, master.now)
+            else:  # not heard of yet: where the plant would start it
+                x, y = grid.cell_center_xy(docks[agv.index % len(docks)])
+                battery = (
+                    self.scenario.robots.battery_wh * self.scenario.robots.initial_battery_frac
+                )
+            cell = grid.cell_at_xy(x, y)
+            cx, cy = grid.cell_center_xy(cell)
+            if math.hypot(x - cx, y - cy) <= 1e-9:
+                x, y = cx, cy
+            r = RobotRecord(agv.index, Status.IDLE, x, y, cell, battery, since_t=master.now)
+            r.hold_until_t = agv.hold_until_t
+            if master.is_free(agv):
+                r.status = Status.IDLE
+            elif agv.fault or agv.fatal:
+                r.status = Status.FAILED
+            elif agv.order_kind == "task" and agv.task is not None:
+                r.status = Status.TRAVELLING
+                r.task = agv.task
+            else:
+                r.status = Status.TO_DOCK if agv.order_kind == "charge" else Status.FAILED
+            sim.robots.append(r)
+        for task in master.queue.ordered():
+            copy = _copy(task)
+            sim.queue.push(copy)
+            sim.tasks[copy.id] = copy
+        for task in master.tasks.values():
+            if task.id not in sim.tasks:
+                sim.tasks[task.id] = _copy(task)
+        sim.next_task_id = master.next_task_id
+        return sim
+
+    def decision(self, master: MasterCore, agv: AgvTwin, preemptive: bool = False) -> Decision:
+        sim = self.plant(master)
+        return sim.build_decision(sim.robots[agv.index], preemptive=preemptive)
+
+
+def _copy(task: Task) -> Task:
+    return Task(
+        task.id,
+        task.point,
+        task.kind,
+        task.priority,
+        task.arrival_t,
+        task.service_s,
+        task.inspect_wh,
+        task.deadline_t,
+        task.emergent,
+        task.remaining_s,
+        task.state,
+        task.robot,
+        task.start_t,
+    )
