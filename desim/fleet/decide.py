@@ -43,8 +43,7 @@ class DecisionBoard:
             recorder=Recorder(keep=False, digest=False),
             station=self.station,
             estimates=master.calibrator.estimates(),
-            start=False,
-            t0=master.now,
+            _restore_at=master.now,  # unstarted, at the master's time (desim-internal)
             arrivals=False,
             faults=False,
         )

@@ -271,7 +271,9 @@ class EmulatedAgv:
             self._stand(horizon)
 
     def _drive(self, until: float) -> None:
-        target = self.order.nodes[self.next_node].nodePosition  # type: ignore[union-attr]
+        assert self.order is not None  # driving means an order is under way
+        target = self.order.nodes[self.next_node].nodePosition
+        assert target is not None  # the master gives every node a position
         dx, dy = target.x - self.x, target.y - self.y
         dist = math.hypot(dx, dy)
         if not self.driving:
@@ -296,7 +298,7 @@ class EmulatedAgv:
             return
         if step >= dist - 1e-12:
             self._arrive(self.next_node)
-            if self.next_node >= len(self.order.nodes):  # type: ignore[union-attr]
+            if self.next_node >= len(self.order.nodes):
                 self.driving = False
                 self.changed = True
 

@@ -340,7 +340,7 @@ class MasterCore(Orders, Reports):
         self._track_leg(agv, was_driving, msg, t, battery)
         agv.battery_wh = battery
         self._project(agv)
-        statuses = {s.actionId: s.actionStatus for s in msg.actionStates}
+        statuses: dict[str, str] = {s.actionId: s.actionStatus for s in msg.actionStates}
         for action_id, status in statuses.items():
             if agv.action_status.get(action_id) != status:
                 self._on_action(agv, action_id, status, t)
@@ -721,6 +721,7 @@ class MasterCore(Orders, Reports):
             self.counts["decisions"] += 1
             if 0 <= action < decision.n_slots and decision.mask[action]:
                 chosen = self.tasks[decision.candidates[action].task]
+                assert agv.task is not None  # a busy AGV: the one preempted
                 old = self.tasks[agv.task]
                 out.append(self._cancel(agv))
                 self._requeue(old)
