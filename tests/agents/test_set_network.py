@@ -55,6 +55,7 @@ def test_set_observation_shapes_and_presence_for_any_fleet(robots):
     assert min(seen_queue) < sc.tasks.candidates  # a short queue was seen
 
 
+@pytest.mark.slow
 def test_set_observation_empty_and_overlong_queues():
     sc = with_overrides(load_scenario("gas_station_heavy"), **{"horizon.horizon_slots": 120})
     lay = SetLayout(24, sc.tasks.candidates)
@@ -161,6 +162,7 @@ def test_lookahead_with_k1_is_its_base_policy():
     assert wrapped.forks == 0
 
 
+@pytest.mark.slow
 def test_lookahead_is_deterministic_per_seed_and_looks_ahead():
     sc = with_overrides(load_scenario("gas_station_heavy"), **{"horizon.horizon_slots": 20})
     a = LookaheadPolicy(sc, k=2, horizon_s=300.0)
@@ -179,6 +181,7 @@ def test_ranked_actions_puts_the_policy_answer_first():
         assert sorted(ranked) == [int(a) for a in np.flatnonzero(d.mask)]
 
 
+@pytest.mark.slow
 def test_ly_never_charges_beside_valid_work_above_the_charge_threshold():
     sc = with_overrides(
         load_scenario("gas_station_heavy"),
