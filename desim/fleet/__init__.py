@@ -1,7 +1,7 @@
 """The fleet bus: VDA 5050 2.0 master control and an emulated fleet over MQTT.
 
-An adapter of the plant and its twin (DESIGN.md), importing nothing of ``agents`` (allocators
-come by name from :func:`desim.policy.make_policy`):
+An adapter of the plant and its twin (docs/ARCHITECTURE.md, "Layers"), importing nothing of
+``agents`` (allocators come by name from :func:`desim.policy.make_policy`):
 
 - :mod:`desim.fleet.messages`: pydantic models of the messages; :mod:`desim.fleet.schema`:
   validation against the official JSON schemas (vendored in ``schemas/``);
