@@ -36,6 +36,16 @@ HEADLINE = (
     "mean_backlog",
     "mean_deficit_wh",
 )
+#: (metric key, column label, decimals) of the heavy-regime tables (benchmarks/allocators.py,
+#: tools/heavy_table.py): completion and the time in system first, then what they cost
+HEAVY_METRICS = (
+    ("completion_pct", "completion %", 1),
+    ("time_in_system_min", "time in system min", 1),
+    ("mean_wait_min", "wait min", 1),
+    ("distance_m", "distance m", 0),
+    ("energy_wh", "energy Wh", 0),
+    ("charged_wh", "charged Wh", 0),
+)
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -49,7 +49,7 @@ sys.path.insert(0, str(ROOT))
 
 from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
 
-from agents.evaluate import run_seed  # noqa: E402
+from agents.evaluate import HEAVY_METRICS, run_seed  # noqa: E402
 from desim.decision import Decision  # noqa: E402
 from desim.errors import PolicyError  # noqa: E402 - after the sys.path line
 from desim.policy import Policy, available_policies, make_policy  # noqa: E402
@@ -94,15 +94,6 @@ HEAVY_POLICIES = (
     "dtppo-lookahead",
 )
 HEAVY_FIRST_SEED = 100
-#: (metric key, column label, decimals) of the heavy tables
-HEAVY_METRICS = (
-    ("completion_pct", "completion %", 1),
-    ("time_in_system_min", "time in system min", 1),
-    ("mean_wait_min", "wait min", 1),
-    ("distance_m", "distance m", 0),
-    ("energy_wh", "energy Wh", 0),
-    ("charged_wh", "charged Wh", 0),
-)
 
 
 @dataclass(frozen=True)

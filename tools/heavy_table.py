@@ -24,19 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from agents.evaluate import parse_seeds, run_seed
+from agents.evaluate import HEAVY_METRICS, parse_seeds, run_seed
 from desim.scenario import load_scenario
 from desim.station import build_station
 from desim.stats import mean_ci
 
-COLUMNS = (
-    ("completion_pct", "completion %", 1),
-    ("time_in_system_min", "time in system min", 1),
-    ("mean_wait_min", "wait min", 1),
-    ("distance_m", "distance m", 0),
-    ("energy_wh", "energy Wh", 0),
-    ("charged_wh", "charged Wh", 0),
-)
+COLUMNS = HEAVY_METRICS
 PAIRED = (("completion_pct", "completion"), ("time_in_system_min", "time in system"))
 
 
