@@ -104,6 +104,7 @@ def main() -> int:
         seeds=tuple(range(100, 100 + count)),
         quick=a.quick,
         scenario=None if a.scenario == "gas_station" else a.scenario,
+        regime="default",  # the measured figures are the default regime's Table 5
     )
     # what the sweep's planning imports in this process: imported here, so that the first
     # (1-worker) sweep does not pay it and the second get it free

@@ -376,12 +376,9 @@ def bench_landed_ppo(repeat: int, quick: bool) -> dict[str, float]:
     ]
     for name, n_actor, n_critic in cases:
         model = ActorCritic(layout, n_actions, base.hidden)
-        optim = torch.optim.Adam(
-            [
-                {"params": model.actor.parameters(), "lr": base.lr_actor},
-                {"params": model.critic.parameters(), "lr": base.lr_critic},
-            ],
-            eps=1e-5,
+        optim = (  # actor and critic have their own optimisers (agents.ppo)
+            torch.optim.Adam(model.actor.parameters(), lr=base.lr_actor, eps=1e-5),
+            torch.optim.Adam(model.critic.parameters(), lr=base.lr_critic, eps=1e-5),
         )
         actor_flat, critic_flat = flat(n_actor), flat(n_critic)
         scale = base.update_epochs / epochs

@@ -526,25 +526,19 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
 def _shipped(algo: str, scenario: Scenario) -> Path:
     """The shipped checkpoint a learned allocator loads on this scenario, checked to fit
     (raises PolicyError naming the allocator when it does not)."""
-    from agents.env import observation_size
     from agents.learned import shipped_checkpoint
+    from agents.learned_policy import LearnedPolicy
     from desim.errors import PolicyError
 
     try:
         path = shipped_checkpoint(algo, scenario.name)
-        _check_fits(str(path), observation_size(scenario), scenario.tasks.candidates + 2)
+        LearnedPolicy(path, scenario)  # the shapes it was made for, whatever its network
     except PolicyError as err:
         raise PolicyError(f"allocator '{algo}' on scenario '{scenario.name}': {err}") from None
     return path
 
 
 @lru_cache(maxsize=64)
-def _check_fits(path: str, obs_dim: int, n_actions: int) -> None:
-    from agents.checkpoints import load_checkpoint
-
-    load_checkpoint(Path(path), obs_dim=obs_dim, n_actions=n_actions)
-
-
 def check_allocators(names: Iterable[str]) -> None:
     """Raise PolicyError naming the first allocator that is not registered."""
     import agents.registry  # noqa: F401

@@ -168,7 +168,7 @@ class TaskKindSpec(_Frozen):
 class EmergentSpec(_Frozen):
     """Emergent alarms: Poisson arrivals of top-priority tasks with a deadline."""
 
-    rate_per_min: float = Field(0.05, ge=0, le=60.0, description="alarm arrival rate (1/min)")
+    rate_per_min: float = Field(0.05, ge=0, le=600.0, description="alarm arrival rate (1/min)")
     deadline_s: float = Field(
         600.0, gt=0, le=MAX_HORIZON_S, description="deadline after arrival (s)"
     )
@@ -182,7 +182,10 @@ class TaskSpec(_Frozen):
     """Routine inspection tasks and the queue (MODEL.md section 4)."""
 
     routine_rate_per_min: float = Field(
-        0.3, ge=0, le=60.0, description="routine arrival rate chi (1/min)"
+        0.3,
+        ge=0,
+        le=600.0,
+        description="routine arrival rate chi (1/min); up to 10 a second (a 500-robot yard)",
     )
     levels: int = Field(3, ge=1, le=9, description="priority levels K; emergent tasks get K")
     kinds: dict[Name, TaskKindSpec] = Field(max_length=64, description="routine task kinds by name")

@@ -70,7 +70,9 @@ def test_many_expected_tasks_are_refused():
 
 
 def test_shipped_scenarios_still_validate():
-    for name in ("tiny", "gas_station", "gas_station_complex", "pathfinding"):
+    from desim.scenario import builtin_names
+
+    for name in builtin_names():  # the heavy and scale ones too
         load_scenario(name)
 
 
