@@ -523,6 +523,9 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
     return tqdm(total=total, desc=desc, unit="job", file=sys.stderr, disable=not enabled)
 
 
+_FITS: set[tuple[str, str]] = set()  # (checkpoint, scenario JSON) pairs known to fit
+
+
 def _shipped(algo: str, scenario: Scenario) -> Path:
     """The shipped checkpoint a learned allocator loads on this scenario, checked to fit
     (raises PolicyError naming the allocator when it does not)."""
@@ -532,13 +535,15 @@ def _shipped(algo: str, scenario: Scenario) -> Path:
 
     try:
         path = shipped_checkpoint(algo, scenario.name)
-        LearnedPolicy(path, scenario)  # the shapes it was made for, whatever its network
+        key = (str(path), scenario.model_dump_json())
+        if key not in _FITS:  # loading builds the network: once per file and scenario
+            LearnedPolicy(path, scenario)  # the shapes it was made for, whatever its network
+            _FITS.add(key)
     except PolicyError as err:
         raise PolicyError(f"allocator '{algo}' on scenario '{scenario.name}': {err}") from None
     return path
 
 
-@lru_cache(maxsize=64)
 def check_allocators(names: Iterable[str]) -> None:
     """Raise PolicyError naming the first allocator that is not registered."""
     import agents.registry  # noqa: F401
