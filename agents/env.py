@@ -23,7 +23,12 @@ and in the learned policies at evaluation, as their checkpoint says.
 ``"twin"`` (the nominal model, no noise) or ``"both"``: the physical plant, plus
 :meth:`StationEnv.twin_env` to start twin rollouts from its current state (DTPPO).
 
-Observation (float32, fixed length, every entry clipped to [-10, 10]):
+``obs="set"`` returns the set observation of :mod:`agents.set_obs` instead (every robot and
+candidate task, padded to ``max_robots`` robot rows) for the set network; ``randomise`` (a
+:class:`agents.variants.ScenarioRange`) draws each episode's task rate, service times and
+fleet size (a twin env follows its physical env's fleet size from the snapshot).
+
+Slot observation (``obs="slot"``; float32, fixed length, every entry clipped to [-10, 10]):
 
 - robot: battery fraction, x / width, y / height, distance to the nearest dock / diagonal,
   preemptive flag;
