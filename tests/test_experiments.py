@@ -425,7 +425,8 @@ def test_the_heavy_regime_is_the_headline_and_the_default_regime_the_sanity_case
     assert {s.scenario for s in t3.settings} == {"pathfinding_heavy"}
     assert {s.scenario for s in t4.settings} == {"gas_station_heavy"}
     assert [s.rate for s in f8.settings] == [1.2, 1.5, 1.8, 2.1, 2.4]
-    assert {"nearest", "lookahead", "dtppo-lookahead"} <= set(t4.allocators)
+    assert {"nearest", "dtppo-lookahead"} <= set(t4.allocators)
+    assert "lookahead" not in t4.allocators  # greedy's look-ahead: too costly for every row
     default = Options(regime="default")
     assert {s.scenario for s in experiment_spec("table4", default).settings} == {"gas_station"}
     assert "nearest" not in experiment_spec("table4", default).allocators

@@ -120,8 +120,11 @@ FIG9_ROBOTS: tuple[int, ...] = (2, 3, 4, 5, 6)
 #: the heavy regime (docs/heavy_regime.md): figure axes around its operating point
 HEAVY_FIG8_RATES: tuple[float, ...] = (1.2, 1.5, 1.8, 2.1, 2.4)
 HEAVY_QUICK_FIG8_RATES: tuple[float, ...] = (1.2, 1.8, 2.4)
-#: allocators that only the heavy regime adds (the look-ahead ones cost 0.05-0.2 s a decision)
-HEAVY_TABLE_EXTRA: tuple[str, ...] = ("nearest", "lookahead", "dtppo-lookahead")
+#: allocators that only the heavy regime adds. The look-ahead costs 0.15-0.2 s a decision
+#: (about 100 s a run at T = 300, as much as the rest of a table's row together), so the
+#: tables carry only the headline ``dtppo-lookahead``; greedy's ``lookahead`` is measured in
+#: docs/results/heavy (tools/heavy_table.py) and by benchmarks/allocators.py.
+HEAVY_TABLE_EXTRA: tuple[str, ...] = ("nearest", "dtppo-lookahead")
 HEAVY_FIGURE_EXTRA: tuple[str, ...] = ("nearest",)
 REGIMES: tuple[str, ...] = ("heavy", "default")
 
