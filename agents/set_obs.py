@@ -194,16 +194,15 @@ class SetObserver:
 
 
 def _free_xy(sim, r, decision: Decision, here: tuple[float, float]) -> tuple[float, float]:
-    """Where robot ``r`` will be free (the same cases as robot_starts)."""
-    grid = sim.station.grid
-    st = r.status
-    if st is Status.IDLE or (r.id == decision.robot and decision.preemptive):
+    """Where robot ``r`` will be free: :meth:`~desim.sim.Simulation.robot_free_at`'s task point
+    or dock (cell centre); here for the decider of a preemptive decision, an idle or a failed
+    robot (as robot_starts counts them)."""
+    if r.status is Status.IDLE or (r.id == decision.robot and decision.preemptive):
         return here
-    if st in (Status.TRAVELLING, Status.INSPECTING) and r.task is not None:
-        return grid.cell_center_xy(sim.station.points[sim.tasks[r.task].point].cell)
-    if st in (Status.TO_DOCK, Status.QUEUED, Status.CHARGING) and r.dock is not None:
-        return grid.cell_center_xy(sim.station.docks[r.dock])
-    return here
+    at = sim.robot_free_at(r)
+    if at.point is None and at.dock is None:
+        return here
+    return sim.station.grid.cell_center_xy(at.cell)
 
 
 def _finite(value: float, scale: float, default: float) -> float:
