@@ -8,6 +8,7 @@ import functools
 import hashlib
 import json
 import random
+import sys
 from pathlib import Path
 
 import pytest
@@ -21,6 +22,11 @@ from desim.trace import TRACE_FORMAT, RunEnd, RunStart, read_trace
 from desim.trace_check import TraceCheck
 from web_viewer.cli import load_timeline
 from web_viewer.cli import main as viewer_main
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "tools"))
+import fuzz  # noqa: E402
+
+sys.path.pop(0)
 
 
 @functools.cache
@@ -178,35 +184,8 @@ def test_a_binary_file_is_refused(tmp_path, capsys):
 
 # ---------------------------------------------------------------------- properties
 def mutate_trace(lines: list[str], rng: random.Random) -> list[str]:
-    """Drop, duplicate, swap or edit a few lines of a trace (numbers, types, fields)."""
-    out = list(lines)
-    junk = [None, True, -1, 0, 10**7, 1e12, -1e-3, 0.5, "x", [], {}, [[0, 0]], 1e308]
-    for _ in range(rng.randint(1, 3)):
-        if not out:
-            break
-        i = rng.randrange(len(out))
-        op = rng.randrange(6)
-        if op == 0:
-            del out[i]
-        elif op == 1:
-            out.insert(i, out[rng.randrange(len(out))])
-        elif op == 2:
-            j = rng.randrange(len(out))
-            out[i], out[j] = out[j], out[i]
-        elif op == 3:
-            out[i] = out[i][: rng.randrange(len(out[i]) + 1)]
-        else:
-            try:
-                obj = json.loads(out[i])
-            except ValueError:
-                continue
-            key = rng.choice(sorted(obj))
-            if op == 4:
-                obj[key] = rng.choice(junk)
-            elif isinstance(obj[key], int | float) and not isinstance(obj[key], bool):
-                obj[key] = obj[key] * rng.choice([-1, 2, 1000]) + rng.choice([0, 1])
-            out[i] = json.dumps(obj, sort_keys=True, separators=(",", ":"))
-    return out
+    """Drop, duplicate, swap, cut or edit a few lines of a trace: tools/fuzz.py's mutation."""
+    return fuzz.mutate_lines(lines, rng)
 
 
 def check_trace_outcome(path: Path) -> str:
