@@ -4,9 +4,11 @@ the order geometry (paths on the station's grid as VDA 5050 nodes and edges)."""
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
+from desim.fleet.messages import iso_timestamp
 from desim.records import Task
 from desim.scenario import Scenario
 from desim.sim import Simulation
@@ -19,6 +21,7 @@ __all__ = [
     "INTERFACE",
     "MANUFACTURER",
     "MAP_ID",
+    "HeaderIds",
     "Outgoing",
     "TWIN_TOPIC",
     "SimClock",
@@ -51,6 +54,26 @@ class Outgoing:
 def topic(manufacturer: str, serial: str, sub: str) -> str:
     """``uagv/v2/{manufacturer}/{serialNumber}/{sub}`` (VDA 5050 2.0 section 6.1)."""
     return f"{INTERFACE}/{manufacturer}/{serial}/{sub}"
+
+
+class HeaderIds:
+    """The header of each message sent: ``headerId`` counts up per AGV and topic (VDA 5050
+    2.0 section 6.2), the timestamp is the wall time of simulated instant ``t``."""
+
+    def __init__(self, manufacturer: str, clock: SimClock):
+        self.manufacturer, self.clock = manufacturer, clock
+        self._next: Counter[str] = Counter()
+
+    def header(self, serial: str, sub: str, t: float) -> dict:
+        key = f"{serial}/{sub}"
+        hid = self._next[key]
+        self._next[key] += 1
+        return {
+            "headerId": hid,
+            "timestamp": iso_timestamp(self.clock.wall(t)),
+            "manufacturer": self.manufacturer,
+            "serialNumber": serial,
+        }
 
 
 def agv_serials(count: int) -> list[str]:

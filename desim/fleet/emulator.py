@@ -29,6 +29,7 @@ from desim.fleet.common import (
     INTERFACE,
     MANUFACTURER,
     MAP_ID,
+    HeaderIds,
     Outgoing,
     SimClock,
     TaskSchedule,
@@ -445,21 +446,13 @@ class FleetEmulator:
             self.agvs.append(agv)
         self._by_serial = {a.serial: a for a in self.agvs}
         self._last_sent = [-math.inf] * len(self.agvs)
-        self._header_id: Counter[str] = Counter()
+        self._headers = HeaderIds(self.manufacturer, clock)
         self.schedule = TaskSchedule(only_alarms(scenario), seed, self.station) if alarms else None
         self.counts: Counter[str] = Counter()
         self.now = 0.0
 
     def header(self, agv: EmulatedAgv, sub: str) -> dict:
-        key = f"{agv.serial}/{sub}"
-        hid = self._header_id[key]
-        self._header_id[key] += 1
-        return {
-            "headerId": hid,
-            "timestamp": iso_timestamp(self.clock.wall(self.now)),
-            "manufacturer": self.manufacturer,
-            "serialNumber": agv.serial,
-        }
+        return self._headers.header(agv.serial, sub, self.now)
 
     def connection(self, agv: EmulatedAgv, state: str = "ONLINE") -> Outgoing:
         msg = Connection(**self.header(agv, "connection"), connectionState=state)

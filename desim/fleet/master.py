@@ -42,6 +42,7 @@ from desim.fleet.common import (
     ALARM_TOPIC,
     INTERFACE,
     MANUFACTURER,
+    HeaderIds,
     Outgoing,
     SimClock,
     TaskSchedule,
@@ -155,7 +156,7 @@ class MasterCore(Orders, Reports):
         self._last_header: dict[tuple[str, str], tuple[int, float]] = {}
         self._task_of_action: dict[str, int] = {}
         self._order_seq = 0
-        self._header_id: Counter[str] = Counter()
+        self._headers = HeaderIds(self.manufacturer, clock)
         self._preempt_asked: set[int] = set()
         self._cancel_pending: list[AgvTwin] = []
         self._wills: set[tuple[str, int, str]] = set()

@@ -21,7 +21,6 @@ from desim.fleet.messages import (
     NodePosition,
     Order,
     dump,
-    iso_timestamp,
 )
 from desim.records import Task, TaskState
 from planning import Path
@@ -36,15 +35,7 @@ class Orders:
     """Mixin of :class:`~desim.fleet.master.MasterCore`: the orders it sends."""
 
     def _header(self: MasterCore, agv: AgvTwin, sub: str) -> dict:
-        key = f"{agv.serial}/{sub}"
-        hid = self._header_id[key]
-        self._header_id[key] += 1
-        return {
-            "headerId": hid,
-            "timestamp": iso_timestamp(self.clock.wall(self.now)),
-            "manufacturer": self.manufacturer,
-            "serialNumber": agv.serial,
-        }
+        return self._headers.header(agv.serial, sub, self.now)
 
     def _order(self: MasterCore, agv: AgvTwin, goal_cell, final: Action) -> tuple[Order, Path]:
         path = path_to(self.station, (agv.x, agv.y), goal_cell)
