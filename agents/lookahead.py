@@ -21,13 +21,14 @@ fork is made and the wrapper is its base exactly (same trace). Forks are seeded 
 wrapper's ``reset`` seed, the decision's time and robot, so a run is deterministic per seed.
 
 **Samples and weights.** Measured on gas_station_heavy over ``nearest`` (seeds 100-101,
-``python tools/lookahead_probe.py``, docs/results/lookahead_probe.md): with one sampled future
-the branches' scores differ by less than the noise of that one future, the argmax of noisy
-scores picks wrongly often enough (the winner's curse), and the wrapper completed 2-7 points
-*less* than its base; with routine priority 2 weighted twice in L (gas_station's weights) it
-also trades completion for priority-2 service. Three common futures under the heavy
-scenarios' weights (routine levels alike, alarms 4) turned that into a gain, hence
-``samples`` 3.
+``python tools/lookahead_probe.py``, docs/results/lookahead_probe.md; two seeds, so
+indicative): with one sampled future the branches' scores differ by less than the noise of
+that one future, and the argmax of noisy scores picks wrongly often enough (the winner's
+curse): one future and a 15-minute horizon completed 86.1 % against the base's 90.4 %, one
+future and 10 minutes 89.8 %. Three common futures under the heavy scenarios' weights
+(routine levels alike, alarms 4) completed 91.8 %; with routine priority 2 weighted twice in
+L (gas_station's weights) 89.8 %, trading completion for priority-2 service. Hence the
+defaults below.
 
 Registered: ``lookahead`` (base ``greedy``, with the nearest task added) and
 ``dtppo-lookahead`` (base the scenario's shipped ``dtppo``). Parameters (defaults): ``k`` 2,
