@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -24,48 +24,84 @@ from torch import nn
 from agents.checkpoints import save_checkpoint
 from agents.env import observation_layout
 from agents.networks import SlotScorer
-from agents.ppo import TrainResult, _append_csv, env_specs, episode_means
+from agents.options import check_fields, option
+from agents.ppo import (
+    EPISODE_METRICS,
+    TrainResult,
+    append_log,
+    default_out,
+    env_specs,
+    episode_means,
+    progress_bar,
+    shared,
+)
 from agents.vec import LocalEnvs
 
-__all__ = ["Args", "ReplayBuffer", "td_targets", "train"]
+__all__ = ["LOG_COLUMNS", "Args", "ReplayBuffer", "td_targets", "train"]
 
 
 @dataclass
 class Args:
-    """One DQN / DDQN training run."""
+    """One DQN / DDQN training run. Each field's help, range and choices are in its metadata
+    (:func:`agents.options.option`): the checks of ``__post_init__`` and the flags of
+    ``python -m agents.train`` come from them; :meth:`resolved` fills in the output folder."""
 
-    scenario: str = "gas_station"
-    algo: str = "ddqn"  # dqn | ddqn
-    total_steps: int = 60_000
-    seed: int = 0
-    num_envs: int = 4
-    horizon_slots: int | None = None
-    rate: float | None = None  # routine task rate chi to train at (default: the scenario's)
-    robots: int | None = None  # fleet size to train with (default: the scenario's)
-    overrides: dict[str, Any] = field(default_factory=dict)  # dotted scenario fields
-    reward: str = "cost"
-    work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
-    charge_below_frac: float | None = 0.8  # nor "charge" at this battery fraction or more
-    gamma: float = 0.999  # per slot of simulated time
-    lr: float = 3e-4
-    buffer_size: int = 50_000
-    batch_size: int = 256
-    learning_starts: int = 2_000
-    train_every: int = 4  # env steps per gradient step
-    target_every: int = 1_000  # env steps between target-network copies
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_fraction: float = 0.3  # of total_steps over which epsilon decays linearly
-    hidden: int = 64
-    max_grad_norm: float = 10.0
-    out: str = "runs/ddqn"
-    device: str = "cpu"
-    resume: str | None = None
-    progress: bool = True
+    scenario: str = shared("scenario")
+    algo: str = option("ddqn", "DQN or Double DQN", choices=("dqn", "ddqn"))
+    total_steps: int = option(
+        60_000,
+        "physical environment steps (decisions), rounded up to a multiple of num_envs",
+        low=1,
+    )
+    seed: int = shared("seed")
+    num_envs: int = option(4, "physical environments stepped in turn", low=1)
+    horizon_slots: int | None = shared("horizon_slots")
+    rate: float | None = shared("rate")
+    robots: int | None = shared("robots")
+    overrides: dict[str, Any] = shared("overrides")
+    reward: str = option("cost", "reward (agents.env)", choices=("cost", "lyapunov"))
+    work_conserving: bool = shared("work_conserving")
+    charge_below_frac: float | None = shared("charge_below_frac")
+    gamma: float = option(0.999, "discount per slot of simulated time", low=0.0, high=1.0)
+    lr: float = option(3e-4, "learning rate (Adam)", low=0.0)
+    buffer_size: int = option(50_000, "replay buffer transitions", low=1)
+    batch_size: int = option(256, "transitions per gradient step", low=1)
+    learning_starts: int = option(2_000, "env steps before the first gradient step", low=0)
+    train_every: int = option(4, "env steps per gradient step", low=1)
+    target_every: int = option(1_000, "env steps between target-network copies", low=1)
+    eps_start: float = option(1.0, "exploration epsilon at the start", low=0.0, high=1.0)
+    eps_end: float = option(0.05, "exploration epsilon at the end", low=0.0, high=1.0)
+    eps_fraction: float = option(
+        0.3, "fraction of total_steps over which epsilon decays linearly", low=0.0, high=1.0
+    )
+    hidden: int = option(64, "slot net: hidden width", low=1)
+    max_grad_norm: float = option(10.0, "gradient-norm clip", low=0.0)
+    out: str | None = shared("out")
+    device: str = shared("device")
+    progress: bool = option(True, "a progress bar of the steps")
 
     def __post_init__(self) -> None:
-        if self.algo not in ("dqn", "ddqn"):
-            raise ValueError(f"algo: '{self.algo}' is not one of dqn, ddqn")
+        check_fields(self)
+
+    @property
+    def planned_steps(self) -> int:
+        """Environment steps the run trains: the envs step in turn, so total_steps is rounded
+        up to a multiple of num_envs."""
+        return -(-self.total_steps // self.num_envs) * self.num_envs
+
+    def rounding(self) -> str:
+        """How total_steps is rounded to the steps trained, in words."""
+        return (
+            f"the {self.num_envs} envs step in turn, so total_steps is rounded up to a multiple "
+            f"of {self.num_envs}"
+        )
+
+    def resolved(self) -> Args:
+        """The run as it trains, a new ``Args``: ``out`` defaults to
+        ``runs/<algo>-<scenario>-s<seed>``."""
+        return dataclasses.replace(
+            self, out=self.out if self.out is not None else default_out(self)
+        )
 
 
 def masked_max(q: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -133,7 +169,9 @@ def _epsilon(args: Args, step: int) -> float:
 
 
 def train(args: Args) -> TrainResult:
-    """Train a DQN / DDQN allocator; checkpoints and a CSV log under ``args.out``."""
+    """Train a DQN / DDQN allocator on ``args.resolved()``; the checkpoint and a CSV log
+    (:data:`LOG_COLUMNS`, a row every 2048 steps) under its ``out``."""
+    args = args.resolved()  # the checkpoint records the run as it trained
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
@@ -152,7 +190,8 @@ def train(args: Args) -> TrainResult:
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.csv"
-    history, losses = [], []
+    history, losses, rewards = [], [], []
+    bar = progress_bar(args.planned_steps, args.progress, desc="steps", unit="step")
     t0, step = time.perf_counter(), 0
     while step < args.total_steps:
         masks = np.stack([env.action_masks() for env in envs])
@@ -165,6 +204,7 @@ def train(args: Args) -> TrainResult:
             before = env.sim.env.now
             next_obs, reward, _, truncated, info = env.step(action)
             discount = args.gamma ** ((env.sim.env.now - before) / slot_s)
+            rewards.append(float(reward))
             buffer.add(
                 obs[i], action, reward, discount, float(truncated), next_obs, info["action_mask"]
             )
@@ -178,10 +218,16 @@ def train(args: Args) -> TrainResult:
                 losses.append(_gradient_step(q_net, target, optimizer, buffer, args, rng))
             if step % args.target_every == 0:
                 target.load_state_dict(q_net.state_dict())
-            if step % 2048 == 0:
-                row = _row(step, time.perf_counter() - t0, eps, losses, episodes)
+            if step % LOG_EVERY == 0:
+                row = _row(step, time.perf_counter() - t0, eps, losses, rewards, episodes)
                 history.append(row)
-                _append_csv(log_path, row)
+                append_log(log_path, row, LOG_COLUMNS)
+                rewards.clear()
+                if bar is not None:
+                    bar.update(LOG_EVERY)
+    if bar is not None:
+        bar.update(step - bar.n)
+        bar.close()
     final = out / "policy.pt"
     save_checkpoint(
         final,
@@ -232,16 +278,35 @@ def _gradient_step(
     return float(loss.detach())
 
 
+LOG_EVERY = 2048  # env steps between rows of log.csv
+#: the columns of a DQN run's log.csv: ``td_loss`` the mean Huber TD loss of the last 200
+#: gradient steps, ``epsilon`` the exploration rate, ``reward_mean`` over the row's steps
+LOG_COLUMNS = (
+    "iteration",
+    "global_step",
+    "seconds",
+    "reward_mean",
+    "td_loss",
+    "epsilon",
+    *EPISODE_METRICS,
+)
+
+
 def _row(
-    step: int, seconds: float, eps: float, losses: list[float], episodes: list[dict]
+    step: int,
+    seconds: float,
+    eps: float,
+    losses: list[float],
+    rewards: list[float],
+    episodes: list[dict],
 ) -> dict[str, float]:
     row = {
         "iteration": float(step),
         "global_step": float(step),
         "seconds": seconds,
-        "reward_mean": float("nan"),
-        "v_loss": float(np.mean(losses[-200:])) if losses else float("nan"),
-        "entropy": eps,
+        "reward_mean": float(np.mean(rewards)) if rewards else float("nan"),
+        "td_loss": float(np.mean(losses[-200:])) if losses else float("nan"),
+        "epsilon": eps,
     }
     row.update(episode_means(episodes))
     return row

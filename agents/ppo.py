@@ -42,7 +42,7 @@ import csv
 import dataclasses
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -53,6 +53,7 @@ from torch import nn
 from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
+from agents.options import check_fields, option
 from agents.set_net import SetCritic, SetScorer
 from agents.set_obs import SetLayout
 from agents.variants import HEAVY_RANGE
@@ -68,64 +69,162 @@ ALGOS = {
 }
 
 
+#: the fields both trainers' ``Args`` have (:class:`agents.dqn.Args` takes them from here):
+#: their one help text and range each, given to :func:`agents.options.option`
+SHARED_FIELDS: dict[str, dict[str, Any]] = {
+    "scenario": {"default": "gas_station", "help": "scenario: built-in name or TOML path"},
+    "seed": {"default": 0, "help": "training seed", "low": 0},
+    "horizon_slots": {"help": "training episode length T in slots", "none": "the scenario's"},
+    "rate": {"help": "routine task rate chi (1/min)", "none": "the scenario's"},
+    "robots": {"help": "fleet size M", "none": "the scenario's"},
+    "overrides": {
+        "factory": dict,
+        "help": "a scenario field to train with, e.g. lyapunov.v=10 (repeatable; JSON values)",
+        "flag": "set",
+    },
+    "work_conserving": {"default": True, "help": 'no "wait" while a task is valid (agents.env)'},
+    "charge_below_frac": {
+        "default": 0.8,
+        "help": 'no "charge" at this battery fraction or more (none: no such rule)',
+        "low": 0.0,
+        "high": 1.0,
+    },
+    "out": {"help": "output folder", "none": "runs/<algo>-<scenario>-s<seed>", "metavar": "DIR"},
+    "device": {"default": "cpu", "help": "torch device recorded with the run (trains on the CPU)"},
+}
+
+
+def shared(name: str) -> Any:
+    """The field ``name`` of :data:`SHARED_FIELDS` (a None default where none is given)."""
+    spec = dict(SHARED_FIELDS[name])
+    if "factory" not in spec:
+        spec.setdefault("default", None)
+    return option(**spec)
+
+
+def default_out(args: Any) -> str:
+    """The output folder of a run whose ``out`` is not given (PPO and DQN ``Args``)."""
+    return f"runs/{args.algo}-{args.scenario}-s{args.seed}"
+
+
 @dataclass
 class Args:
-    """One training run. Defaults: MODEL.md section 1 / the paper's Table 2."""
+    """One training run. Defaults: MODEL.md section 1 / the paper's Table 2. Each field's help,
+    range and choices are in its metadata (:func:`agents.options.option`): the checks of
+    ``__post_init__`` and the flags of ``python -m agents.train`` come from them. What the
+    given fields imply (the output folder, drl's data, a warm start's network) is filled in by
+    :meth:`resolved`, which leaves this object as it was given."""
 
-    scenario: str = "gas_station"
-    algo: str = "dtppo"
-    total_steps: int = 60_000  # physical environment steps (decisions)
-    seed: int = 0
-    num_envs: int = 4
-    num_steps: int = 128  # per env and iteration
-    horizon_slots: int | None = None  # training horizon (default: the scenario's)
-    rate: float | None = None  # routine task rate chi to train at (default: the scenario's)
-    robots: int | None = None  # fleet size to train with (default: the scenario's)
-    overrides: dict[str, Any] = field(default_factory=dict)  # dotted scenario fields
-    gamma: float = 0.999  # per slot (Delta) of simulated time with time_discount, else per step
-    time_discount: bool = True
-    gae_lambda: float = 0.95
-    lr_actor: float = 3e-4
-    lr_critic: float = 3e-4
-    update_epochs: int = 10
-    minibatch_size: int = 256
-    clip_coef: float = 0.2
-    ent_coef: float = 0.01
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    hidden: int = 64
-    work_conserving: bool = True  # no "wait" while a task is valid (agents.env)
-    charge_below_frac: float | None = 0.8  # nor "charge" at this battery fraction or more
-    workers: int = 0  # worker processes for the envs (0: in this process; agents.vec)
-    net: str = "slot"  # slot | set (agents.set_net)
-    max_robots: int = 8  # set net: robot rows of the observation (the most robots it serves)
-    d_model: int = 32  # set net: token width
-    layers: int = 2  # set net: encoder layers
-    randomise: bool = False  # per-episode chi, service times and M (agents.variants)
-    init: str | None = None  # start from this checkpoint's weights (imitation warm start)
-    critic_warmup: int = 0  # iterations with the actor frozen (after init)
-    reward_norm: bool = False  # rewards / running std of the discounted return
-    bootstrap_truncation: bool = True  # V(last obs) at the horizon's truncation
-    twin_ratio: float = 1.0  # twin steps per physical step
-    actor_data: str = "twin"  # twin | phys | both (only phys for drl)
-    critic_data: str = "phys"
-    out: str = "runs/dtppo"
-    device: str = "cpu"
-    checkpoint_every: int = 10  # iterations
-    resume: str | None = None
-    progress: bool = True
-    tensorboard: bool = True
+    scenario: str = shared("scenario")
+    algo: str = option("dtppo", "PPO variant (module docstring)", choices=ALGOS)
+    total_steps: int = option(
+        60_000,
+        "physical environment steps (decisions), rounded down to whole iterations of "
+        "num_envs x num_steps, at least one",
+        low=1,
+    )
+    seed: int = shared("seed")
+    num_envs: int = option(4, "physical environments stepped in lock step", low=1)
+    num_steps: int = option(128, "steps per env and iteration", low=1)
+    horizon_slots: int | None = shared("horizon_slots")
+    rate: float | None = shared("rate")
+    robots: int | None = shared("robots")
+    overrides: dict[str, Any] = shared("overrides")
+    gamma: float = option(
+        0.999,
+        "discount per slot of simulated time (per step without time_discount)",
+        low=0.0,
+        high=1.0,
+    )
+    time_discount: bool = option(True, "discount a step by the simulated time it spans")
+    gae_lambda: float = option(0.95, "GAE lambda", low=0.0, high=1.0)
+    lr_actor: float = option(3e-4, "actor learning rate (Adam)", low=0.0)
+    lr_critic: float = option(3e-4, "critic learning rate (Adam)", low=0.0)
+    update_epochs: int = option(10, "passes over each iteration's data", low=1)
+    minibatch_size: int = option(256, "samples per gradient step", low=1)
+    clip_coef: float = option(0.2, "PPO ratio clip", low=0.0)
+    ent_coef: float = option(0.01, "entropy bonus coefficient", low=0.0)
+    vf_coef: float = option(0.5, "value loss coefficient", low=0.0)
+    max_grad_norm: float = option(0.5, "gradient-norm clip of actor and critic", low=0.0)
+    hidden: int = option(64, "slot net and MLP critic: hidden width", low=1)
+    work_conserving: bool = shared("work_conserving")
+    charge_below_frac: float | None = shared("charge_below_frac")
+    workers: int = option(0, "worker processes stepping the envs (0: in this process)", low=0)
+    net: str = option(
+        "slot", "network: slot (agents.networks) or set (agents.set_net)", choices=("slot", "set")
+    )
+    max_robots: int = option(
+        8, "set net: robot rows of the observation (most robots served)", low=1
+    )
+    d_model: int = option(32, "set net: token width", low=4, multiple_of=4)
+    layers: int = option(2, "set net: encoder layers", low=1, high=16)
+    randomise: bool = option(
+        False, "draw chi, service times and M per episode (agents.variants.HEAVY_RANGE)"
+    )
+    init: str | None = option(
+        None, "start from this checkpoint's weights (imitation warm start)", metavar="CHECKPOINT"
+    )
+    critic_warmup: int = option(0, "iterations with the actor frozen (after init)", low=0)
+    reward_norm: bool = option(False, "scale rewards by the running return std")
+    bootstrap_truncation: bool = option(True, "add V(last obs) at the horizon's truncation")
+    twin_ratio: float = option(1.0, "twin steps per physical step", low=0.0)
+    actor_data: str = option(
+        "twin", "the actor's data (drl: phys, it has no twin)", choices=("twin", "phys", "both")
+    )
+    critic_data: str = option(
+        "phys", "the critic's data (drl: phys)", choices=("twin", "phys", "both")
+    )
+    out: str | None = shared("out")
+    device: str = shared("device")
+    checkpoint_every: int = option(10, "iterations between checkpoints", low=1)
+    resume: str | None = option(None, "checkpoint to resume from", metavar="CHECKPOINT")
+    progress: bool = option(True, "a progress bar of the iterations")
+    tensorboard: bool = option(True, "TensorBoard logs beside log.csv (if installed)")
 
     def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(f"algo: '{self.algo}' is not one of {', '.join(ALGOS)}")
-        for name in ("actor_data", "critic_data"):
-            if getattr(self, name) not in ("twin", "phys", "both"):
-                raise ValueError(f"{name}: '{getattr(self, name)}' is not one of twin, phys, both")
-        if self.net not in ("slot", "set"):
-            raise ValueError(f"net: '{self.net}' is not one of slot, set")
+        check_fields(self)
+
+    @property
+    def steps_per_iteration(self) -> int:
+        """Physical steps of one iteration: num_envs x num_steps."""
+        return self.num_envs * self.num_steps
+
+    @property
+    def iterations(self) -> int:
+        """Iterations the run trains: total_steps rounded down to whole iterations, at least
+        one."""
+        return max(1, self.total_steps // self.steps_per_iteration)
+
+    @property
+    def planned_steps(self) -> int:
+        """Physical steps the run trains (total_steps rounded to whole iterations)."""
+        return self.iterations * self.steps_per_iteration
+
+    def rounding(self) -> str:
+        """How total_steps is rounded to the steps trained, in words."""
+        return (
+            f"{self.iterations} iterations of {self.num_envs} "
+            f"env{'s' if self.num_envs != 1 else ''} x {self.num_steps} steps "
+            "(total_steps rounded down to whole iterations, at least one)"
+        )
+
+    def resolved(self) -> Args:
+        """The run as it trains, a new ``Args``: ``out`` defaults to
+        ``runs/<algo>-<scenario>-s<seed>``; drl trains actor and critic on the physical plant
+        (it has no twin); a warm start (``init`` without ``resume``) from a set-network
+        checkpoint takes that network's shape (net, max_robots, d_model, layers)."""
+        changes: dict[str, Any] = {}
+        if self.out is None:
+            changes["out"] = default_out(self)
         if not ALGOS[self.algo]["twin"]:
-            self.actor_data = self.critic_data = "phys"
+            changes["actor_data"] = changes["critic_data"] = "phys"
+        if self.init and not self.resume:
+            ck = load_checkpoint(self.init)
+            if ck.get("net") == "set":
+                changes["net"] = "set"
+                changes["max_robots"] = int(ck["layout"][0])
+                changes["d_model"], changes["layers"] = int(ck["d_model"]), int(ck["layers"])
+        return dataclasses.replace(self, **changes)
 
 
 # ---------------------------------------------------------------------- networks
@@ -496,16 +595,12 @@ def build_model(args: Any, scenario: Scenario, n_actions: int) -> ActorCritic:
 
 
 def train(args: Args) -> TrainResult:
-    """Train one allocator; writes checkpoints and logs under ``args.out``."""
+    """Train one allocator on ``args.resolved()``; writes checkpoints and logs under its
+    ``out``."""
+    args = args.resolved()  # the checkpoints record the run as it trained
     variant = ALGOS[args.algo]
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
-    if args.init and not args.resume:  # the warm start fixes the network's shape
-        ck = load_checkpoint(args.init)
-        if ck.get("net") == "set":
-            args.net = "set"
-            args.max_robots = int(ck["layout"][0])
-            args.d_model, args.layers = int(ck["d_model"]), int(ck["layers"])
     specs = env_specs(
         args, "both" if variant["twin"] else "physical", variant["reward"], args.num_envs
     )
@@ -554,12 +649,11 @@ def _train(args: Args, phys: Collector, twin: Collector | None) -> TrainResult:
             optimizers[0].load_state_dict(ck["optimizer"])
             optimizers[1].load_state_dict(ck["critic_optimizer"])
         global_step, start_iter = int(ck["global_step"]), int(ck["iteration"])
-    per_iter = args.num_steps * args.num_envs
-    iterations = max(1, args.total_steps // per_iter)
+    per_iter, iterations = args.steps_per_iteration, args.iterations
     log_path = out / "log.csv"
     writer = _tensorboard(out) if args.tensorboard else None
     history: list[dict[str, float]] = []
-    bar = _progress(iterations - start_iter, args.progress)
+    bar = progress_bar(iterations - start_iter, args.progress)
     t0 = time.perf_counter()
     for iteration in range(start_iter + 1, iterations + 1):
         roll, last_v, last_d = phys.collect(model, args.num_steps, sample_rng)
@@ -581,7 +675,7 @@ def _train(args: Args, phys: Collector, twin: Collector | None) -> TrainResult:
         )
         row = _log_row(iteration, global_step, time.perf_counter() - t0, roll, stats, phys.episodes)
         history.append(row)
-        _append_csv(log_path, row)
+        append_log(log_path, row, LOG_COLUMNS)
         if writer is not None:
             for key, value in row.items():
                 writer.add_scalar(key, value, global_step)
@@ -644,24 +738,23 @@ def _log_row(
     return row
 
 
-def _append_csv(path: FsPath, row: dict[str, float]) -> None:
-    columns = [
-        "iteration",
-        "global_step",
-        "seconds",
-        "reward_mean",
-        "pg_loss",
-        "v_loss",
-        "entropy",
-        "approx_kl",
-        "clipfrac",
-        "completion_pct",
-        "mean_wait_min",
-        "energy_wh",
-        "cost",
-        "mean_backlog",
-        "mean_deficit_wh",
-    ]
+#: the columns of a PPO run's log.csv
+LOG_COLUMNS = (
+    "iteration",
+    "global_step",
+    "seconds",
+    "reward_mean",
+    "pg_loss",
+    "v_loss",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    *EPISODE_METRICS,
+)
+
+
+def append_log(path: FsPath, row: dict[str, float], columns: tuple[str, ...]) -> None:
+    """Append ``row`` to the CSV log at ``path`` (its header of ``columns`` first if new)."""
     new = not path.exists() or path.stat().st_size == 0
     with path.open("a", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
@@ -678,9 +771,10 @@ def _tensorboard(out: FsPath):
     return SummaryWriter(str(out / "tb"))
 
 
-def _progress(total: int, enabled: bool):
+def progress_bar(total: int, enabled: bool, desc: str = "iterations", unit: str = "it"):
+    """A tqdm bar of ``total`` units, or None when not ``enabled``."""
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="iterations", unit="it")
+    return tqdm(total=total, desc=desc, unit=unit)

@@ -1,137 +1,153 @@
-"""``python -m agents.train``: train a learned allocator and write its checkpoint.
+"""Train a learned allocator: the library's :func:`train` and ``python -m agents.train``.
 
     python -m agents.train --scenario gas_station --algo dtppo --total-steps 60000 --seed 0 --out runs/dtppo
 
-``--algo``: dtppo (Ly+DTPPO), dtppo-noly, drl (PPO variants, :mod:`agents.ppo`), dqn, ddqn
-(:mod:`agents.dqn`). Prints the path of the final checkpoint and the training time.
+``algo``: dtppo (Ly+DTPPO), dtppo-noly, drl (PPO variants, :mod:`agents.ppo`), dqn, ddqn
+(:mod:`agents.dqn`). Each trainer's ``Args`` dataclass is the one source of its training
+arguments: :func:`train` takes one, and the command line's flags are generated from its fields
+(:mod:`agents.options`), each with its help, default and range, so every field is reachable
+and a flag not given keeps the dataclass default. The command line prints the path of the
+final checkpoint and the training time, and says when the step count is rounded.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import sys
 from collections.abc import Sequence
 from typing import Any
 
+from agents import dqn, ppo
+from agents.options import ArgsError, add_flags, flag_of, given_fields, parse_sets
 from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
 
-PPO_ALGOS = ("dtppo", "dtppo-noly", "drl")
+__all__ = [
+    "ALGOS",
+    "DQN_ALGOS",
+    "PPO_ALGOS",
+    "UsageError",
+    "args_class",
+    "main",
+    "parse_args",
+    "parse_sets",
+    "train",
+    "train_args",
+]
+
+PPO_ALGOS = tuple(ppo.ALGOS)
 DQN_ALGOS = ("dqn", "ddqn")
+ALGOS = PPO_ALGOS + DQN_ALGOS
+TrainArgs = ppo.Args | dqn.Args
 
 
-def parse_sets(items: Sequence[str]) -> dict[str, Any]:
-    """['lyapunov.v=10', 'tasks.preempt=true'] -> {'lyapunov.v': 10, 'tasks.preempt': True}."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"'{item}' is not FIELD=VALUE")
-        try:
-            out[key.strip()] = json.loads(text)
-        except ValueError:
-            out[key.strip()] = text  # a bare string
-    return out
+def args_class(algo: str) -> type[ppo.Args] | type[dqn.Args]:
+    """The ``Args`` dataclass of the trainer of ``algo``."""
+    if algo in PPO_ALGOS:
+        return ppo.Args
+    if algo in DQN_ALGOS:
+        return dqn.Args
+    raise ArgsError("algo", f"{algo!r}: must be one of {', '.join(ALGOS)}")
+
+
+def train_args(algo: str, **fields: Any) -> TrainArgs:
+    """The ``Args`` of ``algo``'s trainer with ``algo`` set and ``fields`` given (checked)."""
+    return args_class(algo)(algo=algo, **fields)
+
+
+def train(algo: str, args: TrainArgs | None = None) -> ppo.TrainResult:
+    """Train ``algo`` with ``args``, its trainer's ``Args`` (default: that dataclass's
+    defaults); writes checkpoints and ``log.csv`` under ``args.resolved().out``."""
+    cls = args_class(algo)
+    if args is None:
+        args = cls(algo=algo)
+    if not isinstance(args, cls):
+        raise TypeError(f"algo {algo!r} trains with {cls.__module__}.Args, not {type(args)!r}")
+    if args.algo != algo:
+        raise ArgsError("algo", f"{algo!r} given to train, but its args say {args.algo!r}")
+    if isinstance(args, ppo.Args):
+        return ppo.train(args)
+    return dqn.train(args)
+
+
+def _parser(cls: type) -> CommandParser:
+    family = "PPO" if cls is ppo.Args else "DQN"
+    other = "dqn" if cls is ppo.Args else "dtppo"
+    p = CommandParser(
+        prog="python -m agents.train",
+        usage="%(prog)s [--algo ALGO] [FLAG ...]",
+        description="Train a learned allocator and write its checkpoint. Every field of the "
+        "trainer's Args is a flag; a flag not given keeps its default.",
+        epilog=f"These are the flags of the {family} trainer ({cls.__module__}.Args); "
+        f"--algo {other} --help lists the other trainer's.",
+    )
+    p.add_argument(
+        "--algo",
+        default="dtppo",
+        metavar="ALGO",
+        help="what to train: PPO variants "
+        f"{', '.join(PPO_ALGOS)} (agents.ppo), {', '.join(DQN_ALGOS)} (agents.dqn) "
+        "(default: dtppo)",
+    )
+    add_flags(p, cls, skip=("algo",))
+    return p
+
+
+def _foreign_flag(argv: Sequence[str], cls: type) -> str | None:
+    """The first flag of ``argv`` that only the other trainer has, and whose it is."""
+    mine = {flag_of(f) for f in dataclasses.fields(cls)}
+    for other, family in ((ppo.Args, "PPO"), (dqn.Args, "DQN")):
+        if other is cls:
+            continue
+        theirs = {flag_of(f) for f in dataclasses.fields(other)} - mine
+        theirs |= {"--no-" + f[2:] for f in theirs}
+        for token in argv:
+            if token.split("=", 1)[0] in theirs:
+                return f"{token.split('=', 1)[0]}: {family} algos only"
+    return None
+
+
+class UsageError(ValueError):
+    """Bad command-line input; its message is the text after ``error: ``, naming the flag."""
+
+
+def parse_args(argv: Sequence[str]) -> TrainArgs:
+    """The ``Args`` that ``python -m agents.train ARGV`` trains with (the flags of ``--algo``'s
+    trainer; those not given keep the dataclass defaults); raises :class:`UsageError` naming
+    the flag, and exits like argparse for ``--help`` or a flag no trainer has."""
+    argv = list(argv)
+    pre = CommandParser(prog="python -m agents.train", add_help=False)
+    pre.add_argument("--algo", default="dtppo")
+    algo = pre.parse_known_args(argv)[0].algo
+    try:
+        cls = args_class(algo)
+    except ArgsError as err:
+        raise UsageError(f"--{err}") from None
+    foreign = _foreign_flag(argv, cls)
+    if foreign is not None:
+        raise UsageError(foreign)
+    namespace = _parser(cls).parse_args(argv)
+    try:
+        return cls(**given_fields(namespace, cls))  # --algo among them
+    except ArgsError as err:
+        field = next(f for f in dataclasses.fields(cls) if f.name == err.field)
+        raise UsageError(f"{flag_of(field)}: {err.problem}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = CommandParser(prog="python -m agents.train", description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default="gas_station")
-    p.add_argument("--algo", choices=PPO_ALGOS + DQN_ALGOS, default="dtppo")
-    p.add_argument("--total-steps", type=int, default=None, help="physical environment steps")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--out", default=None, help="output folder (default runs/<algo>-<scenario>-s<seed>)"
-    )
-    p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--horizon-slots", type=int, default=None, help="training episode length T")
-    p.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
-    p.add_argument("--robots", type=int, default=None, help="fleet size M")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="a scenario field to train with, e.g. lyapunov.v=10 (repeatable; JSON values)",
-    )
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=0,
-        help="worker processes stepping the envs (PPO algos; 0: in this process)",
-    )
-    p.add_argument(
-        "--net", choices=("slot", "set"), default=None, help="PPO network (default slot)"
-    )
-    p.add_argument("--max-robots", type=int, default=None, help="set net: robot rows")
-    p.add_argument(
-        "--init", default=None, help="start from this checkpoint's weights (imitation warm start)"
-    )
-    p.add_argument(
-        "--critic-warmup", type=int, default=None, help="iterations with the actor frozen"
-    )
-    p.add_argument(
-        "--randomise",
-        action="store_true",
-        help="draw chi, service times and M per episode (agents.variants.HEAVY_RANGE)",
-    )
-    p.add_argument(
-        "--reward-norm", action="store_true", help="scale rewards by the running return std"
-    )
-    p.add_argument("--lr-actor", type=float, default=None)
-    p.add_argument("--lr-critic", type=float, default=None)
-    p.add_argument("--device", default="cpu", help="torch device (only the CPU is used here)")
-    p.add_argument("--resume", default=None, help="checkpoint to resume from")
-    p.add_argument("--no-progress", action="store_true")
-    args = p.parse_args(argv)
-    out = args.out or f"runs/{args.algo}-{args.scenario}-s{args.seed}"
-    common = {
-        "scenario": args.scenario,
-        "algo": args.algo,
-        "seed": args.seed,
-        "out": out,
-        "device": args.device,
-        "resume": args.resume,
-        "progress": not args.no_progress,
-        "horizon_slots": args.horizon_slots,
-        "rate": args.rate,
-        "robots": args.robots,
-    }
-    if args.total_steps is not None:
-        common["total_steps"] = args.total_steps
-    if args.num_envs is not None:
-        common["num_envs"] = args.num_envs
     try:
-        common["overrides"] = parse_sets(args.set)
-    except ValueError as err:
-        print(f"error: --set: {err}", file=sys.stderr)
+        args = parse_args(sys.argv[1:] if argv is None else argv)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
-    if args.workers < 0:
-        print(f"error: --workers: {args.workers} is negative", file=sys.stderr)
-        return 2
-    if args.workers and args.algo in PPO_ALGOS:
-        common["workers"] = args.workers
-    ppo_only = {
-        "net": args.net,
-        "max_robots": args.max_robots,
-        "init": args.init,
-        "critic_warmup": args.critic_warmup,
-        "randomise": args.randomise or None,
-        "reward_norm": args.reward_norm or None,
-        "lr_actor": args.lr_actor,
-        "lr_critic": args.lr_critic,
-    }
-    given = {k: v for k, v in ppo_only.items() if v is not None}
-    if given and args.algo not in PPO_ALGOS:
-        print(f"error: --{next(iter(given)).replace('_', '-')}: PPO algos only", file=sys.stderr)
-        return 2
-    common.update(given)
+    if args.planned_steps != args.total_steps:
+        print(
+            f"note: --total-steps {args.total_steps} trains {args.planned_steps} steps: "
+            f"{args.rounding()}",
+            file=sys.stderr,
+        )
     try:
-        if args.algo in PPO_ALGOS:
-            from agents.ppo import Args, train
-        else:
-            from agents.dqn import Args, train  # type: ignore[assignment]
-        result = train(Args(**common))
+        result = train(args.algo, args)
     except (ScenarioError, PolicyError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

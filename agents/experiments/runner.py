@@ -37,7 +37,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
-import io
 import json
 import multiprocessing
 import os
@@ -276,40 +275,33 @@ def _eval(payload: Payload) -> dict[str, Any]:
 
 
 def _train(payload: Payload) -> dict[str, Any]:
-    """One training run through ``agents.train.main`` (the trainer's public command line) on
-    the setting's scenario and overrides; the checkpoint lands in ``<dir>/run/policy.pt``."""
-    from agents import train as trainer
+    """One training run through :func:`agents.train.train` on the setting's scenario and
+    overrides; the checkpoint lands in ``<dir>/run/policy.pt``."""
+    from agents.train import train, train_args
+    from desim.errors import PolicyError, ScenarioError
 
     folder = Path(payload["dir"])
-    argv = [
-        "--scenario",
-        payload["scenario"],
-        "--algo",
-        payload["algo"],
-        "--seed",
-        str(payload["train_seed"]),
-        "--out",
-        str(folder / "run"),
-        "--no-progress",
-    ]
-    for option, name in (
-        ("--horizon-slots", "horizon_slots"),
-        ("--rate", "rate"),
-        ("--robots", "robots"),
-        ("--total-steps", "total_steps"),
-    ):
-        if payload[name] is not None:
-            argv += [option, str(payload[name])]
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        status = trainer.main(argv)
+    kinds = {"horizon_slots": int, "rate": float, "robots": int, "total_steps": int}
+    given = {name: kind(payload[name]) for name, kind in kinds.items() if payload[name] is not None}
+    try:
+        args = train_args(
+            payload["algo"],
+            scenario=payload["scenario"],
+            seed=int(payload["train_seed"]),
+            out=str(folder / "run"),
+            progress=False,
+            **given,
+        )
+        train(payload["algo"], args)
+    except (ScenarioError, PolicyError, ValueError) as err:
+        raise RuntimeError(
+            f"training {payload['algo']} seed {payload['train_seed']} failed: {err}"
+        ) from None
     _one_torch_thread()
     checkpoint = folder / "run" / "policy.pt"
-    if status != 0 or not checkpoint.is_file():
-        message = (err.getvalue().strip() or out.getvalue().strip()).splitlines()
+    if not checkpoint.is_file():
         raise RuntimeError(
-            f"training {payload['algo']} seed {payload['train_seed']} failed: "
-            + (message[-1] if message else f"exit status {status}")
+            f"training {payload['algo']} seed {payload['train_seed']} failed: no {checkpoint}"
         )
     return {"key": payload["key"], "sha256": file_sha256(checkpoint)}
 

@@ -86,3 +86,29 @@ def test_train_at_another_rate_and_fleet_records_it(tmp_path, capsys):
     assert "--set: 'junk' is not FIELD=VALUE" in capsys.readouterr().err
     assert train_main(["--scenario", "tiny", "--set", "lyapunov.nope=1", "--out", str(out)]) == 2
     assert "lyapunov.nope" in capsys.readouterr().err
+
+
+def test_a_step_count_below_one_is_refused(tmp_path, capsys):
+    """Issue #16: --total-steps -5 trained 512 steps."""
+    for bad in ("-5", "0"):
+        assert train_main(["--scenario", "tiny", "--total-steps", bad, "--out", str(tmp_path)]) == 2
+        assert capsys.readouterr().err == f"error: --total-steps: {bad}: must be at least 1\n"
+    assert not (tmp_path / "policy.pt").exists()
+
+
+def test_total_steps_is_rounded_to_whole_iterations_and_the_command_says_so(tmp_path, capsys):
+    """Issue #16: 3000 steps became 2560 and 100 became 512 without a word."""
+    small = ["--scenario", "tiny", "--algo", "drl", "--num-envs", "1", "--no-progress"]
+    assert train_main([*small, "--total-steps", "300", "--out", str(tmp_path / "a")]) == 0
+    captured = capsys.readouterr()
+    assert "note: --total-steps 300 trains 256 steps: 2 iterations of 1 env x 128 steps" in (
+        captured.err
+    )
+    assert "rounded down to whole iterations, at least one" in captured.err
+    assert "steps 256 in" in captured.out
+    assert train_main([*small, "--total-steps", "100", "--out", str(tmp_path / "b")]) == 0
+    captured = capsys.readouterr()
+    assert "note: --total-steps 100 trains 128 steps" in captured.err
+    assert "steps 128 in" in captured.out
+    assert train_main([*small, "--total-steps", "128", "--out", str(tmp_path / "c")]) == 0
+    assert "note:" not in capsys.readouterr().err  # a whole number of iterations: no note
