@@ -25,8 +25,6 @@ the number of workers.
 from __future__ import annotations
 
 import csv
-import dataclasses
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -40,6 +38,7 @@ import torch
 
 from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import StationEnv
+from agents.options import UsageError, add_flags, check_fields, option, parse_into
 from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
 from agents.set_obs import SetLayout
 from agents.variants import HEAVY_RANGE
@@ -52,31 +51,42 @@ __all__ = ["ImitationArgs", "ImitationResult", "collect_episode", "fit", "train_
 
 @dataclass
 class ImitationArgs:
-    """One imitation run (DAgger over the teacher; see the module docstring)."""
+    """One imitation run (DAgger over the teacher; see the module docstring). Each field's
+    help and range are in its metadata (:func:`agents.options.option`): the checks of
+    ``__post_init__`` and the flags of ``python -m agents.imitation`` come from them."""
 
-    scenario: str = "gas_station_heavy"
-    teacher: str = "lookahead"  # a registered policy, or "lookahead" over teacher_base
-    teacher_base: str = "nearest"
-    teacher_k: int = 2
-    teacher_horizon_s: float = 600.0
-    teacher_samples: int = 3
-    episodes: int = 8  # per round
-    rounds: int = 3  # DAgger rounds (round 0: the teacher acts)
-    beta: float = 0.5  # round i: the teacher acts with probability beta ** i
-    horizon_slots: int | None = 200  # episode length T of the collection
-    randomise: bool = True  # per-episode variants (agents.variants.HEAVY_RANGE)
-    seed: int = 1
-    max_robots: int = 8
-    d_model: int = 32
-    layers: int = 2
-    hidden: int = 64  # kept in the checkpoint for the PPO critic's record
-    epochs: int = 8  # passes over the data after each round
-    lr: float = 1e-3
-    batch_size: int = 256
-    workers: int = 2
-    init: str = ""  # start the student from this checkpoint's actor (its rounds then start at 1)
-    algo: str = "dtppo"  # recorded: the PPO variant the warm start is for
-    out: str = "runs/imitation"
+    scenario: str = option("gas_station_heavy", "scenario: built-in name or TOML path")
+    teacher: str = option("lookahead", 'a registered policy, or "lookahead" over teacher_base')
+    teacher_base: str = option("nearest", "the look-ahead teacher's base policy")
+    teacher_k: int = option(2, "look-ahead: top actions of the base scored", low=1)
+    teacher_horizon_s: float = option(600.0, "look-ahead: horizon of each future (s)", low=0.0)
+    teacher_samples: int = option(3, "look-ahead: sampled futures per action", low=1)
+    episodes: int = option(8, "episodes per round", low=1)
+    rounds: int = option(3, "DAgger rounds (round 0: the teacher acts)", low=1)
+    beta: float = option(
+        0.5, "round i: the teacher acts with probability beta ** i", low=0.0, high=1.0
+    )
+    horizon_slots: int | None = option(
+        200, "episode length T of the collection (none: the scenario's)"
+    )
+    randomise: bool = option(True, "per-episode variants (agents.variants.HEAVY_RANGE)")
+    seed: int = option(1, "seed of the episodes and the fit", low=0)
+    max_robots: int = option(8, "set net: robot rows of the observation", low=1)
+    d_model: int = option(32, "set net: token width", low=4, multiple_of=4)
+    layers: int = option(2, "set net: encoder layers", low=1, high=16)
+    hidden: int = option(64, "kept in the checkpoint for the PPO critic's record", low=1)
+    epochs: int = option(8, "passes over the data after each round", low=1)
+    lr: float = option(1e-3, "learning rate (Adam)", low=0.0)
+    batch_size: int = option(256, "samples per gradient step", low=1)
+    workers: int = option(2, "processes collecting episodes (0 or 1: in this process)", low=0)
+    init: str = option(
+        "", "start the student from this checkpoint's actor (rounds from 1)", metavar="CHECKPOINT"
+    )
+    algo: str = option("dtppo", "recorded: the PPO variant the warm start is for")
+    out: str = option("runs/imitation", "output folder", metavar="DIR")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass
@@ -287,24 +297,25 @@ def _append_csv(path: FsPath, row: dict[str, float]) -> None:
         w.writerow(row)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def parse_args(argv: Sequence[str]) -> ImitationArgs:
+    """The ``ImitationArgs`` of ``python -m agents.imitation ARGV`` (a flag per field; those
+    not given keep the defaults); raises :class:`agents.options.UsageError` naming the flag."""
     from desim.cli import CommandParser
 
-    p = CommandParser(prog="python -m agents.imitation", description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(ImitationArgs):
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default
-        if isinstance(default, bool):
-            p.add_argument(flag, type=json.loads, default=default, help=f"(default {default})")
-        elif f.name == "horizon_slots":
-            p.add_argument(flag, type=int, default=default, help=f"(default {default})")
-        else:
-            p.add_argument(flag, type=type(default), default=default, help=f"(default {default})")
-    ns = p.parse_args(argv)
-    args = ImitationArgs(**vars(ns))
+    p = CommandParser(
+        prog="python -m agents.imitation",
+        usage="%(prog)s [FLAG ...]",
+        description="Warm-start the set-based DTPPO actor by DAgger imitation of a teacher.",
+    )
+    add_flags(p, ImitationArgs)
+    return parse_into(p, ImitationArgs, argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     try:
+        args = parse_args(sys.argv[1:] if argv is None else argv)
         result = train_imitation(args)
-    except (ScenarioError, PolicyError, ValueError) as err:
+    except (UsageError, ScenarioError, PolicyError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"checkpoint {result.checkpoint}")

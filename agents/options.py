@@ -22,11 +22,13 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 
 __all__ = [
     "ArgsError",
+    "UsageError",
     "add_flags",
     "check_fields",
     "flag_of",
     "given_fields",
     "option",
+    "parse_into",
     "parse_sets",
 ]
 
@@ -37,6 +39,10 @@ class ArgsError(ValueError):
     def __init__(self, field: str, problem: str):
         super().__init__(f"{field}: {problem}")
         self.field, self.problem = field, problem
+
+
+class UsageError(ValueError):
+    """Bad command-line input; its message is the text after ``error: ``, naming the flag."""
 
 
 def option(
@@ -219,3 +225,15 @@ def given_fields(namespace: argparse.Namespace, cls: type) -> dict[str, Any]:
         except ValueError as err:
             raise ArgsError(f.name, str(err)) from None
     return out
+
+
+def parse_into(parser: argparse.ArgumentParser, cls: type, argv: Sequence[str]) -> Any:
+    """The ``cls`` instance of the flags in ``argv`` (``parser`` holds :func:`add_flags` of
+    ``cls``); a value outside its field's type or range raises :class:`UsageError` naming the
+    flag."""
+    namespace = parser.parse_args(argv)
+    try:
+        return cls(**given_fields(namespace, cls))
+    except ArgsError as err:
+        field = next(f for f in dataclasses.fields(cls) if f.name == err.field)
+        raise UsageError(f"{flag_of(field)}: {err.problem}") from None

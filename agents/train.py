@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from agents import dqn, ppo
-from agents.options import ArgsError, add_flags, flag_of, given_fields, parse_sets
+from agents.options import ArgsError, UsageError, add_flags, flag_of, parse_into, parse_sets
 from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
 
@@ -107,10 +107,6 @@ def _foreign_flag(argv: Sequence[str], cls: type) -> str | None:
     return None
 
 
-class UsageError(ValueError):
-    """Bad command-line input; its message is the text after ``error: ``, naming the flag."""
-
-
 def parse_args(argv: Sequence[str]) -> TrainArgs:
     """The ``Args`` that ``python -m agents.train ARGV`` trains with (the flags of ``--algo``'s
     trainer; those not given keep the dataclass defaults); raises :class:`UsageError` naming
@@ -126,12 +122,7 @@ def parse_args(argv: Sequence[str]) -> TrainArgs:
     foreign = _foreign_flag(argv, cls)
     if foreign is not None:
         raise UsageError(foreign)
-    namespace = _parser(cls).parse_args(argv)
-    try:
-        return cls(**given_fields(namespace, cls))  # --algo among them
-    except ArgsError as err:
-        field = next(f for f in dataclasses.fields(cls) if f.name == err.field)
-        raise UsageError(f"{flag_of(field)}: {err.problem}") from None
+    return parse_into(_parser(cls), cls, argv)  # --algo among the fields
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from agents import dqn, ppo
-from agents.options import ArgsError, flag_of
-from agents.train import UsageError, main, parse_args, train, train_args
+from agents.options import ArgsError, UsageError, flag_of
+from agents.train import main, parse_args, train, train_args
 
 ROOT = Path(__file__).parents[2]
 TINY = ["--scenario", "tiny", "--no-progress"]
@@ -193,15 +193,15 @@ def test_the_experiment_runner_trains_through_the_library(tmp_path, monkeypatch,
         runner.run_job({**payload, "total_steps": -1})
 
 
-def _script_commands(path: Path, algo: str) -> list[list[str]]:
-    """The ``python -m agents.train`` commands of a shell script, its variables filled in."""
+def _script_commands(path: Path, algo: str, module: str = "agents.train") -> list[list[str]]:
+    """The ``python -m MODULE`` commands of a shell script, its variables filled in."""
     text = path.read_text().replace("\\\n", " ")
     values = {"algo": algo, "s": "tiny", "k": "1", "ppo_steps": "8192", "out": "runs/x"}
     values.update({"1": algo, "2": "tiny", "3": "1", "4": "40000"})  # train_checkpoints.sh
     commands = []
     for line in text.splitlines():
-        if "python -m agents.train" in line:
-            line = line.split("python -m agents.train", 1)[1].split(">")[0]
+        if f"python -m {module} " in line:
+            line = line.split(f"python -m {module} ", 1)[1].split(">")[0]
             line = re.sub(r"\$\{?(\w+)\}?", lambda m: values[m.group(1)], line)
             commands.append(shlex.split(line))
     return commands
@@ -217,6 +217,23 @@ def test_the_heavy_training_script_still_parses():
     dqn_cmd = _script_commands(ROOT / "tools/train_heavy.sh", "ddqn")[1]
     q = parse_args(dqn_cmd)
     assert isinstance(q, dqn.Args) and (q.algo, q.total_steps, q.seed) == ("ddqn", 40000, 1)
+
+
+def test_the_heavy_scripts_imitation_flags_still_parse(capsys):
+    from agents import imitation
+
+    first, second = _script_commands(ROOT / "tools/train_heavy.sh", "", "agents.imitation")
+    a, b = imitation.parse_args(first), imitation.parse_args(second)
+    assert (a.teacher, a.episodes, a.rounds, a.workers, a.init) == ("nearest", 12, 2, 2, "")
+    assert (b.teacher, b.teacher_base, b.rounds) == ("lookahead", "nearest", 1)
+    assert b.init == "runs/x/imit-a-tiny-s1/policy.pt" and b.out == "runs/x/imit-b-tiny-s1"
+    assert imitation.main(["--beta", "2"]) == 2
+    assert capsys.readouterr().err == "error: --beta: 2.0: must be at most 1.0\n"
+    assert imitation.main(["--no-randomise", "--episodes", "0"]) == 2
+    assert capsys.readouterr().err == "error: --episodes: 0: must be at least 1\n"
+    with pytest.raises(SystemExit):
+        imitation.main(["--help"])
+    assert "--randomise, --no-randomise" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("algo", ["dtppo", "dtppo-noly", "drl", "dqn", "ddqn"])
