@@ -1,7 +1,7 @@
 """Training arguments as data: each field of a trainer's ``Args`` dataclass carries its help,
 range and choices in its field metadata (:func:`option`), so one definition gives the
 library's checks (:func:`check_fields`, run by ``Args.__post_init__``) and the command line's
-flags (:func:`add_flags`, :func:`given_fields`, used by :mod:`agents.train`).
+flags (:func:`add_flags`, :func:`parse_into`; :mod:`agents.train`, :mod:`agents.imitation`).
 
 A flag is the field's name with dashes (``total_steps`` -> ``--total-steps``) unless the
 metadata names another (``overrides`` -> ``--set FIELD=VALUE``); a boolean field gives a pair
