@@ -24,6 +24,11 @@ builds its valid inputs before the clock of its first input starts):
 - ``runs``: a randomised run of ``tiny`` with faults, preemption and ``drop_late``, checked
   for task conservation and for an identical continuation from a snapshot at a random instant.
 
+The timeout counts the worker's CPU seconds on the input (Linux: ``/proc/PID/stat``; elsewhere
+wall seconds), so that a machine shared with other work does not turn a slow input into a
+"hang"; ``--wall-timeout`` (default 6 x ``--timeout``) also catches a worker that blocks
+without computing.
+
 Outcomes: ``ok`` (accepted and ran), ``refused`` (the one documented error: exit status 2 and
 one line ``error: ...`` from a command, or ScenarioError / TraceError / SnapshotError /
 CheckpointError), ``traceback`` (anything else), ``hang`` (over the timeout), ``mismatch`` /
@@ -38,6 +43,7 @@ import copy
 import io
 import json
 import multiprocessing as mp
+import os
 import random
 import sys
 import tempfile
@@ -498,6 +504,18 @@ def _worker(conn: Any, seed: int) -> None:
         conn.send((outcome, detail))
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """CPU seconds (user + system) that process ``pid`` has used, or None where unknown."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+
+
+_CLK_TCK = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
+
+
 class Pool:
     """Worker processes with a per-input timeout: an overrunning worker is killed."""
 
@@ -515,28 +533,34 @@ class Pool:
             raise RuntimeError("a fuzz worker did not start")
         return proc, parent
 
-    def run(self, jobs: list[tuple[str, int]], timeout: float, report) -> None:
+    def run(self, jobs: list[tuple[str, int]], timeout: float, report, wall: float) -> None:
+        """Run ``jobs``; one over ``timeout`` CPU seconds (or ``wall`` seconds) is a hang."""
         pending = list(reversed(jobs))
-        busy: dict[int, tuple[tuple[str, int], float]] = {}
+        busy: dict[int, tuple[tuple[str, int], float, float | None]] = {}
         while pending or busy:
-            for k, (_proc, conn) in enumerate(self.slots):
+            for k, (proc, conn) in enumerate(self.slots):
                 if k not in busy and pending:
                     job = pending.pop()
                     conn.send(job)
-                    busy[k] = (job, time.monotonic())
+                    busy[k] = (job, time.monotonic(), cpu_seconds(proc.pid))
             time.sleep(0.002)
             for k in list(busy):
                 proc, conn = self.slots[k]
-                job, t0 = busy[k]
+                job, t0, cpu0 = busy[k]
                 if conn.poll():
                     outcome, detail = conn.recv()
                     report(job, outcome, detail)
                     del busy[k]
-                elif time.monotonic() - t0 > timeout or not proc.is_alive():
+                    continue
+                spent = time.monotonic() - t0
+                cpu = cpu_seconds(proc.pid)
+                used = cpu - cpu0 if cpu is not None and cpu0 is not None else spent
+                if used > timeout or spent > wall or not proc.is_alive():
                     hung = proc.is_alive()
                     proc.kill()
                     proc.join()
-                    report(job, "hang" if hung else "traceback", "worker died" if not hung else "")
+                    why = f"{used:.1f} s CPU, {spent:.1f} s wall" if hung else "worker died"
+                    report(job, "hang" if hung else "traceback", why)
                     self.slots[k] = self._spawn()
                     del busy[k]
 
@@ -555,7 +579,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=100, help="inputs per kind")
     p.add_argument("--start", type=int, default=0, help="index of the first input")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds per input")
+    p.add_argument("--timeout", type=float, default=10.0, help="CPU seconds per input (10)")
+    p.add_argument(
+        "--wall-timeout", type=float, default=None, help="wall seconds per input (6 x --timeout)"
+    )
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--show", type=int, default=3, help="failures printed in full per kind")
     args = p.parse_args(argv)
@@ -578,14 +605,14 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     pool = Pool(args.workers, args.seed)
     try:
-        pool.run(jobs, args.timeout, report)
+        pool.run(jobs, args.timeout, report, args.wall_timeout or 6.0 * args.timeout)
     finally:
         pool.close()
     tried = sum(sum(c.values()) for c in counts.values())
     clean = sum(c[o] for c in counts.values() for o in CLEAN)
     print(
         f"seed {args.seed}, inputs {args.start}..{args.start + args.n - 1} per kind, "
-        f"timeout {args.timeout:g} s, {time.monotonic() - t0:.0f} s"
+        f"timeout {args.timeout:g} s CPU, {time.monotonic() - t0:.0f} s"
     )
     for kind in kinds:
         parts = ", ".join(f"{o} {n}" for o, n in sorted(counts[kind].items()))

@@ -51,3 +51,25 @@ def test_the_fuzz_round_repeats_exactly():
     a = fuzz.mutate_tree(data, random.Random("1:scenario:3"))
     b = fuzz.mutate_tree(data, random.Random("1:scenario:3"))
     assert repr(a) == repr(b) and data == {"a": [1, 2.5, {"b": "x"}], "c": {"d": True}}
+
+
+def test_the_timeout_counts_cpu_seconds_not_a_busy_machine_s_wall_time():
+    import os
+    import time
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import fuzz
+    finally:
+        sys.path.pop(0)
+    before = fuzz.cpu_seconds(os.getpid())
+    if before is None:
+        pytest.skip("no /proc: the fuzzer falls back to wall time")
+    time.sleep(0.3)  # waiting costs no CPU
+    slept = fuzz.cpu_seconds(os.getpid())
+    assert slept is not None and slept - before < 0.1
+    t = time.process_time()
+    while time.process_time() - t < 0.3:  # computing does
+        pass
+    after = fuzz.cpu_seconds(os.getpid())
+    assert after is not None and after - slept > 0.2
