@@ -1,7 +1,7 @@
 """``python -m desim.scenario``: run a scenario with an allocator and print its metrics.
 
-With no argument it runs the built-in ``gas_station`` scenario with the best shipped
-allocator. Bad input (unknown scenario, field or policy, out-of-range value, unreadable map,
+With no argument it runs the built-in ``gas_station`` scenario with its default allocator
+(the scenario's ``policy`` field; the shipped scenarios name the best measured one). Bad input (unknown scenario, field or policy, out-of-range value, unreadable map,
 unreachable point) prints one line ``error: ...`` naming the field or file and exits 2.
 """
 
@@ -9,15 +9,26 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
+import shlex
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import Any
 
 from desim.errors import PolicyError, ScenarioError
+from desim.export import ROBOT_FIELDS, TASK_FIELDS, RunTables, check_writable, write_csv
 from desim.load import offered_load
 from desim.metrics import METRIC_LABELS
+from desim.options import (
+    DEFAULT_SCENARIO,
+    CommandParser,
+    add_scenario_options,
+    given_scenario_options,
+    parse_sets,
+    scenario_from_args,
+)
 from desim.policy import available_policies, make_policy
 from desim.scenario import Scenario, builtin_names, load_scenario, with_overrides, with_run_options
 from desim.sim import Simulation
@@ -25,34 +36,52 @@ from desim.station import build_station
 from desim.trace import Recorder
 from planning import MapFormatError
 
-__all__ = ["default_policy", "main", "run_scenario"]
+__all__ = [
+    "DEFAULT_SCENARIO",
+    "CommandParser",
+    "default_policy",
+    "main",
+    "parse_sets",
+    "run_scenario",
+    "scenario_from_args",
+    "with_run_options",
+]
 
-DEFAULT_SCENARIO = "gas_station"
-#: Preference order for the default allocator, best measured first (benchmarks/allocators.md
-#: and docs/results/): the first one that is registered and can be built wins.
-BEST_SHIPPED = ("routing", "greedy")
+log = logging.getLogger(__name__)
 
-
-class CommandParser(argparse.ArgumentParser):
-    """The argparse parser of every command: an error is one line ``error: ...`` on stderr and
-    exit status 2, like every other bad input."""
-
-    def error(self, message: str) -> NoReturn:
-        print(f"error: {message} (see --help)", file=sys.stderr)
-        raise SystemExit(2)
+#: what --view passes on to ``python -m web_viewer`` besides the scenario options
+VIEW_OPTIONS = ("policy", "seed", "port")
 
 
 def _parser() -> argparse.ArgumentParser:
     p = CommandParser(prog="python -m desim.scenario", description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or TOML path")
-    p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
-    p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
-    p.add_argument("--horizon-slots", type=int, default=None, help="number of slots T")
-    p.add_argument("--robots", type=int, default=None, help="number of robots M")
-    p.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
-    p.add_argument("--trace", default=None, help="write the event trace (JSONL) to this file")
+    add_scenario_options(p)
+    p.add_argument(
+        "--policy",
+        default=None,
+        metavar="NAME",
+        help="allocator (default: the scenario's policy field; see --list)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
+    )
+    p.add_argument("--trace", default=None, metavar="FILE", help="write the event trace (JSONL)")
+    p.add_argument(
+        "--tasks-csv",
+        default=None,
+        metavar="FILE",
+        help="write one CSV row per task (arrival, start, end, robot, waiting, outcome)",
+    )
+    p.add_argument(
+        "--robots-csv",
+        default=None,
+        metavar="FILE",
+        help="write one CSV row per robot (distance, energy, charges, faults, utilisation)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
-    p.add_argument("--list", action="store_true", help="list scenarios (with load) and policies")
+    p.add_argument(
+        "--list", action="store_true", help="list the scenarios (with their load) and allocators"
+    )
     p.add_argument(
         "--twin", action="store_true", help="run with a synced digital twin and report its error"
     )
@@ -61,26 +90,47 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="watch the plant live in the browser instead (hands over to python -m web_viewer)",
     )
+    p.add_argument(
+        "--port",
+        type=int,
+        default=None,
+        help="with --view: the port to serve on (default: the viewer's, 8080)",
+    )
     return p
 
 
-def _hand_over_to_viewer(args: argparse.Namespace) -> int:
-    """Replace this process by ``python -m web_viewer`` with the same scenario, policy and
-    seed (desim does not import the viewer: the dependency runs web_viewer -> desim)."""
-    extra = [f"--{k.replace('_', '-')}" for k in ("horizon_slots", "robots", "rate", "trace")
-             if getattr(args, k) is not None]  # fmt: skip
-    extra += [f"--{k}" for k in ("json", "list", "twin") if getattr(args, k)]
-    if extra:
-        print(
-            f"error: --view takes --scenario, --policy and --seed only, not {extra[0]}",
-            file=sys.stderr,
+def view_argv(args: argparse.Namespace) -> list[str]:
+    """The ``python -m web_viewer`` command line that ``--view`` runs: the same scenario
+    options, allocator, seed, port and logging options. Raises ScenarioError naming an option
+    the live view has no use for."""
+    refused = [k for k in ("trace", "tasks_csv", "robots_csv") if getattr(args, k) is not None]
+    refused += [k for k in ("json", "list", "twin") if getattr(args, k)]
+    if refused:
+        raise ScenarioError(
+            f"--view: the live view takes the scenario options, --policy, --seed and --port, "
+            f"not --{refused[0].replace('_', '-')}"
         )
-        return 2
     argv = [sys.executable, "-m", "web_viewer", "--scenario", args.scenario]
-    if args.policy is not None:
-        argv += ["--policy", args.policy]
-    if args.seed is not None:
-        argv += ["--seed", str(args.seed)]
+    argv += given_scenario_options(args)
+    for key in VIEW_OPTIONS:
+        if getattr(args, key) is not None:
+            argv += [f"--{key}", str(getattr(args, key))]
+    if args.verbose:
+        argv.append("-" + "v" * args.verbose)
+    if args.quiet:
+        argv.append("--quiet")
+    return argv
+
+
+def _hand_over_to_viewer(args: argparse.Namespace) -> int:
+    """Replace this process by ``python -m web_viewer`` with the same options (desim does not
+    import the viewer: the dependency runs web_viewer -> desim)."""
+    try:
+        argv = view_argv(args)
+    except ScenarioError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    log.info("handing over to %s", shlex.join(argv[1:]))
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(sys.executable, argv)
@@ -88,23 +138,9 @@ def _hand_over_to_viewer(args: argparse.Namespace) -> int:
 
 
 def default_policy(scenario: Scenario) -> str:
-    """The best shipped allocator that can be built for ``scenario`` (a learned one needs its
-    checkpoint), else the scenario's own default."""
-    names = available_policies()
-    for name in BEST_SHIPPED:
-        if name in names:
-            try:
-                make_policy(name, scenario)
-            except PolicyError:
-                continue
-            return name
+    """The allocator a run uses when none is asked for: the scenario's own ``policy`` field
+    (the shipped scenarios name the best measured one, benchmarks/allocators.md)."""
     return scenario.policy
-
-
-def _apply_overrides(scenario: Scenario, args: argparse.Namespace) -> Scenario:
-    return with_run_options(
-        scenario, horizon_slots=args.horizon_slots, robots=args.robots, rate=args.rate
-    )
 
 
 def run_scenario(
@@ -113,15 +149,27 @@ def run_scenario(
     seed: int,
     trace_path: str | None = None,
     twin: bool = False,
+    tables: RunTables | None = None,
 ) -> tuple[dict[str, Any], str]:
     """Run one scenario to its horizon; returns (metrics, trace digest). With ``twin``, the
-    plant runs with a synced digital twin and ``metrics["twin"]`` holds its errors."""
+    plant runs with a synced digital twin and ``metrics["twin"]`` holds its errors; ``tables``
+    is fed every record of the run (the per-task and per-robot CSVs)."""
     policy = make_policy(policy_name, scenario)
     try:
         recorder = Recorder(keep=True, path=trace_path, allocator=policy_name)
     except OSError as err:
         raise ScenarioError(f"--trace: cannot write '{trace_path}' ({err.strerror})") from None
+    if tables is not None:
+        recorder.listen(tables.feed)
     policy.reset(seed)
+    log.info(
+        "running %s (%d robots, %d slots) with %s, seed %d",
+        scenario.name,
+        scenario.robots.count,
+        scenario.horizon.horizon_slots,
+        policy_name,
+        seed,
+    )
     if twin:
         from desim.twin import run_with_twin
 
@@ -133,6 +181,7 @@ def run_scenario(
         sim.run(policy)
     recorder.close()
     metrics = sim.metrics()
+    log.info("%d records, %d decisions", recorder.count, metrics["decisions"])
     if twin:
         metrics["twin"] = model.report.summary(sim, model.calibrator)
     metrics["policy"] = policy_name
@@ -140,16 +189,19 @@ def run_scenario(
     return metrics, recorder.digest()
 
 
-def _list() -> None:
+def _list(width: int | None = None) -> None:
+    """The scenarios (robots, rate, load, default allocator) and the allocators, the default
+    of the default scenario marked; readable at 80 columns (``width`` for tests)."""
     from rich.console import Console
     from rich.table import Table
 
-    console = Console()
-    table = Table(title="scenarios")
+    console = Console(width=width) if width else Console()
+    table = Table(title="scenarios (rho: offered load)")
     table.add_column("name", no_wrap=True)
-    for col in ("robots", "chi (1/min)", "rho at chi", "rho at chi=0.5"):
+    for col in ("robots", "chi /min", "rho", "rho at chi 0.5"):
         table.add_column(col, justify="right")
-    table.add_column("description")
+    table.add_column("allocator", no_wrap=True)
+    descriptions = []
     for name in builtin_names():
         sc = load_scenario(name)
         station = build_station(sc)
@@ -160,18 +212,47 @@ def _list() -> None:
             f"{sc.tasks.routine_rate_per_min:g}",
             f"{offered_load(sc, station).rho:.2f}",
             f"{offered_load(heavy, station).rho:.2f}",
-            sc.description,
+            sc.policy,
         )
+        descriptions.append((name, sc.description))
     console.print(table)
-    ptable = Table(title="policies")
+    for name, text in descriptions:
+        console.print(f"[bold]{name}[/bold]: {text}", highlight=False)
+    default = default_policy(load_scenario(DEFAULT_SCENARIO))
+    ptable = Table(title=f"allocators (--policy; * = default of {DEFAULT_SCENARIO})")
     ptable.add_column("name", no_wrap=True)
     ptable.add_column("description")
     for info in available_policies().values():
-        ptable.add_row(info.name, info.description)
+        mark = " *" if info.name == default else ""
+        ptable.add_row(info.name + mark, info.description)
     console.print(ptable)
 
 
-def _print_table(metrics: dict[str, Any], scenario: Scenario, digest: str) -> None:
+def _command(args: argparse.Namespace, **changes: Any) -> str:
+    """This run's command line with ``changes`` (option -> value; None drops it): the hints
+    after a run repeat the scenario as it was given (a path stays a path)."""
+    argv = ["python", "-m", "desim.scenario", "--scenario", args.scenario]
+    argv += given_scenario_options(args)
+    options = {"policy": args.policy, "seed": args.seed}
+    options.update(changes)
+    for key, value in options.items():
+        if value is not None:
+            argv += [f"--{key.replace('_', '-')}", str(value)]
+    return shlex.join(argv)
+
+
+def hints(args: argparse.Namespace, policy_name: str) -> list[str]:
+    """What to try next: the same run with another allocator, and recorded to a trace."""
+    other = "greedy" if policy_name != "greedy" else "random"
+    return [
+        f"compare: {_command(args, policy=other)}  (see --list for all)",
+        f"record:  {_command(args, policy=policy_name, trace='run.jsonl')}",
+    ]
+
+
+def _print_table(
+    metrics: dict[str, Any], scenario: Scenario, digest: str, hint_lines: Sequence[str] = ()
+) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -197,8 +278,8 @@ def _print_table(metrics: dict[str, Any], scenario: Scenario, digest: str) -> No
             ttable.add_row(key, f"{value:.3f}" if isinstance(value, float) else str(value))
         console.print(ttable)
     console.print(f"trace digest {digest[:16]}")
-    console.print("compare: python -m desim.scenario --policy random  (see --list for all)")
-    console.print(f"record:  python -m desim.scenario --scenario {scenario.name} --trace run.jsonl")
+    for line in hint_lines:  # plain text: a path or a --set value is not markup
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
 
 
 def finite_json(value: Any) -> Any:
@@ -213,29 +294,52 @@ def finite_json(value: Any) -> Any:
     return value
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    if args.seed is not None and args.seed < 0:
+        raise ScenarioError(f"--seed: {args.seed} is negative, expected 0 or more")
+    if args.port is not None:
+        raise ScenarioError("--port: only with --view (the live view's port)")
+    for option, path in (("--tasks-csv", args.tasks_csv), ("--robots-csv", args.robots_csv)):
+        if path is not None:
+            try:
+                check_writable(path, option)
+            except ValueError as err:
+                raise ScenarioError(str(err)) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.view:
         return _hand_over_to_viewer(args)
+    tables = RunTables() if args.tasks_csv or args.robots_csv else None
     try:
         if args.list:
             _list()
             return 0
-        scenario = _apply_overrides(load_scenario(args.scenario), args)
+        _check_outputs(args)
+        scenario = scenario_from_args(args)
         policy_name = args.policy or default_policy(scenario)
         seed = scenario.seed if args.seed is None else args.seed
-        if seed < 0:
-            raise ScenarioError(f"--seed: {seed} is negative, expected 0 or more")
-        metrics, digest = run_scenario(scenario, policy_name, seed, args.trace, twin=args.twin)
+        metrics, digest = run_scenario(
+            scenario, policy_name, seed, args.trace, twin=args.twin, tables=tables
+        )
+        if tables is not None:
+            for path, rows, fields in (
+                (args.tasks_csv, tables.task_rows, TASK_FIELDS),
+                (args.robots_csv, tables.robot_rows, ROBOT_FIELDS),
+            ):
+                if path is not None:
+                    write_csv(path, rows(), fields)
+                    log.info("wrote %s", path)
     except (ScenarioError, PolicyError, MapFormatError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except OSError as err:  # an unwritable --trace file, an unreadable station file
+    except OSError as err:  # an unwritable output file, an unreadable station file
         print(f"error: {err.filename or 'file'}: {err.strerror or err}", file=sys.stderr)
         return 2
     if args.json:
         metrics["digest"] = digest
         print(json.dumps(finite_json(metrics), sort_keys=True, allow_nan=False))
     else:
-        _print_table(metrics, scenario, digest)
+        _print_table(metrics, scenario, digest, hints(args, policy_name))
     return 0

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 from desim.cli import DEFAULT_SCENARIO, CommandParser, default_policy
 from desim.errors import PolicyError, ScenarioError
+from desim.options import add_scenario_options, given_scenario_options, scenario_from_args
 from desim.scenario import builtin_names, excerpt, load_scenario, scenario_digest
 from desim.station import build_station
 from desim.trace import RunStart, TaskArrived, read_trace
@@ -33,10 +34,11 @@ __all__ = ["default_policy", "main"]
 
 def _parser() -> argparse.ArgumentParser:
     p = CommandParser(prog="python -m web_viewer", description=__doc__.splitlines()[0])
-    p.add_argument(
-        "--scenario",
-        default=None,
-        help=f"built-in name or TOML path (default: {DEFAULT_SCENARIO}; with --trace: the trace's)",
+    add_scenario_options(
+        p,
+        scenario_default=None,
+        scenario_help=f"built-in name or TOML path (default: {DEFAULT_SCENARIO}; "
+        "with --trace: the trace's)",
     )
     p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
@@ -76,6 +78,9 @@ def _check(args: argparse.Namespace) -> None:
         raise ScenarioError(f"--seed: {args.seed} is negative, expected 0 or more")
     if args.ghost_threshold < 0:
         raise ScenarioError(f"--ghost-threshold: {args.ghost_threshold:g} is negative")
+    variant = given_scenario_options(args)
+    if args.trace is not None and variant:
+        raise ScenarioError(f"{variant[0]}: not with --trace (a replay shows the run it recorded)")
 
 
 def _token(args: argparse.Namespace) -> str | None:
@@ -92,8 +97,13 @@ def _token(args: argparse.Namespace) -> str | None:
     return new_token()
 
 
+def _live_scenario(args: argparse.Namespace):
+    """The scenario of a live view: ``--scenario`` with the scenario options applied."""
+    return scenario_from_args(args, args.scenario or DEFAULT_SCENARIO)
+
+
 def _live(args: argparse.Namespace) -> LiveViewer:
-    scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
+    scenario = _live_scenario(args)
     policy = args.policy or default_policy(scenario)
     seed = scenario.seed if args.seed is None else args.seed
     runner = LiveRunner(
@@ -168,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.broker is not None:
             from .bus import BusRunner
 
-            runner = BusRunner(load_scenario(args.scenario or DEFAULT_SCENARIO), args.broker)
+            runner = BusRunner(_live_scenario(args), args.broker)
             viewer = LiveViewer(runner, args.host, args.port)  # type: ignore[arg-type]
             what = f"live view of the fleet bus at {args.broker}"
         else:

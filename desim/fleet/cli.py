@@ -23,15 +23,19 @@ from desim.fleet.common import SimClock
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
+from desim.options import CommandParser, add_scenario_options, scenario_from_args
 from desim.policy import make_policy
-from desim.scenario import load_scenario, with_overrides, with_run_options
 from desim.station import build_station
 
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m desim.fleet", description=__doc__.split("\n\n")[0])
+    p = CommandParser(
+        prog="python -m desim.fleet",
+        description=__doc__.split("\n\n")[0],
+        logging_options=False,  # each subcommand has them
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp: argparse.ArgumentParser, broker: bool) -> None:
@@ -39,12 +43,14 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument(
                 "--broker", required=True, help="mqtt://[user:pass@]HOST:PORT (mqtts:// for TLS)"
             )
-            sp.add_argument("--username")
-            sp.add_argument("--password")
+            sp.add_argument("--username", help="broker user name (default: none)")
+            sp.add_argument("--password", help="broker password (default: none)")
             sp.add_argument("--tls", action="store_true", help="TLS to the broker")
             sp.add_argument("--ca-file", help="CA certificates for --tls")
-        sp.add_argument("--scenario", default="gas_station", help="scenario name or TOML path")
-        sp.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
+        add_scenario_options(sp, horizon_help="run length in slots (default: the scenario's)")
+        sp.add_argument(
+            "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
+        )
         sp.add_argument(
             "--speed", type=float, default=1.0, help="simulated seconds per wall second"
         )
@@ -54,19 +60,11 @@ def _parser() -> argparse.ArgumentParser:
             help="wall-clock instant of simulated t = 0 (ISO 8601, UTC); give master and "
             "emulator the same one so that their schedules line up (default: start of the process)",
         )
-        sp.add_argument("--horizon-slots", type=int, default=None, help="run length in slots")
-        sp.add_argument("--robots", type=int, default=None, help="fleet size M")
-        sp.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
-        sp.add_argument(
-            "--set",
-            action="append",
-            default=[],
-            metavar="FIELD=VALUE",
-            help="override a scenario field, e.g. tasks.preempt=true (repeatable)",
-        )
 
     def master_opts(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--policy", default=None, help="allocator (default: the scenario's)")
+        sp.add_argument(
+            "--policy", default=None, help="allocator (default: the scenario's policy field)"
+        )
         sp.add_argument("--json", action="store_true", help="print the summary as JSON")
         sp.add_argument(
             "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
@@ -91,7 +89,12 @@ def _parser() -> argparse.ArgumentParser:
     common(d, False)
     master_opts(d)
     emu_opts(d)
-    d.add_argument("--broker-kind", default="auto", choices=["auto", "mosquitto", "amqtt"])
+    d.add_argument(
+        "--broker-kind",
+        default="auto",
+        choices=["auto", "mosquitto", "amqtt"],
+        help="private broker: Mosquitto if on the PATH, else amqtt (auto), or this one",
+    )
     return p
 
 
@@ -115,19 +118,7 @@ def _clock(args) -> SimClock:
 
 
 def _scenario(args):
-    sc = load_scenario(args.scenario)
-    if args.set:
-        overrides = {}
-        for item in args.set:
-            key, sep, value = item.partition("=")
-            if not sep:
-                raise ValueError(f"--set '{item}': expected FIELD=VALUE")
-            try:
-                overrides[key.strip()] = json.loads(value)
-            except ValueError:
-                overrides[key.strip()] = value
-        sc = with_overrides(sc, **overrides)
-    sc = with_run_options(sc, horizon_slots=args.horizon_slots, robots=args.robots, rate=args.rate)
+    sc = scenario_from_args(args)
     seed = sc.seed if args.seed is None else args.seed
     return sc, seed
 

@@ -146,3 +146,147 @@ def test_subprocess_error_has_no_traceback():
     out = _cli("--policy", "nope")
     assert out.returncode == 2
     assert out.stderr.strip().startswith("error: policy 'nope'") and "Traceback" not in out.stderr
+
+
+# ---------------------------------------------------------------- issue 16 regressions
+
+AUCTION_TOML = """\
+name = "mine"
+policy = "auction"
+[station]
+layout = "tiny.txt"
+[horizon]
+horizon_slots = 6
+[tasks.kinds.a]
+service_s = 30.0
+inspect_wh = 1.0
+"""
+
+
+def test_the_scenario_policy_field_is_the_default_allocator(tmp_path, capsys):
+    path = tmp_path / "mine.toml"
+    path.write_text(AUCTION_TOML)
+    assert main(["--scenario", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["policy"] == "auction"
+    # --policy still wins over the scenario's
+    assert main(["--scenario", str(path), "--policy", "greedy", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["policy"] == "greedy"
+
+
+def test_hints_after_a_run_repeat_the_scenario_as_given(tmp_path, capsys):
+    path = tmp_path / "mine.toml"
+    path.write_text(AUCTION_TOML)
+    assert main(["--scenario", str(path), "--robots", "1", "--seed", "3"]) == 0
+    out = capsys.readouterr().out
+    lines = {
+        line.split(":", 1)[0]: line.split(":", 1)[1] for line in out.splitlines() if ":" in line
+    }
+    for hint in ("compare", "record"):
+        assert f"--scenario {path}" in lines[hint] and "--robots 1" in lines[hint], out
+        assert "--seed 3" in lines[hint]
+    assert "--policy greedy" in lines["compare"] and "--trace run.jsonl" in lines["record"]
+    # and the record hint runs as printed
+    command = lines["record"].strip().split()[3:]  # after "python -m desim.scenario"
+    command[command.index("run.jsonl")] = str(tmp_path / "run.jsonl")
+    assert main([*command, "--json"]) == 0
+    assert (tmp_path / "run.jsonl").is_file()
+
+
+def test_set_changes_a_scenario_field_and_names_the_option(capsys):
+    assert main(["--scenario", "tiny", "--set", "robots.count=1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["robots"] == 1
+    for bad, words in (
+        ("junk", ("--set", "'junk' is not FIELD=VALUE")),
+        ("lyapunov.nope=1", ("--set", "lyapunov.nope")),
+        ("robots.count=0", ("--set", "robots.count")),
+    ):
+        assert main(["--scenario", "tiny", "--set", bad]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and err.count("\n") == 1
+        for word in words:
+            assert word in err, err
+
+
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [(["--robots", "0"], "--robots"), (["--rate", "-1"], "--rate"), (["--seed", "x"], "--seed")],
+)
+def test_errors_name_the_option(args, option, capsys):
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(main(["--scenario", "tiny", *args]))
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {option}") or f"argument {option}" in err, err
+
+
+def test_list_marks_the_default_allocator_and_fits_80_columns(capsys):
+    from desim.cli import _list, default_policy
+    from desim.scenario import load_scenario
+
+    _list(width=80)
+    out = capsys.readouterr().out
+    assert max(len(line) for line in out.splitlines()) <= 80
+    default = default_policy(load_scenario("gas_station"))
+    assert any(line.strip("│ ").startswith(f"{default} *") for line in out.splitlines()), out
+
+
+def test_verbose_logs_and_quiet_silences(capsys):
+    assert main(["--scenario", "tiny", "--json", "-v"]) == 0
+    captured = capsys.readouterr()
+    assert "INFO: desim.cli: running tiny" in captured.err
+    json.loads(captured.out)  # stdout stays one JSON object
+    assert main(["--scenario", "tiny", "--json", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+    assert main(["--scenario", "tiny", "--json"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_tasks_and_robots_csv(tmp_path, capsys):
+    import csv
+
+    from desim.export import ROBOT_FIELDS, TASK_FIELDS
+
+    tasks, robots = tmp_path / "tasks.csv", tmp_path / "robots.csv"
+    argv = ["--scenario", "tiny", "--seed", "1", "--policy", "greedy", "--json"]
+    assert main([*argv, "--tasks-csv", str(tasks), "--robots-csv", str(robots)]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    with tasks.open(newline="") as fh:
+        task_rows = list(csv.DictReader(fh))
+    with robots.open(newline="") as fh:
+        robot_rows = list(csv.DictReader(fh))
+    assert tuple(task_rows[0]) == TASK_FIELDS and tuple(robot_rows[0]) == ROBOT_FIELDS
+    assert len(task_rows) == metrics["generated"]
+    done = [r for r in task_rows if r["outcome"] == "completed"]
+    assert len(done) == metrics["completed"]
+    for r in done:
+        assert float(r["arrival_s"]) <= float(r["start_s"]) <= float(r["end_s"])
+        assert float(r["waiting_s"]) == pytest.approx(float(r["start_s"]) - float(r["arrival_s"]))
+        assert r["robot"] != ""
+    started = [r for r in task_rows if r["start_s"] != ""]
+    mean_wait = sum(float(r["waiting_s"]) for r in started) / len(started) / 60.0
+    assert mean_wait == pytest.approx(metrics["mean_wait_min"], abs=1e-4)
+    assert len(robot_rows) == metrics["robots"]
+    assert sum(float(r["distance_m"]) for r in robot_rows) == pytest.approx(
+        metrics["distance_m"], abs=1e-3
+    )
+    assert sum(float(r["energy_wh"]) for r in robot_rows) == pytest.approx(
+        metrics["energy_wh"], abs=1e-3
+    )
+    utilisation = sum(float(r["utilisation"]) for r in robot_rows) / len(robot_rows)
+    assert utilisation == pytest.approx(metrics["utilization"], abs=1e-5)
+    assert sum(int(r["tasks_completed"]) for r in robot_rows) == metrics["completed"]
+
+
+def test_csv_errors_name_the_option_and_leave_no_partial_file(tmp_path, capsys):
+    missing = tmp_path / "no" / "t.csv"
+    assert main(["--scenario", "tiny", "--tasks-csv", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --tasks-csv: cannot write") and err.count("\n") == 1
+    assert main(["--scenario", "tiny", "--robots-csv", str(tmp_path)]) == 2
+    assert "--robots-csv" in capsys.readouterr().err
+    # a run that fails leaves an existing file as it was
+    old = tmp_path / "t.csv"
+    old.write_text("old\n")
+    assert main(["--scenario", "tiny", "--policy", "nope", "--tasks-csv", str(old)]) == 2
+    assert old.read_text() == "old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]

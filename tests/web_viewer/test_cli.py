@@ -202,4 +202,33 @@ def test_desim_view_really_runs_the_viewer_and_refuses_options_it_cannot_pass():
     _one_error_line(
         _run("--view", "--scenario", "no_such_yard", module="desim.scenario"), "no_such_yard"
     )
-    _one_error_line(_run("--view", "--robots", "3", module="desim.scenario"), "--view", "--robots")
+    _one_error_line(_run("--view", "--json", module="desim.scenario"), "--view", "--json")
+    # the scenario options reach the live view (issue 16): its own error names the option
+    _one_error_line(
+        _run("--view", "--scenario", "tiny", "--robots", "0", module="desim.scenario"),
+        "--robots",
+        "robots.count",
+    )
+    _one_error_line(
+        _run("--view", "--scenario", "tiny", "--port", "70000", module="desim.scenario"), "--port"
+    )
+
+
+def test_desim_view_passes_every_scenario_option_and_the_port(monkeypatch):
+    calls = []
+    monkeypatch.setattr(os, "execv", lambda exe, argv: calls.append(argv))
+    argv = ["--view", "--scenario", "tiny", "--robots", "3", "--rate", "0.8", "--set"]
+    argv += ["lyapunov.v=10", "--horizon-slots", "12", "--port", "8123", "--seed", "4", "-v"]
+    assert desim_cli.main(argv) == 0
+    assert calls[0][3:] == [
+        "--scenario", "tiny", "--horizon-slots", "12", "--robots", "3", "--rate", "0.8",
+        "--set", "lyapunov.v=10", "--seed", "4", "--port", "8123", "-v",
+    ]  # fmt: skip
+
+
+def test_viewer_builds_the_variant_the_options_ask_for():
+    from web_viewer.cli import _live_scenario, _parser
+
+    args = _parser().parse_args(["--scenario", "tiny", "--robots", "3", "--set", "lyapunov.v=7"])
+    scenario = _live_scenario(args)
+    assert scenario.robots.count == 3 and scenario.lyapunov.v == 7
