@@ -2,6 +2,7 @@
 
     python -m agents.evaluate --checkpoint runs/dtppo/policy.pt --scenario gas_station --seeds 100-109
     python -m agents.evaluate --policy greedy --scenario gas_station --seeds 100,101,102
+    python -m agents.evaluate --checkpoint runs/m6/policy.pt --robots 6 --seeds 100-119 --workers 2
 
 Evaluation seeds should be held out from the training seeds (training uses seeds from
 ``seed * 1000`` upward in steps of 10,007; evaluation defaults to 100-109).
@@ -10,19 +11,26 @@ Evaluation seeds should be held out from the training seeds (training uses seeds
 from __future__ import annotations
 
 import json
+import logging
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
+
+from tqdm import tqdm
 
 from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
 from desim.metrics import METRIC_LABELS
+from desim.options import add_scenario_options, scenario_from_args
 from desim.policy import Policy, make_policy
-from desim.scenario import Scenario, load_scenario, with_run_options
+from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.station import StationMap, build_station
 from desim.stats import ci_text, mean_ci
+
+log = logging.getLogger(__name__)
 
 HEADLINE = (
     "completion_pct",
@@ -49,15 +57,22 @@ HEAVY_METRICS = (
 
 
 def parse_seeds(text: str) -> list[int]:
-    """'100-109' or '1,2,5' or a mix: '1,4-6'."""
+    """'100-109' or '1,2,5' or a mix: '1,4-6'; bad text raises ValueError naming --seeds."""
     seeds: list[int] = []
     for part in text.split(","):
         part = part.strip()
-        if "-" in part:
-            lo, hi = part.split("-", 1)
-            seeds.extend(range(int(lo), int(hi) + 1))
-        elif part:
-            seeds.append(int(part))
+        try:
+            if "-" in part:
+                lo, hi = (int(v) for v in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            elif part:
+                seeds.append(int(part))
+        except ValueError:
+            raise ValueError(
+                f"--seeds: '{part}' is not a seed or a range of seeds (such as 100-109 or 1,4-6)"
+            ) from None
     if not seeds:
         raise ValueError(f"--seeds: '{text}' names no seed")
     return seeds
@@ -80,10 +95,74 @@ def evaluate(
     seeds: Sequence[int],
     *,
     station: StationMap | None = None,
+    progress: bool = False,
 ) -> list[dict[str, Any]]:
     """One :func:`run_seed` per seed; returns the metrics dictionaries."""
     station = station if station is not None else build_station(scenario)
-    return [run_seed(scenario, policy, seed, station=station).metrics() for seed in seeds]
+    runs = []
+    for seed in tqdm(seeds, desc="evaluate", unit="run", disable=not progress, leave=False):
+        runs.append(run_seed(scenario, policy, seed, station=station).metrics())
+        log.debug("seed %d: completion %.2f %%", seed, runs[-1]["completion_pct"])
+    return runs
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What a worker needs to build the allocator itself (a policy need not pickle)."""
+
+    scenario_json: str
+    checkpoint: str | None = None
+    policy: str | None = None
+
+    def build(self) -> tuple[Scenario, Policy]:
+        scenario = Scenario.model_validate_json(self.scenario_json)
+        if self.checkpoint is not None:
+            from agents.learned import LearnedPolicy
+
+            return scenario, LearnedPolicy(self.checkpoint, scenario)
+        assert self.policy is not None
+        return scenario, make_policy(self.policy, scenario)
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_run(spec: PolicySpec, seed: int) -> dict[str, Any]:
+    """One seed in a worker process; the allocator and station are built once per process."""
+    if _WORKER.get("spec") != spec:
+        scenario, policy = spec.build()
+        _WORKER.update(spec=spec, scenario=scenario, policy=policy, station=build_station(scenario))
+    return run_seed(
+        _WORKER["scenario"], _WORKER["policy"], seed, station=_WORKER["station"]
+    ).metrics()
+
+
+def evaluate_parallel(
+    spec: PolicySpec, seeds: Sequence[int], workers: int, *, progress: bool = False
+) -> list[dict[str, Any]]:
+    """:func:`evaluate` over ``workers`` processes: the same runs in seed order (each run
+    resets its allocator to its seed, so which process ran it changes nothing)."""
+    import multiprocessing as mp
+    import threading
+    from concurrent.futures import ProcessPoolExecutor
+
+    # fork is quick where nothing else runs threads; spawn otherwise (agents/vec.py)
+    method = (
+        "fork"
+        if "fork" in mp.get_all_start_methods() and threading.active_count() == 1
+        else "spawn"
+    )
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context(method)) as pool:
+        futures = [pool.submit(_worker_run, spec, seed) for seed in seeds]
+        bar = tqdm(
+            total=len(futures), desc="evaluate", unit="run", disable=not progress, leave=False
+        )
+        runs = []
+        for future in futures:
+            runs.append(future.result())
+            bar.update(1)
+        bar.close()
+    return runs
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
@@ -91,21 +170,36 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
     return {key: mean_ci([m[key] for m in runs]) for key in HEADLINE}
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def build_parser() -> CommandParser:
     p = CommandParser(prog="python -m agents.evaluate", description=__doc__.splitlines()[0])
     who = p.add_mutually_exclusive_group(required=True)
-    who.add_argument("--checkpoint", help="a checkpoint file (PPO or DQN)")
-    who.add_argument("--policy", help="a registered allocator name")
-    p.add_argument("--scenario", default="gas_station")
-    p.add_argument("--seeds", default="100-109")
-    p.add_argument("--horizon-slots", type=int, default=None)
-    p.add_argument("--rate", type=float, default=None, help="routine task rate chi (1/min)")
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args(argv)
+    who.add_argument("--checkpoint", metavar="FILE", help="a checkpoint file (PPO or DQN)")
+    who.add_argument("--policy", metavar="NAME", help="a registered allocator name")
+    add_scenario_options(p)
+    p.add_argument(
+        "--seeds",
+        default="100-109",
+        help="evaluation seeds: a list or ranges such as 1,4-6 (held out from training)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        metavar="W",
+        help="worker processes running the seeds (0: in this process; same results)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object (summary and runs)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    progress = not (args.no_progress or args.quiet or args.json) and sys.stderr.isatty()
     try:
-        scenario = with_run_options(
-            load_scenario(args.scenario), horizon_slots=args.horizon_slots, rate=args.rate
-        )
+        if args.workers < 0:
+            raise ValueError(f"--workers: {args.workers} is negative")
+        scenario = scenario_from_args(args)
         seeds = parse_seeds(args.seeds)
         if args.checkpoint:
             from agents.learned import LearnedPolicy
@@ -113,7 +207,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             policy: Policy = LearnedPolicy(args.checkpoint, scenario)
         else:
             policy = make_policy(args.policy, scenario)
-        runs = evaluate(scenario, policy, seeds)
+        log.info("evaluating on %s, %d seeds, %d workers", scenario.name, len(seeds), args.workers)
+        if args.workers > 1 and len(seeds) > 1:
+            spec = PolicySpec(scenario.model_dump_json(), args.checkpoint, args.policy)
+            runs = evaluate_parallel(spec, seeds, args.workers, progress=progress)
+        else:
+            runs = evaluate(scenario, policy, seeds, progress=progress)
     except (ScenarioError, PolicyError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

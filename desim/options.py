@@ -52,8 +52,13 @@ class HelpFormatter(argparse.HelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
         default = action.default
-        shown = default not in (None, False, [], argparse.SUPPRESS) and not isinstance(
-            action, argparse._HelpAction | argparse._VersionAction
+        # nothing to show: no default, a flag's False, an empty list, a counter's 0
+        shown = not (
+            default is None
+            or isinstance(default, bool)
+            or default == []
+            or default == argparse.SUPPRESS
+            or action.nargs == 0
         )
         if shown and "default" not in text and "%(default)" not in text:
             text = f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
@@ -143,11 +148,16 @@ def add_scenario_options(
     *,
     scenario_default: str | None = DEFAULT_SCENARIO,
     scenario_help: str = "built-in scenario name or TOML path",
-    horizon_help: str = "number of slots T (default: the scenario's)",
 ) -> None:
     """The scenario options every command that runs a scenario takes, in one order."""
     p.add_argument("--scenario", default=scenario_default, metavar="NAME|PATH", help=scenario_help)
-    p.add_argument("--horizon-slots", type=int, default=None, metavar="T", help=horizon_help)
+    p.add_argument(
+        "--horizon-slots",
+        type=int,
+        default=None,
+        metavar="T",
+        help="run length in slots T (default: the scenario's)",
+    )
     p.add_argument(
         "--robots",
         type=int,

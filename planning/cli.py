@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import logging
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from .errors import MapFormatError
 from .grid import Cell, OccupancyGrid
@@ -34,28 +36,66 @@ def _xy(text: str) -> Cell:
     return Cell(y, x)
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argparse error is one line ``error: ...`` and exit status 2, like every bad input
+    (the parser of desim's commands, desim.options.CommandParser, does the same; planning
+    imports nothing of ours)."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"error: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+class _Help(argparse.HelpFormatter):
+    """Each option's help names its default (unless it says it already)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        hidden = default is None or isinstance(default, bool) or default == argparse.SUPPRESS
+        if not hidden and action.nargs != 0 and "default" not in text:
+            text += " (default: %(default)s)"
+        return text
+
+
+def _logging_options(p: argparse.ArgumentParser) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("-v", "--verbose", action="count", default=0, help="log what it does")
+    group.add_argument("-q", "--quiet", action="store_true", help="log errors only")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m planning", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m planning", description=_plain(__doc__.splitlines()[0]))
     sub = p.add_subparsers(dest="command", required=True)
-    c = sub.add_parser("check", help="recompute the optimal lengths of a MovingAI .scen file")
+    c = sub.add_parser(
+        "check",
+        help="recompute the optimal lengths of a MovingAI .scen file",
+        formatter_class=_Help,
+    )
+    _logging_options(c)
     c.add_argument("map", help="MovingAI .map file")
     c.add_argument("scen", help="MovingAI .scen file for that map")
     c.add_argument(
         "--method",
         choices=("field", "astar", "plain"),
         default="field",
-        help="batched distance fields (default), A* (jump points) or plain A*",
+        help="batched distance fields, A* (jump points) or plain A* (default: field)",
     )
     c.add_argument("--tol", type=float, default=1e-6, help="allowed error in cells")
     c.add_argument("--show", type=int, default=10, help="mismatching rows to print")
-    q = sub.add_parser("path", help="plan one path on a map")
+    q = sub.add_parser("path", help="plan one path on a map", formatter_class=_Help)
+    _logging_options(q)
     q.add_argument("map", help="MovingAI .map file")
-    q.add_argument("--from", dest="start", type=_xy, required=True, metavar="X,Y")
-    q.add_argument("--to", dest="goal", type=_xy, required=True, metavar="X,Y")
-    q.add_argument("--planner", choices=("astar", "ompl"), default="astar")
+    q.add_argument(
+        "--from", dest="start", type=_xy, required=True, metavar="X,Y", help="start cell"
+    )
+    q.add_argument("--to", dest="goal", type=_xy, required=True, metavar="X,Y", help="goal cell")
+    q.add_argument("--planner", choices=("astar", "ompl"), default="astar", help="exact A* or OMPL")
     q.add_argument("--ompl-planner", default="RRTConnect", help="OMPL planner name")
-    q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--margin-m", type=float, default=0.2)
+    q.add_argument("--seed", type=int, default=0, help="OMPL's seed")
+    q.add_argument(
+        "--margin-m", type=float, default=0.2, help="OMPL's clearance from obstacles (m)"
+    )
     q.add_argument("--cell-m", type=float, default=1.0, help="cell size in metres")
     q.add_argument("--out", help="write the path to this CSV file")
     return p
@@ -122,9 +162,20 @@ def _path(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plain(text: str) -> str:
+    return text.replace("``", "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     args = _parser().parse_args(argv)
+    level = (
+        logging.ERROR
+        if args.quiet
+        else (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    )
+    logging.basicConfig(format="%(levelname)s: %(name)s: %(message)s")
+    logging.getLogger("planning").setLevel(level)
     try:
         return _check(args) if args.command == "check" else _path(args)
     except (MapFormatError, OSError, ValueError) as exc:

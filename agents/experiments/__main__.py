@@ -59,9 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"number of evaluation seeds from --seed-base (default {DEFAULT_SEEDS}, "
         f"{QUICK_SEEDS} with --quick), or an explicit list such as 100-109 or 1,4-6",
     )
-    p.add_argument(
-        "--seed-base", type=int, default=DEFAULT_SEED_BASE, help="first evaluation seed (100)"
-    )
+    p.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE, help="first evaluation seed")
     p.add_argument("--train-seeds", type=int, default=DEFAULT_TRAIN_SEEDS, help="K, with --retrain")
     p.add_argument("--retrain", action="store_true", help="retrain learned allocators per setting")
     p.add_argument(
@@ -71,12 +69,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="training steps with --retrain (default: the trainer's)",
     )
     p.add_argument("--quick", action="store_true", help="2 seeds, short horizons, fewer points")
-    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    p.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local process pool or Ray (the same bytes either way)",
+    )
     p.add_argument(
         "--ray-address", default=None, help="a running Ray cluster (with --executor ray)"
     )
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: CPUs)")
-    p.add_argument("--out", default="runs/experiments")
+    p.add_argument("--out", default="runs/experiments", help="output folder (cache in OUT/cache)")
     p.add_argument(
         "--regime",
         choices=REGIMES,

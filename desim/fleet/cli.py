@@ -47,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument("--password", help="broker password (default: none)")
             sp.add_argument("--tls", action="store_true", help="TLS to the broker")
             sp.add_argument("--ca-file", help="CA certificates for --tls")
-        add_scenario_options(sp, horizon_help="run length in slots (default: the scenario's)")
+        add_scenario_options(sp)
         sp.add_argument(
             "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
         )

@@ -86,3 +86,45 @@ def test_train_at_another_rate_and_fleet_records_it(tmp_path, capsys):
     assert "--set: 'junk' is not FIELD=VALUE" in capsys.readouterr().err
     assert train_main(["--scenario", "tiny", "--set", "lyapunov.nope=1", "--out", str(out)]) == 2
     assert "lyapunov.nope" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- issue 16 regressions
+
+
+def test_evaluate_takes_the_scenario_options(capsys):
+    argv = ["--policy", "greedy", "--scenario", "tiny", "--seeds", "1", "--json"]
+    assert evaluate_main([*argv, "--robots", "3", "--rate", "0.8", "--horizon-slots", "9"]) == 0
+    run = json.loads(capsys.readouterr().out)["runs"][0]
+    assert run["robots"] == 3 and run["horizon_min"] == 9.0
+    assert evaluate_main([*argv, "--set", "robots.count=1"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"][0]["robots"] == 1
+    assert evaluate_main([*argv, "--robots", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --robots: ") and "robots.count" in err
+
+
+def test_a_checkpoint_trained_at_six_robots_evaluates_at_six(tmp_path, capsys):
+    out = tmp_path / "m6"
+    argv = ["--scenario", "tiny", "--algo", "dqn", "--robots", "6", "--total-steps", "200"]
+    assert train_main([*argv, "--num-envs", "1", "--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    ev = ["--checkpoint", str(out / "policy.pt"), "--scenario", "tiny", "--robots", "6"]
+    assert evaluate_main([*ev, "--seeds", "100", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"][0]["robots"] == 6
+
+
+def test_evaluate_with_workers_gives_the_same_runs(capsys):
+    argv = ["--policy", "random", "--scenario", "tiny", "--seeds", "1-3", "--json"]
+    assert evaluate_main(argv) == 0
+    alone = json.loads(capsys.readouterr().out)
+    assert evaluate_main([*argv, "--workers", "2"]) == 0
+    assert json.loads(capsys.readouterr().out) == alone
+    assert evaluate_main([*argv, "--workers", "-1"]) == 2
+    assert capsys.readouterr().err.startswith("error: --workers: ")
+
+
+def test_bad_seeds_name_the_option(capsys):
+    for bad in ("abc", "5-1", "1,x", ","):
+        assert evaluate_main(["--policy", "greedy", "--scenario", "tiny", "--seeds", bad]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: --seeds: ") and err.count("\n") == 1, err
