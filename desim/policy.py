@@ -2,15 +2,28 @@
 
 A policy answers a :class:`~desim.decision.Decision` with an action index (docs/ARCHITECTURE.md habit 11).
 Policies register by name; other packages extend the registry through the entry-point group
-``gastwin.policies`` (an entry point names a factory ``f(scenario) -> Policy`` or a Policy
-class), so ``desim`` never imports them.
+``gastwin.policies``, so ``desim`` never imports them. An entry point names one of:
+
+- a Policy class (``name = "pkg.alloc:FirstValid"``): registered as ``name``, built as
+  ``FirstValid(scenario)``, or ``FirstValid()`` if its constructor takes no argument;
+- a factory ``f(scenario) -> Policy`` (``name = "pkg.alloc:make_policy"``): registered as
+  ``name``;
+- a module (``name = "pkg.register"``) that calls :func:`register_policy` on import, under
+  the names it chooses (how ``agents`` registers its allocators).
+
+A class's or factory's ``description`` attribute, else the first line of its docstring, is
+what ``--list`` shows. A plugin that fails to load, or builds something that is not a Policy,
+is listed as such and fails with a PolicyError when asked for; the others work on.
 """
 
 from __future__ import annotations
 
+import inspect
+import logging
+import types
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -50,6 +63,8 @@ class PolicyInfo:
     factory: Callable[[Scenario], Policy]
 
 
+log = logging.getLogger(__name__)
+
 _REGISTRY: dict[str, PolicyInfo] = {}
 _ENTRY_POINTS_LOADED = False
 
@@ -73,11 +88,56 @@ def _load_entry_points() -> None:
         if ep.name in _REGISTRY:
             continue
         try:
-            ep.load()  # importing the module registers its policies
+            target = ep.load()  # importing a module registers its policies
         except Exception as err:  # a broken plugin must not break the built-in policies
+            log.info("policy plugin '%s' (%s) failed to load: %s", ep.name, ep.value, err)
             _REGISTRY[ep.name] = PolicyInfo(
                 ep.name, f"(failed to load: {err})", _broken(ep.name, err)
             )
+            continue
+        if isinstance(target, types.ModuleType):
+            log.debug("policy plugin module %s loaded", ep.value)
+        elif callable(target):
+            _REGISTRY[ep.name] = PolicyInfo(ep.name, _description(target, ep), _checked(ep, target))
+        else:
+            bad = PolicyError(f"{ep.value} is a {type(target).__name__}, not a class or factory")
+            log.info("policy plugin '%s': %s", ep.name, bad)
+            _REGISTRY[ep.name] = PolicyInfo(
+                ep.name, f"(failed to load: {bad})", _broken(ep.name, bad)
+            )
+
+
+def _description(target: Any, ep: EntryPoint) -> str:
+    text = getattr(target, "description", None)
+    if not isinstance(text, str) or not text.strip():
+        doc = inspect.getdoc(target) or ""
+        text = doc.strip().splitlines()[0] if doc.strip() else f"plugin {ep.value}"
+    return text.strip()
+
+
+def _takes_no_argument(cls: type) -> bool:
+    try:
+        params = inspect.signature(cls).parameters.values()
+    except (TypeError, ValueError):  # a builtin's signature: pass the scenario
+        return False
+    positional = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    return not any(p.kind in positional or p.kind is p.VAR_POSITIONAL for p in params)
+
+
+def _checked(ep: EntryPoint, target: Callable[..., Any]) -> Callable[[Scenario], Policy]:
+    """A factory that builds the plugin's policy and checks that it is one."""
+
+    def factory(scenario: Scenario) -> Policy:
+        no_arg = isinstance(target, type) and _takes_no_argument(target)
+        policy = target() if no_arg else target(scenario)
+        if not isinstance(policy, Policy):
+            raise PolicyError(
+                f"policy '{ep.name}': {ep.value} built a {type(policy).__name__}, not a Policy "
+                "(it needs reset(seed) and act(decision))"
+            )
+        return policy
+
+    return factory
 
 
 def _broken(name: str, err: Exception) -> Callable[[Scenario], Policy]:

@@ -1,0 +1,1 @@
+"""A third-party allocator package for the plugin tests (README, "Plugins")."""
