@@ -23,6 +23,11 @@ and in the learned policies at evaluation, as their checkpoint says.
 ``"twin"`` (the nominal model, no noise) or ``"both"``: the physical plant, plus
 :meth:`StationEnv.twin_env` to start twin rollouts from its current state (DTPPO).
 
+``render_mode``: ``"ansi"`` (a text frame of the yard) or ``"rgb_array"`` (a top-down image),
+see :mod:`agents.render`. The env is registered as ``gastwin/Station-v0`` when ``agents`` is
+imported; ``gym.make("agents:gastwin/Station-v0")`` imports it first (Gymnasium 1.x reads no
+plugin entry points).
+
 ``obs="set"`` returns the set observation of :mod:`agents.set_obs` instead (every robot and
 candidate task, padded to ``max_robots`` robot rows) for the set network; ``randomise`` (a
 :class:`agents.variants.ScenarioRange`) draws each episode's task rate, service times and
@@ -47,6 +52,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agents import ENV_ID
 from agents.lyapunov import reward_terms
 from agents.networks import ObsLayout
 from agents.set_obs import SetLayout, SetObserver
@@ -69,7 +75,6 @@ __all__ = [
     "observe",
 ]
 
-ENV_ID = "gastwin/Station-v0"
 CANDIDATE_FEATURES = 9
 ROBOT_FEATURES = 5
 _TEN_MIN = 600.0
@@ -152,7 +157,7 @@ def effective_mask(
 class StationEnv(gym.Env):
     """The plant as a Gymnasium environment (see the module docstring)."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -166,7 +171,12 @@ class StationEnv(gym.Env):
         obs: str = "slot",
         max_robots: int = 8,
         randomise: ScenarioRange | None = None,
+        render_mode: str | None = None,
     ):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            modes = ", ".join(self.metadata["render_modes"])
+            raise ValueError(f"render_mode: '{render_mode}' is not one of {modes} (or None)")
+        self.render_mode = render_mode
         if obs not in ("slot", "set"):
             raise ValueError(f"obs: '{obs}' is not one of slot, set")
         if plant not in ("physical", "twin", "both"):
@@ -276,6 +286,21 @@ class StationEnv(gym.Env):
             obs = self._obs()
         return obs, float(reward), False, truncated, info
 
+    def render(self) -> str | np.ndarray | None:
+        """The current plant as ``render_mode`` asks: ``"ansi"``, a text frame of the yard;
+        ``"rgb_array"``, a top-down image (uint8, H x W x 3); None without a render mode
+        (:mod:`agents.render`)."""
+        if self.render_mode is None:
+            return None
+        if self.sim is None:
+            raise RuntimeError("render() before reset()")
+        from agents.render import ansi_frame, rgb_frame
+
+        snap = self.sim.snapshot()
+        if self.render_mode == "ansi":
+            return ansi_frame(snap, self.station, self.scenario.robots.battery_wh)
+        return rgb_frame(snap, self.station, self.scenario.robots.battery_wh)
+
     def metrics(self) -> dict[str, Any]:
         """Metrics of the current episode so far (MODEL.md section 6)."""
         if self.sim is None:
@@ -324,8 +349,9 @@ class StationEnv(gym.Env):
 
 
 def _register() -> None:
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="agents.env:StationEnv")
+    from agents import register_envs
+
+    register_envs()
 
 
 _register()

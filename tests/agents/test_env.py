@@ -147,3 +147,106 @@ def test_conserving_mask_drops_wait_only_beside_valid_work_and_keeps_preemptive_
             seen["kept_idle"] += 1
         sim.answer(d, int(np.flatnonzero(m)[0]))
     assert seen["dropped"] > 0 and seen["kept_preemptive"] > 0
+
+
+# ---------------------------------------------------------------- issue 16: registration, render
+
+
+def test_gym_make_works_in_a_fresh_interpreter_without_importing_agents_env():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys, gymnasium as gym\n"
+        "env = gym.make('agents:gastwin/Station-v0', scenario='tiny')\n"
+        "env.reset(seed=0)\n"
+        "assert 'agents.env' in sys.modules\n"  # imported when made, not before
+        "env2 = gym.make('gastwin/Station-v0', scenario='tiny')\n"
+        "print(env.spec.id, env2.spec.id)\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parents[2],
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["gastwin/Station-v0", "gastwin/Station-v0"]
+
+
+def test_importing_agents_registers_the_env_lazily():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys, agents, gymnasium as gym\n"
+        "assert 'agents.env' not in sys.modules and 'gastwin/Station-v0' in gym.registry\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parents[2]
+    )
+    assert done.returncode == 0, done.stderr
+
+
+def _stepped(render_mode, steps=8):
+    env = StationEnv("tiny", render_mode=render_mode)
+    obs, info = env.reset(seed=2)
+    frames, observations = [], [obs]
+    for _ in range(steps):
+        obs, _, _, trunc, info = env.step(int(np.flatnonzero(info["action_mask"])[0]))
+        observations.append(obs)
+        if render_mode is not None:
+            frames.append(env.render())  # the plant as it stands now
+        if trunc:
+            break
+    return env, frames, observations
+
+
+def test_render_ansi_is_a_text_frame_of_the_yard():
+    env, frames, _ = _stepped("ansi")
+    frame = frames[-1]
+    assert isinstance(frame, str)
+    lines = frame.splitlines()
+    legend = env.station.legend
+    assert lines[0].startswith("t = ") and "Q_1..Q_K" in lines[0]
+    yard = lines[1 : 1 + len(legend)]
+    assert [len(r) for r in yard] == [len(r) for r in legend]
+    snap = env.sim.snapshot()
+    cell_m = env.station.grid.cell_m
+    for i, robot in enumerate(snap.robots):
+        row, col = int(robot.y_now / cell_m), int(robot.x_now / cell_m)
+        assert yard[row][col] == str(i)
+        assert lines[1 + len(legend) + i].startswith(f"{i}: {robot.status}")
+    # away from robots and tasks the map is the legend itself
+    for r, (drawn, legend_row) in enumerate(zip(yard, legend, strict=True)):
+        for c, ch in enumerate(drawn):
+            if ch not in "0123456789*!":
+                assert ch == legend_row[c], (r, c)
+
+
+def test_render_rgb_array_is_a_top_down_image():
+    from agents.render import ROBOT_COLOURS
+
+    env, frames, _ = _stepped("rgb_array")
+    image = frames[-1]
+    grid = env.station.grid
+    assert image.dtype == np.uint8 and image.shape == (grid.height * 6, grid.width * 6, 3)
+    snap = env.sim.snapshot()
+    for i, robot in enumerate(snap.robots):
+        row, col = int(robot.y_now / grid.cell_m), int(robot.x_now / grid.cell_m)
+        assert (image[row * 6, col * 6] == ROBOT_COLOURS[i]).all()
+    assert not (image[0, 0] == image[grid.height * 3, grid.width * 3]).all()  # fence vs yard
+
+
+def test_render_changes_nothing_and_checks_its_mode():
+    _, _, plain = _stepped(None)
+    _, _, rendered = _stepped("ansi")
+    assert all((a == b).all() for a, b in zip(plain, rendered, strict=True))
+    assert StationEnv("tiny").render() is None
+    with pytest.raises(ValueError, match="render_mode"):
+        StationEnv("tiny", render_mode="human")
+    for mode in StationEnv.metadata["render_modes"]:
+        check_env(gym.make(ENV_ID, scenario="tiny", render_mode=mode).unwrapped)
