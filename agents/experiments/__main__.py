@@ -229,7 +229,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     try:
         with executor:
-            result = run_sweep(options, out, executor, progress=not args.no_progress)
+            result = run_sweep(
+                options, out, executor, progress=not (args.no_progress or args.quiet)
+            )
     except (ScenarioError, PolicyError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
