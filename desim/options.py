@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from desim.errors import ScenarioError
+from desim.scenario import Scenario, load_scenario, with_overrides, with_run_options
 
 __all__ = [
     "DEFAULT_SCENARIO",
@@ -207,21 +208,16 @@ def given_scenario_options(args: argparse.Namespace) -> list[str]:
     for key in RUN_OPTIONS:
         value = getattr(args, key, None)
         if value is not None:
-            out += [
-                f"--{key.replace('_', '-')}",
-                f"{value:g}" if isinstance(value, float) else str(value),
-            ]
+            out += [f"--{key.replace('_', '-')}", str(value)]  # repr: the value exactly
     for item in getattr(args, "set", None) or []:
         out += ["--set", item]
     return out
 
 
-def scenario_from_args(args: argparse.Namespace, name: str | None = None) -> Any:
+def scenario_from_args(args: argparse.Namespace, name: str | None = None) -> Scenario:
     """The scenario the options ask for: ``--scenario`` (or ``name``) loaded, ``--set``
     applied, then ``--horizon-slots``, ``--robots``, ``--rate``. An error raises
     ScenarioError naming the option."""
-    from desim.scenario import load_scenario, with_overrides, with_run_options
-
     scenario = load_scenario(name if name is not None else args.scenario)
     sets = parse_sets(getattr(args, "set", None) or [])
     if sets:
