@@ -101,3 +101,19 @@ def test_an_argparse_error_is_one_line_and_exit_2(name, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1, err
+
+
+def test_the_readme_commands_section_lists_every_option():
+    from pathlib import Path
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("\n## Commands\n", 1)[1].split("\n## ", 1)[0]
+    flat = " ".join(section.split())
+    assert "[scenario options]" in flat
+    for option in (*SCENARIO_OPTIONS, "--verbose", "--quiet"):
+        assert f"`{option}" in flat or f"[{option}" in flat, option
+    for name in ("desim.scenario", "agents.evaluate", "web_viewer", "agents.experiments"):
+        for option in _options(COMMANDS[name]):
+            if option in ("--help", "--verbose", "--quiet", *SCENARIO_OPTIONS):
+                continue
+            assert re.search(rf"{re.escape(option)}\b", flat), f"README lacks {name} {option}"
