@@ -103,9 +103,7 @@ def add_logging_options(p: argparse.ArgumentParser) -> None:
         default=0,
         help="log what the command does on stderr (-vv: debug detail)",
     )
-    group.add_argument(
-        "-q", "--quiet", action="store_true", help="log errors only, no progress bar"
-    )
+    group.add_argument("-q", "--quiet", action="store_true", help="log errors only")
 
 
 class _StderrHandler(logging.StreamHandler):

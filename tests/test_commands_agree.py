@@ -34,6 +34,11 @@ def _commands() -> dict[str, argparse.ArgumentParser]:
         "agents.experiments": experiments_parser(),
         "web_viewer": viewer_parser(),
     }
+    from agents import dqn, ppo
+    from agents.train import _parser as train_parser
+
+    out["agents.train ppo"] = train_parser(ppo.Args)
+    out["agents.train dqn"] = train_parser(dqn.Args)
     for name, root in (("desim.fleet", fleet_parser()), ("planning", planning_parser())):
         for sub, p in _subparsers(root).items():
             out[f"{name} {sub}"] = p
@@ -117,3 +122,11 @@ def test_the_readme_commands_section_lists_every_option():
             if option in ("--help", "--verbose", "--quiet", *SCENARIO_OPTIONS):
                 continue
             assert re.search(rf"{re.escape(option)}\b", flat), f"README lacks {name} {option}"
+
+
+@pytest.mark.parametrize("name", ["agents.train ppo", "agents.train dqn"])
+def test_train_takes_the_scenario_options_too(name):
+    # its flags come from the trainer's Args (one source of train flags), so their help is the
+    # field's own; the options themselves are the same set
+    options = _options(COMMANDS[name])
+    assert all(option in options for option in SCENARIO_OPTIONS), sorted(options)
