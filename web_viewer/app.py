@@ -8,18 +8,29 @@ keeps the latest state of every node. The plant does not wait for browsers.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import io
+import os
 import socket
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import viser
 
 from desim.policy import available_policies
 
 from .auth import BadFrames, guarded_server
+from .console import (
+    format_clock,
+    replay_log_lines,
+    save_trace,
+    summary_markdown,
+    trace_file_name,
+    twin_markdown,
+)
 from .frames import Frame, nearest_point, ray_to_ground
 from .layout import build_layout
 from .live import LiveRunner
@@ -27,7 +38,10 @@ from .panel import Panel
 from .scene import SceneView
 from .timeline import TraceTimeline
 
-__all__ = ["LiveViewer", "PortInUse", "ReplayViewer", "check_port"]
+__all__ = ["DEFAULT_SAVE_DIR", "LiveViewer", "PortInUse", "ReplayViewer", "check_port"]
+
+#: Where "save trace" writes, under the working directory.
+DEFAULT_SAVE_DIR = Path("runs") / "live"
 
 
 class PortInUse(OSError):
@@ -81,7 +95,8 @@ class _Viewer:
 
 class LiveViewer(_Viewer):
     """Serve ``runner``'s plant on ``host:port`` (port 0: a free one); with ``token``, only
-    to a browser that opened :attr:`url` (see :mod:`web_viewer.auth`)."""
+    to a browser that opened :attr:`url` (see :mod:`web_viewer.auth`). "Save trace" writes
+    into ``save_dir`` (default ``runs/live`` under the working directory)."""
 
     def __init__(
         self,
@@ -89,9 +104,12 @@ class LiveViewer(_Viewer):
         host: str = "127.0.0.1",
         port: int = 8080,
         token: str | None = None,
+        *,
+        save_dir: str | os.PathLike[str] = DEFAULT_SAVE_DIR,
     ):
         self.runner = runner
         self.token = token
+        self.save_dir = Path(save_dir)
         self.server = _start_server(host, port, token)
         plant = runner.plant
         self.layout = build_layout(plant.station)
@@ -121,14 +139,97 @@ class LiveViewer(_Viewer):
         self.panel.on_threshold = lambda m: runner.set_ghost_threshold(m)
         self.panel.on_policy = self._switch_policy
         self.panel.on_alarm = self._raise_alarm
+        self.panel.on_ack = self._acknowledge
+        self.panel.on_save = self._save_trace
+        self.panel.on_restart = self._restart
         self.panel.pick.on_update(lambda _e: self._picking(bool(self.panel.pick.value)))
         self._click_cb: Callable | None = None
+        self._summary_shown = False
+        self.saved: list[Path] = []  # the traces "save trace" wrote
+        labels = self.layout.point_labels
+        if hasattr(runner, "listen"):  # a bus fleet has no trace
+            runner.listen(lambda ev: self.panel.log.feed(ev, labels))
+        if hasattr(runner, "on_restart"):
+            runner.on_restart(self._restarted)
         runner.subscribe(self._draw)
+
+    def _now(self) -> float:
+        return self.runner.plant.env.now
 
     def _draw(self, frame: Frame) -> None:
         self.scene.apply(frame)
         runner = self.runner
-        self.panel.show(frame, runner.history.samples, runner.paused, runner.failed)
+        self.panel.show(
+            frame,
+            runner.history.samples,
+            runner.paused,
+            runner.failed,
+            real_speed=getattr(runner, "real_speed", None),
+            requested=runner.speed,
+        )
+        twin = getattr(runner, "twin", None)
+        if twin is not None:
+            self.panel.note_twin(twin_markdown(twin, frame, runner.ghost_threshold_m))
+        if frame.finished and not self._summary_shown:
+            self._summary_shown = True
+            self.panel.show_summary(self._summary())
+
+    def _summary(self) -> str:
+        runner = self.runner
+        fold = getattr(runner, "fold", None)
+        metrics = fold.result() if fold is not None else {}
+        twin = getattr(runner, "twin", None)
+        twin_figures = None
+        if twin is not None:
+            if runner.recorder.keep:
+                twin_figures = twin.report.summary(runner.plant, twin.calibrator)
+            else:
+                twin_figures = {"syncs": twin.report.syncs, "syncs_lost": twin.report.lost}
+        return summary_markdown(metrics, twin_figures)
+
+    def _acknowledge(self, task: int) -> None:
+        if self.panel.alarms.acknowledge(task):
+            self.panel.log.add(self._now(), f"operator acknowledges alarm t{task}")
+        frame = self.runner.last_frame
+        if frame is not None:
+            self.panel.refresh(frame)
+
+    def _save_trace(self) -> None:
+        runner = self.runner
+        if not getattr(runner, "keep_trace", False):
+            self.panel.note_summary("error: this run keeps no trace")
+            return
+        name = trace_file_name(runner.scenario.name, runner.seed, runner.policy_name)
+
+        def run() -> Path:
+            return save_trace(runner.trace_events, self.save_dir, name)
+
+        def done(fut) -> None:
+            err = fut.exception()
+            if err is not None:
+                self.panel.note_summary(f"error: trace not saved ({err})")
+                return
+            path = fut.result()
+            self.saved.append(path)
+            self.panel.log.add(self._now(), f"trace saved to {path}")
+            self.panel.note_summary(f"saved to `{path}`")
+
+        runner.submit(run).add_done_callback(done)
+
+    def _restart(self) -> None:
+        def done(fut) -> None:
+            err = fut.exception()
+            if err is not None:
+                self.panel.note_summary(f"error: not restarted ({err})")
+
+        self.runner.restart().add_done_callback(done)
+
+    def _restarted(self) -> None:
+        """After the runner restarted (its thread): a clean panel for the new run."""
+        self._summary_shown = False
+        self.panel.reset()
+        self.panel.log.add(0.0, f"run restarted (restart {self.runner.restarts})")
+        self.runner.publish()
 
     def _switch_policy(self, name: str) -> None:
         if name == self.runner.policy_name:
@@ -137,8 +238,10 @@ class LiveViewer(_Viewer):
         def done(fut) -> None:
             err = fut.exception()
             t = self.runner.plant.env.now
+            if not err:
+                self.panel.log.add(t, f"operator switches the allocator to {name}")
             self.panel.note_policy(
-                f"error: {err}" if err else f"switched to **{name}** at t = {t:.0f} s"
+                f"error: {err}" if err else f"switched to **{name}** at t = {format_clock(t)}"
             )
 
         self.runner.set_policy(name).add_done_callback(done)
@@ -147,9 +250,12 @@ class LiveViewer(_Viewer):
         def done(fut) -> None:
             err = fut.exception()
             t = self.runner.plant.env.now
-            text = (
-                f"error: {err}" if err else f"alarm task {fut.result()} at p{point}, t = {t:.0f} s"
-            )
+            where = self.layout.point_labels[point] if 0 <= point < len(self.layout.points) else ""
+            if err:
+                text = f"error: {err}"
+            else:
+                text = f"alarm task {fut.result()} at {where}, t = {format_clock(t)}"
+                self.panel.log.add(t, f"operator raises alarm t{fut.result()} at {where}")
             self.panel.note_alarm(text)
 
         self.runner.raise_alarm(point).add_done_callback(done)
@@ -218,6 +324,9 @@ class ReplayViewer(_Viewer):
             span=(timeline.t_start, timeline.t_end),
         )
         self.history = timeline.history()
+        self.log_lines = replay_log_lines(timeline.events, self.layout.point_labels)
+        self._log_times = [t for t, _ in self.log_lines]
+        self._summary_shown = False
         self.t = timeline.t_start
         self.speed = float(speed)
         self.playing = True
@@ -236,15 +345,32 @@ class ReplayViewer(_Viewer):
         self.playing = not paused
 
     def _seek(self, t: float) -> None:
+        if t < self.t:
+            self.panel.alarms.clear()  # the alarms closed since then are open again
         self.t = t
 
     def show(self, t: float) -> Frame:
         frame = self.timeline.frame_at(t)
         self.scene.apply(frame)
+        self._show_log(t)
         self.panel.show(frame, [m for m in self.history if m.t <= t])
         self.panel.show_time(t)
+        if frame.finished and not self._summary_shown:
+            self._summary_shown = True
+            self.panel.show_summary(summary_markdown(self.timeline.run_metrics()))
         self.frames_shown += 1
         return frame
+
+    def _show_log(self, t: float) -> None:
+        """The log as it stood at ``t``: the records before it."""
+        k = bisect.bisect_left(self._log_times, t)
+        log = self.panel.log
+        shown = log.latest(1)
+        last = self.log_lines[k - 1] if k else None
+        if (shown[-1] if shown else None) != last or len(log) > k:
+            log.clear()
+            for when, text in self.log_lines[max(k - 50, 0) : k]:
+                log.add(when, text)
 
     def _loop(self) -> None:
         period = 1.0 / self.frame_hz

@@ -63,6 +63,8 @@ def frame_of_view(view: dict[str, Any], station: StationMap, levels: int) -> Fra
                 str(task["state"]),
                 deadline is not None and t > float(deadline),
                 task.get("robot"),
+                arrival_t=float(task.get("arrival_t", t)),
+                deadline_t=None if deadline is None else float(deadline),
             )
         )
     generated, completed = int(view["generated"]), int(view["completed"])

@@ -1,7 +1,10 @@
 """``python -m web_viewer``: watch the plant and its twin live in the browser, or replay a trace.
 
 Live: the physical plant of the scenario runs with its synced twin in scaled real time
-(``--speed`` simulated seconds per wall second, changeable in the panel). Replay (``--trace``):
+(``--speed`` simulated seconds per wall second, changeable in the panel). The twin's link is
+lossy unless told otherwise (``--sync-s``, ``--sync-loss``, ``--sync-latency-s``; by default a
+sync every 60 s, one in five lost), so that its drift shows as ghosts; "save trace" in the
+panel writes into ``--save-dir`` (``runs/live``). Replay (``--trace``):
 a trace written by ``python -m desim.scenario --trace FILE`` plays back with a time slider.
 Either way the command prints the URL to open and serves until Ctrl+C. Bad input (unknown
 scenario or policy, port in use, unreadable trace) prints one line ``error: ...`` and exits 2.
@@ -10,6 +13,7 @@ scenario or policy, port in use, unreadable trace) prints one line ``error: ...`
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -17,18 +21,29 @@ from collections.abc import Sequence
 
 from desim.cli import DEFAULT_SCENARIO, CommandParser, default_policy
 from desim.errors import PolicyError, ScenarioError
-from desim.scenario import builtin_names, excerpt, load_scenario, scenario_digest
+from desim.scenario import (
+    Scenario,
+    builtin_names,
+    excerpt,
+    load_scenario,
+    scenario_digest,
+    with_overrides,
+)
 from desim.station import build_station
 from desim.trace import RunStart, TaskArrived, read_trace
 from desim.trace_check import TraceCheck
 from planning import MapFormatError
 
-from .app import LiveViewer, PortInUse, ReplayViewer
+from .app import DEFAULT_SAVE_DIR, LiveViewer, PortInUse, ReplayViewer
 from .auth import is_loopback, new_token
 from .live import LiveRunner
 from .timeline import TraceTimeline
 
-__all__ = ["default_policy", "main"]
+__all__ = ["LIVE_SYNC_LOSS", "LIVE_SYNC_S", "default_policy", "live_link", "main"]
+
+#: The live view's twin link unless told otherwise: a sync every minute, one in five lost.
+LIVE_SYNC_S = 60.0
+LIVE_SYNC_LOSS = 0.2
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -59,6 +74,27 @@ def _parser() -> argparse.ArgumentParser:
         help="mqtt://HOST:PORT: show the twin of a master control on this broker (desim.fleet)",
     )
     p.add_argument(
+        "--sync-s",
+        type=float,
+        default=None,
+        help=f"twin sync period (s; 0: at every decision; default {LIVE_SYNC_S:g} unless the "
+        "scenario sets one)",
+    )
+    p.add_argument(
+        "--sync-loss",
+        type=float,
+        default=None,
+        help=f"probability that a sync is lost (default {LIVE_SYNC_LOSS:g} with the default period)",
+    )
+    p.add_argument(
+        "--sync-latency-s", type=float, default=None, help="age of a snapshot when it arrives (s)"
+    )
+    p.add_argument(
+        "--save-dir",
+        default=str(DEFAULT_SAVE_DIR),
+        help=f"where 'save trace' writes (default {DEFAULT_SAVE_DIR}, under the working directory)",
+    )
+    p.add_argument(
         "--ghost-threshold",
         type=float,
         default=0.5,
@@ -76,6 +112,39 @@ def _check(args: argparse.Namespace) -> None:
         raise ScenarioError(f"--seed: {args.seed} is negative, expected 0 or more")
     if args.ghost_threshold < 0:
         raise ScenarioError(f"--ghost-threshold: {args.ghost_threshold:g} is negative")
+    if args.sync_s is not None and not (args.sync_s >= 0 and math.isfinite(args.sync_s)):
+        raise ScenarioError(f"--sync-s: {args.sync_s:g} is not 0 or a positive period")
+    if args.sync_loss is not None and not 0 <= args.sync_loss <= 1:
+        raise ScenarioError(f"--sync-loss: {args.sync_loss:g} is not a probability (0..1)")
+    if args.sync_latency_s is not None and not (
+        args.sync_latency_s >= 0 and math.isfinite(args.sync_latency_s)
+    ):
+        raise ScenarioError(f"--sync-latency-s: {args.sync_latency_s:g} is negative")
+
+
+def live_link(
+    scenario: Scenario,
+    sync_s: float | None = None,
+    sync_loss: float | None = None,
+    sync_latency_s: float | None = None,
+) -> Scenario:
+    """``scenario`` with the twin's link of the live view: the options given, else a lossy
+    link (every :data:`LIVE_SYNC_S` s, :data:`LIVE_SYNC_LOSS` lost) unless the scenario sets
+    its own sync period, so that the twin drifts between syncs and its ghosts show.
+    ``sync_s`` 0: at every decision epoch (no drift)."""
+    own = scenario.twin.sync_s is not None
+    period = sync_s if sync_s is not None else (scenario.twin.sync_s if own else LIVE_SYNC_S)
+    if sync_loss is not None:
+        loss = sync_loss
+    else:
+        loss = scenario.twin.sync_loss if own or sync_s is not None else LIVE_SYNC_LOSS
+    update: dict[str, object] = {
+        "twin.sync_s": None if period == 0 else period,
+        "twin.sync_loss": loss,
+    }
+    if sync_latency_s is not None:
+        update["twin.sync_latency_s"] = sync_latency_s
+    return with_overrides(scenario, **update)
 
 
 def _token(args: argparse.Namespace) -> str | None:
@@ -96,10 +165,11 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
     policy = args.policy or default_policy(scenario)
     seed = scenario.seed if args.seed is None else args.seed
+    scenario = live_link(scenario, args.sync_s, args.sync_loss, args.sync_latency_s)
     runner = LiveRunner(
         scenario, policy, seed, speed=args.speed, ghost_threshold_m=args.ghost_threshold
     )
-    return LiveViewer(runner, args.host, args.port, token=_token(args))
+    return LiveViewer(runner, args.host, args.port, token=_token(args), save_dir=args.save_dir)
 
 
 def load_timeline(

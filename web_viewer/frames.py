@@ -69,7 +69,8 @@ _STATE_VALUE = {s: s.value for s in TaskState}  # Enum.value is a slow descripto
 @dataclass(frozen=True, slots=True)
 class RobotFrame:
     """One robot: plant position (m), heading (rad, None when standing), status value,
-    battery fraction, task id, and the rest of its path from here (empty when standing)."""
+    battery fraction, task id, the rest of its path from here (empty when standing), and
+    ``eta_t``: when it will next be free (s, the fleet manager's estimate; None: unknown)."""
 
     id: int
     x: float
@@ -79,13 +80,15 @@ class RobotFrame:
     battery_frac: float
     task: int | None
     path: tuple[tuple[float, float], ...] = ()
+    eta_t: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class TaskFrame:
     """An open task at inspection point ``point`` (plant position ``x, y``): ``state`` is
     waiting / assigned / in_service; ``late`` once past its deadline; ``slot`` its place in the
-    stack of open tasks at the same point (0 at the bottom, by task id)."""
+    stack of open tasks at the same point (0 at the bottom, by task id); ``arrival_t`` and
+    ``deadline_t`` (s, None: no deadline) its arrival and deadline."""
 
     id: int
     point: int
@@ -97,6 +100,8 @@ class TaskFrame:
     late: bool
     robot: int | None
     slot: int = 0
+    arrival_t: float = 0.0
+    deadline_t: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,6 +233,8 @@ def _with_slot(task: TaskFrame, slot: int) -> TaskFrame:
         task.late,
         task.robot,
         slot,
+        task.arrival_t,
+        task.deadline_t,
     )
 
 
@@ -265,8 +272,11 @@ class PathCache:
         return simple
 
 
-def robot_frames(sim: Simulation, paths: PathCache | None = None) -> tuple[RobotFrame, ...]:
-    """The robots of a running plant (or twin) at its current time."""
+def robot_frames(
+    sim: Simulation, paths: PathCache | None = None, eta: bool = False
+) -> tuple[RobotFrame, ...]:
+    """The robots of a running plant (or twin) at its current time; with ``eta``, when each
+    will next be free (:meth:`desim.sim.Simulation.robot_free_at`)."""
     cap = sim.scenario.robots.battery_wh
     out = []
     for r in sim.robots:
@@ -277,8 +287,11 @@ def robot_frames(sim: Simulation, paths: PathCache | None = None) -> tuple[Robot
             path = paths.simplified(r.id, r.path) if paths is not None else r.path.simplified()
             heading = path.heading_at(s)
             rest = remaining_path(path, s)
+        eta_t = sim.robot_free_at(r).t if eta else None
         out.append(
-            RobotFrame(r.id, x, y, heading, r.status.value, sim.battery_now(r) / cap, r.task, rest)
+            RobotFrame(
+                r.id, x, y, heading, r.status.value, sim.battery_now(r) / cap, r.task, rest, eta_t
+            )
         )
     return tuple(out)
 
@@ -298,8 +311,11 @@ def task_frames(sim: Simulation) -> tuple[TaskFrame, ...]:
         stacked[t.point] = slot + 1
         state = _STATE_VALUE[t.state]
         out.append(
-            TaskFrame(tid, t.point, x, y, t.priority, t.emergent, state, late, t.robot, slot)
-        )
+            TaskFrame(
+                tid, t.point, x, y, t.priority, t.emergent, state, late, t.robot, slot,
+                t.arrival_t, t.deadline_t,
+            )
+        )  # fmt: skip
     return tuple(out)
 
 
@@ -313,7 +329,7 @@ def live_frame(
     """The frame of ``plant`` now. ``twin``: the twin's simulation, already brought to the
     plant's time, drawn as ghosts where it is more than ``ghost_threshold_m`` off. ``metrics``:
     a metrics dictionary of the run so far (:class:`desim.metrics.MetricsFold`) for the panel."""
-    robots = robot_frames(plant, paths)
+    robots = robot_frames(plant, paths, eta=True)
     ghosts: tuple[GhostFrame, ...] = ()
     if twin is not None:
         ghosts = ghosts_beyond(robots, robot_frames(twin), ghost_threshold_m)

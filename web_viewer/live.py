@@ -30,9 +30,10 @@ from desim.policy import Policy, make_policy
 from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.station import StationMap
-from desim.trace import Recorder
+from desim.trace import Recorder, TraceEvent
 from desim.twin import Twin
 
+from .console import SpeedGauge
 from .frames import Frame, MetricsView, PathCache, live_frame
 
 __all__ = ["LiveRunner", "MetricsHistory"]
@@ -79,35 +80,62 @@ class LiveRunner:
         ghost_threshold_m: float = 0.5,
         station: StationMap | None = None,
         recorder: Recorder | None = None,
+        keep_trace: bool = True,
+        min_idle: float = 0.2,
     ):
         self.scenario = scenario
         self.seed = seed
         self.policy_name = policy_name
-        self.policy = self._make_policy(policy_name)  # PolicyError on an unknown name
-        twin_policy = self._make_policy(policy_name)
-        self.fold = MetricsFold()
-        self.recorder = recorder if recorder is not None else Recorder(keep=False, digest=False)
-        self.recorder.listen(self.fold.feed)
-        self.plant = Simulation(scenario, seed=seed, recorder=self.recorder, station=station)
-        self.twin = Twin(self.plant, twin_policy)
-        self.plant.estimates = self.twin.estimates()
+        self.keep_trace = keep_trace
+        self._make_policy(policy_name)  # PolicyError on an unknown name, before anything else
+        self._station = station
+        self._listeners: list[Callable[[TraceEvent], None]] = []
+        self._restart_subscribers: list[Callable[[], None]] = []
         self.speed = float(speed)
         self.frame_hz = float(frame_hz)
         self.ghost_threshold_m = float(ghost_threshold_m)
         self.paused = False
         self.failed = ""  # what stopped the plant, if anything went wrong in its thread
-        self.history = MetricsHistory(every_s=max(scenario.horizon.horizon_s / 500.0, 5.0))
         self.frames_published = 0
+        self.restarts = 0
         self.last_frame: Frame | None = None
         self.max_lag_frames = 4  # a slice covers at most this many frame periods (see _loop)
         self.unthrottled_slice_s = 60.0  # simulated seconds per slice at speed inf
-        self._paths = PathCache()
+        # share of each frame period the plant thread leaves idle even when behind, so that
+        # the web server's thread gets the interpreter (a browser joining late is served)
+        self.min_idle = float(min_idle)
+        self.gauge = SpeedGauge()
         self._commands: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = queue.SimpleQueue()
         self._subscribers: list[Callable[[Frame], None]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._reanchor = True
         self._anchor = (0.0, 0.0)  # (wall clock, plant time) the scaled clock counts from
+        self._build(recorder)
+
+    def _build(self, recorder: Recorder | None) -> None:
+        """A fresh plant and twin at t = 0 (the constructor, and :meth:`restart`)."""
+        scenario = self.scenario
+        self.policy = self._make_policy(self.policy_name)
+        twin_policy = self._make_policy(self.policy_name)
+        self.fold = MetricsFold()
+        if recorder is None:
+            # kept (not streamed): "save trace" writes it; run_end gets its digest at the end
+            recorder = Recorder(keep=self.keep_trace, digest=False, allocator=self.policy_name)
+        self.recorder = recorder
+        self.recorder.listen(self.fold.feed)
+        for fn in self._listeners:
+            self.recorder.listen(fn)
+        self.plant = Simulation(
+            scenario, seed=self.seed, recorder=self.recorder, station=self._station
+        )
+        self._station = self.plant.station
+        self.twin = Twin(self.plant, twin_policy)
+        self.plant.estimates = self.twin.estimates()
+        self.history = MetricsHistory(every_s=max(scenario.horizon.horizon_s / 500.0, 5.0))
+        self._paths = PathCache()
+        self.gauge.reset()
+        self._reanchor = True
 
     def _make_policy(self, name: str) -> Policy:
         policy = make_policy(name, self.scenario)
@@ -154,6 +182,7 @@ class LiveRunner:
     def publish(self) -> Frame:
         """Build the frame now, keep a history sample, hand it to every subscriber."""
         frame = self.frame()
+        self.gauge.add(time.perf_counter(), frame.t)
         if frame.metrics is not None:
             self.history.add(frame.metrics)
         self.last_frame = frame
@@ -165,6 +194,25 @@ class LiveRunner:
     def subscribe(self, fn: Callable[[Frame], None]) -> None:
         """Call ``fn(frame)`` in the simulation thread for every published frame."""
         self._subscribers.append(fn)
+
+    def listen(self, fn: Callable[[TraceEvent], None]) -> None:
+        """Call ``fn(record)`` for every trace record of the plant, across restarts."""
+        self._listeners.append(fn)
+        self.recorder.listen(fn)
+
+    def on_restart(self, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` in the simulation thread after every :meth:`restart`."""
+        self._restart_subscribers.append(fn)
+
+    @property
+    def real_speed(self) -> float | None:
+        """Simulated seconds per wall second over the last few seconds (None: not known)."""
+        return self.gauge.real()
+
+    @property
+    def trace_events(self) -> list[TraceEvent]:
+        """The records of the run so far (empty unless ``keep_trace``)."""
+        return list(self.recorder.events)
 
     # ------------------------------------------------------------------ commands
     def submit(self, fn: Callable[[], Any]) -> Future:
@@ -214,6 +262,7 @@ class LiveRunner:
 
         def run() -> float:
             self.speed, self._reanchor = float(speed), True
+            self.gauge.reset()
             return self.speed
 
         return self.submit(run)
@@ -221,7 +270,23 @@ class LiveRunner:
     def set_paused(self, paused: bool) -> Future:
         def run() -> bool:
             self.paused, self._reanchor = bool(paused), True
+            self.gauge.reset()
             return self.paused
+
+        return self.submit(run)
+
+    def restart(self) -> Future:
+        """Start the run again from t = 0: same scenario and seed, the allocator now chosen,
+        a fresh recorder (the listeners of :meth:`listen` carry over, not the recorder's own).
+        The future gets the number of restarts so far."""
+
+        def run() -> int:
+            self._build(None)
+            self.failed = ""
+            self.restarts += 1
+            for fn in list(self._restart_subscribers):
+                fn()
+            return self.restarts
 
         return self.submit(run)
 
@@ -271,7 +336,8 @@ class LiveRunner:
                 self.paused = True
                 next_frame = time.perf_counter() + period
             if math.isfinite(self.speed) or self.paused or self.plant.finished:
-                self._stop.wait(max(0.0, next_frame - time.perf_counter()))
+                idle = self.min_idle * period if frames else 0.0
+                self._stop.wait(max(idle, next_frame - time.perf_counter()))
 
     def _advance(self, period: float) -> None:
         """One slice of plant towards where the wall clock says it should be."""

@@ -1,7 +1,11 @@
-"""The control panel (viser GUI), shared by every browser: clock and speed, pause, allocator,
-raise alarm, live metrics with small plots, layers; in replay, a time slider instead of the
-plant's controls. What a control does is the controller's business (:mod:`web_viewer.app`);
-the panel only shows frames and forwards clicks.
+"""The control panel (viser GUI), shared by every browser: an operator's console. Clock with the
+requested and the real speed, pause; when the run ends, its summary with "save trace" and
+"restart"; the fleet table; the alarm list with an acknowledge button per alarm and "raise
+alarm"; the event log; the allocator; the twin's link; live metrics with small plots; the
+legend; layers. In replay, a time slider instead of the plant's controls.
+
+What a control does is the controller's business (:mod:`web_viewer.app`); the panel only shows
+frames and forwards clicks. Every text it shows comes from :mod:`web_viewer.console`.
 """
 
 from __future__ import annotations
@@ -12,18 +16,27 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import viser
 
+from .console import (
+    AlarmBook,
+    EventLog,
+    alarms_markdown,
+    fleet_markdown,
+    fleet_rows,
+    format_clock,
+    legend_html,
+    parse_clock,
+    speed_line,
+)
 from .frames import Frame, MetricsView
 from .scene import LAYERS, SceneView
 
 __all__ = ["Panel", "format_clock", "metrics_markdown"]
 
 _SERIES_COLORS = ("#1f6fe5", "#e58a1f", "#d62728", "#2ca02c", "#9467bd", "#8c564b")
-
-
-def format_clock(t: float) -> str:
-    """``h:mm:ss`` of simulated seconds."""
-    s = int(t)
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+#: Layers off until switched on (the names of all points would crowd the yard).
+LAYERS_OFF = ("names",)
+#: At most this many acknowledge buttons at once (the oldest alarms first).
+MAX_ACK_BUTTONS = 6
 
 
 class Panel:
@@ -48,16 +61,24 @@ class Panel:
         self.server, self.scene, self.mode = server, scene, mode
         self.horizon_s, self.levels = horizon_s, levels
         self.paused = False
+        self.behind = False  # the last clock line warned that the plant falls behind
         self.on_speed: Callable[[float], None] = lambda _x: None
         self.on_paused: Callable[[bool], None] = lambda _p: None
         self.on_policy: Callable[[str], None] = lambda _n: None
         self.on_alarm: Callable[[int], None] = lambda _p: None
         self.on_threshold: Callable[[float], None] = lambda _m: None
         self.on_seek: Callable[[float], None] = lambda _t: None
+        self.on_ack: Callable[[int], None] = lambda _t: None
+        self.on_save: Callable[[], None] = lambda: None
+        self.on_restart: Callable[[], None] = lambda: None
+        self.alarms = AlarmBook()
+        self.log = EventLog()
+        self._ack_buttons: dict[int, viser.GuiButtonHandle] = {}
         self._last_metrics = 0.0
         self._last_plot = 0.0
+        self._log_seen = -1
         gui = server.gui
-        gui.configure_theme(control_width="medium", show_share_button=False)
+        gui.configure_theme(control_width="large", show_share_button=False)
         gui.add_markdown(f"**gastwin** · {title}")
         self.clock = gui.add_markdown("t = 0:00:00")
         with gui.add_folder("Clock"):
@@ -67,31 +88,69 @@ class Panel:
             )
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
             if mode == "replay":
-                self.time = gui.add_slider(
-                    "time (s)", min=span[0], max=max(span[1], span[0] + 1.0), step=1.0,
-                    initial_value=span[0],
-                )  # fmt: skip
-                self.time.on_update(self._time_moved)
+                self._build_time_slider(span)
         self.speed.on_update(lambda _e: self.on_speed(float(self.speed.value)))
         self.pause.on_click(lambda _e: self._toggle_pause())
+        self._build_summary()
+        with gui.add_folder("Fleet"):
+            self.fleet = gui.add_markdown("")
+        self.alarm_folder = gui.add_folder("Alarms")
+        with self.alarm_folder:
+            self.alarm_list = gui.add_markdown("*no alarms*")
         if mode == "live":
             self._build_live_controls(policies, policy, ghost_threshold_m)
+        with gui.add_folder("Event log"):
+            self.log_view = gui.add_markdown("*no events yet*")
         with gui.add_folder("Metrics"):
             self.metrics = gui.add_markdown("")
             self.plots = self._build_plots()
+        with gui.add_folder("Legend"):
+            self.legend = gui.add_html(legend_html(levels))
         with gui.add_folder("Layers", expand_by_default=False):
             for name, label in LAYERS.items():
-                box = gui.add_checkbox(label, initial_value=True)
+                on = name not in LAYERS_OFF
+                box = gui.add_checkbox(label, initial_value=on)
                 box.on_update(lambda _e, n=name, b=box: self.scene.set_layer(n, bool(b.value)))
+                if not on:
+                    self.scene.set_layer(name, False)
+
+    # ------------------------------------------------------------------ end of a run
+    def _build_summary(self) -> None:
+        gui = self.server.gui
+        self.summary_folder = gui.add_folder("Run finished", visible=False)
+        with self.summary_folder:
+            if self.mode == "live":
+                self.save = gui.add_button("Save trace", icon=viser.Icon.DEVICE_FLOPPY)
+                self.restart = gui.add_button("Restart", icon=viser.Icon.REFRESH)
+                self.save.on_click(lambda _e: self.on_save())
+                self.restart.on_click(lambda _e: self.on_restart())
+            self.summary_note = gui.add_markdown("")
+            self.summary = gui.add_markdown("")
+
+    def show_summary(self, markdown: str) -> None:
+        """Show the run's summary (the metrics table) at the top of the panel."""
+        self.summary.content = markdown
+        self.summary_folder.visible = True
+
+    def note_summary(self, text: str) -> None:
+        self.summary_note.content = text
+
+    def reset(self) -> None:
+        """Forget the run shown (a restart): summary hidden, alarms and log cleared."""
+        self.summary_folder.visible = False
+        self.summary_note.content = ""
+        self.alarms.clear()
+        self.log.clear()
+        self._last_metrics = 0.0
+        self._last_plot = 0.0
+        for button in self._ack_buttons.values():
+            button.remove()
+        self._ack_buttons.clear()
 
     # ------------------------------------------------------------------ live controls
     def _build_live_controls(self, policies: Sequence[str], policy: str, threshold: float) -> None:
         gui = self.server.gui
         lay = self.scene.layout
-        with gui.add_folder("Allocator"):
-            self.policy = gui.add_dropdown("allocator", tuple(policies), initial_value=policy)
-            self.policy_note = gui.add_markdown("")
-        self.policy.on_update(lambda _e: self.on_policy(str(self.policy.value)))
         with gui.add_folder("Raise alarm"):
             self.point = gui.add_dropdown(
                 "point", lay.point_labels, initial_value=lay.point_labels[0]
@@ -103,7 +162,11 @@ class Panel:
             self.alarm_note = gui.add_markdown("")
         self.point.on_update(lambda _e: self.scene.select_point(self.selected_point()))
         self.raise_alarm.on_click(lambda _e: self.on_alarm(self.selected_point()))
-        with gui.add_folder("Twin", expand_by_default=False):
+        with gui.add_folder("Allocator"):
+            self.policy = gui.add_dropdown("allocator", tuple(policies), initial_value=policy)
+            self.policy_note = gui.add_markdown("")
+        self.policy.on_update(lambda _e: self.on_policy(str(self.policy.value)))
+        with gui.add_folder("Twin"):
             self.threshold = gui.add_number(
                 "ghost beyond (m)", initial_value=float(threshold), min=0.0, step=0.1
             )
@@ -124,14 +187,72 @@ class Panel:
     def note_policy(self, text: str) -> None:
         self.policy_note.content = text
 
+    def note_twin(self, text: str) -> None:
+        if self.mode == "live" and self.twin_note.content != text:
+            self.twin_note.content = text
+
+    def _sync_ack_buttons(self) -> None:
+        """One "acknowledge" button per open, unacknowledged alarm (the oldest few)."""
+        wanted = self.alarms.unacknowledged()[:MAX_ACK_BUTTONS]
+        for task in [k for k in self._ack_buttons if k not in wanted]:
+            self._ack_buttons.pop(task).remove()
+        labels = self.scene.layout.point_labels
+        rows = {r.task: r for r in self.alarms.rows(0.0, labels)}
+        for task in wanted:
+            if task in self._ack_buttons:
+                continue
+            where = rows[task].point if task in rows else ""
+            with self.alarm_folder:
+                button = self.server.gui.add_button(
+                    f"Acknowledge t{task} ({where})", icon=viser.Icon.CHECK, color="orange"
+                )
+            button.on_click(lambda _e, k=task: self.on_ack(k))
+            self._ack_buttons[task] = button
+
     # ------------------------------------------------------------------ replay controls
+    def _build_time_slider(self, span: tuple[float, float]) -> None:
+        gui = self.server.gui
+        t0, t1 = span[0], max(span[1], span[0] + 1.0)
+        mid = t0 + (t1 - t0) / 2
+        marks = tuple((k, format_clock(k)) for k in (t0, mid, t1))
+        self.time = gui.add_slider(
+            "time", min=t0, max=t1, step=1.0, initial_value=t0, marks=marks,
+            hint="simulated time (h:mm:ss in the marks, the clock and the box below)",
+        )  # fmt: skip
+        self.time.on_update(self._time_moved)
+        self._hide_number_box(self.time)
+        self.goto = gui.add_text(
+            "time (h:mm:ss)", initial_value=format_clock(t0), hint="type a time to go there"
+        )
+        self.goto.on_update(self._goto_moved)
+
+    def _hide_number_box(self, slider: viser.GuiSliderHandle) -> None:
+        """Hide the box of seconds beside a slider (the text box shows h:mm:ss instead).
+        viser has no option for it: a style rule on the slider's element id does it."""
+        uuid = getattr(getattr(slider, "_impl", None), "uuid", None)
+        if isinstance(uuid, str) and uuid.replace("-", "").isalnum():
+            self.server.gui.add_html(f'<style>[id="{uuid}"] ~ div {{ display: none; }}</style>')
+
     def _time_moved(self, event) -> None:
         if event.client is not None:  # moved in a browser, not by show_time
             self.on_seek(float(self.time.value))
 
+    def _goto_moved(self, event) -> None:
+        if event.client is None:
+            return
+        try:
+            t = parse_clock(str(self.goto.value))
+        except ValueError:
+            return
+        self.on_seek(min(max(t, float(self.time.min)), float(self.time.max)))
+
     def show_time(self, t: float) -> None:
-        """Move the replay slider to ``t`` (whole seconds) without seeking."""
+        """Move the replay slider and its h:mm:ss box to ``t`` (whole seconds) without
+        seeking."""
         self.time.value = float(round(t))
+        text = format_clock(t)
+        if self.goto.value != text:
+            self.goto.value = text
 
     def _toggle_pause(self) -> None:
         self._show_paused(not self.paused)
@@ -180,37 +301,62 @@ class Panel:
         history: Sequence[MetricsView] = (),
         paused: bool | None = None,
         failed: str = "",
+        real_speed: float | None = None,
+        requested: float | None = None,
     ) -> None:
-        """Update clock every frame, the figures a few times a second, the plots once.
+        """Update clock every frame, the tables a few times a second, the plots once.
         ``paused``: the plant's own state (default: the pause button's); ``failed``: what
-        stopped the plant, if something did."""
+        stopped the plant, if something did; ``real_speed``: the plant's measured speed
+        (live), shown beside ``requested`` (default: the speed slider's)."""
         if paused is not None and paused != self.paused:  # paused by someone else
             self._show_paused(paused)
         paused = self.paused
         state = "finished" if frame.finished else ("paused" if paused else "running")
+        requested = float(self.speed.value) if requested is None else float(requested)
+        speed_text, self.behind = speed_line(requested, real_speed, state)
         if failed:
             state = f"stopped: {failed}"
-        self.clock.content = (
+        content = (
             f"**t = {format_clock(frame.t)}** / {format_clock(self.horizon_s)} · "
-            f"{float(self.speed.value):g}× · {state}"
+            f"{speed_text} · {state}"
         )
+        if self.clock.content != content:
+            self.clock.content = content
+        closed = self.alarms.update(frame)
         now = time.monotonic()
-        m = frame.metrics
-        if m is not None and now - self._last_metrics > 0.25:
+        if now - self._last_metrics > 0.25 or closed:
             self._last_metrics = now
-            self.metrics.content = metrics_markdown(m)
-            if self.mode == "live":
-                worst = max((g.error_m for g in frame.ghosts), default=0.0)
-                self.twin_note.content = f"{len(frame.ghosts)} ghost(s), largest gap {worst:.2f} m"
+            self._show_tables(frame)
         if history and now - self._last_plot > 1.0:
             self._last_plot = now
             self._plot(history)
+
+    def _show_tables(self, frame: Frame) -> None:
+        labels = self.scene.layout.point_labels
+        _set(self.fleet, fleet_markdown(fleet_rows(frame, labels)))
+        _set(self.alarm_list, alarms_markdown(self.alarms.rows(frame.t, labels)))
+        if self.mode == "live":
+            self._sync_ack_buttons()
+        if self.log.added != self._log_seen:
+            self._log_seen = self.log.added
+            _set(self.log_view, self.log.markdown())
+        if frame.metrics is not None:
+            _set(self.metrics, metrics_markdown(frame.metrics))
+
+    def refresh(self, frame: Frame) -> None:
+        """Redraw the tables now (after an operator's action)."""
+        self._show_tables(frame)
 
     def _plot(self, history: Sequence[MetricsView]) -> None:
         x = np.array([m.t / 60.0 for m in history])
         for handle, get in self.plots:
             cols = np.array([get(m) for m in history], dtype=np.float64).reshape(len(history), -1)
             handle.data = (x, *(cols[:, i] for i in range(cols.shape[1])))
+
+
+def _set(handle: viser.GuiMarkdownHandle, content: str) -> None:
+    if handle.content != content:  # an unchanged text is not sent again
+        handle.content = content
 
 
 def metrics_markdown(m: MetricsView) -> str:

@@ -38,6 +38,8 @@ LAYERS: dict[str, str] = {
     "paths": "robot paths",
     "batteries": "battery bars",
     "ghosts": "twin ghosts",
+    "labels": "robot ids",
+    "names": "inspection point names",
 }
 
 # Robots and markers are drawn about twice life size so that a 1 m robot still shows on a
@@ -100,6 +102,7 @@ class SceneView:
         self._path_capacity = 0
         self._build_station()
         self._build_robots()
+        self._build_labels()
         self._build_tasks(64)
         self._build_paths(64)
         self._selection = server.scene.add_cylinder(
@@ -111,6 +114,10 @@ class SceneView:
             position=(0.0, 0.0, 0.06),
             visible=False,
         )
+        self._selection_name = server.scene.add_label(
+            "/pick/name", "", position=(0.0, 0.0, 0.5), anchor="top-center",
+            font_screen_scale=1.2, visible=False,
+        )  # fmt: skip
         self.applied = 0
 
     # ------------------------------------------------------------------ static
@@ -228,6 +235,45 @@ class SceneView:
         )
         self._layer_nodes["ghosts"].append(self._ghost_links)
 
+    def _build_labels(self) -> None:
+        """A label over each robot (its id) and one beside each inspection point (its name,
+        "p17 valve"), drawn by the browser as text that keeps its size on screen."""
+        sc = self.server.scene
+        self._labels = [
+            sc.add_label(
+                f"/labels/r{i}",
+                f"r{i}",
+                position=tuple(_PARK),
+                anchor="bottom-center",
+                font_screen_scale=1.1,
+            )  # fmt: skip
+            for i in range(self.n_robots)
+        ]
+        self._label_at: list[tuple[float, float, float] | None] = [None] * self.n_robots
+        self._layer_nodes["labels"] += self._labels
+        names = []
+        for (x, y), text in zip(self.layout.points, self.layout.point_labels, strict=True):
+            names.append(
+                sc.add_label(
+                    f"/names/{text.split()[0]}",
+                    text,
+                    position=(x, y, 0.3),
+                    anchor="top-center",
+                    font_screen_scale=0.7,
+                    depth_test=True,
+                )  # fmt: skip
+            )
+        self._layer_nodes["names"] += names
+
+    def _move_labels(self, body_pos: np.ndarray) -> None:
+        for i, label in enumerate(self._labels):
+            x, y, _ = (float(v) for v in body_pos[i])
+            at = (x, y, BAR_Z + 0.5)
+            old = self._label_at[i]
+            if old is None or abs(old[0] - at[0]) + abs(old[1] - at[1]) > 0.05:
+                label.position = at
+                self._label_at[i] = at
+
     def _build_tasks(self, capacity: int) -> None:
         if self._task_capacity:
             self.server.scene.remove_by_name("/tasks/markers")
@@ -259,13 +305,17 @@ class SceneView:
             node.visible = on
 
     def select_point(self, point: int | None) -> None:
-        """Ring the inspection point picked for an alarm (None: hide the ring)."""
+        """Ring and name the inspection point picked for an alarm (None: hide them)."""
         if point is None:
             self._selection.visible = False
+            self._selection_name.visible = False
             return
         x, y = self.layout.points[point]
         self._selection.position = (x, y, 0.06)
         self._selection.visible = True
+        self._selection_name.text = self.layout.point_labels[point]
+        self._selection_name.position = (x, y - 1.8, 0.5)
+        self._selection_name.visible = True
 
     def apply(self, frame: Frame) -> None:
         """Draw ``frame``: one batch of handle updates, applied by the browsers at once."""
@@ -293,6 +343,7 @@ class SceneView:
             self._ghost.batched_positions, self._ghost.batched_wxyzs = ghosts[0], ghosts[1]
             self._ghost.batched_scales = ghosts[2]
             self._ghost_links.points = ghosts[3]
+            self._move_labels(body_pos)
         self.applied += 1
 
     def _robot_arrays(self, frame: Frame):

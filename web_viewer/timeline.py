@@ -276,6 +276,11 @@ class TraceTimeline:
         q = self._query_t(t)
         return self._metrics(q, self._tasks_at(q))
 
+    def run_metrics(self) -> dict:
+        """The metrics dictionary of the whole recorded run (:mod:`desim.metrics`)."""
+        fold, _ = self._fold_to(self.t_end + 1.0)
+        return fold.result()
+
     def _query_t(self, t: float) -> float:
         """``t`` held within the trace; just after the last record once past it (a millionth
         of a second, far below the trace's rounding)."""
@@ -346,8 +351,11 @@ class TraceTimeline:
             x, y = grid.cell_center_xy(points[log.point].cell)
             late = log.deadline_t is not None and t > log.deadline_t
             out.append(
-                TaskFrame(log.id, log.point, x, y, log.priority, log.emergent, state, late, robot)
-            )
+                TaskFrame(
+                    log.id, log.point, x, y, log.priority, log.emergent, state, late, robot,
+                    0, log.arrival_t, log.deadline_t,
+                )
+            )  # fmt: skip
         out.sort(key=lambda k: k.id)
         return stack_slots(out)
 

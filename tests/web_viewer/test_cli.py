@@ -118,6 +118,10 @@ def test_the_replay_command_serves_a_trace_written_by_desim(tmp_path):
         (("--seed", "-3"), ("--seed",)),
         (("--port", "70000"), ("--port",)),
         (("--speed", "fast"), ("--speed",)),
+        (("--sync-s", "-1"), ("--sync-s",)),
+        (("--sync-s", "inf"), ("--sync-s",)),
+        (("--sync-loss", "1.5"), ("--sync-loss", "probability")),
+        (("--sync-latency-s", "-2"), ("--sync-latency-s",)),
     ],
 )
 def test_bad_input_is_one_error_line_and_status_2(capsys, args, words):

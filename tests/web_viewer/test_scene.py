@@ -87,7 +87,9 @@ def test_panel_alarm_and_allocator_controls_reach_the_plant(viewer):
     deadline = time.monotonic() + 10
     while "alarm task" not in viewer.panel.alarm_note.content and time.monotonic() < deadline:
         time.sleep(0.05)
-    note = re.fullmatch(r"alarm task (\d+) at p7, t = \d+ s", viewer.panel.alarm_note.content)
+    note = re.fullmatch(
+        r"alarm task (\d+) at p7 \w+, t = \d+:\d\d:\d\d", viewer.panel.alarm_note.content
+    )
     assert note, viewer.panel.alarm_note.content
     task_id = int(note.group(1))
     # the plant recorded the arrival of exactly that task: an emergent one at point 7
@@ -134,3 +136,55 @@ def test_the_replay_viewer_draws_any_time_of_a_trace(tmp_path, capsys):
         assert replay.frames_shown > 3 and replay.t > timeline.t_start  # playing
     finally:
         replay.stop()
+
+
+def test_console_actions_acknowledge_save_and_restart_through_the_viewer(tmp_path):
+    sc = with_overrides(load_scenario("gas_station"), **{"horizon.horizon_slots": 10})
+    runner = LiveRunner(sc, "greedy", 2, speed=600.0)
+    view = LiveViewer(runner, "127.0.0.1", 0, save_dir=tmp_path / "saved")
+    try:
+        view.start()
+        task = runner.raise_alarm(5).result(timeout=10)
+
+        def wait(predicate, what: str) -> None:
+            deadline = time.monotonic() + 30
+            while not predicate() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert predicate(), what
+
+        wait(lambda: task in view.panel.alarms.unacknowledged(), "the alarm in the book")
+        wait(lambda: task in view.panel._ack_buttons, "its acknowledge button")
+        view.panel.on_ack(task)
+        assert view.panel.alarms.is_acknowledged(task)
+        assert f"operator acknowledges alarm t{task}" in view.panel.log.markdown()
+        wait(lambda: task not in view.panel._ack_buttons, "the button gone")
+        wait(lambda: view.panel.summary_folder.visible, "the summary at the end")
+        assert "completion rate (%)" in view.panel.summary.content
+        view.panel.on_save()
+        wait(lambda: view.saved, "the saved trace")
+        assert view.saved[0].parent == tmp_path / "saved"
+        assert str(view.saved[0]) in view.panel.summary_note.content
+        view.panel.on_restart()
+        wait(lambda: runner.restarts == 1 and not view.panel.summary_folder.visible, "a restart")
+        assert any(text.startswith("run restarted") for _, text in view.panel.log.latest(200))
+    finally:
+        view.stop()
+
+
+def test_with_a_token_the_consoles_buttons_are_behind_it_too(tmp_path):
+    import viser
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    sc = with_overrides(load_scenario("tiny"), **{"horizon.horizon_slots": 5})
+    view = LiveViewer(LiveRunner(sc, "greedy", 1), "127.0.0.1", 0, token="t0ken-t0ken")
+    try:
+        # the acknowledge, save and restart buttons are GUI controls of this one server:
+        # their clicks arrive only over its websocket, which the token guards
+        with pytest.raises(InvalidStatus):
+            connect(
+                f"ws://127.0.0.1:{view.server.get_port()}/",
+                subprotocols=[f"viser-v{viser.__version__}"],
+            ).close()
+    finally:
+        view.stop()

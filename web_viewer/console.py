@@ -1,0 +1,484 @@
+"""The operator's console, as plain data and text: no viser (docs/ARCHITECTURE.md habit 13).
+
+:mod:`web_viewer.panel` shows what these functions return; the tests check them without a
+browser. Times are simulated seconds, shown everywhere as ``h:mm:ss`` (:func:`format_clock`);
+speeds are simulated seconds per wall second.
+
+- :func:`fleet_rows` / :func:`fleet_markdown`: one row per robot (id, status, battery, task,
+  ETA: when it will next be free, from the fleet manager's estimates);
+- :func:`legend_html`: what the colours of robots, tasks and equipment mean;
+- :class:`EventLog`: a ring buffer of the latest events, from the trace and from the operator;
+- :class:`AlarmBook`: the open and recent alarms, each with its point, age, deadline,
+  assigned robot and whether the operator has acknowledged it;
+- :class:`SpeedGauge` and :func:`speed_line`: the plant's real speed beside the requested one,
+  with a warning when the plant falls behind;
+- :func:`summary_markdown`: the metrics table of a run that has ended;
+- :func:`save_trace`: a trace written atomically, never over an existing file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+import threading
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from desim.metrics import METRIC_LABELS
+from desim.records import Status
+from desim.trace import (
+    Assigned,
+    ChargeStart,
+    Dropped,
+    Fault,
+    InspectEnd,
+    Preempted,
+    Repaired,
+    RunEnd,
+    Sync,
+    TaskArrived,
+    TraceEvent,
+    canonical_line,
+)
+
+from .frames import ALARM_COLOR, LATE_COLOR, ROBOT_COLORS, Frame, task_color
+from .layout import BLOCK_STYLES
+
+__all__ = [
+    "AlarmBook",
+    "AlarmRow",
+    "EventLog",
+    "SpeedGauge",
+    "event_line",
+    "fleet_markdown",
+    "fleet_rows",
+    "format_clock",
+    "legend_html",
+    "parse_clock",
+    "save_trace",
+    "speed_line",
+    "summary_markdown",
+    "trace_file_name",
+    "twin_markdown",
+    "replay_log_lines",
+    "alarms_markdown",
+    "legend_entries",
+]
+
+#: The plant is "behind" below this share of the requested speed.
+BEHIND_FRACTION = 0.8
+
+
+# ---------------------------------------------------------------------- time
+def format_clock(t: float) -> str:
+    """``h:mm:ss`` of simulated seconds (a negative time gets a minus sign)."""
+    if not math.isfinite(t):
+        return "–"
+    sign = "-" if t < 0 else ""
+    s = int(abs(t))
+    return f"{sign}{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+_CLOCK = re.compile(r"^\s*(?:(\d+):)?(\d{1,2}):(\d{1,2})\s*$")
+
+
+def parse_clock(text: str) -> float:
+    """Seconds of ``h:mm:ss`` or ``m:ss`` (ValueError otherwise)."""
+    found = _CLOCK.match(text)
+    if not found:
+        raise ValueError(f"'{text}' is not a time h:mm:ss")
+    h, m, s = (int(g) if g else 0 for g in found.groups())
+    if m >= 60 or s >= 60:
+        raise ValueError(f"'{text}': minutes and seconds run 0..59")
+    return float(3600 * h + 60 * m + s)
+
+
+# ---------------------------------------------------------------------- fleet table
+@dataclass(frozen=True, slots=True)
+class FleetRow:
+    robot: str
+    status: str
+    battery: str
+    task: str
+    eta: str
+
+
+def fleet_rows(frame: Frame, point_labels: Sequence[str]) -> list[FleetRow]:
+    """One row per robot of ``frame``: ``r3``, its status, battery in %, its task (``t12 at
+    p17 valve``) and ETA (h:mm:ss, when it will next be free; "–" unknown, "now" idle)."""
+    points = {t.id: t.point for t in frame.tasks}
+    rows = []
+    for r in frame.robots:
+        if r.task is None:
+            task = "–"
+        elif r.task in points and 0 <= points[r.task] < len(point_labels):
+            task = f"t{r.task} at {point_labels[points[r.task]]}"
+        else:
+            task = f"t{r.task}"
+        if r.eta_t is None:
+            eta = "–"
+        elif r.status == Status.IDLE.value or r.eta_t <= frame.t:
+            eta = "now"
+        else:
+            eta = format_clock(r.eta_t)
+        battery = f"{100.0 * min(max(r.battery_frac, 0.0), 1.0):.0f} %"
+        rows.append(FleetRow(f"r{r.id}", r.status.replace("_", " "), battery, task, eta))
+    return rows
+
+
+def fleet_markdown(rows: Sequence[FleetRow]) -> str:
+    head = "| robot | status | battery | task | ETA |\n|---|---|---|---|---|\n"
+    return head + "\n".join(
+        f"| {r.robot} | {r.status} | {r.battery} | {r.task} | {r.eta} |" for r in rows
+    )
+
+
+# ---------------------------------------------------------------------- legend
+def _swatch(rgb: tuple[int, int, int], text: str) -> str:
+    r, g, b = rgb
+    return (
+        f'<span style="display:inline-block;margin:1px 8px 1px 0;white-space:nowrap">'
+        f'<span style="display:inline-block;width:0.9em;height:0.9em;margin-right:4px;'
+        f'vertical-align:-0.1em;border-radius:2px;background:rgb({r},{g},{b})"></span>'
+        f"{text}</span>"
+    )
+
+
+def legend_entries(levels: int) -> dict[str, list[tuple[tuple[int, int, int], str]]]:
+    """The legend's three groups: robots by status, tasks by priority and state, equipment."""
+    from .frames import TaskFrame
+
+    def task(priority: int, emergent: bool = False, state: str = "waiting", late: bool = False):
+        return task_color(TaskFrame(0, 0, 0.0, 0.0, priority, emergent, state, late, None), levels)
+
+    robots = [(rgb, status.replace("_", " ")) for status, rgb in ROBOT_COLORS.items()]
+    routine = max(levels - 1, 1)
+    tasks = [(task(k), f"routine priority {k}") for k in range(1, routine + 1)]
+    tasks += [
+        (ALARM_COLOR, "alarm (pulses)"),
+        (task(1, state="assigned"), "assigned (darker)"),
+        (task(1, state="in_service"), "in service (lighter)"),
+        (LATE_COLOR, "late"),
+    ]
+    equipment = [(style.color, style.label.replace("_", " ")) for style in BLOCK_STYLES.values()]
+    equipment.append(((20, 160, 170), "inspection point"))
+    equipment.append(((250, 210, 40), "dock"))
+    equipment.append(((120, 205, 255), "twin ghost"))
+    return {"robots": robots, "tasks": tasks, "station": equipment}
+
+
+def legend_html(levels: int) -> str:
+    """The legend as HTML swatches (three groups)."""
+    parts = []
+    for group, entries in legend_entries(levels).items():
+        swatches = "".join(_swatch(rgb, text) for rgb, text in entries)
+        parts.append(f'<div style="font-size:0.85em;margin-bottom:4px"><b>{group}</b><br>'
+                     f"{swatches}</div>")  # fmt: skip
+    return "".join(parts)
+
+
+# ---------------------------------------------------------------------- event log
+def event_line(ev: TraceEvent, point_labels: Sequence[str]) -> str | None:
+    """The log line of a trace record worth telling an operator (None for the others)."""
+
+    def point(p: int) -> str:
+        return point_labels[p] if 0 <= p < len(point_labels) else f"p{p}"
+
+    if isinstance(ev, TaskArrived):
+        what = "alarm" if ev.emergent else f"{ev.task_kind.replace('_', ' ')}"
+        return f"t{ev.task} {what} at {point(ev.point)}"
+    if isinstance(ev, Assigned):
+        return f"r{ev.robot} takes t{ev.task}"
+    if isinstance(ev, InspectEnd) and ev.completed:
+        return f"r{ev.robot} completes t{ev.task}"
+    if isinstance(ev, Preempted):
+        return f"r{ev.robot} leaves t{ev.task} for alarm t{ev.by_task}"
+    if isinstance(ev, ChargeStart):
+        return f"r{ev.robot} charging at dock {ev.dock}"
+    if isinstance(ev, Fault):
+        return f"r{ev.robot} fault ({ev.cause.replace('_', ' ')}) until {format_clock(ev.repair_end_t)}"
+    if isinstance(ev, Repaired):
+        return f"r{ev.robot} repaired"
+    if isinstance(ev, Dropped):
+        return f"t{ev.task} dropped"
+    if isinstance(ev, Sync) and ev.lost:
+        return "twin sync lost"
+    if isinstance(ev, RunEnd):
+        return "run ended"
+    return None
+
+
+def replay_log_lines(
+    events: Iterable[TraceEvent], point_labels: Sequence[str]
+) -> list[tuple[float, str]]:
+    """Every log line of a recorded run, in order: ``(t, text)``."""
+    out = []
+    for ev in events:
+        text = event_line(ev, point_labels)
+        if text is not None:
+            out.append((ev.t, text))
+    return out
+
+
+class EventLog:
+    """The latest ``size`` log lines ``(t, text)``, oldest first; safe to add to from any
+    thread."""
+
+    def __init__(self, size: int = 200):
+        self._lines: deque[tuple[float, str]] = deque(maxlen=size)
+        self._lock = threading.Lock()
+        self.added = 0  # lines ever added (tells a reader whether anything changed)
+
+    def add(self, t: float, text: str) -> None:
+        with self._lock:
+            self._lines.append((t, text))
+            self.added += 1
+
+    def feed(self, ev: TraceEvent, point_labels: Sequence[str]) -> None:
+        text = event_line(ev, point_labels)
+        if text is not None:
+            self.add(ev.t, text)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._lines.clear()
+            self.added += 1
+
+    def latest(self, n: int) -> list[tuple[float, str]]:
+        with self._lock:
+            return list(self._lines)[-n:] if n > 0 else []
+
+    def __len__(self) -> int:
+        return len(self._lines)
+
+    def markdown(self, n: int = 12) -> str:
+        """The newest ``n`` lines, newest first."""
+        lines = self.latest(n)
+        if not lines:
+            return "*no events yet*"
+        return "  \n".join(f"`{format_clock(t)}` {text}" for t, text in reversed(lines))
+
+
+# ---------------------------------------------------------------------- alarms
+@dataclass(frozen=True, slots=True)
+class AlarmRow:
+    task: int
+    point: str
+    age: str
+    deadline: str
+    robot: str
+    state: str
+    acknowledged: bool
+
+
+class AlarmBook:
+    """Alarms seen in the frames, open ones first; an acknowledged alarm stays acknowledged;
+    a closed one (done or dropped) is kept for ``keep_closed`` more rows."""
+
+    def __init__(self, keep_closed: int = 5):
+        self.keep_closed = keep_closed
+        self._open: dict[int, Any] = {}  # task id -> last TaskFrame
+        self._closed: deque[Any] = deque(maxlen=keep_closed)
+        self._acked: set[int] = set()
+        self._lock = threading.Lock()
+
+    def update(self, frame: Frame) -> list[int]:
+        """Take the alarms of ``frame``; the ids of the alarms that closed since the last."""
+        now = {t.id: t for t in frame.tasks if t.emergent}
+        with self._lock:
+            closed = sorted(set(self._open) - set(now))
+            for tid in closed:
+                self._closed.append(self._open.pop(tid))
+            self._open.update(now)
+        return closed
+
+    def acknowledge(self, task: int) -> bool:
+        """Mark alarm ``task`` acknowledged; False if no such open alarm or already done."""
+        with self._lock:
+            if task not in self._open or task in self._acked:
+                return False
+            self._acked.add(task)
+            return True
+
+    def is_acknowledged(self, task: int) -> bool:
+        return task in self._acked
+
+    def unacknowledged(self) -> list[int]:
+        """Open alarms the operator has not acknowledged, oldest first."""
+        with self._lock:
+            return sorted(tid for tid in self._open if tid not in self._acked)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._open.clear()
+            self._closed.clear()
+            self._acked.clear()
+
+    def rows(self, t: float, point_labels: Sequence[str]) -> list[AlarmRow]:
+        """Open alarms (oldest first), then the recently closed ones."""
+        with self._lock:
+            items = [(k, True) for k in sorted(self._open.values(), key=lambda k: k.id)]
+            items += [(k, False) for k in reversed(self._closed)]
+            acked = set(self._acked)
+        rows = []
+        for k, is_open in items:
+            point = point_labels[k.point] if 0 <= k.point < len(point_labels) else f"p{k.point}"
+            if k.deadline_t is None:
+                deadline = "–"
+            elif is_open and t > k.deadline_t:
+                deadline = f"{format_clock(k.deadline_t)} (late {format_clock(t - k.deadline_t)})"
+            else:
+                deadline = format_clock(k.deadline_t)
+            state = k.state.replace("_", " ") if is_open else "closed"
+            rows.append(
+                AlarmRow(
+                    k.id,
+                    point,
+                    format_clock(max(t - k.arrival_t, 0.0)) if is_open else "closed",
+                    deadline,
+                    "–" if k.robot is None else f"r{k.robot}",
+                    state,
+                    k.id in acked,
+                )
+            )
+        return rows
+
+
+def alarms_markdown(rows: Sequence[AlarmRow]) -> str:
+    if not rows:
+        return "*no alarms*"
+    head = "| alarm | point | age | deadline | robot | ack |\n|---|---|---|---|---|---|\n"
+    return head + "\n".join(
+        f"| t{r.task} | {r.point} | {r.age} | {r.deadline} | {r.robot} | "
+        f"{'✓' if r.acknowledged else '**no**'} |"
+        for r in rows
+    )
+
+
+# ---------------------------------------------------------------------- speed
+class SpeedGauge:
+    """The plant's real speed: simulated seconds gone by per wall second over the last
+    ``window_s`` wall seconds (samples ``(wall, sim)`` from :meth:`add`)."""
+
+    def __init__(self, window_s: float = 3.0):
+        self.window_s = window_s
+        self._samples: deque[tuple[float, float]] = deque()
+
+    def add(self, wall: float, sim: float) -> None:
+        if self._samples and sim < self._samples[-1][1]:  # a restart: start over
+            self._samples.clear()
+        self._samples.append((wall, sim))
+        while len(self._samples) > 2 and wall - self._samples[1][0] >= self.window_s:
+            self._samples.popleft()
+
+    def reset(self) -> None:
+        """Forget the samples (after a pause or a speed change the old rate means nothing)."""
+        self._samples.clear()
+
+    def real(self) -> float | None:
+        """Simulated seconds per wall second, or None with too short a window to tell."""
+        if len(self._samples) < 2:
+            return None
+        (w0, s0), (w1, s1) = self._samples[0], self._samples[-1]
+        if w1 - w0 < 0.5:
+            return None
+        return (s1 - s0) / (w1 - w0)
+
+
+def speed_line(requested: float, real: float | None, state: str) -> tuple[str, bool]:
+    """The clock's speed text and whether the plant is falling behind: ``60× asked, 25×
+    real`` and a warning when running and below :data:`BEHIND_FRACTION` of the request."""
+    if real is None or state != "running":
+        return f"{requested:g}× asked", False
+    behind = real < BEHIND_FRACTION * requested
+    text = f"{requested:g}× asked, {real:.0f}× real"
+    if behind:
+        text += f" · ⚠ **the plant falls behind** ({100.0 * real / requested:.0f} % of asked)"
+    return text, behind
+
+
+# ---------------------------------------------------------------------- twin
+def twin_markdown(twin: Any, frame: Frame, threshold_m: float) -> str:
+    """The twin's link and drift: how it syncs, syncs received and lost, the age of the
+    last one, and the ghosts beyond ``threshold_m`` (``twin``: a :class:`desim.twin.Twin`)."""
+    spec, report = twin.spec, twin.report
+    if spec.sync_s is None:
+        link = "sync at every decision"
+    else:
+        link = f"sync every {format_clock(spec.sync_s)}"
+    link += f", {100.0 * spec.sync_loss:.0f} % lost, latency {format_clock(spec.sync_latency_s)}"
+    last = report.after_sync[-1][0] if report.after_sync else None
+    age = "none yet" if last is None else f"{format_clock(max(frame.t - last, 0.0))} ago"
+    worst = max((g.error_m for g in frame.ghosts), default=0.0)
+    return (
+        f"link: {link}  \n"
+        f"syncs: {report.syncs} received, {report.lost} lost; last {age}  \n"
+        f"drift: {len(frame.ghosts)} ghost(s) beyond {threshold_m:g} m, "
+        f"largest gap {worst:.1f} m"
+    )
+
+
+# ---------------------------------------------------------------------- end of run
+def summary_markdown(metrics: dict[str, Any], twin: dict[str, Any] | None = None) -> str:
+    """The metrics table of a finished run (the rows ``python -m desim.scenario`` prints),
+    and the twin's link figures when given."""
+    rows = []
+    for key, label in METRIC_LABELS.items():
+        if key not in metrics:
+            continue
+        value = metrics[key]
+        rows.append((label, f"{value:.2f}" if isinstance(value, float) else str(value)))
+    if "mean_queue" in metrics:
+        rows.append(("mean Q_1..Q_K", " / ".join(f"{q:.2f}" for q in metrics["mean_queue"])))
+    for key, value in (twin or {}).items():
+        rows.append((f"twin: {key}", f"{value:.3f}" if isinstance(value, float) else str(value)))
+    return "| metric | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
+
+
+def trace_file_name(scenario: str, seed: int, policy: str) -> str:
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", f"{scenario}-s{seed}-{policy}")
+    return f"{safe}.jsonl"
+
+
+def _place(tmp: str, target: Path) -> None:
+    """Put ``tmp`` at ``target`` unless ``target`` exists (FileExistsError then)."""
+    try:
+        os.link(tmp, target)  # atomic, and fails if target exists
+    except FileExistsError:
+        raise
+    except OSError:  # a file system without hard links: claim the name, then replace it
+        os.close(os.open(target, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        os.replace(tmp, target)
+        os.close(os.open(tmp, os.O_CREAT | os.O_WRONLY))  # for the caller's unlink
+
+
+def save_trace(events: Iterable[TraceEvent], directory: str | Path, name: str) -> Path:
+    """Write ``events`` as a canonical JSONL trace to ``directory/name`` (made if missing)
+    and return the path. Atomic: written to a temporary file in the same directory, then
+    linked into place, so a reader sees the whole file or none. Never over an existing file:
+    ``name-2.jsonl``, ``name-3.jsonl``, ... is taken instead."""
+    folder = Path(directory)
+    folder.mkdir(parents=True, exist_ok=True)
+    stem, suffix = os.path.splitext(name)
+    fd, tmp = tempfile.mkstemp(prefix=".saving-", suffix=suffix, dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            for ev in events:
+                fh.write(canonical_line(ev) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        for k in range(1, 10_000):
+            target = folder / (name if k == 1 else f"{stem}-{k}{suffix}")
+            try:
+                _place(tmp, target)
+            except FileExistsError:
+                continue
+            return target
+        raise FileExistsError(f"{folder}: no free name for {name}")
+    finally:
+        os.unlink(tmp)
