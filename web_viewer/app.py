@@ -120,6 +120,7 @@ class LiveViewer(_Viewer):
             len(plant.robots),
             plant.scenario.tasks.levels,
             phase=lambda: time.monotonic() - t0,
+            build=False,  # after the panel (see SceneView.build)
         )
         sc = plant.scenario
         self.panel = Panel(
@@ -134,6 +135,7 @@ class LiveViewer(_Viewer):
             policy=runner.policy_name,
             ghost_threshold_m=runner.ghost_threshold_m,
         )
+        self.scene.build()
         self.panel.on_speed = lambda x: runner.set_speed(x)
         self.panel.on_paused = lambda p: runner.set_paused(p)
         self.panel.on_threshold = lambda m: runner.set_ghost_threshold(m)
@@ -312,6 +314,7 @@ class ReplayViewer(_Viewer):
             start.robots,
             start.levels,
             phase=lambda: time.monotonic() - t0,
+            build=False,  # after the panel (see SceneView.build)
         )
         self.panel = Panel(
             self.server,
@@ -323,6 +326,7 @@ class ReplayViewer(_Viewer):
             levels=start.levels,
             span=(timeline.t_start, timeline.t_end),
         )
+        self.scene.build()
         self.history = timeline.history()
         self.log_lines = replay_log_lines(timeline.events, self.layout.point_labels)
         self._log_times = [t for t, _ in self.log_lines]

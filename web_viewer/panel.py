@@ -33,8 +33,6 @@ from .scene import LAYERS, SceneView
 __all__ = ["Panel", "format_clock", "metrics_markdown"]
 
 _SERIES_COLORS = ("#1f6fe5", "#e58a1f", "#d62728", "#2ca02c", "#9467bd", "#8c564b")
-#: Layers off until switched on (the names of all points would crowd the yard).
-LAYERS_OFF = ("names",)
 #: At most this many acknowledge buttons at once (the oldest alarms first).
 MAX_ACK_BUTTONS = 6
 
@@ -108,11 +106,8 @@ class Panel:
             self.legend = gui.add_html(legend_html(levels))
         with gui.add_folder("Layers", expand_by_default=False):
             for name, label in LAYERS.items():
-                on = name not in LAYERS_OFF
-                box = gui.add_checkbox(label, initial_value=on)
+                box = gui.add_checkbox(label, initial_value=self.scene.layers[name])
                 box.on_update(lambda _e, n=name, b=box: self.scene.set_layer(n, bool(b.value)))
-                if not on:
-                    self.scene.set_layer(name, False)
 
     # ------------------------------------------------------------------ end of a run
     def _build_summary(self) -> None:

@@ -27,7 +27,7 @@ from .frames import (
 )
 from .layout import BLOCK_STYLES, StationLayout, box_mesh
 
-__all__ = ["LAYERS", "SceneView"]
+__all__ = ["LAYERS", "LAYERS_OFF", "SceneView"]
 
 #: Layer name -> label of its checkbox in the panel.
 LAYERS: dict[str, str] = {
@@ -41,6 +41,8 @@ LAYERS: dict[str, str] = {
     "labels": "robot ids",
     "names": "inspection point names",
 }
+#: Layers off until switched on (the names of all points would crowd the yard).
+LAYERS_OFF = ("names",)
 
 # Robots and markers are drawn about twice life size so that a 1 m robot still shows on a
 # 100 m yard seen whole.
@@ -89,17 +91,31 @@ class SceneView:
         n_robots: int,
         levels: int,
         phase: Callable[[], float] | None = None,
+        *,
+        build: bool = True,
     ):
         self.server = server
         self.layout = layout
         self.n_robots = n_robots
         self.levels = levels
         self.phase = phase if phase is not None else (lambda: 0.0)
-        self.layers: dict[str, bool] = dict.fromkeys(LAYERS, True)
+        self.layers: dict[str, bool] = {name: name not in LAYERS_OFF for name in LAYERS}
         self._layer_nodes: dict[str, list] = {name: [] for name in LAYERS}
         self._headings = [0.0] * n_robots
         self._task_capacity = 0
         self._path_capacity = 0
+        self.built = False
+        if build:
+            self.build()
+        self.applied = 0
+
+    def build(self) -> None:
+        """Add the station and every moving node to the scene (once). A viewer builds its
+        panel first, so that a browser gets the panel's controls before the scene's meshes."""
+        if self.built:
+            return
+        self.built = True
+        server = self.server
         self._build_station()
         self._build_robots()
         self._build_labels()
@@ -118,6 +134,9 @@ class SceneView:
             "/pick/name", "", position=(0.0, 0.0, 0.5), anchor="top-center",
             font_screen_scale=1.2, visible=False,
         )  # fmt: skip
+        for name, on in self.layers.items():
+            if not on:
+                self.set_layer(name, False)
         self.applied = 0
 
     # ------------------------------------------------------------------ static
@@ -299,7 +318,8 @@ class SceneView:
 
     # ------------------------------------------------------------------ per frame
     def set_layer(self, name: str, on: bool) -> None:
-        """Show or hide one layer (see :data:`LAYERS`)."""
+        """Show or hide one layer (see :data:`LAYERS`; before :meth:`build`, how it will be
+        built)."""
         self.layers[name] = on
         for node in self._layer_nodes[name]:
             node.visible = on
@@ -319,6 +339,7 @@ class SceneView:
 
     def apply(self, frame: Frame) -> None:
         """Draw ``frame``: one batch of handle updates, applied by the browsers at once."""
+        self.build()
         robots = self._robot_arrays(frame)
         tasks = self._task_arrays(frame)
         paths = self._path_arrays(frame)

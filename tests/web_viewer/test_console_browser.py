@@ -1,0 +1,320 @@
+"""The operator's console (issue 16) in a real headless Chromium, one screenshot per feature.
+
+Each feature is checked on the page's text (the panel is HTML: fleet table rows, legend
+entries, alarm rows, log lines, the clock's h:mm:ss, the summary table) or, for what viser
+draws in WebGL (the robots' labels), on pixels where the labels are projected; and each gets
+a PNG in the test's tmp dir, also copied to ``GASTWIN_SCREENSHOT_DIR`` when that is set. The
+paths are printed (``pytest -rA`` or ``-s`` shows them). Waits are bounded and generous; no
+assertion depends on how fast this machine is.
+
+``GASTWIN_SCREENSHOT=docs/viewer.png python -m pytest tests/web_viewer/test_console_browser.py
+-k live`` also writes the README's screenshot.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from desim.cli import main as desim_main
+from desim.scenario import load_scenario, with_overrides
+from tests.web_viewer.cdp import Chromium, Page, find_chromium
+from tests.web_viewer.test_browser import DISMISS_NOTICE, _canvas, _not_blank, _project
+from web_viewer.app import LiveViewer, ReplayViewer
+from web_viewer.cli import live_link, load_timeline
+from web_viewer.live import LiveRunner
+from web_viewer.scene import BAR_Z
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).parents[2]
+CLOCK = r"\d+:\d\d:\d\d"
+TEXT = "document.body ? document.body.innerText : ''"
+PANEL_READY = "document.body && document.body.innerText.includes('Fleet')"
+CLICK = """((label) => {
+  const found = [...document.querySelectorAll('button')].filter(
+    (b) => b.innerText.trim().startsWith(label));
+  if (!found.length) return false;
+  found[found.length - 1].click();
+  return true;
+})(%s)"""
+SCROLL_TO = """((label) => {
+  const found = [...document.querySelectorAll('*')].filter((e) => [...e.childNodes].some(
+    (n) => n.nodeType === 3 && n.textContent.trim() === label));
+  if (!found.length) return false;
+  found[0].scrollIntoView({block: 'start'});
+  return true;
+})(%s)"""
+# the rows of the markdown table under a folder's title (cells joined by |)
+TABLE_ROWS = """((label) => {
+  const heads = [...document.querySelectorAll('*')].filter((e) => [...e.childNodes].some(
+    (n) => n.nodeType === 3 && n.textContent.trim() === label));
+  if (!heads.length) return [];
+  let box = heads[0];
+  while (box && !box.querySelector('table')) box = box.parentElement;
+  if (!box) return [];
+  return [...box.querySelector('table').querySelectorAll('tr')].map(
+    (tr) => [...tr.querySelectorAll('th,td')].map((c) => c.innerText.trim()).join('|'));
+})(%s)"""
+
+
+NUMBER_BOXES = """[...document.querySelectorAll('input.mantine-NumberInput-input')].filter(
+  (e) => e.offsetParent !== null).length"""
+TIME_BOX = r"""(() => { const e = [...document.querySelectorAll('input')].find(
+  (i) => /^\d+:\d\d:\d\d$/.test(i.value)); return e ? e.value : null; })()"""
+
+
+def _wait(predicate, timeout: float, what: str, poll: float = 0.1):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _shot(page: Page, tmp_path: Path, name: str, scroll_to: str | None = None) -> Path:
+    """A PNG of the page (the panel scrolled to ``scroll_to`` first), kept and printed."""
+    if scroll_to is not None:
+        assert page.evaluate(SCROLL_TO % json.dumps(scroll_to)), f"no '{scroll_to}' on the page"
+        time.sleep(0.5)
+    path = tmp_path / f"{name}.png"
+    path.write_bytes(page.screenshot_png())
+    out = os.environ.get("GASTWIN_SCREENSHOT_DIR")
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, Path(out) / path.name)
+    print(f"screenshot {name}: {path}")
+    return path
+
+
+def _rows(page: Page, folder: str) -> list[list[str]]:
+    return [row.split("|") for row in page.evaluate(TABLE_ROWS % json.dumps(folder))]
+
+
+def _text(page: Page) -> str:
+    return page.evaluate(TEXT)
+
+
+def _open(browser: Chromium, url: str) -> Page:
+    page = browser.new_page(url)
+    page.wait_for(PANEL_READY, timeout=90)
+    page.wait_for(DISMISS_NOTICE, timeout=30)
+    return page
+
+
+@pytest.fixture
+def chromium():
+    exe = find_chromium()
+    if exe is None:
+        pytest.skip("chromium is not installed (.ci/run installs Debian's chromium)")
+    browser = Chromium(exe, width=1400, height=1000)
+    yield browser
+    browser.close()
+
+
+def _labels_show(viewer: LiveViewer, runner: LiveRunner, page: Page) -> list[int]:
+    """Robots whose label pixels change when the label layer is switched off (plant paused)."""
+    runner.set_paused(True).result(timeout=10)
+    time.sleep(1.5)
+    frame = runner.last_frame
+    with_labels = page.screenshot()
+    viewer.scene.set_layer("labels", False)
+    time.sleep(1.5)
+    without = page.screenshot()
+    viewer.scene.set_layer("labels", True)
+    camera = next(iter(viewer.server.get_clients().values())).camera
+    scale = (with_labels.shape[1] / camera.image_width, with_labels.shape[0] / camera.image_height)
+    limit = _canvas(with_labels).shape[1]
+    shown = []
+    for r in frame.robots:
+        wx, wy, _ = viewer.layout.to_world(r.x, r.y)
+        uv = _project(camera, (wx, wy, BAR_Z + 0.5))
+        if uv is None:
+            continue
+        u, v = int(uv[0] * scale[0]), int(uv[1] * scale[1])
+        if not (12 <= u < limit - 12 and 30 <= v < with_labels.shape[0] - 4):
+            continue
+        a = with_labels[v - 26 : v + 2, u - 12 : u + 13].astype(int)
+        b = without[v - 26 : v + 2, u - 12 : u + 13].astype(int)
+        if float(np.abs(a - b).mean()) > 6.0:
+            shown.append(r.id)
+    runner.set_paused(False).result(timeout=10)
+    return shown
+
+
+def test_live_console_fleet_legend_alarms_log_speed_twin_summary_and_late_join(tmp_path, chromium):
+    scenario = with_overrides(
+        load_scenario("gas_station"),
+        **{"robots.count": 8, "tasks.routine_rate_per_min": 0.9, "horizon.horizon_slots": 1440},
+    )
+    scenario = live_link(scenario)  # the command line's default: a lossy twin link
+    runner = LiveRunner(scenario, "greedy", 3, speed=20.0)
+    viewer = LiveViewer(runner, "127.0.0.1", 0, save_dir=tmp_path / "saved")
+    viewer.start()
+    try:
+        page = _open(chromium, viewer.url)
+        _wait(lambda: viewer.clients >= 1, 30, "the browser to connect")
+        _wait(lambda: _not_blank(page.screenshot()), 90, "the scene to render", poll=1.0)
+
+        # fleet table: one row per robot with status, battery, task and ETA (h:mm:ss)
+        def fleet() -> list[list[str]]:
+            rows = _rows(page, "Fleet")
+            busy = [r for r in rows[1:] if re.fullmatch(CLOCK, r[4]) and r[3].startswith("t")]
+            return rows if len(rows) == 9 and busy else []
+
+        rows = _wait(fleet, 60, "a fleet table of 8 robots with one on a task")
+        assert rows[0] == ["robot", "status", "battery", "task", "ETA"]
+        assert [r[0] for r in rows[1:]] == [f"r{i}" for i in range(8)]
+        assert all(re.fullmatch(r"\d+ %", r[2]) for r in rows[1:])
+        # robot labels: drawn in WebGL, so seen in pixels where each label is projected
+        shown = _labels_show(viewer, runner, page)
+        assert len(shown) >= 4, f"labels seen on screen for robots {shown} only"
+        assert [lab.text for lab in viewer.scene._labels] == [f"r{i}" for i in range(8)]
+        _shot(page, tmp_path, "01-fleet-and-labels", scroll_to="Fleet")
+
+        # legend: the colours of robots, tasks and equipment
+        text = _text(page)
+        for entry in ("charging", "failed", "routine priority 1", "alarm (pulses)", "late",
+                      "compressor", "valve", "dock", "twin ghost"):  # fmt: skip
+            assert entry in text, f"legend lacks '{entry}'"
+        _shot(page, tmp_path, "02-legend", scroll_to="Legend")
+
+        # an alarm at p17 valve: named on the map, listed with point, age, deadline, robot;
+        # acknowledged with its button, and the event log says so
+        p17 = viewer.layout.point_labels.index(next(
+            lab for lab in viewer.layout.point_labels if lab.startswith("p17 ")))  # fmt: skip
+        viewer.panel.point.value = viewer.layout.point_labels[p17]
+        _wait(lambda: viewer.scene._selection_name.visible, 10, "the point's name on the map")
+        assert viewer.scene._selection_name.text == viewer.layout.point_labels[p17]
+        assert page.evaluate(CLICK % json.dumps("Raise alarm")), "no 'Raise alarm' button"
+        note = _wait(lambda: re.search(r"alarm task (\d+)", viewer.panel.alarm_note.content), 30,
+                     "the alarm task")  # fmt: skip
+        task = int(note.group(1))
+
+        def alarm_row() -> list[str] | None:
+            for row in _rows(page, "Alarms"):
+                if row[0] == f"t{task}":
+                    return row
+            return None
+
+        row = _wait(alarm_row, 30, "the alarm in the alarm list")
+        assert row[1] == viewer.layout.point_labels[p17]
+        assert re.fullmatch(CLOCK, row[2]) and re.match(CLOCK, row[3]), row
+        assert row[5] == "no"
+        _wait(lambda: (alarm_row() or ["", "", "", "", "–"])[4].startswith("r"), 60,
+              "a robot assigned to the alarm")  # fmt: skip
+        assert page.evaluate(CLICK % json.dumps(f"Acknowledge t{task}")), "no acknowledge button"
+        _wait(lambda: (alarm_row() or [""] * 6)[5] == "✓", 30, "the alarm acknowledged")
+        _wait(lambda: f"operator acknowledges alarm t{task}" in _text(page), 30, "the log line")
+        log = _text(page)
+        assert re.search(rf"{CLOCK} operator raises alarm t{task} at p17", log)
+        assert re.search(rf"{CLOCK} r\d+ takes t\d+", log)
+        _shot(page, tmp_path, "03-alarms-and-point-name", scroll_to="Alarms")
+        _shot(page, tmp_path, "04-event-log", scroll_to="Event log")
+
+        # twin: a lossy link by default, its drift shown; ghosts appear between syncs
+        _wait(lambda: "link: sync every 0:01:00, 20 % lost" in _text(page), 30, "the twin's link")
+        _wait(lambda: runner.twin.report.syncs >= 2, 90, "two syncs")
+        assert re.search(r"syncs: \d+ received, \d+ lost; last " + CLOCK + " ago", _text(page))
+        _shot(page, tmp_path, "05-twin", scroll_to="Twin")
+
+        # real speed beside the requested one; a warning when the plant falls behind
+        _wait(lambda: re.search(r"20× asked, \d+× real", _text(page)), 30, "the real speed")
+        runner.set_speed(1_000_000.0).result(timeout=10)
+        _wait(lambda: "the plant falls behind" in _text(page), 60, "the falling-behind warning")
+        assert re.search(r"1e\+06× asked, \d+× real", _text(page))
+        _shot(page, tmp_path, "06-speed-behind", scroll_to="gastwin")
+
+        # times in one format: the clock, the log, the alarm list
+        text = _text(page)
+        assert re.search(rf"t = {CLOCK} / 24:00:00", text)
+        assert not re.search(r"t = \d+ s\b", text)
+
+        # the run ends: its summary, "save trace" (a replayable file) and "restart"
+        _wait(lambda: "Run finished" in _text(page) and "completion rate (%)" in _text(page),
+              120, "the summary")  # fmt: skip
+        summary = {r[0]: r[1] for r in _rows(page, "Run finished")[1:]}
+        assert float(summary["completion rate (%)"]) > 0 and "twin: syncs" in summary
+        _shot(page, tmp_path, "07-summary", scroll_to="Run finished")
+        assert page.evaluate(CLICK % json.dumps("Save trace"))
+        _wait(lambda: viewer.saved, 30, "the saved trace")
+        saved = viewer.saved[0]
+        assert saved.parent == tmp_path / "saved" and saved.name.endswith(".jsonl")
+        _wait(lambda: str(saved) in _text(page), 30, "the saved path in the panel")
+        notes: list[str] = []
+        timeline = load_timeline(str(saved), None, notes)
+        assert timeline.end_t is not None
+        assert page.evaluate(CLICK % json.dumps("Save trace"))  # never over the first one
+        _wait(lambda: len(viewer.saved) == 2, 30, "the second saved trace")
+        assert viewer.saved[1] != saved and saved.is_file()
+        runner.set_speed(20.0).result(timeout=10)
+        assert page.evaluate(CLICK % json.dumps("Restart"))
+        _wait(lambda: runner.restarts == 1 and not runner.plant.finished, 30, "the restart")
+        _wait(lambda: "Run finished" not in _text(page), 30, "the summary hidden again")
+        _wait(lambda: re.search(r"t = 0:0\d:\d\d", _text(page)), 30, "the clock back near 0")
+
+        # a browser that joins late gets the panel (fleet table and all) promptly
+        runner.set_speed(600.0)
+        time.sleep(3.0)
+        started = time.monotonic()
+        late = chromium.new_page(viewer.url)
+        late.wait_for(PANEL_READY, timeout=90, poll=0.05)
+        panel_s = time.monotonic() - started
+        # the panel comes whole, with the current fleet table, not after the next update
+        assert len(_rows(late, "Fleet")) == 9, _rows(late, "Fleet")
+        print(f"late browser: panel after {panel_s:.1f} s")
+        _wait(lambda: viewer.clients >= 2, 30, "two browsers")
+        _shot(late, tmp_path, "08-late-join")
+        target = os.environ.get("GASTWIN_SCREENSHOT")
+        if target:
+            runner.set_speed(20.0).result(timeout=10)
+            for point in (3, 30, 44):
+                runner.raise_alarm(point)
+            time.sleep(8.0)
+            runner.set_paused(True).result(timeout=10)
+            time.sleep(1.5)
+            shot = _shot(page, tmp_path, "readme", scroll_to="gastwin")
+            # a small PNG for the repository: 256 colours
+            Image.open(shot).convert("RGB").quantize(256).save(ROOT / target, optimize=True)
+        assert runner.running and math.isfinite(runner.plant.env.now)
+    finally:
+        viewer.stop()
+
+
+def test_replay_console_slider_in_clock_format_log_and_summary(tmp_path, capsys, chromium):
+    trace = tmp_path / "run.jsonl"
+    args = ["--scenario", "gas_station", "--seed", "2", "--horizon-slots", "60"]
+    assert desim_main([*args, "--policy", "greedy", "--trace", str(trace)]) == 0
+    capsys.readouterr()
+    timeline = load_timeline(str(trace), None)
+    viewer = ReplayViewer(timeline, "127.0.0.1", 0, speed=120.0)
+    viewer.start()
+    try:
+        page = _open(chromium, viewer.url)
+        text = _wait(lambda: "0:30:00" in _text(page) and _text(page), 60, "the slider's marks")
+        for mark in ("0:00:00", "1:00:00"):
+            assert mark in text, f"the slider lacks the mark {mark}"
+        assert "time (h:mm:ss)" in text
+        # the slider's box of seconds is hidden: the speed's is the one number box shown
+        boxes = page.evaluate(NUMBER_BOXES)
+        assert boxes == 1, f"{boxes} number boxes shown"
+        _wait(lambda: re.fullmatch(CLOCK, page.evaluate(TIME_BOX) or ""), 30, "h:mm:ss in the box")
+        _wait(lambda: re.search(rf"{CLOCK} r\d+ takes t\d+", _text(page)), 60, "the event log")
+        _shot(page, tmp_path, "09-replay-slider", scroll_to="Clock")
+        viewer._seek(timeline.t_end)
+        _wait(lambda: "Run finished" in _text(page), 60, "the replay's summary")
+        assert any(r[0] == "completion rate (%)" for r in _rows(page, "Run finished"))
+        _shot(page, tmp_path, "10-replay-summary", scroll_to="Run finished")
+    finally:
+        viewer.stop()
