@@ -280,7 +280,7 @@ class AlarmBook:
     """Alarms seen in the frames, open ones first; an acknowledged alarm stays acknowledged;
     a closed one (done or dropped) is kept for ``keep_closed`` more rows."""
 
-    def __init__(self, keep_closed: int = 5):
+    def __init__(self, keep_closed: int = 3):
         self.keep_closed = keep_closed
         self._open: dict[int, Any] = {}  # task id -> last TaskFrame
         self._closed: deque[Any] = deque(maxlen=keep_closed)
@@ -355,7 +355,7 @@ def alarms_markdown(rows: Sequence[AlarmRow]) -> str:
     head = "| alarm | point | age | deadline | robot | ack |\n|---|---|---|---|---|---|\n"
     return head + "\n".join(
         f"| t{r.task} | {r.point} | {r.age} | {r.deadline} | {r.robot} | "
-        f"{'✓' if r.acknowledged else '**no**'} |"
+        f"{'✓' if r.acknowledged else ('**no**' if r.state != 'closed' else '–')} |"
         for r in rows
     )
 

@@ -7,18 +7,15 @@ position is projected through the browser's own camera (viser reports it) and th
 there must change between two screenshots taken with the plant paused, while every layer
 that moves besides the robots (tasks, paths, batteries, ghosts) is switched off.
 
-``GASTWIN_SCREENSHOT=docs/viewer.png python -m pytest tests/web_viewer/test_browser.py``
-also writes the README's screenshot.
+The README's screenshot comes from the console's test
+(:mod:`tests.web_viewer.test_console_browser`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import os
-import shutil
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,7 +28,6 @@ from web_viewer.app import LiveViewer
 from web_viewer.live import LiveRunner
 from web_viewer.scene import BODY_Z
 
-ROOT = Path(__file__).parents[2]
 GUI_READY = "document.body && document.body.innerText.includes('Raise alarm')"
 DISMISS_NOTICE = """(() => {
   const found = [...document.querySelectorAll('div')].filter(
@@ -231,9 +227,6 @@ def test_live_view_renders_moves_takes_alarms_and_serves_late_browsers(tmp_path)
         png = page.screenshot_png()
         runner.set_paused(False)
         (tmp_path / "viewer.png").write_bytes(png)
-        target = os.environ.get("GASTWIN_SCREENSHOT")
-        if target:
-            shutil.copyfile(tmp_path / "viewer.png", ROOT / target)
         assert Image.open(tmp_path / "viewer.png").size[0] >= 1000
         assert runner.running and runner.plant.env.now > 0
     finally:

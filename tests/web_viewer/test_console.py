@@ -4,6 +4,7 @@ the live runner's restart and real speed (issue 16)."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import pytest
@@ -179,6 +180,9 @@ def test_the_alarm_book_lists_open_alarms_with_point_age_deadline_robot_and_ack(
     text = alarms_markdown(rows)
     assert text.splitlines()[0] == "| alarm | point | age | deadline | robot | ack |"
     assert "| t4 | p1 meter | 0:11:40 | 0:11:40 (late 0:01:40) | r3 | **no** |" in text
+    assert "| t6 | p2 tank | closed | 0:11:40 | – | ✓ |" in text
+    never = dataclasses.replace(rows[1], acknowledged=False)  # closed, never acknowledged
+    assert alarms_markdown([never]).endswith("| – | – |")
     book.update(Frame(900.0, (), ()))
     assert [r.task for r in book.rows(900.0, LABELS)] == [4]  # keep_closed = 1
     assert alarms_markdown([]) == "*no alarms*"
