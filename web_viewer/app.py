@@ -198,7 +198,7 @@ class LiveViewer(_Viewer):
 
     def _save_trace(self) -> None:
         runner = self.runner
-        if not getattr(runner, "keep_trace", False):
+        if not getattr(getattr(runner, "recorder", None), "keep", False):
             self.panel.note_summary("error: this run keeps no trace")
             return
         name = trace_file_name(runner.scenario.name, runner.seed, runner.policy_name)
@@ -219,6 +219,10 @@ class LiveViewer(_Viewer):
         runner.submit(run).add_done_callback(done)
 
     def _restart(self) -> None:
+        if not hasattr(self.runner, "restart"):  # a bus fleet: the master owns the run
+            self.panel.note_summary("error: the run belongs to the master control")
+            return
+
         def done(fut) -> None:
             err = fut.exception()
             if err is not None:
@@ -362,6 +366,9 @@ class ReplayViewer(_Viewer):
         if frame.finished and not self._summary_shown:
             self._summary_shown = True
             self.panel.show_summary(summary_markdown(self.timeline.run_metrics()))
+        elif self._summary_shown and not frame.finished:  # sought back from the end
+            self._summary_shown = False
+            self.panel.hide_summary()
         self.frames_shown += 1
         return frame
 

@@ -67,7 +67,10 @@ class LiveRunner:
 
     ``speed``: simulated seconds per wall second (``math.inf``: as fast as it goes, for
     benchmarks). ``frame_hz``: frames published per wall second (0: none). ``ghost_threshold_m``: a
-    robot's twin is drawn when it believes the robot more than this far off."""
+    robot's twin is drawn when it believes the robot more than this far off. ``keep_trace``:
+    keep the run's records in memory (what "save trace" writes; a few hundred bytes a record).
+    ``min_idle``: the share of each frame period the plant's thread sleeps even when it falls
+    behind, so that the web server's thread is served."""
 
     def __init__(
         self,

@@ -127,6 +127,9 @@ class Panel:
         self.summary.content = markdown
         self.summary_folder.visible = True
 
+    def hide_summary(self) -> None:
+        self.summary_folder.visible = False
+
     def note_summary(self, text: str) -> None:
         self.summary_note.content = text
 

@@ -316,5 +316,7 @@ def test_replay_console_slider_in_clock_format_log_and_summary(tmp_path, capsys,
         _wait(lambda: "Run finished" in _text(page), 60, "the replay's summary")
         assert any(r[0] == "completion rate (%)" for r in _rows(page, "Run finished"))
         _shot(page, tmp_path, "10-replay-summary", scroll_to="Run finished")
+        viewer._seek(timeline.t_start)  # back from the end: no summary
+        _wait(lambda: "Run finished" not in _text(page), 60, "the summary hidden")
     finally:
         viewer.stop()
