@@ -92,6 +92,20 @@ class _Viewer:
     def clients(self) -> int:
         return len(self.server.get_clients())
 
+    def _name_points_on_click(self, skip: Callable[[], bool] = lambda: False) -> None:
+        """A click on the map names the inspection point nearest to it (viser reports clicks,
+        not hovering); ``skip()`` true: leave that click to another callback."""
+
+        @self.server.scene.on_click()
+        def _named(event) -> None:
+            if skip():
+                return
+            ground = ray_to_ground(event.ray_origin, event.ray_direction)
+            point = None if ground is None else nearest_point(self.layout.points, *ground)
+            self.scene.name_point(point)
+
+        self._name_cb = _named
+
 
 class LiveViewer(_Viewer):
     """Serve ``runner``'s plant on ``host:port`` (port 0: a free one); with ``token``, only
@@ -146,6 +160,7 @@ class LiveViewer(_Viewer):
         self.panel.on_restart = self._restart
         self.panel.pick.on_update(lambda _e: self._picking(bool(self.panel.pick.value)))
         self._click_cb: Callable | None = None
+        self._name_points_on_click(skip=lambda: self._click_cb is not None)
         self._summary_shown = False
         self.saved: list[Path] = []  # the traces "save trace" wrote
         labels = self.layout.point_labels
@@ -331,6 +346,7 @@ class ReplayViewer(_Viewer):
             span=(timeline.t_start, timeline.t_end),
         )
         self.scene.build()
+        self._name_points_on_click()
         self.history = timeline.history()
         self.log_lines = replay_log_lines(timeline.events, self.layout.point_labels)
         self._log_times = [t for t, _ in self.log_lines]

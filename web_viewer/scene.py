@@ -134,6 +134,10 @@ class SceneView:
             "/pick/name", "", position=(0.0, 0.0, 0.5), anchor="top-center",
             font_screen_scale=1.2, visible=False,
         )  # fmt: skip
+        self._named = server.scene.add_label(
+            "/pick/named", "", position=(0.0, 0.0, 0.5), anchor="top-center",
+            font_screen_scale=1.2, visible=False,
+        )  # fmt: skip
         for name, on in self.layers.items():
             if not on:
                 self.set_layer(name, False)
@@ -323,6 +327,16 @@ class SceneView:
         self.layers[name] = on
         for node in self._layer_nodes[name]:
             node.visible = on
+
+    def name_point(self, point: int | None) -> None:
+        """Name the inspection point ``point`` on the map ("p17 valve"; None: no name)."""
+        if point is None:
+            self._named.visible = False
+            return
+        x, y = self.layout.points[point]
+        self._named.text = self.layout.point_labels[point]
+        self._named.position = (x, y - 1.8, 0.5)
+        self._named.visible = True
 
     def select_point(self, point: int | None) -> None:
         """Ring and name the inspection point picked for an alarm (None: hide them)."""

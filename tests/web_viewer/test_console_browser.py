@@ -1,4 +1,8 @@
-"""The operator's console (issue 16) in a real headless Chromium, one screenshot per feature.
+"""The operator's console (issue 16) in a real headless Chromium, one screenshot per feature:
+01 fleet table and robot labels, 02 legend, 03 alarm list (acknowledged) and the picked point
+named on the map, 03b a point named by a click on the map, 04 event log, 05 twin link and
+drift, 06 real speed and the falling-behind warning, 07 the run's summary (then save trace
+and restart), 08 a late browser; in replay, 09 the slider in h:mm:ss and 10 the summary.
 
 Each feature is checked on the page's text (the panel is HTML: fleet table rows, legend
 entries, alarm rows, log lines, the clock's h:mm:ss, the summary table) or, for what viser
@@ -153,6 +157,28 @@ def _labels_show(viewer: LiveViewer, runner: LiveRunner, page: Page) -> list[int
     return shown
 
 
+def _click_a_point(viewer: LiveViewer, page: Page) -> int:
+    """Click (in the browser) on the inspection point nearest the middle of the view."""
+    camera = next(iter(viewer.server.get_clients().values())).camera
+    width = page.evaluate("window.innerWidth")
+    scale = width / camera.image_width
+    best = None
+    for i, (wx, wy) in enumerate(viewer.layout.points):
+        uv = _project(camera, (wx, wy, 0.05))
+        if uv is None:
+            continue
+        off = math.hypot(uv[0] - camera.image_width * 0.4, uv[1] - camera.image_height * 0.5)
+        if best is None or off < best[0]:
+            best = (off, i, uv)
+    assert best is not None, "no inspection point in view"
+    _, point, (u, v) = best
+    x, y = u * scale, v * scale
+    page.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
+    for kind in ("mousePressed", "mouseReleased"):
+        page.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+    return point
+
+
 def test_live_console_fleet_legend_alarms_log_speed_twin_summary_and_late_join(tmp_path, chromium):
     scenario = with_overrides(
         load_scenario("gas_station"),
@@ -221,6 +247,12 @@ def test_live_console_fleet_legend_alarms_log_speed_twin_summary_and_late_join(t
         assert re.search(rf"{CLOCK} operator raises alarm t{task} at p17", log)
         assert re.search(rf"{CLOCK} r\d+ takes t\d+", log)
         _shot(page, tmp_path, "03-alarms-and-point-name", scroll_to="Alarms")
+
+        # a click on the map names the inspection point there
+        point = _click_a_point(viewer, page)
+        _wait(lambda: viewer.scene._named.visible, 30, "the clicked point's name on the map")
+        assert viewer.scene._named.text == viewer.layout.point_labels[point]
+        _shot(page, tmp_path, "03b-point-named-by-click")
         _shot(page, tmp_path, "04-event-log", scroll_to="Event log")
 
         # twin: a lossy link by default, its drift shown; ghosts appear between syncs

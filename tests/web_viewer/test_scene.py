@@ -116,6 +116,24 @@ def test_clicking_the_map_picks_the_nearest_inspection_point(viewer):
     assert viewer._click_cb is None
 
 
+def test_a_click_on_the_map_names_the_nearest_inspection_point(viewer):
+    wx, wy = viewer.layout.points[5]
+    viewer._name_cb(
+        SimpleNamespace(ray_origin=(wx, wy - 10.0, 10.0), ray_direction=(0.0, 1.0, -1.0))
+    )
+    named = viewer.scene._named
+    assert named.visible and named.text == viewer.layout.point_labels[5]
+    viewer._name_cb(  # far from every point: no name
+        SimpleNamespace(ray_origin=(-500.0, -500.0, 10.0), ray_direction=(0.0, 0.0, -1.0))
+    )
+    assert not named.visible
+    viewer.panel.pick.value = True  # picking for an alarm: the pick names it, not this
+    viewer._name_cb(
+        SimpleNamespace(ray_origin=(wx, wy - 10.0, 10.0), ray_direction=(0.0, 1.0, -1.0))
+    )
+    assert not named.visible
+
+
 def test_the_replay_viewer_draws_any_time_of_a_trace(tmp_path, capsys):
     from desim.cli import main as desim_main
 
