@@ -117,6 +117,12 @@ def main() -> int:
         metavar="LABEL=A,B,...",
         help="a row whose every seed is the mean of rows A, B, ... (e.g. training seeds)",
     )
+    p.add_argument(
+        "--labels",
+        default=None,
+        metavar="A,B,...",
+        help="tabulate only these loaded rows (default: every loaded row)",
+    )
     a = p.parse_args()
     seeds = parse_seeds(a.seeds)
     entries = [(e.partition("=")[0], e.partition("=")[2] or e) for e in a.entries]
@@ -125,7 +131,8 @@ def main() -> int:
     with ProcessPoolExecutor(a.workers) as pool:
         rows = list(pool.map(run_one, jobs))
     loaded = [r for f in a.load for r in json.loads(FsPath(f).read_text(encoding="utf-8"))]
-    rows = [r for r in loaded if r["seed"] in seeds] + rows
+    keep = set(a.labels.split(",")) if a.labels else None
+    rows = [r for r in loaded if r["seed"] in seeds and (keep is None or r["label"] in keep)] + rows
     for spec in a.pool:
         label, _, members = spec.partition("=")
         names = members.split(",")
@@ -144,7 +151,8 @@ def main() -> int:
         f"T = {load_scenario(a.scenario).horizon.horizon_slots} slots, mean ± 95 % CI. Made "
         f"{date.today()} with `python tools/heavy_table.py --scenario {a.scenario} --seeds "
         f"{a.seeds} --against {a.against}{''.join(' --load ' + f for f in a.load)}"
-        f"{''.join(' --pool ' + x for x in a.pool)}{''.join(' ' + e for e in a.entries)}`"
+        f"{''.join(' --pool ' + x for x in a.pool)}"
+        f"{' --labels ' + a.labels if a.labels else ''}{''.join(' ' + e for e in a.entries)}`"
         + (f" ({time.perf_counter() - t0:.0f} s wall, {a.workers} workers)." if jobs else "."),
         "",
         "| allocator | " + " | ".join(c for _, c, _ in COLUMNS) + " | act ms p50 | act ms p95 |",
