@@ -23,6 +23,8 @@ MAX_ITEMS = 1_000_000  # robots, tasks, waypoints, path cells
 MAX_TIME_S = 1e12
 MAX_ID = 2**53  # exact in a float: ids stay integers through any JSON reader
 _OPEN_STATES = {TaskState.WAITING.value, TaskState.ASSIGNED.value, TaskState.IN_SERVICE.value}
+_MOVING = {Status.TRAVELLING.value, Status.TO_DOCK.value}
+_DOCKED = {Status.QUEUED.value, Status.CHARGING.value}
 
 # fields of a robot record: (kind, may be None); kinds below
 _RECORD = {
@@ -226,11 +228,11 @@ def _robot(rs: Any, i: int, t: float) -> dict[str, Any]:
         _typed(rs[name], f"{where}.{name}", "coord", t, False)
     _typed(rs["battery_now_wh"], f"{where}.battery_now_wh", "nonneg", t, False)
     ends = {
-        "travelling": "leg_end_t",
-        "to_dock": "leg_end_t",
-        "inspecting": "service_end_t",
-        "charging": "charge_end_t",
-        "failed": "repair_end_t",
+        Status.TRAVELLING.value: "leg_end_t",
+        Status.TO_DOCK.value: "leg_end_t",
+        Status.INSPECTING.value: "service_end_t",
+        Status.CHARGING.value: "charge_end_t",
+        Status.FAILED.value: "repair_end_t",
     }
     if status in ends:
         end = values[ends[status]]
@@ -238,11 +240,11 @@ def _robot(rs: Any, i: int, t: float) -> dict[str, Any]:
             raise _fail(f"{where}.record.{ends[status]}", f"{end} for a robot {status} at t={t}")
     if values["next_fault_t"] < t:
         raise _fail(f"{where}.record.next_fault_t", f"{values['next_fault_t']} is before t={t}")
-    if status in ("travelling", "to_dock") and rs["path_waypoints"] is None:
+    if status in _MOVING and rs["path_waypoints"] is None:
         raise _fail(f"{where}.path_waypoints", f"a robot {status} without a path")
-    if status == "inspecting" and values["task"] is None:
+    if status == Status.INSPECTING.value and values["task"] is None:
         raise _fail(f"{where}.record.task", "a robot inspecting without a task")
-    if status in ("queued", "charging") and values["dock"] is None:
+    if status in _DOCKED and values["dock"] is None:
         raise _fail(f"{where}.record.dock", f"a robot {status} without a dock")
     return values
 
@@ -330,13 +332,13 @@ def check_snapshot_dict(data: Any) -> None:
         for j, rid in enumerate(_list(queue, f"dock_queues[{d}]")):
             _int(rid, f"dock_queues[{d}][{j}]", 0, n - 1)
             st = robots_data[rid]["status"]
-            if rid in docked or st not in ("queued", "charging") or robots[rid]["dock"] != d:
+            if rid in docked or st not in _DOCKED or robots[rid]["dock"] != d:
                 raise _fail(f"dock_queues[{d}][{j}]", f"robot {rid} ({st}) does not wait here")
-            if st == "charging" and j != 0:
+            if st == Status.CHARGING.value and j != 0:
                 raise _fail(f"dock_queues[{d}][{j}]", f"charging robot {rid} is not first")
             docked.add(rid)
     for i, rs in enumerate(robots_data):
-        if rs["status"] in ("queued", "charging") and i not in docked:
+        if rs["status"] in _DOCKED and i not in docked:
             raise _fail(f"robots[{i}].status", f"{rs['status']} but in no dock queue")
     counters = _pairs(data["counters"], "counters", _COUNTERS)
     c = {k: _typed(counters[k], f"counters.{k}", kind, t, False) for k, kind in _COUNTERS.items()}

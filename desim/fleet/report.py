@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from desim.records import TaskState
+from desim.records import Status, TaskState
 
 if TYPE_CHECKING:
     from desim.fleet.master import MasterCore
@@ -33,17 +33,17 @@ class Reports:
                 continue
             x, y = self.predict_xy(a, self.now)
             if a.fault or a.fatal:
-                status = "failed"
+                status = Status.FAILED.value
             elif a.charging:
-                status = "charging"
+                status = Status.CHARGING.value
             elif a.order_kind == "charge":
-                status = "to_dock"
+                status = Status.TO_DOCK.value
             elif a.order_kind == "task":
                 task = self.tasks.get(a.task) if a.task is not None else None
                 in_service = task is not None and task.state is TaskState.IN_SERVICE
-                status = "inspecting" if in_service else "travelling"
+                status = (Status.INSPECTING if in_service else Status.TRAVELLING).value
             else:
-                status = "idle"
+                status = Status.IDLE.value
             rest: list[list[float]] = []
             if a.path is not None and a.driving:
                 s = min(
