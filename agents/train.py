@@ -13,6 +13,7 @@ final checkpoint and the training time, and says when the step count is rounded.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -131,6 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.progress and not logging.getLogger("agents").isEnabledFor(logging.WARNING):
+        args = dataclasses.replace(args, progress=False)  # --quiet: no progress bar either
     if args.planned_steps != args.total_steps:
         print(
             f"note: --total-steps {args.total_steps} trains {args.planned_steps} steps: "

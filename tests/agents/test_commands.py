@@ -154,3 +154,23 @@ def test_total_steps_is_rounded_to_whole_iterations_and_the_command_says_so(tmp_
     assert "steps 128 in" in captured.out
     assert train_main([*small, "--total-steps", "128", "--out", str(tmp_path / "c")]) == 0
     assert "note:" not in capsys.readouterr().err  # a whole number of iterations: no note
+
+
+def test_quiet_turns_the_training_progress_bar_off(monkeypatch, capsys):
+    import agents.train as train_cli
+
+    seen = []
+
+    def fake_train(algo, args):
+        seen.append(args.progress)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(train_cli, "train", fake_train)
+    try:
+        assert train_cli.main(["--scenario", "tiny", "--total-steps", "512"]) == 2
+        assert train_cli.main(["--scenario", "tiny", "--total-steps", "512", "--quiet"]) == 2
+    finally:
+        from desim.options import configure_logging
+
+        configure_logging()
+    assert seen == [True, False]
