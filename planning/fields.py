@@ -40,21 +40,33 @@ def distance_field(grid: OccupancyGrid, source: Cell) -> np.ndarray:
     if not grid.passable[source[0], source[1]]:
         return np.full(grid.shape, np.inf)
     if kernels.NUMBA:
-        out, _ = field_and_parents(grid, i)
+        out, _ = field_and_codes(grid, i)
         return out.reshape(grid.shape)
     # directed=True: the matrix already holds both directions; it skips scipy's symmetrising.
     return dijkstra(grid.csgraph(), directed=True, indices=i).reshape(grid.shape)
 
 
-def field_and_parents(grid: OccupancyGrid, source: int) -> tuple[np.ndarray, np.ndarray]:
-    """Flat float64 field and uint8 parent codes (:mod:`planning.kernels`) of flat free cell
-    ``source``; needs numba."""
+def field_and_codes(
+    grid: OccupancyGrid, source: int, scratch: list[np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Flat float64 field and uint8 descent codes (:mod:`planning.kernels`) of flat free cell
+    ``source``; needs numba. ``scratch``: the search's two queues (:func:`field_scratch`),
+    reused between calls by a cache; grown in place when a search needs more room."""
     masks, offs, costs = _kernel_tables(grid)
     n = grid.height * grid.width
+    if scratch is None:
+        scratch = field_scratch(n)
     out = np.empty(n)
-    parents = np.empty(n, dtype=np.uint8)
-    kernels.field_tree(masks, offs, costs, source, grid.cell_m / 2.0, out, parents)
-    return out, parents
+    codes = np.empty(n, dtype=np.uint8)
+    while not kernels.field_tree(masks, offs, costs, source, out, codes, *scratch):
+        scratch[:] = field_scratch(4 * n)  # the bound: a cell enters a queue at most 4 times
+    return out, codes
+
+
+def field_scratch(size: int) -> list[np.ndarray]:
+    """The two queues of :func:`planning.kernels.field_tree` with room for ``size`` cells each
+    (a grid's cell count is enough for every map we know; the search asks for more if not)."""
+    return [np.empty(max(size, 16), dtype=np.int32), np.empty(max(size, 16), dtype=np.int32)]
 
 
 def _kernel_tables(grid: OccupancyGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -139,7 +151,7 @@ def path_from_field(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> Path
 
 
 DEFAULT_BUDGET_BYTES = 512 * 1024 * 1024
-_DECODED = 4  # whole float64 fields kept beside the parent codes for field() callers
+_DECODED = 4  # whole float64 fields kept beside the descent codes for field() callers
 _VALUES = 1 << 17  # single values remembered by DistanceCache.value (about 16 MiB)
 
 
@@ -148,7 +160,7 @@ class DistanceCache:
 
     The values are exactly those of :func:`distance_field` (scipy's dijkstra, bit for bit),
     so a run never depends on when a field was computed or dropped. With numba (the normal
-    case) a field is kept as its parent codes, one byte a cell (:mod:`planning.kernels`):
+    case) a field is kept as its descent codes, one byte a cell (:mod:`planning.kernels`):
     :meth:`value` and :meth:`path` decode what they read, :meth:`field` decodes a whole
     float64 array (the last few are kept). Without numba fields are kept as float64 arrays.
     When the kept fields exceed ``budget_bytes`` the least recently used go (the newest
@@ -169,20 +181,15 @@ class DistanceCache:
         self.evictions = 0
         self._values: dict[tuple[int, int, int, int], float] = {}
         self._trees = kernels.NUMBA
-        self._scratch: tuple[np.ndarray, ...] | None = None
+        self._scratch: tuple[list[np.ndarray], np.ndarray] | None = None
 
     # -- storage -------------------------------------------------------------------------------
-    def _work(self) -> tuple[np.ndarray, ...]:
-        """Scratch arrays of the kernels: a float64 memo (all NaN between calls), the touched
-        list, a stack and a chain buffer, one cell each."""
+    def _work(self) -> tuple[list[np.ndarray], np.ndarray]:
+        """Scratch arrays of the kernels: the search's (:func:`field_scratch`) and one of a
+        cell and more (a chain of codes, a descent)."""
         if self._scratch is None:
             n = self.grid.height * self.grid.width
-            self._scratch = (
-                np.full(n, np.nan),
-                np.empty(n, dtype=np.int64),
-                np.empty(n, dtype=np.int64),
-                np.empty(n + 1, dtype=np.int64),
-            )
+            self._scratch = (field_scratch(n), np.empty(n + 1, dtype=np.int64))
         return self._scratch
 
     def _entry(self, key: Cell) -> np.ndarray:
@@ -200,9 +207,9 @@ class DistanceCache:
         n = self.grid.height * self.grid.width
         if not self.grid.passable[key]:
             return self._store(key, np.full(n, kernels.NONE, dtype=np.uint8))
-        field, parents = field_and_parents(self.grid, self.grid.flat_index(key))
+        field, codes = field_and_codes(self.grid, self.grid.flat_index(key), self._work()[0])
         self._keep_decoded(key, field)
-        return self._store(key, parents)
+        return self._store(key, codes)
 
     def _store(self, cell: Cell, kept: np.ndarray) -> np.ndarray:
         kept.flags.writeable = False
@@ -266,7 +273,7 @@ class DistanceCache:
             return found
         _, offs, costs = _kernel_tables(self.grid)
         out = np.empty(kept.size)
-        kernels.decode_into(kept, offs, costs, out, self._work()[2])
+        kernels.decode_into(kept, offs, costs, out, self._work()[1])
         field = self._keep_decoded(key, out)
         self._shrink()
         return field
@@ -292,7 +299,7 @@ class DistanceCache:
             return float(kept[cell[0], cell[1]])
         _, offs, costs = _kernel_tables(self.grid)
         return kernels.value_at(
-            kept, offs, costs, int(cell[0]) * self.grid.width + int(cell[1]), self._work()[2]
+            kept, offs, costs, int(cell[0]) * self.grid.width + int(cell[1]), self._work()[1]
         )
 
     def distance(self, a: tuple[int, int], b: tuple[int, int]) -> float:
@@ -313,9 +320,9 @@ class DistanceCache:
         u = self.grid.flat_index(start)
         if kept[u] == kernels.NONE:
             return None
-        masks, offs, costs = _kernel_tables(self.grid)
-        memo, touched, stack, chain = self._work()
-        n = kernels.descend_tree(kept, masks, offs, costs, u, memo, touched, stack, chain)
+        offs = _kernel_tables(self.grid)[1]
+        chain = self._work()[1]
+        n = kernels.follow_codes(kept, offs, u, chain)
         return Path.from_flat_indices(self.grid, chain[:n])  # type: ignore[arg-type]
 
     @property

@@ -220,3 +220,17 @@ def test_cache_on_a_512_yard_matches_scipy():
             assert (got is None) == (want is None)
             if want is not None:
                 assert list(got.cells) == want
+
+
+@pytest.mark.skipif(not kernels.NUMBA, reason="the compiled search needs numba")
+def test_search_queues_that_run_out_of_room_are_grown_and_the_field_is_the_same():
+    from planning.fields import field_and_codes, field_scratch
+
+    grid = yard(5, side=60)
+    goal = Cell(*free_cells(grid)[0])
+    small = field_scratch(1)  # room for 16 cells: the search must ask for more
+    out, codes = field_and_codes(grid, grid.flat_index(goal), small)
+    assert small[0].size == 4 * grid.height * grid.width
+    assert np.array_equal(out.reshape(grid.shape), scipy_field(grid, goal))
+    again, codes_again = field_and_codes(grid, grid.flat_index(goal))
+    assert np.array_equal(again, out) and np.array_equal(codes_again, codes)
