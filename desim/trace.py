@@ -305,22 +305,86 @@ _FIELD_NAMES: dict[type[TraceEvent], tuple[str, ...]] = {
 }
 
 
+def _digits(name: str) -> int:
+    """Decimals a float field is written with: times (``t``, ``*_t``, ``*_s``) to ms."""
+    return 3 if name == "t" or name.endswith("_t") or name.endswith("_s") else 6
+
+
 def _round(name: str, value: Any) -> Any:
+    return _rounded(value, _digits(name))
+
+
+def _rounded(value: Any, digits: int) -> Any:
     if isinstance(value, float):
-        if name == "t" or name.endswith("_t") or name.endswith("_s"):
-            return round(value, 3)
-        return round(value, 6)
+        return round(value, digits)
     if isinstance(value, tuple):
-        return [_round(name, v) for v in value]
+        return [_rounded(v, digits) for v in value]
     return value
 
 
-def canonical_line(event: TraceEvent) -> str:
-    """One canonical JSON line (no newline) of a record."""
+def _reference_line(event: TraceEvent) -> str:
+    """:func:`canonical_line` by ``json.dumps`` of the rounded record (the definition; the
+    fast writer below must give the same bytes, tests/desim/test_trace_format.py)."""
     obj: dict[str, Any] = {"event": event.kind}
     for name in _FIELD_NAMES[type(event)]:
         obj[name] = _round(name, getattr(event, name))
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+_float_repr = float.__repr__
+_int_repr = int.__repr__
+_quote = json.encoder.encode_basestring_ascii  # what json.dumps writes a str with (ASCII)
+
+
+def _json_value(value: Any, digits: int) -> str:
+    """One field value as ``json.dumps`` writes its rounded form (floats rounded to
+    ``digits``, tuples as lists of rounded items, anything else through json itself)."""
+    kind = type(value)
+    if kind is float:
+        value = round(value, digits)
+        if value - value != 0.0:  # inf or nan: json.dumps(allow_nan=False) refuses them too
+            raise ValueError(f"Out of range float values are not JSON compliant: {value!r}")
+        return _float_repr(value)
+    if kind is int:
+        return _int_repr(value)
+    if kind is tuple:
+        return "[" + ",".join([_json_value(v, digits) for v in value]) + "]"
+    if kind is str:
+        return _quote(value)
+    if value is None:
+        return "null"
+    if kind is bool:
+        return "true" if value else "false"
+    # anything else (subclasses, lists): as the definition writes it
+    return json.dumps(
+        _rounded(value, digits), sort_keys=True, separators=(",", ":"), allow_nan=False
+    )
+
+
+def _line_layout(cls: type[TraceEvent]) -> tuple[str, tuple[tuple[str, str, int], ...]]:
+    """How a record of ``cls`` is written: its keys in sorted order (``event`` among them),
+    each with the text before its value, its field name and the decimals of its floats."""
+    keys = sorted((*_FIELD_NAMES[cls], "event"))
+    parts = []
+    for i, key in enumerate(keys):
+        lead = ("{" if i == 0 else ",") + _quote(key) + ":"
+        parts.append((lead, key, _digits(key)))
+    return _quote(cls.kind), tuple(parts)
+
+
+_LAYOUT = {cls: _line_layout(cls) for cls in EVENT_TYPES.values()}
+
+
+def canonical_line(event: TraceEvent) -> str:
+    """One canonical JSON line (no newline) of a record: ``json.dumps`` of the record with
+    sorted keys and rounded floats (:func:`_reference_line`), written field by field."""
+    kind, parts = _LAYOUT[type(event)]
+    out = []
+    for lead, name, digits in parts:
+        out.append(lead)
+        out.append(kind if name == "event" else _json_value(getattr(event, name), digits))
+    out.append("}")
+    return "".join(out)
 
 
 def read_trace(path: str | FsPath, check: Any = None) -> Iterator[TraceEvent]:

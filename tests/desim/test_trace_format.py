@@ -1,0 +1,74 @@
+"""The fast trace writer gives the bytes of its definition (json.dumps of the rounded record)."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from desim import trace
+from desim.trace import EVENT_TYPES, canonical_line, read_trace
+
+GOLDEN = Path(__file__).parent / "golden"
+
+floats = st.floats(allow_nan=False, allow_infinity=False) | st.sampled_from(
+    [0.0, -0.0, 1e-7, 0.0005, 0.0015, 2.675, 1e16, 123456.0004999, -3.5e-4]
+)
+texts = st.text(max_size=8) | st.sampled_from(["", 'q"uote', "back\\slash", "é", "\n"])
+
+
+def _values(annotation: str) -> st.SearchStrategy:
+    """Values of a field by its annotation (the records' annotations are strings)."""
+    if annotation.startswith("tuple"):
+        pair = st.tuples(floats, floats)
+        return st.lists(pair, max_size=5).map(tuple)
+    options = {"float": floats, "int": st.integers(-(10**6), 10**9), "bool": st.booleans()}
+    options["str"] = texts
+    parts = [p.strip() for p in annotation.split("|")]
+    strategies = [st.none() if p == "None" else options[p] for p in parts]
+    return st.one_of(*strategies)
+
+
+@st.composite
+def records(draw):
+    cls = draw(st.sampled_from(sorted(EVENT_TYPES.values(), key=lambda c: c.kind)))
+    values = {}
+    for f in dataclasses.fields(cls):
+        ann = f.type if isinstance(f.type, str) else typing.get_type_hints(cls)[f.name]
+        values[f.name] = draw(_values(str(ann)))
+    return cls(**values)
+
+
+@settings(max_examples=400, deadline=None)
+@given(records())
+def test_fast_writer_equals_json_dumps_of_the_rounded_record(ev):
+    assert canonical_line(ev) == trace._reference_line(ev)
+
+
+def test_ints_in_float_fields_and_subclasses_are_written_as_json_writes_them():
+    import numpy as np
+
+    ev = trace.LegEnd(3, 1, None, np.float64(0.1234567), 2, 0.5, True, False)
+    assert canonical_line(ev) == trace._reference_line(ev)
+    ev = trace.Sync(1.0, 2, True, float("1e300"), -0.0)
+    assert canonical_line(ev) == trace._reference_line(ev)
+
+
+@pytest.mark.parametrize("bad", [float("inf"), float("-inf"), float("nan")])
+def test_non_finite_floats_are_refused_like_json_does(bad):
+    ev = trace.Assigned(1.0, 0, 1, bad)
+    with pytest.raises(ValueError):
+        trace._reference_line(ev)
+    with pytest.raises(ValueError):
+        canonical_line(ev)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_golden_records_are_written_back_to_their_lines(seed):
+    path = GOLDEN / f"tiny_seed{seed}.jsonl"
+    lines = path.read_text().splitlines()
+    assert [canonical_line(ev) for ev in read_trace(path)] == lines
