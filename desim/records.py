@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -97,7 +98,7 @@ class RobotRecord:
     next_cell: Cell | None = None
     # travel
     path: Path | None = None
-    path_cells: tuple[Cell, ...] = ()
+    path_cells: Sequence[Cell] = ()
     leg_speed_mps: float = 0.0
     leg_wh_per_m: float = 0.0
     leg_stop_m: float = 0.0

@@ -20,7 +20,7 @@ from .fields import (
 )
 from .grid import MOVES, Cell, OccupancyGrid
 from .movingai import ScenarioRow, parse_map, read_map, read_scen, write_map
-from .paths import Path
+from .paths import CellRoute, Path
 from .search import astar, astar_length
 from .smoothing import smooth_path
 from .tours import patrol_tour, point_graph, tour_length_m
@@ -41,15 +41,16 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "MOVES",
-    "PLANNERS",
     "Cell",
+    "CellRoute",
     "CheckReport",
     "ClearanceChecker",
     "DistanceCache",
+    "MOVES",
     "MapFormatError",
     "OccupancyGrid",
     "OmplPlanner",
+    "PLANNERS",
     "Path",
     "RowCheck",
     "ScenarioRow",

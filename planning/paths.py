@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from itertools import repeat
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, overload
 
 import numpy as np
 
@@ -29,11 +29,61 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+class CellRoute(Sequence[Cell]):
+    """The cells of a route given as flat indices (``row * width + col``), as a read-only
+    sequence of :class:`Cell`, each made when it is read: a plant reads one or two cells of a
+    leg of hundreds. Equal to any sequence of the same cells (a tuple, a list, another route).
+    """
+
+    __slots__ = ("_rows", "_cols")
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray) -> None:
+        self._rows = rows
+        self._cols = cols
+
+    def __len__(self) -> int:
+        return int(self._rows.size)
+
+    @overload
+    def __getitem__(self, i: int) -> Cell: ...
+    @overload
+    def __getitem__(self, i: slice) -> tuple[Cell, ...]: ...
+    def __getitem__(self, i: int | slice) -> Cell | tuple[Cell, ...]:
+        if isinstance(i, slice):
+            return self._cells(self._rows[i], self._cols[i])
+        return Cell(int(self._rows[i]), int(self._cols[i]))
+
+    def __iter__(self) -> Iterator[Cell]:
+        return iter(self._cells(self._rows, self._cols))
+
+    @staticmethod
+    def _cells(rows: np.ndarray, cols: np.ndarray) -> tuple[Cell, ...]:
+        # tuple.__new__ straight from C: a Cell each without NamedTuple's Python __new__
+        pairs = zip(rows.tolist(), cols.tolist(), strict=True)
+        return tuple(map(tuple.__new__, repeat(Cell), pairs))
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, CellRoute):
+            return np.array_equal(self._rows, other._rows) and np.array_equal(
+                self._cols, other._cols
+            )
+        if isinstance(other, Sequence) and not isinstance(other, str):
+            return tuple(self) == tuple(other)
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(tuple(self))
+
+    def __repr__(self) -> str:
+        return f"CellRoute(n={len(self)})"
+
+
 @dataclass(frozen=True, eq=False)
 class Path:
     """A polyline of ``n >= 1`` waypoints in metres.
 
-    ``cells`` is the sequence of grid cells the route visits (empty for a continuous path);
+    ``cells`` is the sequence of grid cells the route visits (empty for a continuous path):
+    a tuple, or a :class:`CellRoute` for paths made from flat indices (searches, descents);
     for a path made by :meth:`from_cells` it matches the waypoints one to one, but after
     :meth:`simplified`, :meth:`prepend` or smoothing it is only the route's cell sequence.
     ``length_m`` and ``cumulative`` (arc length in metres at each waypoint) are computed from
@@ -42,7 +92,7 @@ class Path:
     """
 
     waypoints: np.ndarray
-    cells: tuple[Cell, ...] = ()
+    cells: Sequence[Cell] = ()
     length_m: float = field(init=False)
     cumulative: np.ndarray = field(init=False, repr=False)
 
@@ -71,22 +121,22 @@ class Path:
     def from_flat_indices(cls, grid: OccupancyGrid, chain: Sequence[int]) -> Path:
         """:meth:`from_cells` of the cells at flat indices ``chain`` (``row * W + col``).
 
-        The same waypoints, bit for bit, built with a few array operations instead of one
-        Python tuple per cell (the way descents and searches produce paths)."""
+        The same waypoints, bit for bit, built with a few array operations; the cells are a
+        :class:`CellRoute` (made when read)."""
         idx = np.asarray(chain, dtype=np.int64)
         rows, cols = np.divmod(idx, grid.width)
         wp = np.empty((idx.size, 2), dtype=np.float64)
         wp[:, 0] = (cols + 0.5) * grid.cell_m
         wp[:, 1] = (rows + 0.5) * grid.cell_m
-        # tuple.__new__ straight from C: a Cell each without NamedTuple's Python __new__
-        pairs = zip(rows.tolist(), cols.tolist(), strict=True)
-        cells = tuple(map(tuple.__new__, repeat(Cell), pairs))
-        return cls._trusted(wp, cells)
+        path = cls._trusted(wp, CellRoute(_readonly(rows), _readonly(cols)))
+        object.__setattr__(path, "_grid_route", True)  # one cell a waypoint, unit steps
+        return path
 
     @classmethod
-    def _trusted(cls, wp: np.ndarray, cells: tuple[Cell, ...]) -> Path:
+    def _trusted(cls, wp: np.ndarray, cells: Sequence[Cell]) -> Path:
         """A Path of finite (n, 2) float64 ``wp`` (taken, not copied) and a tuple of
-        :class:`Cell`: what ``__init__`` computes, without re-checking or converting."""
+        :class:`Cell` (or a :class:`CellRoute`): what ``__init__`` computes, without
+        re-checking or converting."""
         self = object.__new__(cls)
         seg = np.hypot(*np.diff(wp, axis=0).T) if wp.shape[0] > 1 else np.zeros(0)
         cum = np.concatenate(([0.0], np.cumsum(seg)))
@@ -145,15 +195,17 @@ class Path:
     def position_at(self, s: float) -> tuple[float, float]:
         """Position ``(x, y)`` in metres at arc length ``s`` metres (clamped to the path)."""
         cum = self._cum_list
-        wp = self._wp_list
+        wp = self.waypoints
         i = bisect.bisect_right(cum, s) - 1
         if i < 0:
-            return (wp[0][0], wp[0][1])
+            x, y = wp[0].tolist()
+            return (x, y)
         if i >= len(cum) - 1:
-            return (wp[-1][0], wp[-1][1])
+            x, y = wp[-1].tolist()
+            return (x, y)
         c0 = cum[i]
         t = (s - c0) / (cum[i + 1] - c0)  # > 0 length: bisect_right skips empty segments
-        (x0, y0), (x1, y1) = wp[i], wp[i + 1]
+        x0, y0, x1, y1 = wp[i : i + 2].ravel().tolist()  # two points: no list of all of them
         return (x0 + t * (x1 - x0), y0 + t * (y1 - y0))
 
     def positions_at(self, s: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -224,6 +276,8 @@ class Path:
         n = wp.shape[0]
         if n < 3:
             return wp
+        if self.__dict__.get("_grid_route") and 1e-12 <= tol <= 0.5:
+            return self._simplified_grid_route()
         step = wp[1:] - wp[:-1]  # step[i] = wp[i+1] - wp[i]
         v = step[1:]  # from each interior waypoint to its successor
         v_norm = np.hypot(v[:, 0], v[:, 1])
@@ -240,6 +294,27 @@ class Path:
         if kept_idx.size and last[0] == wp[-1, 0] and last[1] == wp[-1, 1]:
             return wp[np.concatenate(([0], kept_idx))]
         return wp[np.concatenate(([0], kept_idx, [n - 1]))]
+
+    def _simplified_grid_route(self) -> np.ndarray:
+        """:meth:`simplified_waypoints` of a path through adjacent grid cells, one waypoint a
+        cell (:meth:`from_flat_indices`): the rule keeps exactly the cells where the step
+        changes, for any ``tol`` in [1e-12, 0.5]. On a straight or diagonal run the cross
+        product of the rule is zero or a few ulps of its scale (the run's cells are equally
+        spaced), far below ``tol`` times it; where the step turns by 45 degrees or more it is
+        at least ``sin 45`` times its scale;
+        consecutive cells differ, so no segment is empty. Any other chain (a repeat, a jump)
+        goes through the general rule."""
+        route = self.cells
+        assert isinstance(route, CellRoute)
+        dr, dc = np.diff(route._rows), np.diff(route._cols)
+        if not (
+            (np.abs(dr) <= 1).all() and (np.abs(dc) <= 1).all() and ((dr != 0) | (dc != 0)).all()
+        ):
+            object.__setattr__(self, "_grid_route", False)
+            return self.simplified_waypoints()
+        turns = np.flatnonzero((dr[1:] != dr[:-1]) | (dc[1:] != dc[:-1])) + 1
+        n = self.waypoints.shape[0]
+        return self.waypoints[np.concatenate(([0], turns, [n - 1]))]
 
     @staticmethod
     def _kept(u: np.ndarray, v: np.ndarray, v_norm: np.ndarray, tol: float) -> np.ndarray:

@@ -234,3 +234,36 @@ def test_search_queues_that_run_out_of_room_are_grown_and_the_field_is_the_same(
     assert np.array_equal(out.reshape(grid.shape), scipy_field(grid, goal))
     again, codes_again = field_and_codes(grid, grid.flat_index(goal))
     assert np.array_equal(again, out) and np.array_equal(codes_again, codes)
+
+
+def test_grid_route_simplification_is_the_rule_and_cells_are_a_lazy_route():
+    from planning import CellRoute
+
+    grid = yard(8, side=70, density=0.3)
+    cache = DistanceCache(grid)
+    cells = free_cells(grid)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        a, b = (Cell(*cells[i]) for i in rng.choice(len(cells), 2, replace=False))
+        path = cache.path(a, b)
+        if path is None:
+            continue
+        assert isinstance(path.cells, CellRoute)
+        want = Path.from_cells(grid, list(path.cells))
+        assert path.cells == want.cells and tuple(path.cells) == want.cells
+        assert path.cells[-1] == want.cells[-1] and path.cells[1:3] == want.cells[1:3]
+        assert np.array_equal(path.waypoints, want.waypoints)
+        assert path.length_m == want.length_m
+        for tol in (1e-9, 1e-6):
+            assert np.array_equal(path.simplified_waypoints(tol), reference_simplified(want, tol))
+        for s in rng.uniform(-1.0, path.length_m + 1.0, 5).tolist():
+            assert path.position_at(s) == want.position_at(s)
+            assert type(path.position_at(s)[0]) is float
+
+
+def test_a_chain_with_a_jump_or_a_repeat_is_simplified_by_the_general_rule():
+    grid = OccupancyGrid(np.ones((6, 6), dtype=bool))
+    for chain in ([0, 1, 1, 2, 8], [0, 2, 4, 10], [0, 7, 14, 15]):
+        path = Path.from_flat_indices(grid, chain)
+        ref = reference_simplified(Path.from_cells(grid, list(path.cells)))
+        assert np.array_equal(path.simplified_waypoints(), ref)
