@@ -8,7 +8,7 @@ it. Times in the result are minutes where the name says ``_min``, energies Wh, l
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from desim.queues import EnergyDeficit
@@ -140,91 +140,112 @@ class MetricsFold:
             since = self._busy_since.pop(robot, self.start.t if self.start is not None else t)
             self.busy_s += t - since
 
-    def feed(self, ev: TraceEvent) -> None:  # noqa: C901 - one branch per record kind reads best
+    def feed(self, ev: TraceEvent) -> None:
+        """Fold one record in (one handler per record kind, found by its type)."""
         self.events += 1
         self._advance(ev.t)
-        if isinstance(ev, LegStart | InspectStart | ChargeStart):
-            self._busy(ev.robot, ev.t, True)
-            if isinstance(ev, ChargeStart):
-                self.charges[ev.robot] = self.charges.get(ev.robot, 0) + 1
-        elif isinstance(ev, LegEnd | InspectEnd | ChargeEnd):
-            self._busy(ev.robot, ev.t, False)
-        if isinstance(ev, TaskArrived):
-            self.generated += 1
-            self._ready_t.append(ev.t + ev.service_s)
-            self.tasks[ev.task] = [ev.t, ev.priority, ev.emergent, ev.deadline_t, None]
-            self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
-            self.emergent += int(ev.emergent)
-            self._q[ev.priority - 1] += 1
-            self._backlog += 1
-        elif isinstance(ev, TaskCarried):  # open at the snapshot a resumed run started from
-            self.carried += 1
-            self.generated += 1
-            self.tasks[ev.task] = [
-                ev.arrival_t,
-                ev.priority,
-                ev.emergent,
-                ev.deadline_t,
-                ev.start_t,
-            ]
-            self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
-            self.emergent += int(ev.emergent)
-            self._q[ev.priority - 1] += int(ev.state == "waiting")
-            self._backlog += 1
-            if ev.start_t is not None:  # its wait happened before the resumed run: count it
-                self.started += 1
-                self.wait_sum += ev.start_t - ev.arrival_t
-        elif isinstance(ev, Assigned):
-            self._q[self.tasks[ev.task][1] - 1] -= 1
-        elif isinstance(ev, Requeued):
-            self._q[self.tasks[ev.task][1] - 1] += 1
-        elif isinstance(ev, InspectStart):
-            info = self.tasks[ev.task]
-            if info[4] is None:
-                info[4] = ev.t
-                self.started += 1
-                self.wait_sum += ev.t - info[0]
-        elif isinstance(ev, InspectEnd):
-            self._energy(ev.t, ev.energy_wh)
-            if ev.completed:
-                arrival, priority, emergent, deadline, _ = self.tasks.pop(ev.task)
-                self.completed += 1
-                self.by_priority[priority][1] += 1
-                self.flow_sum += ev.t - arrival
-                self.makespan = max(self.makespan, ev.t)
-                self._backlog -= 1
-                self.emergent_resolved += int(emergent)
-                if emergent and (deadline is None or ev.t <= deadline):
-                    self.emergent_on_time += 1
-        elif isinstance(ev, LegEnd):
-            self._energy(ev.t, ev.energy_wh)
-            self.distance += ev.distance_m
-        elif isinstance(ev, IdleEnd):
-            self._energy(ev.t, ev.energy_wh)
-        elif isinstance(ev, ChargeEnd):
-            self.charged += ev.energy_in_wh
-        elif isinstance(ev, Dropped):
-            info = self.tasks.pop(ev.task)
-            self.dropped += 1
-            self.dropped_flow_sum += ev.t - info[0]
-            self.emergent_resolved += int(info[2])
-            self._q[info[1] - 1] -= 1
+        handler = _HANDLERS.get(type(ev))
+        if handler is None:  # no metric reads it (sync), or a subclass of a record kind
+            handler = _handler_of(type(ev))
+        if handler is not None:
+            handler(self, ev)
+
+    def _leg_start(self, ev: LegStart) -> None:
+        self._busy(ev.robot, ev.t, True)
+
+    def _inspect_start(self, ev: InspectStart) -> None:
+        self._busy(ev.robot, ev.t, True)
+        info = self.tasks[ev.task]
+        if info[4] is None:
+            info[4] = ev.t
+            self.started += 1
+            self.wait_sum += ev.t - info[0]
+
+    def _charge_start(self, ev: ChargeStart) -> None:
+        self._busy(ev.robot, ev.t, True)
+        self.charges[ev.robot] = self.charges.get(ev.robot, 0) + 1
+
+    def _leg_end(self, ev: LegEnd) -> None:
+        self._busy(ev.robot, ev.t, False)
+        self._energy(ev.t, ev.energy_wh)
+        self.distance += ev.distance_m
+
+    def _inspect_end(self, ev: InspectEnd) -> None:
+        self._busy(ev.robot, ev.t, False)
+        self._energy(ev.t, ev.energy_wh)
+        if ev.completed:
+            arrival, priority, emergent, deadline, _ = self.tasks.pop(ev.task)
+            self.completed += 1
+            self.by_priority[priority][1] += 1
+            self.flow_sum += ev.t - arrival
+            self.makespan = max(self.makespan, ev.t)
             self._backlog -= 1
-        elif isinstance(ev, Decided):
-            self.decisions += 1
-        elif isinstance(ev, Fault):
-            self.faults += 1
-        elif isinstance(ev, Preempted):
-            self.preempted += 1
-        elif isinstance(ev, RunStart):
-            self.start = ev
-            self._q = [0] * ev.levels
-            self._q_area = [0.0] * ev.levels
-            self._deficit = EnergyDeficit(ev.budget_wh_per_slot, ev.slot_s)
-            self._deficit.slot = int(ev.t // ev.slot_s)  # a resumed run starts mid-horizon
-            self._last_t = ev.t
-        elif isinstance(ev, RunEnd):
-            self.end_t = ev.t
+            self.emergent_resolved += int(emergent)
+            if emergent and (deadline is None or ev.t <= deadline):
+                self.emergent_on_time += 1
+
+    def _charge_end(self, ev: ChargeEnd) -> None:
+        self._busy(ev.robot, ev.t, False)
+        self.charged += ev.energy_in_wh
+
+    def _task_arrived(self, ev: TaskArrived) -> None:
+        self.generated += 1
+        self._ready_t.append(ev.t + ev.service_s)
+        self.tasks[ev.task] = [ev.t, ev.priority, ev.emergent, ev.deadline_t, None]
+        self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
+        self.emergent += int(ev.emergent)
+        self._q[ev.priority - 1] += 1
+        self._backlog += 1
+
+    def _task_carried(self, ev: TaskCarried) -> None:
+        """Open at the snapshot a resumed run started from."""
+        self.carried += 1
+        self.generated += 1
+        self.tasks[ev.task] = [ev.arrival_t, ev.priority, ev.emergent, ev.deadline_t, ev.start_t]
+        self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
+        self.emergent += int(ev.emergent)
+        self._q[ev.priority - 1] += int(ev.state == "waiting")
+        self._backlog += 1
+        if ev.start_t is not None:  # its wait happened before the resumed run: count it
+            self.started += 1
+            self.wait_sum += ev.start_t - ev.arrival_t
+
+    def _assigned(self, ev: Assigned) -> None:
+        self._q[self.tasks[ev.task][1] - 1] -= 1
+
+    def _requeued(self, ev: Requeued) -> None:
+        self._q[self.tasks[ev.task][1] - 1] += 1
+
+    def _idle_end(self, ev: IdleEnd) -> None:
+        self._energy(ev.t, ev.energy_wh)
+
+    def _dropped(self, ev: Dropped) -> None:
+        info = self.tasks.pop(ev.task)
+        self.dropped += 1
+        self.dropped_flow_sum += ev.t - info[0]
+        self.emergent_resolved += int(info[2])
+        self._q[info[1] - 1] -= 1
+        self._backlog -= 1
+
+    def _decided(self, ev: Decided) -> None:
+        self.decisions += 1
+
+    def _fault(self, ev: Fault) -> None:
+        self.faults += 1
+
+    def _preempted(self, ev: Preempted) -> None:
+        self.preempted += 1
+
+    def _run_start(self, ev: RunStart) -> None:
+        self.start = ev
+        self._q = [0] * ev.levels
+        self._q_area = [0.0] * ev.levels
+        self._deficit = EnergyDeficit(ev.budget_wh_per_slot, ev.slot_s)
+        self._deficit.slot = int(ev.t // ev.slot_s)  # a resumed run starts mid-horizon
+        self._last_t = ev.t
+
+    def _run_end(self, ev: RunEnd) -> None:
+        self.end_t = ev.t
 
     def result(self, end_t: float | None = None) -> dict[str, Any]:
         """The metrics dictionary (see METRIC_LABELS for the headline ones). ``end_t``: where
@@ -296,6 +317,35 @@ class MetricsFold:
             "preempted": self.preempted,
             "events": self.events,
         }
+
+
+_HANDLERS: dict[type, Callable[[MetricsFold, Any], None]] = {
+    LegStart: MetricsFold._leg_start,
+    InspectStart: MetricsFold._inspect_start,
+    ChargeStart: MetricsFold._charge_start,
+    LegEnd: MetricsFold._leg_end,
+    InspectEnd: MetricsFold._inspect_end,
+    ChargeEnd: MetricsFold._charge_end,
+    TaskArrived: MetricsFold._task_arrived,
+    TaskCarried: MetricsFold._task_carried,
+    Assigned: MetricsFold._assigned,
+    Requeued: MetricsFold._requeued,
+    IdleEnd: MetricsFold._idle_end,
+    Dropped: MetricsFold._dropped,
+    Decided: MetricsFold._decided,
+    Fault: MetricsFold._fault,
+    Preempted: MetricsFold._preempted,
+    RunStart: MetricsFold._run_start,
+    RunEnd: MetricsFold._run_end,
+}
+
+
+def _handler_of(kind: type) -> Callable[[MetricsFold, Any], None] | None:
+    """The handler of the nearest record kind ``kind`` derives from (None: none, e.g. sync)."""
+    for base in kind.__mro__[1:]:
+        if base in _HANDLERS:
+            return _HANDLERS[base]
+    return None
 
 
 def pct(part: int, whole: int) -> float:
