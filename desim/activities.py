@@ -319,8 +319,10 @@ class Activities:
         task.robot = None
         self.queue.push(task)
         self.recorder.emit(Requeued(self.env.now, task.id, reason, task.remaining_s))
+        now = self.env.now
         for o in self.robots:  # a task back in Q ends every "wait"
-            o.hold_until_t = min(o.hold_until_t, self.env.now)
+            if o.hold_until_t > now:
+                o.hold_until_t = now
 
     def _interrupt_task(self: Simulation, r: RobotRecord) -> Task | None:
         """Stop the task work of ``r`` part way; the task is left ready to requeue."""

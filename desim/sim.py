@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import simpy
 
 from desim.activities import Activities
@@ -48,7 +49,19 @@ from desim.trace import (
     TaskCarried,
 )
 
-__all__ = ["Estimates", "Simulation"]
+__all__ = ["Estimates", "Simulation", "point_cdf"]
+
+
+def point_cdf(p: list[float]) -> np.ndarray:
+    """The table ``numpy.random.Generator.choice(len(p), p=p)`` draws from: it takes the
+    cumulative sum of ``p`` divided by its last entry and returns the index where one
+    ``random()`` draw falls (``searchsorted(..., side="right")``). Drawing with it gives the
+    same index and leaves the generator in the same state (tests/desim/test_hot_path.py),
+    without the checks and the sum over every point that ``choice`` repeats at each call."""
+    cdf = np.asarray(p, dtype=np.float64).cumsum()
+    cdf /= cdf[-1]
+    cdf.flags.writeable = False
+    return cdf
 
 
 @dataclass(frozen=True)
@@ -113,6 +126,7 @@ class Simulation(Activities, Epochs):
         )
         weights = [p.weight for p in self.station.points]
         self._point_p = [w / sum(weights) for w in weights]  # inspection weights, normalised once
+        self._point_cdf = point_cdf(self._point_p)
         self.next_task_id = 0
         self.next_routine_t = math.inf
         self.next_emergent_t = math.inf
@@ -269,7 +283,8 @@ class Simulation(Activities, Epochs):
         name = "emergent" if emergent else "routine"
         gen = self.rng[name]
         points = self.station.points
-        point = points[int(gen.choice(len(points), p=self._point_p))]
+        # gen.choice(len(points), p=self._point_p), without checking and summing p each time
+        point = points[int(self._point_cdf.searchsorted(gen.random(), side="right"))]
         tasks = self.scenario.tasks
         if emergent:
             kind = "alarm"
@@ -318,7 +333,8 @@ class Simulation(Activities, Epochs):
         )
         self._watch_deadline(task)
         for r in self.robots:  # a new task ends every "wait"
-            r.hold_until_t = min(r.hold_until_t, now)
+            if r.hold_until_t > now:
+                r.hold_until_t = now
         if emergent and sc.preempt and not self._idle_robots():
             self._request_preemption(task)
         return task
