@@ -102,17 +102,30 @@ def run_plant(
     return PlantRun(wall, cpu, events_processed(sim.env), rec.count, sim.env.now, size)
 
 
+def ready_station(sc: Scenario) -> StationMap:
+    """A station with every distance field the plant can read already computed (each point's
+    and dock's, and the nearest-dock table). ``build_station`` computes fields on first use;
+    before it did, it computed all of them, and this benchmark built its stations outside
+    the timing to time the plant, not the station. Warming them keeps that definition: the
+    per-event figures do not depend on which fields a run happens to need first."""
+    station = build_station(sc)
+    station.distances.precompute([p.cell for p in station.points] + list(station.docks))
+    station.dock_distance(station.docks[0])
+    return station
+
+
 def run_plant_seeds(
     sc: Scenario, tmp: FsPath, min_wall: float, min_runs: int, traced: bool
 ) -> list[PlantRun]:
     """Seeds 1, 2, ... until the runs took ``min_wall`` seconds and there are ``min_runs``.
 
-    Each run gets a station of its own, built outside the timing: the station's caches (paths)
-    fill as a run goes, so sharing one would make every run faster than the one before it."""
+    Each run gets a station of its own, built and warmed outside the timing
+    (:func:`ready_station`): its caches (single distance values) fill as a run goes, so
+    sharing one would make every run faster than the one before it."""
     runs: list[PlantRun] = []
     while sum(r.wall_s for r in runs) < min_wall or len(runs) < min_runs:
         seed = len(runs) + 1
-        station = build_station(sc)
+        station = ready_station(sc)
         runs.append(run_plant(sc, seed, station, tmp / f"plant_{seed}.jsonl", traced))
     return runs
 
@@ -186,7 +199,7 @@ def bench_events(sc: Scenario, tmp: FsPath, args: argparse.Namespace) -> float:
 
 def profile_plant(sc: Scenario, tmp: FsPath, n_runs: int) -> None:
     """cProfile of the same plant runs, top entries by cumulative and by own time, to stderr."""
-    stations = [build_station(sc) for _ in range(n_runs)]
+    stations = [ready_station(sc) for _ in range(n_runs)]
     prof = cProfile.Profile()
     prof.enable()
     for seed, station in enumerate(stations, 1):
@@ -206,8 +219,8 @@ def bench_complex(tmp: FsPath, slots: int) -> None:
         **{"robots.count": 20, "horizon.horizon_slots": slots},
     )
     t0 = time.perf_counter()
-    station = build_station(sc)
-    print(f"station build gas_station_complex: {time.perf_counter() - t0:.3f} s")
+    station = ready_station(sc)
+    print(f"station build gas_station_complex (fields included): {time.perf_counter() - t0:.3f} s")
     run = run_plant(sc, 1, station, tmp / "complex.jsonl")
     print(
         f"gas_station_complex 20 robots {slots} slots x {sc.horizon.slot_s:g} s: "
@@ -232,13 +245,14 @@ class MemoryRun:
 def memory_run(base: Scenario, days: float, trace: FsPath) -> MemoryRun:
     """Traced memory of one greedy run of ``days`` with the trace streamed to ``trace``.
 
-    The station is built just before tracing starts: its distance fields do not depend on the
-    horizon, but what its caches gain during the run is counted. ``left``: traced memory still
+    The station is built and warmed (:func:`ready_station`) just before tracing starts: its
+    distance fields do not depend on the horizon, but what its caches gain during the run is
+    counted. ``left``: traced memory still
     allocated after the run (the plant is still referenced); ``live``: the same after
     ``gc.collect()``, which also empties CPython's free lists of small objects, less the
     snapshot kept for :func:`bench_memory`."""
     sc = with_overrides(base, **{"horizon.horizon_slots": round(days * 1440)})
-    station = build_station(sc)
+    station = ready_station(sc)
     gc.collect()
     tracemalloc.start()
     t0 = time.perf_counter()
@@ -311,6 +325,9 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     build_station(sc)
     print(f"station build gas_station: {time.perf_counter() - t0:.3f} s")
+    t0 = time.perf_counter()
+    ready_station(sc)  # the first one also loads the compiled kernels (numba's cache)
+    print(f"station build gas_station with its fields: {time.perf_counter() - t0:.3f} s")
     with tempfile.TemporaryDirectory(prefix="gastwin-bench-") as tmp_name:
         tmp = FsPath(tmp_name)
         ratio = bench_events(sc, tmp, args)
