@@ -348,7 +348,7 @@ def _json_value(value: Any, digits: int) -> str:
     if kind is int:
         return _int_repr(value)
     if kind is tuple:
-        return "[" + ",".join([_json_value(v, digits) for v in value]) + "]"
+        return "[" + ",".join([_json_item(v, digits) for v in value]) + "]"
     if kind is str:
         return _quote(value)
     if value is None:
@@ -359,6 +359,17 @@ def _json_value(value: Any, digits: int) -> str:
     return json.dumps(
         _rounded(value, digits), sort_keys=True, separators=(",", ":"), allow_nan=False
     )
+
+
+def _json_item(value: Any, digits: int) -> str:
+    """An item of a tuple: a pair of floats (a waypoint) written at once, else as a value."""
+    if type(value) is tuple and len(value) == 2:
+        x, y = value
+        if type(x) is float and type(y) is float:
+            x, y = round(x, digits), round(y, digits)
+            if x - x == 0.0 and y - y == 0.0:  # finite (else the error below)
+                return "[" + _float_repr(x) + "," + _float_repr(y) + "]"
+    return _json_value(value, digits)
 
 
 def _line_layout(cls: type[TraceEvent]) -> tuple[str, tuple[tuple[str, str, int], ...]]:

@@ -60,11 +60,14 @@ def test_ints_in_float_fields_and_subclasses_are_written_as_json_writes_them():
 
 @pytest.mark.parametrize("bad", [float("inf"), float("-inf"), float("nan")])
 def test_non_finite_floats_are_refused_like_json_does(bad):
-    ev = trace.Assigned(1.0, 0, 1, bad)
-    with pytest.raises(ValueError):
-        trace._reference_line(ev)
-    with pytest.raises(ValueError):
-        canonical_line(ev)
+    for ev in (
+        trace.Assigned(1.0, 0, 1, bad),
+        trace.LegStart(1.0, 0, None, "dock", 1.0, 1.0, 2.0, ((0.5, 0.5), (bad, 1.5))),
+    ):
+        with pytest.raises(ValueError):
+            trace._reference_line(ev)
+        with pytest.raises(ValueError):
+            canonical_line(ev)
 
 
 @pytest.mark.parametrize("seed", [1, 2])
