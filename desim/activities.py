@@ -138,10 +138,12 @@ class Activities:
         """The path cell to start from (last or next) and the straight metres to reach it."""
         x, y = self.position_now(r)
         grid = self.station.grid
+        if r.next_cell is None:  # one option: no distance to compare (the caller reads it)
+            cx, cy = grid.cell_center_xy(r.cell)
+            return r.cell, math.hypot(x - cx, y - cy)
         value = self.station.distances.value
-        options = [r.cell] if r.next_cell is None else [r.cell, r.next_cell]
         best: tuple[float, Cell, float] | None = None
-        for cell in options:
+        for cell in (r.cell, r.next_cell):
             cx, cy = grid.cell_center_xy(cell)
             extra = math.hypot(x - cx, y - cy)
             total = extra + value(goal, cell)
