@@ -151,6 +151,8 @@ def path_from_field(grid: OccupancyGrid, field: np.ndarray, start: Cell) -> Path
 
 
 DEFAULT_BUDGET_BYTES = 512 * 1024 * 1024
+ROW_EVERY = 16  # beside a field's codes, the distances of every 16th row (value reads)
+_DROW = np.array([dr for dr, _ in MOVES], dtype=np.int64)  # rows each move goes down
 _DECODED = 4  # whole float64 fields kept beside the descent codes for field() callers
 _VALUES = 1 << 17  # single values remembered by DistanceCache.value (about 16 MiB)
 
@@ -160,7 +162,9 @@ class DistanceCache:
 
     The values are exactly those of :func:`distance_field` (scipy's dijkstra, bit for bit),
     so a run never depends on when a field was computed or dropped. With numba (the normal
-    case) a field is kept as its descent codes, one byte a cell (:mod:`planning.kernels`):
+    case) a field is kept as its descent codes, one byte a cell (:mod:`planning.kernels`), and
+    the distances of every ``ROW_EVERY``-th row (half a byte a cell more), where a value read
+    stops walking its chain of codes:
     :meth:`value` and :meth:`path` decode what they read, :meth:`field` decodes a whole
     float64 array (the last few are kept). Without numba fields are kept as float64 arrays.
     When the kept fields exceed ``budget_bytes`` the least recently used go (the newest
@@ -174,6 +178,7 @@ class DistanceCache:
         self.grid = grid
         self.budget_bytes = int(budget_bytes)
         self._fields: OrderedDict[Cell, np.ndarray] = OrderedDict()  # codes or float64
+        self._rows: dict[Cell, np.ndarray] = {}  # kept rows of the distances beside the codes
         self._decoded: OrderedDict[Cell, np.ndarray] = OrderedDict()
         self._nbytes = 0
         self.hits = 0
@@ -206,15 +211,20 @@ class DistanceCache:
             return self._store(key, distance_field(self.grid, key))
         n = self.grid.height * self.grid.width
         if not self.grid.passable[key]:
-            return self._store(key, np.full(n, kernels.NONE, dtype=np.uint8))
+            none = np.full(n, kernels.NONE, dtype=np.uint8)
+            return self._store(key, none, np.zeros((0, self.grid.width)))
         field, codes = field_and_codes(self.grid, self.grid.flat_index(key), self._work()[0])
-        self._keep_decoded(key, field)
-        return self._store(key, codes)
+        field = self._keep_decoded(key, field)
+        return self._store(key, codes, field[::ROW_EVERY].copy())
 
-    def _store(self, cell: Cell, kept: np.ndarray) -> np.ndarray:
+    def _store(self, cell: Cell, kept: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         kept.flags.writeable = False
         self._fields[cell] = kept
         self._nbytes += kept.nbytes
+        if rows is not None:
+            rows.flags.writeable = False
+            self._rows[cell] = rows
+            self._nbytes += rows.nbytes
         self._shrink()
         return kept
 
@@ -231,8 +241,11 @@ class DistanceCache:
         while self._nbytes > self.budget_bytes and self._decoded:
             self._nbytes -= self._decoded.popitem(last=False)[1].nbytes
         while self._nbytes > self.budget_bytes and len(self._fields) > 1:
-            _, old = self._fields.popitem(last=False)
+            cell, old = self._fields.popitem(last=False)
             self._nbytes -= old.nbytes
+            rows = self._rows.pop(cell, None)
+            if rows is not None:
+                self._nbytes -= rows.nbytes
             self.evictions += 1
 
     def precompute(self, cells: Iterable[tuple[int, int]]) -> None:
@@ -298,8 +311,17 @@ class DistanceCache:
         if not self._trees:
             return float(kept[cell[0], cell[1]])
         _, offs, costs = _kernel_tables(self.grid)
-        return kernels.value_at(
-            kept, offs, costs, int(cell[0]) * self.grid.width + int(cell[1]), self._work()[1]
+        w = self.grid.width
+        return kernels.value_from_rows(
+            kept,
+            offs,
+            costs,
+            _DROW,
+            self._rows[key],
+            ROW_EVERY,
+            w,
+            int(cell[0]) * w + int(cell[1]),
+            self._work()[1],
         )
 
     def distance(self, a: tuple[int, int], b: tuple[int, int]) -> float:

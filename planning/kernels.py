@@ -132,6 +132,30 @@ def _value_at(codes, offs, costs, v, stack):  # pragma: no cover - compiled
     return d
 
 
+def _value_from_rows(codes, offs, costs, drow, rows, every, width, v, stack):  # pragma: no cover
+    """:func:`_value_at` that stops at the first cell of its chain in a kept row: ``rows``
+    holds the distances of rows 0, ``every``, 2 ``every``, ... (``drow[k]``: the rows move k
+    goes down). From that cell on, the steps are added as the search added them, so the
+    value is the same float; the walk is at most as long as the chain."""
+    if codes[v] == NONE:
+        return np.inf
+    n = 0
+    u = v
+    r = v // width
+    while r % every != 0:
+        k = codes[u]
+        if k == SOURCE:
+            break
+        stack[n] = k
+        n += 1
+        u += offs[k]
+        r += drow[k]
+    d = rows[r // every, u - r * width] if r % every == 0 else 0.0  # else: at the source
+    for i in range(n - 1, -1, -1):
+        d = d + costs[stack[i]]
+    return d
+
+
 def _decode_into(codes, offs, costs, out, stack):  # pragma: no cover - compiled
     """The whole field from its codes (each cell's chain walked once)."""
     out[:] = np.nan
@@ -197,8 +221,10 @@ if NUMBA:
     _jit = _numba.njit(cache=True, nogil=True)
     field_tree = _jit(_field_tree)
     value_at = _jit(_value_at)
+    value_from_rows = _jit(_value_from_rows)
     decode_into = _jit(_decode_into)
     follow_codes = _jit(_follow_codes)
     descend_into = _jit(_descend_into)
 else:  # pragma: no cover
-    field_tree = value_at = decode_into = follow_codes = descend_into = None  # type: ignore[assignment]
+    field_tree = value_at = value_from_rows = decode_into = follow_codes = None  # type: ignore[assignment]
+    descend_into = None  # type: ignore[assignment]

@@ -68,9 +68,12 @@ def test_distance_cache():
     c.precompute([(0, 0), Cell(5, 5), (0, 0), (1, 1)])
     assert len(c) == 3 and (0, 0) in c and Cell(5, 5) in c
     cells = YARD.height * YARD.width
-    if kernels.NUMBA:  # one byte of parent codes a cell, and the free ones decoded beside
+    if kernels.NUMBA:  # one byte of codes a cell, kept rows, and the free ones decoded beside
+        from planning.fields import ROW_EVERY
+
         free = sum(bool(YARD.passable[c]) for c in [(0, 0), (5, 5), (1, 1)])
-        assert c.nbytes == 3 * cells + free * cells * 8
+        rows = -(-YARD.height // ROW_EVERY) * YARD.width * 8
+        assert c.nbytes == 3 * cells + free * (cells * 8 + rows)
     else:
         assert c.nbytes == 3 * cells * 8
     assert c.distance((0, 0), (5, 5)) == pytest.approx(5.0)

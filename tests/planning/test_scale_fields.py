@@ -127,8 +127,11 @@ def test_simplified_grid_paths_and_prepended_starts():
 
 
 def test_fields_are_computed_on_first_use_and_kept_within_the_budget():
+    from planning.fields import ROW_EVERY
+
     grid = yard(7)
-    one = grid.height * grid.width * (1 if kernels.NUMBA else 8)
+    kept_rows = -(-grid.height // ROW_EVERY) * grid.width * 8  # distances beside the codes
+    one = grid.height * grid.width + kept_rows if kernels.NUMBA else grid.height * grid.width * 8
     cache = DistanceCache(grid, budget_bytes=3 * one)
     assert len(cache) == 0 and cache.nbytes == 0
     cells = [Cell(*c) for c in free_cells(grid)[:6]]
@@ -267,3 +270,12 @@ def test_a_chain_with_a_jump_or_a_repeat_is_simplified_by_the_general_rule():
         path = Path.from_flat_indices(grid, chain)
         ref = reference_simplified(Path.from_cells(grid, list(path.cells)))
         assert np.array_equal(path.simplified_waypoints(), ref)
+
+
+def test_values_read_through_the_kept_rows_are_scipys_bits_everywhere():
+    grid = OccupancyGrid(yard(12, side=70, density=0.3).passable, cell_m=0.3)
+    cache = DistanceCache(grid)
+    for goal in [Cell(*c) for c in free_cells(grid)[::900][:3]]:
+        ref = scipy_field(grid, goal)
+        got = np.array([[cache.value(goal, (r, c)) for c in range(70)] for r in range(70)])
+        assert np.array_equal(got, ref)
