@@ -127,8 +127,11 @@ def test_simplified_grid_paths_and_prepended_starts():
 
 
 def test_fields_are_computed_on_first_use_and_kept_within_the_budget():
+    from planning.fields import ROW_EVERY
+
     grid = yard(7)
-    one = grid.height * grid.width * (1 if kernels.NUMBA else 8)
+    kept_rows = -(-grid.height // ROW_EVERY) * grid.width * 8  # distances beside the codes
+    one = grid.height * grid.width + kept_rows if kernels.NUMBA else grid.height * grid.width * 8
     cache = DistanceCache(grid, budget_bytes=3 * one)
     assert len(cache) == 0 and cache.nbytes == 0
     cells = [Cell(*c) for c in free_cells(grid)[:6]]
@@ -220,3 +223,59 @@ def test_cache_on_a_512_yard_matches_scipy():
             assert (got is None) == (want is None)
             if want is not None:
                 assert list(got.cells) == want
+
+
+@pytest.mark.skipif(not kernels.NUMBA, reason="the compiled search needs numba")
+def test_search_queues_that_run_out_of_room_are_grown_and_the_field_is_the_same():
+    from planning.fields import field_and_codes, field_scratch
+
+    grid = yard(5, side=60)
+    goal = Cell(*free_cells(grid)[0])
+    small = field_scratch(1)  # room for 16 cells: the search must ask for more
+    out, codes = field_and_codes(grid, grid.flat_index(goal), small)
+    assert small[0].size == 4 * grid.height * grid.width
+    assert np.array_equal(out.reshape(grid.shape), scipy_field(grid, goal))
+    again, codes_again = field_and_codes(grid, grid.flat_index(goal))
+    assert np.array_equal(again, out) and np.array_equal(codes_again, codes)
+
+
+def test_grid_route_simplification_is_the_rule_and_cells_are_a_lazy_route():
+    from planning import CellRoute
+
+    grid = yard(8, side=70, density=0.3)
+    cache = DistanceCache(grid)
+    cells = free_cells(grid)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        a, b = (Cell(*cells[i]) for i in rng.choice(len(cells), 2, replace=False))
+        path = cache.path(a, b)
+        if path is None:
+            continue
+        assert isinstance(path.cells, CellRoute)
+        want = Path.from_cells(grid, list(path.cells))
+        assert path.cells == want.cells and tuple(path.cells) == want.cells
+        assert path.cells[-1] == want.cells[-1] and path.cells[1:3] == want.cells[1:3]
+        assert np.array_equal(path.waypoints, want.waypoints)
+        assert path.length_m == want.length_m
+        for tol in (1e-9, 1e-6):
+            assert np.array_equal(path.simplified_waypoints(tol), reference_simplified(want, tol))
+        for s in rng.uniform(-1.0, path.length_m + 1.0, 5).tolist():
+            assert path.position_at(s) == want.position_at(s)
+            assert type(path.position_at(s)[0]) is float
+
+
+def test_a_chain_with_a_jump_or_a_repeat_is_simplified_by_the_general_rule():
+    grid = OccupancyGrid(np.ones((6, 6), dtype=bool))
+    for chain in ([0, 1, 1, 2, 8], [0, 2, 4, 10], [0, 7, 14, 15]):
+        path = Path.from_flat_indices(grid, chain)
+        ref = reference_simplified(Path.from_cells(grid, list(path.cells)))
+        assert np.array_equal(path.simplified_waypoints(), ref)
+
+
+def test_values_read_through_the_kept_rows_are_scipys_bits_everywhere():
+    grid = OccupancyGrid(yard(12, side=70, density=0.3).passable, cell_m=0.3)
+    cache = DistanceCache(grid)
+    for goal in [Cell(*c) for c in free_cells(grid)[::900][:3]]:
+        ref = scipy_field(grid, goal)
+        got = np.array([[cache.value(goal, (r, c)) for c in range(70)] for r in range(70)])
+        assert np.array_equal(got, ref)
