@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import types
 from collections.abc import Iterable, Sequence
 from typing import Any, Union, get_args, get_origin, get_type_hints
+
+from desim.options import parse_sets as desim_parse_sets
 
 __all__ = [
     "ArgsError",
@@ -192,17 +193,9 @@ def _convert(kind: Any, optional: bool, text: str) -> Any:
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, Any]:
-    """['lyapunov.v=10', 'tasks.preempt=true'] -> {'lyapunov.v': 10, 'tasks.preempt': True}."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"'{item}' is not FIELD=VALUE")
-        try:
-            out[key.strip()] = json.loads(text)
-        except ValueError:
-            out[key.strip()] = text  # a bare string
-    return out
+    """['lyapunov.v=10', 'tasks.preempt=true'] -> {'lyapunov.v': 10, 'tasks.preempt': True}
+    (desim's rule; a malformed item raises a ValueError that the caller names the flag of)."""
+    return desim_parse_sets(items, option=None)
 
 
 def given_fields(namespace: argparse.Namespace, cls: type) -> dict[str, Any]:

@@ -184,14 +184,15 @@ def add_scenario_options(
 RUN_OPTIONS = ("horizon_slots", "robots", "rate")
 
 
-def parse_sets(items: Sequence[str]) -> dict[str, Any]:
+def parse_sets(items: Sequence[str], option: str | None = "--set") -> dict[str, Any]:
     """['lyapunov.v=10', 'tasks.preempt=true'] -> {'lyapunov.v': 10, 'tasks.preempt': True};
-    a malformed item raises ScenarioError naming ``--set``."""
+    a malformed item raises ScenarioError naming ``option`` (None: the caller names it)."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
-            raise ScenarioError(f"--set: '{item}' is not FIELD=VALUE")
+            where = f"{option}: " if option else ""
+            raise ScenarioError(f"{where}'{item}' is not FIELD=VALUE")
         try:
             out[key.strip()] = json.loads(text)
         except ValueError:
