@@ -33,6 +33,17 @@ FLAGS = (
 )
 
 
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.1):
+    """``predicate()``'s first truthy value, polled every ``poll`` s for at most ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
 def find_chromium() -> str | None:
     for name in ("chromium", "chromium-browser", "google-chrome"):
         path = shutil.which(name)

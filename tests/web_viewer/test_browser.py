@@ -24,6 +24,7 @@ from PIL import Image
 from desim.scenario import load_scenario, with_overrides
 from desim.trace import TaskArrived
 from tests.web_viewer.cdp import Chromium, Page, find_chromium
+from tests.web_viewer.cdp import wait_for as _wait
 from web_viewer.app import LiveViewer
 from web_viewer.live import LiveRunner
 from web_viewer.scene import BODY_Z
@@ -46,16 +47,6 @@ CLICK_RAISE = """(() => {
 MOVING_LAYERS = ("tasks", "paths", "batteries", "ghosts")
 
 pytestmark = pytest.mark.slow
-
-
-def _wait(predicate, timeout: float, what: str, poll: float = 0.1):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def _canvas(img: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ from PIL import Image
 from desim.cli import main as desim_main
 from desim.scenario import load_scenario, with_overrides
 from tests.web_viewer.cdp import Chromium, Page, find_chromium
+from tests.web_viewer.cdp import wait_for as _wait
 from tests.web_viewer.test_browser import DISMISS_NOTICE, _canvas, _not_blank, _project
 from web_viewer.app import LiveViewer, ReplayViewer
 from web_viewer.cli import live_link, load_timeline
@@ -75,16 +76,6 @@ NUMBER_BOXES = """[...document.querySelectorAll('input.mantine-NumberInput-input
   (e) => e.offsetParent !== null).length"""
 TIME_BOX = r"""(() => { const e = [...document.querySelectorAll('input')].find(
   (i) => /^\d+:\d\d:\d\d$/.test(i.value)); return e ? e.value : null; })()"""
-
-
-def _wait(predicate, timeout: float, what: str, poll: float = 0.1):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def _shot(page: Page, tmp_path: Path, name: str, scroll_to: str | None = None) -> Path:
