@@ -200,6 +200,13 @@ def check_trace_outcome(path: Path) -> str:
     return "accepted"
 
 
+def _check_mutated(tmp_path, seed: int, old: bool) -> None:
+    """A mutation of the format-2 trace (or its format-1 form) replays or is refused."""
+    base = _v1(_trace_lines()) if old else list(_trace_lines())
+    path = _write(tmp_path, mutate_trace(base, random.Random(seed)), f"m{seed}.jsonl")
+    check_trace_outcome(path)
+
+
 @settings(
     max_examples=40,
     deadline=None,
@@ -208,9 +215,7 @@ def check_trace_outcome(path: Path) -> str:
 )
 @given(st.integers(0, 2**32), st.booleans())
 def test_mutated_traces_replay_or_are_refused(tmp_path, seed, old):
-    base = _v1(_trace_lines()) if old else list(_trace_lines())
-    path = _write(tmp_path, mutate_trace(base, random.Random(seed)), f"m{seed}.jsonl")
-    check_trace_outcome(path)
+    _check_mutated(tmp_path, seed, old)
 
 
 @pytest.mark.slow
@@ -221,6 +226,4 @@ def test_mutated_traces_replay_or_are_refused(tmp_path, seed, old):
 )
 @given(st.integers(0, 2**32), st.booleans())
 def test_mutated_traces_long(tmp_path, seed, old):
-    base = _v1(_trace_lines()) if old else list(_trace_lines())
-    path = _write(tmp_path, mutate_trace(base, random.Random(seed)), f"m{seed}.jsonl")
-    check_trace_outcome(path)
+    _check_mutated(tmp_path, seed, old)
