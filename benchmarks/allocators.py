@@ -50,6 +50,7 @@ sys.path.insert(0, str(ROOT))
 from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
 
 from agents.evaluate import HEAVY_METRICS, run_seed  # noqa: E402
+from agents.experiments.runner import one_torch_thread  # noqa: E402
 from desim.decision import Decision  # noqa: E402
 from desim.errors import PolicyError  # noqa: E402 - after the sys.path line
 from desim.policy import Policy, available_policies, make_policy  # noqa: E402
@@ -157,6 +158,7 @@ def run_job(job: Job) -> Result:
     except PolicyError as err:
         out.error = str(err)
         return out
+    one_torch_thread()  # as the experiment runner: two workers must not oversubscribe 2 cores
     sim = run_seed(sc, _Timed(policy, out), job.seed, station=station)
     m = sim.metrics()
     out.metrics = {key: float(m[key]) for key, _, _ in METRICS + HEAVY_METRICS}

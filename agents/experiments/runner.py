@@ -238,7 +238,7 @@ def _init_worker() -> None:
         os.environ.setdefault(var, "1")
 
 
-def _one_torch_thread() -> None:
+def one_torch_thread() -> None:
     """If torch has been imported (by a learned policy), make it use one thread."""
     torch = sys.modules.get("torch")
     if torch is not None and torch.get_num_threads() != 1:
@@ -269,7 +269,7 @@ def _eval(payload: Payload) -> dict[str, Any]:
         from desim.policy import make_policy
 
         policy = make_policy(payload["allocator"], scenario)
-    _one_torch_thread()
+    one_torch_thread()
     sim = run_seed(scenario, policy, int(payload["seed"]), station=station)
     return {"key": payload["key"], "metrics": flatten_metrics(sim.metrics())}
 
@@ -297,7 +297,7 @@ def _train(payload: Payload) -> dict[str, Any]:
         raise RuntimeError(
             f"training {payload['algo']} seed {payload['train_seed']} failed: {err}"
         ) from None
-    _one_torch_thread()
+    one_torch_thread()
     checkpoint = folder / "run" / "policy.pt"
     if not checkpoint.is_file():
         raise RuntimeError(
