@@ -45,12 +45,16 @@ from desim.scenario import Scenario
 from planning import (
     Cell,
     DistanceCache,
+    FieldStore,
     MapFormatError,
     OccupancyGrid,
     connected_components,
+    default_store,
     largest_component,
     read_map,
 )
+from planning.fields import ROW_EVERY
+from planning.fieldstore import budget_from_env
 
 __all__ = ["EQUIPMENT", "InspectionPoint", "StationMap", "build_station", "parse_layout"]
 
@@ -220,8 +224,26 @@ def _movingai_station(
     return grid, legend, points, docks
 
 
-def build_station(scenario: Scenario) -> StationMap:
-    """Read the scenario's layout or map, place points and docks, check reachability."""
+def _field_store(grid: OccupancyGrid, setting: FieldStore | str | None) -> FieldStore | None:
+    if setting is None or isinstance(setting, FieldStore):
+        return setting
+    if setting.strip().lower() in ("off", "none"):
+        return None
+    try:
+        if setting == "auto":
+            return default_store(grid, ROW_EVERY)
+        return FieldStore(FsPath(setting).expanduser(), grid, ROW_EVERY, budget_from_env())
+    except ValueError as err:  # a bad GASTWIN_FIELD_STORE_MIB
+        raise ScenarioError(str(err)) from None
+
+
+def build_station(scenario: Scenario, field_store: FieldStore | str | None = "auto") -> StationMap:
+    """Read the scenario's layout or map, place points and docks, check reachability.
+
+    ``field_store``: where the distance cache reads and writes fields across runs
+    (:mod:`planning.fieldstore`): ``"auto"`` the default store (``GASTWIN_FIELD_STORE``, else
+    the user cache directory; only on grids of at least 65,536 cells), ``None`` or ``"off"``
+    none, a directory path or a :class:`FieldStore` that one. It changes no result."""
     spec = scenario.station
     if spec.layout is not None:
         path = scenario.resolve(spec.layout, "layouts")
@@ -240,7 +262,11 @@ def build_station(scenario: Scenario) -> StationMap:
     _, labels = connected_components(grid)
     home = labels[docks[0]]
     reachable = (labels == home) & (home >= 0)
-    distances = DistanceCache(grid, budget_bytes=int(spec.field_cache_mib * 1024 * 1024))
+    distances = DistanceCache(
+        grid,
+        budget_bytes=int(spec.field_cache_mib * 1024 * 1024),
+        store=_field_store(grid, field_store),
+    )
     for i, dock in enumerate(docks):
         if not reachable[dock]:
             raise ScenarioError(

@@ -18,6 +18,7 @@ from .fields import (
     largest_component,
     path_from_field,
 )
+from .fieldstore import FieldStore, default_store
 from .grid import MOVES, Cell, OccupancyGrid
 from .movingai import ScenarioRow, parse_map, read_map, read_scen, write_map
 from .paths import CellRoute, Path
@@ -46,6 +47,7 @@ __all__ = [
     "CheckReport",
     "ClearanceChecker",
     "DistanceCache",
+    "FieldStore",
     "MOVES",
     "MapFormatError",
     "OccupancyGrid",
@@ -58,6 +60,7 @@ __all__ = [
     "astar_length",
     "check_rows",
     "connected_components",
+    "default_store",
     "distance_field",
     "largest_component",
     "parse_map",

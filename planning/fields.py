@@ -21,6 +21,7 @@ from scipy.sparse.csgraph import connected_components as _cc
 from scipy.sparse.csgraph import dijkstra
 
 from . import kernels
+from .fieldstore import FieldStore, map_key
 from .grid import MOVES, SQRT2, Cell, OccupancyGrid
 from .paths import Path
 
@@ -169,14 +170,30 @@ class DistanceCache:
     float64 array (the last few are kept). Without numba fields are kept as float64 arrays.
     When the kept fields exceed ``budget_bytes`` the least recently used go (the newest
     always stays) and are computed again when next asked for. ``hits``, ``misses`` and
-    ``evictions`` count look-ups of fields.
+    ``evictions`` count look-ups of fields; of the misses, ``computed`` were computed and
+    ``loaded`` read from ``store``.
+
+    ``store`` (a :class:`planning.fieldstore.FieldStore` of this grid, numba only): a field
+    missing in memory is read from it if there, else computed and written to it. A stored
+    field is the same codes and rows as a computed one (the file is checked, and refused and
+    recomputed if it does not match), so results never depend on the store.
     """
 
-    def __init__(self, grid: OccupancyGrid, budget_bytes: int = DEFAULT_BUDGET_BYTES) -> None:
+    def __init__(
+        self,
+        grid: OccupancyGrid,
+        budget_bytes: int = DEFAULT_BUDGET_BYTES,
+        store: FieldStore | None = None,
+    ) -> None:
         if budget_bytes <= 0:
             raise ValueError(f"budget_bytes must be positive, got {budget_bytes!r}")
+        if store is not None and store.key != map_key(grid, ROW_EVERY):
+            raise ValueError("store: a FieldStore of another grid or row spacing")
         self.grid = grid
         self.budget_bytes = int(budget_bytes)
+        self.store = store if kernels.NUMBA else None
+        self.computed = 0
+        self.loaded = 0
         self._fields: OrderedDict[Cell, np.ndarray] = OrderedDict()  # codes or float64
         self._rows: dict[Cell, np.ndarray] = {}  # kept rows of the distances beside the codes
         self._decoded: OrderedDict[Cell, np.ndarray] = OrderedDict()
@@ -208,14 +225,25 @@ class DistanceCache:
         self.misses += 1
         _source_index(self.grid, key)
         if not self._trees:
+            self.computed += 1
             return self._store(key, distance_field(self.grid, key))
         n = self.grid.height * self.grid.width
         if not self.grid.passable[key]:
             none = np.full(n, kernels.NONE, dtype=np.uint8)
             return self._store(key, none, np.zeros((0, self.grid.width)))
+        store = self.store
+        if store is not None:
+            stored = store.load(key)
+            if stored is not None:
+                self.loaded += 1
+                return self._store(key, *stored)
         field, codes = field_and_codes(self.grid, self.grid.flat_index(key), self._work()[0])
+        self.computed += 1
         field = self._keep_decoded(key, field)
-        return self._store(key, codes, field[::ROW_EVERY].copy())
+        rows = field[::ROW_EVERY].copy()
+        if store is not None:
+            store.save(key, codes, rows)
+        return self._store(key, codes, rows)
 
     def _store(self, cell: Cell, kept: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         kept.flags.writeable = False
@@ -270,6 +298,7 @@ class DistanceCache:
             return
         idx = [self.grid.flat_index(c) for c in free]
         rows = dijkstra(self.grid.csgraph(), directed=True, indices=idx)
+        self.computed += len(free)
         for c, row in zip(free, rows, strict=True):
             self._store(c, row.reshape(self.grid.shape).copy())  # a copy frees the batch
 

@@ -42,6 +42,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
 NUMBA = _numba is not None
 
 
+CODES_VERSION = 1  # what a code means; bump on any change (stored fields are keyed by it)
 SOURCE = 8  # code of the source cell
 NONE = 255  # code of a cell with no path (blocked or cut off)
 

@@ -8,8 +8,25 @@ on two cores. ``-m slow`` runs just them.
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 
 import pytest
+
+_FIELD_STORE: str | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The distance-field store of the whole run (and of the commands tests start) is a
+    temporary directory, never the user's cache (planning/fieldstore.py)."""
+    global _FIELD_STORE
+    _FIELD_STORE = tempfile.mkdtemp(prefix="gastwin-fields-")
+    os.environ["GASTWIN_FIELD_STORE"] = _FIELD_STORE
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _FIELD_STORE is not None:
+        shutil.rmtree(_FIELD_STORE, ignore_errors=True)
 
 
 def _run_slow(config: pytest.Config) -> bool:
