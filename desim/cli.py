@@ -35,6 +35,7 @@ from desim.sim import Simulation
 from desim.station import build_station
 from desim.trace import Recorder
 from planning import MapFormatError
+from planning.fieldstore import ENV_STORE
 
 __all__ = [
     "DEFAULT_SCENARIO",
@@ -95,6 +96,14 @@ def _parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="with --view: the port to serve on (default: the viewer's, 8080)",
+    )
+    p.add_argument(
+        "--field-store",
+        default=None,
+        metavar="DIR|off",
+        help="where distance fields of large maps are kept across runs (default: "
+        f"${ENV_STORE}, else the user cache directory's gastwin/fields; maps of 65,536 cells "
+        "or more); off: compute them",
     )
     return p
 
@@ -182,6 +191,9 @@ def run_scenario(
     recorder.close()
     metrics = sim.metrics()
     log.info("%d records, %d decisions", recorder.count, metrics["decisions"])
+    cache = sim.station.distances
+    where = f"the store {cache.store.root}" if cache.store is not None else "no store"
+    log.info("distance fields: %d computed, %d loaded (%s)", cache.computed, cache.loaded, where)
     if twin:
         metrics["twin"] = model.report.summary(sim, model.calibrator)
     metrics["policy"] = policy_name
@@ -309,6 +321,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.field_store is not None:  # every station this process (and its viewer) builds
+        os.environ[ENV_STORE] = args.field_store
     if args.view:
         return _hand_over_to_viewer(args)
     tables = RunTables() if args.tasks_csv or args.robots_csv else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ from desim.policy import make_policy
 from desim.scenario import load_scenario, with_overrides
 from desim.sim import Simulation
 from desim.station import build_station
+from planning import kernels
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -58,6 +60,51 @@ def test_the_budget_comes_from_the_scenario():
     assert run.recorder.digest() == ref.recorder.digest()  # eviction changes no value
 
 
+def _digest(sc, field_store) -> tuple[str, int, int]:
+    st = build_station(sc, field_store=field_store)
+    sim = Simulation(sc, seed=1, station=st)
+    policy = make_policy("greedy", sc)
+    policy.reset(1)
+    sim.run(policy)
+    return sim.recorder.digest(), st.distances.computed, st.distances.loaded
+
+
+@pytest.mark.skipif(not kernels.NUMBA, reason="the store keeps descent codes")
+def test_traces_are_the_same_with_the_field_store_off_cold_warm_or_damaged(tmp_path):
+    sc = load_scenario("gas_station")
+    off, computed, _ = _digest(sc, None)
+    cold = _digest(sc, str(tmp_path))
+    warm = _digest(sc, str(tmp_path))
+    assert cold == (off, computed, 0)
+    assert warm == (off, 0, computed)
+    files = sorted(tmp_path.rglob("*.gwf"))
+    assert len(files) == computed
+    files[0].write_bytes(files[0].read_bytes()[:-7])  # a truncated file: refused, recomputed
+    assert _digest(sc, str(tmp_path)) == (off, 1, computed - 1)
+    assert _digest(sc, "off") == (off, computed, 0)
+
+
+def test_the_default_field_store_is_for_large_maps_only():
+    assert build_station(load_scenario("gas_station")).distances.store is None
+    store = build_station(load_scenario("yard256")).distances.store
+    assert store is not None and Path.home() not in store.root.resolve().parents  # conftest
+
+
+@pytest.mark.skipif(not kernels.NUMBA, reason="the store keeps descent codes")
+def test_the_command_line_takes_a_field_store(tmp_path, capsys, monkeypatch):
+    from desim import cli
+    from planning.fieldstore import ENV_STORE
+
+    monkeypatch.setenv(ENV_STORE, "off")  # restored after the test (the command sets it)
+    argv = ["--scenario", "yard256", "--horizon-slots", "3", "--json"]
+    digests = []
+    for store in ("off", str(tmp_path), str(tmp_path)):
+        assert cli.main([*argv, "--field-store", store]) == 0
+        digests.append(json.loads(capsys.readouterr().out)["digest"])
+    assert digests[0] == digests[1] == digests[2]
+    assert list(tmp_path.rglob("*.gwf"))
+
+
 def test_generator_reproduces_the_shipped_scale_files():
     out = subprocess.run(
         [sys.executable, "tools/make_scale.py", "--check"],
@@ -80,13 +127,14 @@ def test_yard512_is_a_512_map_with_1000_points_and_40_docks():
 
 
 @pytest.mark.slow
-def test_yard512_one_hour_greedy_run():
+def test_yard512_one_hour_greedy_run(tmp_path):
     """One simulated hour of the 100-robot yard: work gets done, every robot moves, the
-    fields stay within the budget, and the run repeats to the same digest."""
+    fields stay within the budget, and the run repeats to the same digest with the field
+    store off, cold (fields computed and written) and warm (fields loaded)."""
     sc = with_overrides(load_scenario("yard512"), **{"horizon.horizon_slots": 60})
     digests = []
-    for _ in range(2):
-        st = build_station(sc)
+    for store in ("off", str(tmp_path), str(tmp_path)):
+        st = build_station(sc, field_store=store)
         sim = Simulation(sc, seed=1, station=st)
         policy = make_policy("greedy", sc)
         policy.reset(1)
@@ -96,6 +144,9 @@ def test_yard512_one_hour_greedy_run():
         assert all(r.distance_m > 0 for r in sim.robots)
         assert st.distances.nbytes <= st.distances.budget_bytes
         digests.append(sim.recorder.digest())
-    assert digests[0] == digests[1]
+        if store != "off":
+            assert st.distances.store is not None
+            assert (st.distances.computed == 0) == (len(digests) == 3)  # warm: none computed
+    assert digests[0] == digests[1] == digests[2]
     rho = offered_load(sc, st).rho
     assert 0.9 < rho < 1.6
