@@ -13,12 +13,22 @@ robot has about as much to do everywhere. For each size, one line a figure:
 2. Greedy and routing over a fixed simulated span (``--hours``, ``--routing-hours``), seed 1,
    the trace digested but not kept (a long run's way), on a station built beforehand: CPU
    seconds of the run (``time.process_time``, the allocator included), CPU per simulated
-   robot-hour, the distance fields computed and the bytes the cache holds at the end.
+   robot-hour, the distance fields computed (and loaded) and the bytes the cache holds at
+   the end.
 3. Decision latency of greedy, routing and dtppo: p50 and p95 of the CPU time of
    ``policy.act`` over the decisions of those runs (dtppo over ``--dtppo-hours``).
 
-The last line is ``ratio: <greedy CPU per robot-hour at 100 robots / greedy CPU per robot-hour
-on gas_station>`` (target: at most 2). The process's peak RSS is printed before it.
+On a map where the field store applies (:mod:`planning.fieldstore`, 65,536 cells or more:
+yard512) greedy runs three times, in a fresh temporary store: *store off* (every field
+computed in the run, nothing written), *cold store* (computed and written: a map's first run)
+and *warm store* (every field loaded: the runs after it); routing and dtppo run on the warm
+store. Smaller maps have no store: their fields are computed in the run.
+
+The last line is ``ratio: <greedy CPU per robot-hour at 100 robots, warm store / greedy CPU
+per robot-hour on gas_station>`` (target: at most 2): a map's fields are computed once and
+loaded by every later run, so the warm figure is the cost per robot-hour of a run; the
+lines before it give the ratio with the store off and cold too. The process's peak RSS is
+printed before them.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ import argparse
 import resource
 import statistics
 import sys
+import tempfile
 import time
 import tracemalloc
 from dataclasses import dataclass
@@ -44,6 +55,7 @@ from desim.scenario import Scenario, load_scenario, with_overrides  # noqa: E402
 from desim.sim import Simulation  # noqa: E402
 from desim.station import build_station  # noqa: E402
 from desim.trace import Recorder  # noqa: E402
+from planning.fieldstore import STORE_MIN_CELLS  # noqa: E402
 
 MIB = 1024 * 1024
 CHI_PER_ROBOT = 0.075  # routine tasks per robot per minute (gas_station: 0.3 for 4 robots)
@@ -56,6 +68,7 @@ class Run:
     robot_hours: float
     latencies: list[float]
     fields: int
+    loaded: int
     cache_bytes: int
     digest: str
 
@@ -88,9 +101,10 @@ def build(sc: Scenario) -> tuple[float, int]:
     return cpu, peak
 
 
-def run(sc: Scenario, policy_name: str, seed: int = 1) -> Run:
-    """One run to the horizon on a fresh station (built outside the timing)."""
-    station = build_station(sc)
+def run(sc: Scenario, policy_name: str, store: str | None, seed: int = 1) -> Run:
+    """One run to the horizon on a fresh station (built outside the timing) whose field
+    cache uses the store directory ``store`` (None: no store)."""
+    station = build_station(sc, field_store=store)
     policy = make_policy(policy_name, sc)
     policy.reset(seed)
     rec = Recorder(keep=False, path=None, digest=True)
@@ -108,7 +122,13 @@ def run(sc: Scenario, policy_name: str, seed: int = 1) -> Run:
     hours = sim.env.now / 3600.0
     cache = station.distances
     return Run(
-        cpu, hours * sc.robots.count, latencies, cache.misses, cache.nbytes, rec.digest()[:12]
+        cpu,
+        hours * sc.robots.count,
+        latencies,
+        cache.computed,
+        cache.loaded,
+        cache.nbytes,
+        rec.digest()[:12],
     )
 
 
@@ -145,44 +165,71 @@ def main(argv: list[str] | None = None) -> None:
     warm.distances.field(warm.docks[0])
     print(f"distance kernels first use: {time.perf_counter() - t0:.3f} s")
 
+    with tempfile.TemporaryDirectory(prefix="gastwin-scale-fields-") as store:
+        per_hour = sizes(args, store)
+    base = per_hour["gas_station"]
+    for name, _ in SIZES[1:]:
+        print(f"greedy CPU per robot-hour {name} / gas_station: {per_hour[name] / base:.3f}")
+    for label in ("store off", "cold store"):
+        print(
+            f"greedy CPU per robot-hour yard512 ({label}) / gas_station: "
+            f"{per_hour[f'yard512 {label}'] / base:.3f}"
+        )
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    print(f"peak RSS of this process: {rss:.0f} MiB")
+    print("the ratio below: yard512 on the warm store (its fields computed once, by the cold run)")
+    print(f"ratio: {per_hour['yard512'] / base:.3f}")
+
+
+def print_run(label: str, policy_name: str, hours: float, r: Run, store: str) -> None:
+    if policy_name != "dtppo":
+        loaded = f", {r.loaded} loaded" if r.loaded else ""
+        print(
+            f"{label} {policy_name} {hours:g} h ({store}): {r.cpu_s:.3f} s CPU, "
+            f"{r.per_robot_hour * 1e3:.2f} ms CPU per robot-hour, "
+            f"{r.fields} fields computed{loaded}, cache {r.cache_bytes / MIB:.1f} MiB, "
+            f"digest {r.digest}"
+        )
+    p50, p95 = quantiles_ms(r.latencies)
+    print(
+        f"{label} {policy_name} decision latency: p50 {p50:.3f} ms, p95 {p95:.3f} ms "
+        f"({len(r.latencies)} decisions)"
+    )
+
+
+def sizes(args: argparse.Namespace, store_dir: str) -> dict[str, float]:
+    """Every size's lines; returns greedy CPU per robot-hour by size (and, for yard512, by
+    store state: ``yard512 store off``, ``yard512 cold store``; ``yard512`` is warm)."""
     per_hour: dict[str, float] = {}
     for name, robots in SIZES:
         sc = scenario(name, robots, args.hours)
         label = f"{name} ({robots} robots)"
         cpu, peak = build(sc)
-        station = build_station(sc)
+        station = build_station(sc, field_store=None)
         points = len(station.points)
         print(
             f"{label}: {points} points, {len(station.docks)} docks, "
             f"{station.grid.height} x {station.grid.width} cells"
         )
         print(f"{label} station build: {cpu:.3f} s CPU, peak traced {peak / MIB:.1f} MiB")
+        stored = station.grid.height * station.grid.width >= STORE_MIN_CELLS
         routing_hours = (args.routing_hours or 0.1) if robots >= 100 else 1.0
         if args.quick:
             routing_hours = args.routing_hours if robots >= 100 else 0.25
         spans = {"greedy": args.hours, "routing": routing_hours, "dtppo": args.dtppo_hours}
         for policy_name, hours in spans.items():
-            r = run(scenario(name, robots, hours), policy_name)
-            p50, p95 = quantiles_ms(r.latencies)
-            if policy_name != "dtppo":
-                print(
-                    f"{label} {policy_name} {hours:g} h: {r.cpu_s:.3f} s CPU, "
-                    f"{r.per_robot_hour * 1e3:.2f} ms CPU per robot-hour, "
-                    f"{r.fields} fields computed, cache {r.cache_bytes / MIB:.1f} MiB, "
-                    f"digest {r.digest}"
-                )
-            print(
-                f"{label} {policy_name} decision latency: p50 {p50:.3f} ms, p95 {p95:.3f} ms "
-                f"({len(r.latencies)} decisions)"
-            )
+            sc_p = scenario(name, robots, hours)
+            if policy_name == "greedy" and stored:
+                for state, where in (("store off", None), ("cold store", store_dir)):
+                    r = run(sc_p, policy_name, where)
+                    print_run(label, policy_name, hours, r, state)
+                    per_hour[f"{name} {state}"] = r.per_robot_hour
+            where = store_dir if stored else None
+            r = run(sc_p, policy_name, where)
+            print_run(label, policy_name, hours, r, "warm store" if stored else "no store")
             if policy_name == "greedy":
                 per_hour[name] = r.per_robot_hour
-    base = per_hour["gas_station"]
-    for name, _ in SIZES[1:]:
-        print(f"greedy CPU per robot-hour {name} / gas_station: {per_hour[name] / base:.3f}")
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    print(f"peak RSS of this process: {rss:.0f} MiB")
-    print(f"ratio: {per_hour['yard512'] / base:.3f}")
+    return per_hour
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ offered a preemptive decision. Simultaneous epochs are taken in robot-id order.
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,6 +26,8 @@ if TYPE_CHECKING:
     from desim.sim import Simulation
 
 __all__ = ["Epochs"]
+
+_STATUS = attrgetter("status")
 
 
 class Epochs:
@@ -61,6 +64,8 @@ class Epochs:
             ):
                 return self.build_decision(r, preemptive=True)
         if not self.queue:
+            return None
+        if Status.IDLE not in map(_STATUS, self.robots):  # the common case, scanned in C
             return None
         now = self.env.now
         for r in self.robots:

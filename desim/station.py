@@ -101,10 +101,18 @@ class StationMap:
         """(metres, dock index) of the nearest dock from ``cell``; ties by dock index.
 
         Read from one table of every cell's nearest dock, made from the docks' fields on first
-        use (the same values as comparing the fields one by one)."""
-        dist, which = self._nearest_dock()
-        i = int(which[cell])
-        return (float(dist[cell]), i)
+        use (the same values as comparing the fields one by one); the answers for the cells
+        asked for are remembered (a plant asks for its points' again and again)."""
+        memo = self.__dict__.get("_dock_distance_memo")
+        if memo is None:
+            memo = self.__dict__["_dock_distance_memo"] = {}  # frozen dataclass: beside it
+        found = memo.get(cell)
+        if found is None:
+            dist, which = self._nearest_dock()
+            if len(memo) >= 1 << 16:
+                memo.clear()
+            found = memo[cell] = (float(dist[cell]), int(which[cell]))
+        return found
 
     def _nearest_dock(self) -> tuple[np.ndarray, np.ndarray]:
         table = self.__dict__.get("_nearest_dock_table")

@@ -1,17 +1,19 @@
 """Distance fields kept on disk across runs: computed once per map, loaded by later runs.
 
 A :class:`FieldStore` is a directory of files, one a field: the field's descent codes
-(:mod:`planning.kernels`, zlib-compressed) and its kept rows of distances
-(:data:`planning.fields.ROW_EVERY`, raw float64), exactly what a :class:`DistanceCache` keeps
+(:mod:`planning.kernels`, one byte a cell) and its kept rows of distances
+(:data:`planning.fields.ROW_EVERY`, float64), both raw, exactly what a :class:`DistanceCache` keeps
 in memory, so a loaded field is the same bytes as a computed one and a run's results never
 depend on the store (cold, warm or off). Files sit under one folder per map, named by the
 *map key*: a SHA-256 of the store format, the kernels' code version, the grid's shape, cell
 size, step costs, neighbour masks and free cells. Another map, another cell size or a changed
 kernel is another key, so a field is never read for a grid it was not computed on.
 
-A file is ``header | zlib(codes) | rows | crc32``: the header names the format, the map key,
-the goal cell, the shape and the payload's lengths; the CRC-32 covers everything before it,
-and zlib checks its own stream. A file that is truncated, corrupt or does not match (format,
+A file is ``header | codes | rows | crc32``: the header names the format, the map key, the
+goal cell, the shape and the payload's lengths; the CRC-32 covers everything before it. The
+codes are not compressed: zlib shrinks them tenfold but inflating 512 x 512 of them costs
+0.4-0.6 ms, four times reading them raw and checking their CRC, and a warm run loads a
+thousand fields (a 512 x 512 field takes 384 KiB on disk, 1.5 bytes a cell). A file that is truncated, corrupt or does not match (format,
 key, goal, shape) is rejected with a warning naming it and the field is computed again (and
 written over it); it is never used. Writes go to a temporary file in the same folder and are
 moved into place with :func:`os.replace`, so a reader sees a whole file or none, and two
@@ -66,10 +68,9 @@ ENV_BUDGET = "GASTWIN_FIELD_STORE_MIB"
 DEFAULT_STORE_MIB = 1024.0
 STORE_MIN_CELLS = 1 << 16  # 256 x 256: a field costs about 2 ms there, its file 0.2 ms
 OFF = ("off", "none", "0", "false", "no")
-ZLEVEL = 3  # codes compress 10x; level 3 costs 2 ms a 512 x 512 field, reading 0.4 ms
 
 _MAGIC = b"GWFIELD\n"
-_HEADER = struct.Struct("<8sI32sIIIIIQQ")  # magic, format, key, row, col, h, w, every, zlen, rlen
+_HEADER = struct.Struct("<8sI32sIIIIIQQ")  # magic, format, key, row, col, h, w, every, clen, rlen
 _CRC = struct.Struct("<I")
 _SUFFIX = ".gwf"
 
@@ -203,12 +204,12 @@ class FieldStore:
         end = len(data) - _CRC.size
         if end < _HEADER.size:
             raise StoreFileError(f"truncated ({len(data)} bytes)")
-        magic, fmt, key, row, col, fh, fw, every, zlen, rlen = _HEADER.unpack_from(data)
+        magic, fmt, key, row, col, fh, fw, every, clen, rlen = _HEADER.unpack_from(data)
         if magic != _MAGIC:
             raise StoreFileError("not a field store file")
         if fmt != FORMAT:
             raise StoreFileError(f"format {fmt}, expected {FORMAT}")
-        if _HEADER.size + zlen + rlen != end:
+        if _HEADER.size + clen + rlen != end:
             raise StoreFileError(f"truncated or padded ({len(data)} bytes)")
         if _CRC.unpack_from(data, end)[0] != zlib.crc32(memoryview(data)[:end]):
             raise StoreFileError("checksum mismatch (corrupt)")
@@ -217,26 +218,19 @@ class FieldStore:
         if (row, col) != (int(goal[0]), int(goal[1])):
             raise StoreFileError(f"holds the field of cell {(row, col)}, not {tuple(goal)}")
         rows_n = -(-h // self.row_every)
-        if (fh, fw, every) != (h, w, self.row_every) or rlen != rows_n * w * 8:
+        if (fh, fw, every) != (h, w, self.row_every) or (clen, rlen) != (h * w, rows_n * w * 8):
             raise StoreFileError(f"shape {fh} x {fw} (every {every}), expected {h} x {w}")
-        try:
-            raw = zlib.decompress(memoryview(data)[_HEADER.size : _HEADER.size + zlen])
-        except zlib.error as err:
-            raise StoreFileError(f"codes do not decompress ({err})") from None
-        if len(raw) != h * w:
-            raise StoreFileError(f"{len(raw)} codes, expected {h * w}")
-        codes = np.frombuffer(raw, dtype=np.uint8)
+        codes = np.frombuffer(data, dtype=np.uint8, count=clen, offset=_HEADER.size).copy()
         if codes[row * w + col] != kernels.SOURCE:
             raise StoreFileError("the goal cell is not the field's source")
-        start = _HEADER.size + zlen
-        rows = np.frombuffer(data, dtype="<f8", count=rows_n * w, offset=start)
-        return codes, rows.astype(np.float64).reshape(rows_n, w)  # aligned, native copy
+        rows = np.frombuffer(data, dtype="<f8", count=rows_n * w, offset=_HEADER.size + clen)
+        return codes, rows.astype(np.float64).reshape(rows_n, w)  # aligned, native copies
 
     # -- writing -------------------------------------------------------------------------------
     def encode(self, goal: tuple[int, int], codes: np.ndarray, rows: np.ndarray) -> bytes:
         """A file's bytes for the field of ``goal``."""
         h, w = self.grid.height, self.grid.width
-        z = zlib.compress(np.ascontiguousarray(codes, dtype=np.uint8).tobytes(), ZLEVEL)
+        c = np.ascontiguousarray(codes, dtype=np.uint8).tobytes()
         r = np.ascontiguousarray(rows, dtype="<f8").tobytes()
         head = _HEADER.pack(
             _MAGIC,
@@ -247,10 +241,10 @@ class FieldStore:
             h,
             w,
             self.row_every,
-            len(z),
+            len(c),
             len(r),
         )
-        body = b"".join((head, z, r))
+        body = b"".join((head, c, r))
         return body + _CRC.pack(zlib.crc32(body))
 
     def save(self, goal: tuple[int, int], codes: np.ndarray, rows: np.ndarray) -> None:
