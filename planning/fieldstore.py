@@ -106,15 +106,20 @@ def map_key(grid: OccupancyGrid, row_every: int) -> bytes:
 
 def default_store_dir() -> Path | None:
     """The store's directory from the environment: ``GASTWIN_FIELD_STORE`` (None if it says
-    ``off``), else the user cache directory's ``gastwin/fields``."""
+    ``off``), else the user cache directory's ``gastwin/fields`` (None without a home)."""
     env = os.environ.get(ENV_STORE)
     if env is not None and env.strip():
         if env.strip().lower() in OFF:
             return None
         return Path(env).expanduser()
     xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg and xdg.strip() else Path.home() / ".cache"
-    return base / "gastwin" / "fields"
+    if xdg and xdg.strip():
+        return Path(xdg).expanduser() / "gastwin" / "fields"
+    try:
+        home = Path.home()
+    except RuntimeError:  # no home directory to be found: no store
+        return None
+    return home / ".cache" / "gastwin" / "fields"
 
 
 def budget_from_env() -> int:

@@ -197,6 +197,12 @@ def test_the_store_dir_comes_from_the_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     assert default_store_dir() == tmp_path / "home" / ".cache" / "gastwin" / "fields"
 
+    def homeless(cls):
+        raise RuntimeError("no home")
+
+    monkeypatch.setattr(Path, "home", classmethod(homeless))
+    assert default_store_dir() is None
+
 
 def test_the_default_store_is_for_large_grids_only(tmp_path, monkeypatch):
     monkeypatch.setenv("GASTWIN_FIELD_STORE", str(tmp_path))
