@@ -14,7 +14,8 @@ robot has about as much to do everywhere. For each size, one line a figure:
    the trace digested but not kept (a long run's way), on a station built beforehand: CPU
    seconds of the run (``time.process_time``, the allocator included), CPU per simulated
    robot-hour, the distance fields computed (and loaded) and the bytes the cache holds at
-   the end.
+   the end. Greedy runs ``--repeats`` times (the same trace each time) and the ratios use the
+   median CPU per robot-hour.
 3. Decision latency of greedy, routing and dtppo: p50 and p95 of the CPU time of
    ``policy.act`` over the decisions of those runs (dtppo over ``--dtppo-hours``).
 
@@ -151,9 +152,16 @@ def main(argv: list[str] | None = None) -> None:
         help="simulated span of routing on yard512 (h; default 0.1; the others: 1 h)",
     )
     p.add_argument("--dtppo-hours", type=float, default=1.0, help="span of dtppo (h)")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=5,
+        help="greedy runs of each size (yard512: on the warm store) whose median CPU per "
+        "robot-hour the ratios use (a 24 h gas_station run is 0.12 s of CPU: one blip moves it)",
+    )
     args = p.parse_args(argv)
     if args.quick:
-        args.hours, args.dtppo_hours = 0.25, 0.25
+        args.hours, args.dtppo_hours, args.repeats = 0.25, 0.25, 2
         args.routing_hours = args.routing_hours or 0.02
     print(machine_line(f"numpy {np.__version__}"))
     t0 = time.perf_counter()
@@ -164,12 +172,17 @@ def main(argv: list[str] | None = None) -> None:
     warm.distances.path(warm.points[0].cell, warm.docks[0])
     warm.distances.field(warm.docks[0])
     print(f"distance kernels first use: {time.perf_counter() - t0:.3f} s")
+    t0 = time.perf_counter()
+    run(load_scenario("tiny"), "greedy", None)  # the plant's first-run costs, not timed below
+    print(f"warm-up run (tiny, greedy): {time.perf_counter() - t0:.3f} s")
 
     with tempfile.TemporaryDirectory(prefix="gastwin-scale-fields-") as store:
         per_hour = sizes(args, store)
     base = per_hour["gas_station"]
     for name, _ in SIZES[1:]:
-        print(f"greedy CPU per robot-hour {name} / gas_station: {per_hour[name] / base:.3f}")
+        print(
+            f"greedy CPU per robot-hour {name} / gas_station (medians): {per_hour[name] / base:.3f}"
+        )
     for label in ("store off", "cold store"):
         print(
             f"greedy CPU per robot-hour yard512 ({label}) / gas_station: "
@@ -225,10 +238,21 @@ def sizes(args: argparse.Namespace, store_dir: str) -> dict[str, float]:
                     print_run(label, policy_name, hours, r, state)
                     per_hour[f"{name} {state}"] = r.per_robot_hour
             where = store_dir if stored else None
-            r = run(sc_p, policy_name, where)
-            print_run(label, policy_name, hours, r, "warm store" if stored else "no store")
+            state = "warm store" if stored else "no store"
+            repeats = args.repeats if policy_name == "greedy" else 1
+            figures = []
+            for i in range(repeats):
+                r = run(sc_p, policy_name, where)
+                tag = f"{state}, run {i + 1} of {repeats}" if repeats > 1 else state
+                print_run(label, policy_name, hours, r, tag)
+                figures.append(r.per_robot_hour)
             if policy_name == "greedy":
-                per_hour[name] = r.per_robot_hour
+                per_hour[name] = statistics.median(figures)
+                if repeats > 1:
+                    print(
+                        f"{label} greedy {hours:g} h ({state}): median "
+                        f"{per_hour[name] * 1e3:.2f} ms CPU per robot-hour of {repeats} runs"
+                    )
     return per_hour
 
 
