@@ -292,7 +292,7 @@ class FieldStore:
         out: list[tuple[float, str, int]] = []
         stale = time.time() - 3600.0
         try:
-            folders = [e for e in os.scandir(self.root) if e.is_dir(follow_symlinks=False)]
+            folders = [e for e in os.scandir(self.root) if _is_map_folder(e)]
         except OSError:
             return out
         for folder in folders:
@@ -305,7 +305,7 @@ class FieldStore:
                     st = e.stat(follow_symlinks=False)
                 except OSError:
                     continue
-                if e.name.startswith(".tmp-"):
+                if e.name.startswith(".tmp-") and e.name.endswith(_SUFFIX):
                     if st.st_mtime < stale:
                         _unlink(e.path)
                 elif e.name.endswith(_SUFFIX):
@@ -325,6 +325,17 @@ class FieldStore:
             if _unlink(name):
                 used -= size
         self._used = used
+
+
+def _is_map_folder(entry: os.DirEntry[str]) -> bool:
+    """A folder the store made (32 hex digits): the budget touches nothing else under its
+    root, whatever the root is."""
+    name = entry.name
+    return (
+        len(name) == 32
+        and all(ch in "0123456789abcdef" for ch in name)
+        and entry.is_dir(follow_symlinks=False)
+    )
 
 
 def _unlink(name: str) -> bool:

@@ -178,6 +178,24 @@ def test_the_store_keeps_within_its_budget(tmp_path):
     assert store.saved == 10
 
 
+def test_the_budget_touches_only_the_stores_own_files(tmp_path):
+    grid = yard(10)
+    gs = goals(grid, 4)
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "a.gwf").write_bytes(b"x" * 10_000)
+    (mine / ".tmp-old").write_bytes(b"x")
+    os.utime(mine / ".tmp-old", (0, 0))
+    (tmp_path / "top.gwf").write_bytes(b"x" * 10_000)
+    store = FieldStore(tmp_path, grid, ROW_EVERY, budget_bytes=1)
+    cache = DistanceCache(grid, store=store)
+    for g in gs:
+        cache.value(g, g)
+    assert sorted(p.name for p in mine.iterdir()) == [".tmp-old", "a.gwf"]
+    assert (tmp_path / "top.gwf").exists()
+    assert reads(cache, grid, gs) == reads(DistanceCache(grid), grid, gs)
+
+
 def _kept(grid: OccupancyGrid, g: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     cache = DistanceCache(grid)
     cache.value(g, g)
