@@ -204,6 +204,7 @@ class DistanceCache:
         self._values: dict[tuple[int, int, int, int], float] = {}
         self._trees = kernels.NUMBA
         self._scratch: tuple[list[np.ndarray], np.ndarray] | None = None
+        self._value_tables: tuple[np.ndarray, np.ndarray, int, np.ndarray] | None = None
 
     # -- storage -------------------------------------------------------------------------------
     def _work(self) -> tuple[list[np.ndarray], np.ndarray]:
@@ -335,23 +336,23 @@ class DistanceCache:
         return found
 
     def _value(self, goal: tuple[int, int], cell: tuple[int, int]) -> float:
-        key = Cell(int(goal[0]), int(goal[1]))
-        kept = self._entry(key)
+        key = goal if type(goal) is Cell else Cell(int(goal[0]), int(goal[1]))
+        kept = self._fields.get(key)
+        if kept is None:
+            kept = self._entry(key)
+        else:  # _entry's hit, inline: a plant reads values of kept fields all the time
+            self.hits += 1
+            self._fields.move_to_end(key)
         if not self._trees:
             return float(kept[cell[0], cell[1]])
-        _, offs, costs = _kernel_tables(self.grid)
-        w = self.grid.width
-        return kernels.value_from_rows(
-            kept,
-            offs,
-            costs,
-            _DROW,
-            self._rows[key],
-            ROW_EVERY,
-            w,
-            int(cell[0]) * w + int(cell[1]),
-            self._work()[1],
-        )
+        tables = self._value_tables
+        if tables is None:
+            _, offs, costs = _kernel_tables(self.grid)
+            tables = self._value_tables = (offs, costs, self.grid.width, self._work()[1])
+        offs, costs, w, stack = tables
+        flat = int(cell[0]) * w + int(cell[1])
+        rows = self._rows[key]
+        return kernels.value_from_rows(kept, offs, costs, _DROW, rows, ROW_EVERY, w, flat, stack)
 
     def distance(self, a: tuple[int, int], b: tuple[int, int]) -> float:
         """Shortest distance in metres from cell ``a`` to cell ``b`` (inf if unreachable): the
