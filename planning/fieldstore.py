@@ -2,8 +2,8 @@
 
 A :class:`FieldStore` is a directory of files, one a field: the field's descent codes
 (:mod:`planning.kernels`, one byte a cell) and its kept rows of distances
-(:data:`planning.fields.ROW_EVERY`, float64), both raw, exactly what a :class:`DistanceCache` keeps
-in memory, so a loaded field is the same bytes as a computed one and a run's results never
+(:data:`planning.fields.ROW_EVERY`, float64), both raw, exactly what a
+:class:`DistanceCache` keeps in memory, so a loaded field is the same bytes as a computed one and a run's results never
 depend on the store (cold, warm or off). Files sit under one folder per map, named by the
 *map key*: a SHA-256 of the store format, the kernels' code version, the grid's shape, cell
 size, step costs, neighbour masks and free cells. Another map, another cell size or a changed
@@ -13,9 +13,9 @@ A file is ``header | codes | rows | crc32``: the header names the format, the ma
 goal cell, the shape and the payload's lengths; the CRC-32 covers everything before it. The
 codes are not compressed: zlib shrinks them tenfold but inflating 512 x 512 of them costs
 0.4-0.6 ms, four times reading them raw and checking their CRC, and a warm run loads a
-thousand fields (a 512 x 512 field takes 384 KiB on disk, 1.5 bytes a cell). A file that is truncated, corrupt or does not match (format,
-key, goal, shape) is rejected with a warning naming it and the field is computed again (and
-written over it); it is never used. Writes go to a temporary file in the same folder and are
+thousand fields (a 512 x 512 field takes 384 KiB on disk, 1.5 bytes a cell). A file that
+is truncated, corrupt or does not match (format, key, goal, shape) is rejected with a warning
+naming it and the field is computed again (and written over it); it is never used. Writes go to a temporary file in the same folder and are
 moved into place with :func:`os.replace`, so a reader sees a whole file or none, and two
 processes may write the same field at once. A store that cannot be written (read-only, full)
 warns once and the cache goes on computing.
