@@ -44,7 +44,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -59,6 +59,9 @@ from agents.set_obs import SetLayout
 from agents.variants import HEAVY_RANGE
 from agents.vec import EnvBatch, EnvSpec, make_batch
 from desim.scenario import Scenario, load_scenario, with_overrides, with_run_options
+
+if TYPE_CHECKING:
+    from agents.rollout import IndependentCollector
 
 __all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
 
@@ -150,6 +153,14 @@ class Args:
     work_conserving: bool = shared("work_conserving")
     charge_below_frac: float | None = shared("charge_below_frac")
     workers: int = option(0, "worker processes stepping the envs (0: in this process)", low=0)
+    rollout: str = option(
+        "lockstep",
+        "lockstep: one policy call for all envs per step, one sampling stream (the shipped "
+        "checkpoints'); independent: each env rolls out on its own with its own sampling "
+        "stream, in each worker with a copy of the actor (agents.rollout; the same run for "
+        "any number of workers)",
+        choices=("lockstep", "independent"),
+    )
     net: str = option(
         "slot", "network: slot (agents.networks) or set (agents.set_net)", choices=("slot", "set")
     )
@@ -367,6 +378,14 @@ class Collector:
         self.episodes: list[dict[str, Any]] = []
         self.obs = np.stack(self._reset(list(range(envs.n))))
         self.done = np.zeros(envs.n, dtype=np.float32)
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.envs.scenario
+
+    @property
+    def n_actions(self) -> int:
+        return self.envs.n_actions
 
     def _reset(self, idx: list[int]) -> list[np.ndarray]:
         seeds = []
@@ -604,6 +623,8 @@ def train(args: Args) -> TrainResult:
     specs = env_specs(
         args, "both" if variant["twin"] else "physical", variant["reward"], args.num_envs
     )
+    if args.rollout == "independent":
+        return _train_independent(args, specs)
     phys_envs = make_batch(specs, args.workers)
     batches = [phys_envs]
     try:
@@ -624,10 +645,32 @@ def train(args: Args) -> TrainResult:
             batch.close()
 
 
-def _train(args: Args, phys: Collector, twin: Collector | None) -> TrainResult:
+def _train_independent(args: Args, specs: list[EnvSpec]) -> TrainResult:
+    """:func:`train` with ``rollout="independent"`` (:mod:`agents.rollout`)."""
+    from agents.rollout import IndependentCollector, RolloutPool
+
+    all_specs = {"phys": specs}
+    seeds = {"phys": [args.seed * 1000 + i for i in range(args.num_envs)]}
+    if ALGOS[args.algo]["twin"]:
+        all_specs["twin"] = [dataclasses.replace(s, plant="twin") for s in specs]
+        seeds["twin"] = [args.seed * 1000 + 500 + i for i in range(args.num_envs)]
+    pool = RolloutPool(all_specs, seeds, args, args.workers)
+    try:
+        phys = IndependentCollector(pool, "phys", args)
+        twin = IndependentCollector(pool, "twin", args) if "twin" in all_specs else None
+        return _train(args, phys, twin)
+    finally:
+        pool.close()
+
+
+def _train(
+    args: Args,
+    phys: Collector | IndependentCollector,
+    twin: Collector | IndependentCollector | None,
+) -> TrainResult:
     rng = np.random.default_rng(args.seed)
     sample_rng = torch.Generator().manual_seed(args.seed)
-    model = build_model(args, phys.envs.scenario, phys.envs.n_actions)
+    model = build_model(args, phys.scenario, phys.n_actions)
     obs_dim = model.obs_dim
     optimizers = (
         torch.optim.Adam(model.actor.parameters(), lr=args.lr_actor, eps=1e-5),

@@ -1,0 +1,397 @@
+"""Independent rollouts: every env rolls out on its own, here or in worker processes.
+
+The lock-step :class:`agents.ppo.Collector` asks the policy for all envs at once at every step,
+with one sampling stream, so envs in worker processes (:class:`agents.vec.ProcessEnvs`) cost
+a round trip per step. Here (``Args.rollout = "independent"``) each env is an
+:class:`EnvStream` with its own sampling generator, seeded from the training seed and the
+env's index, and rolls out ``steps`` decisions with the current weights without waiting for
+the others. A worker process holds its share of the envs (env ``i`` on worker
+``i % workers``, its twin env beside it) and a copy of the actor-critic; per iteration it gets
+the weights once and sends the whole rollout back in one message. The policy is evaluated one
+env at a time (a batch of one), so no number depends on which envs share a batch: the run is
+the same for any number of workers, 0 (in this process) included (tests pin it).
+
+:class:`IndependentCollector` merges the envs' rollouts into the (steps, envs) arrays of
+:class:`agents.ppo.Rollout` and then does what couples the envs, in step order as the lock-step
+collector does: the running return scale (``reward_norm``) and the truncation bootstrap
+added after it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import multiprocessing as mp
+import pickle
+import traceback
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from agents.vec import EnvSpec, _start_method
+
+if TYPE_CHECKING:
+    from agents.env import StationEnv
+    from agents.ppo import ActorCritic, Args, Rollout
+
+__all__ = ["EnvRollout", "EnvStream", "IndependentCollector", "RolloutPool", "WorkerError"]
+
+KINDS = ("phys", "twin")
+
+
+class WorkerError(RuntimeError):
+    """A rollout worker died or raised; the message names it and says how."""
+
+
+def sampling_seed(seed: int, kind: str, index: int) -> int:
+    """The seed of env ``index``'s sampling generator (``kind`` phys or twin): one stream per
+    env, from the training seed alone (``SeedSequence``, as :mod:`desim.rng` does)."""
+    ss = np.random.SeedSequence(seed, spawn_key=(KINDS.index(kind), index))
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+@dataclass
+class EnvRollout:
+    """One env's ``steps`` decisions (arrays over the steps). ``rewards`` are the env's own;
+    ``tails`` are V(last observation) at the steps that truncated (0 elsewhere), which the
+    collector adds after any reward scaling. ``episodes``: (step, metrics) of each episode
+    that ended."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    logprobs: np.ndarray
+    values: np.ndarray
+    rewards: np.ndarray
+    discounts: np.ndarray
+    dones: np.ndarray
+    masks: np.ndarray
+    truncated: np.ndarray
+    tails: np.ndarray
+    last_value: float
+    last_done: float
+    episodes: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class StreamSettings:
+    """What a rollout needs of the run's ``Args`` (picklable, small)."""
+
+    gamma: float
+    time_discount: bool
+    bootstrap: bool
+
+    @classmethod
+    def of(cls, args: Args) -> StreamSettings:
+        return cls(args.gamma, args.time_discount, args.bootstrap_truncation)
+
+
+class EnvStream:
+    """One env with its own state between iterations: observation, mask, whether its last
+    step ended an episode, the seed of its next episode and its sampling generator."""
+
+    def __init__(
+        self, env: StationEnv, seed: int, sample_seed: int, source: EnvStream | None = None
+    ):
+        self.env, self.seed, self.source = env, seed, source
+        self.gen = torch.Generator().manual_seed(sample_seed)
+        self.slot_s = env.scenario.horizon.slot_s
+        self.done = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode on the next seed (a twin env: from its physical env's state)."""
+        options = {"snapshot": self.source.env.snapshot()} if self.source is not None else None
+        self.obs, info = self.env.reset(seed=self.seed, options=options)
+        self.mask = info["action_mask"]
+        self.seed += 10_007  # as agents.ppo.Collector: a new, reproducible seed per episode
+
+    def resync(self) -> None:
+        """A twin env: restart from its physical env's current state."""
+        self.reset()
+        self.done = 0.0
+
+    def rollout(self, model: ActorCritic, steps: int, settings: StreamSettings) -> EnvRollout:
+        from agents.ppo import sample_actions
+
+        n_actions = model.n_actions
+        out = EnvRollout(
+            obs=np.zeros((steps, self.obs.shape[0]), np.float32),
+            actions=np.zeros(steps, np.int64),
+            logprobs=np.zeros(steps, np.float32),
+            values=np.zeros(steps, np.float32),
+            rewards=np.zeros(steps, np.float32),
+            discounts=np.full(steps, settings.gamma, np.float32),
+            dones=np.zeros(steps, np.float32),
+            masks=np.zeros((steps, n_actions), bool),
+            truncated=np.zeros(steps, bool),
+            tails=np.zeros(steps, np.float32),
+            last_value=0.0,
+            last_done=0.0,
+        )
+        env = self.env
+        with torch.no_grad():
+            for t in range(steps):
+                out.obs[t], out.dones[t], out.masks[t] = self.obs, self.done, self.mask
+                obs_t = torch.from_numpy(out.obs[t : t + 1])
+                dist = model.dist(obs_t, torch.from_numpy(out.masks[t : t + 1]))
+                action = sample_actions(dist, self.gen)
+                out.logprobs[t] = float(dist.log_prob(action)[0])
+                out.values[t] = float(model.value(obs_t)[0])
+                out.actions[t] = int(action[0])
+                before = env.sim.env.now if env.sim is not None else 0.0
+                self.obs, reward, _, truncated, info = env.step(int(action[0]))
+                elapsed = (env.sim.env.now - before) if env.sim is not None else 0.0
+                self.mask = info["action_mask"]
+                out.rewards[t] = reward
+                if settings.time_discount:  # gamma per slot of simulated time spanned
+                    out.discounts[t] = settings.gamma ** (elapsed / self.slot_s)
+                self.done = float(truncated)
+                if truncated:
+                    out.truncated[t] = True
+                    out.episodes.append((t, info["metrics"]))
+                    if settings.bootstrap:  # a truncation, not an end: V of where it stopped
+                        last = torch.from_numpy(np.asarray(self.obs, np.float32)[None])
+                        out.tails[t] = float(model.value(last)[0])
+                    self.reset()
+            out.last_value = float(model.value(torch.from_numpy(self.obs[None]))[0])
+        out.last_done = self.done
+        return out
+
+
+class EnvGroup:
+    """The envs of one process (all of them, or a worker's share ``indices``) and the copy of
+    the actor-critic they roll out with."""
+
+    def __init__(
+        self,
+        specs: dict[str, list[EnvSpec]],
+        seeds: dict[str, list[int]],
+        indices: list[int],
+        train_seed: int,
+        settings: StreamSettings,
+    ):
+        self.settings = settings
+        self.model: ActorCritic | None = None
+        self.streams: dict[str, list[EnvStream]] = {}
+        station = None
+        for kind in KINDS:
+            if kind not in specs:
+                continue
+            streams = []
+            for k, i in enumerate(indices):
+                env = specs[kind][i].build(station)
+                station = station or env.station
+                source = self.streams["phys"][k] if kind == "twin" else None
+                streams.append(
+                    EnvStream(env, seeds[kind][i], sampling_seed(train_seed, kind, i), source)
+                )
+            self.streams[kind] = streams
+
+    def collect(self, kind: str, steps: int, weights: Any) -> list[EnvRollout]:
+        """``steps`` decisions of each env of ``kind`` with ``weights`` (the first time the
+        actor-critic itself, then its state dict)."""
+        if isinstance(weights, torch.nn.Module):
+            if self.model is None:
+                self.model = copy.deepcopy(weights)
+            weights = weights.state_dict()
+        if self.model is None:
+            raise WorkerError("the first collect must carry the actor-critic, not weights")
+        self.model.load_state_dict(weights)
+        return [s.rollout(self.model, steps, self.settings) for s in self.streams[kind]]
+
+    def resync(self) -> None:
+        for stream in self.streams["twin"]:
+            stream.resync()
+
+
+def _worker(conn, group_args: tuple) -> None:
+    """A worker's loop: builds its envs, then answers (command, payload) with ("ok", result)
+    or ("error", traceback)."""
+    torch.set_num_threads(1)
+    try:
+        group = EnvGroup(*group_args)
+        conn.send(("ok", None))
+        while True:
+            cmd, payload = pickle.loads(conn.recv_bytes())
+            if cmd == "close":
+                break
+            if cmd == "collect":
+                conn.send(("ok", group.collect(*payload)))
+            elif cmd == "resync":
+                group.resync()
+                conn.send(("ok", None))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except Exception:  # the trainer raises it as a WorkerError
+        with contextlib.suppress(Exception):
+            conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
+class RolloutPool:
+    """The envs of a run, rolled out independently: in this process (``workers`` 0) or spread
+    over ``workers`` processes. ``collect`` returns one :class:`EnvRollout` per env, in env
+    order."""
+
+    def __init__(
+        self,
+        specs: dict[str, list[EnvSpec]],
+        seeds: dict[str, list[int]],
+        args: Args,
+        workers: int,
+        start_method: str | None = None,
+        poll_s: float = 1.0,
+    ):
+        n = len(specs["phys"])
+        self.n, self.scenario = n, specs["phys"][0].scenario
+        self.n_actions = self.scenario.tasks.candidates + 2
+        self._sent_model = False
+        self._poll_s = poll_s
+        settings = StreamSettings.of(args)
+        self._local: EnvGroup | None = None
+        self._conns: list[Any] = []
+        self._procs: list[Any] = []
+        self._closed = False
+        if workers <= 0:
+            self._local = EnvGroup(specs, seeds, list(range(n)), args.seed, settings)
+            self._members = [list(range(n))]
+            return
+        workers = min(workers, n)
+        self._members = [list(range(w, n, workers)) for w in range(workers)]
+        ctx = mp.get_context(start_method or _start_method())
+        for members in self._members:
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(
+                target=_worker,
+                args=(child, (specs, seeds, members, args.seed, settings)),
+                daemon=True,
+            )
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        self._receive_all()  # every worker has built its envs (or says why not)
+
+    def _receive(self, w: int) -> Any:
+        conn, proc = self._conns[w], self._procs[w]
+        try:
+            while not conn.poll(self._poll_s):
+                if not proc.is_alive():
+                    break
+            status, result = conn.recv()
+        except (EOFError, OSError):
+            proc.join(timeout=1)
+            raise WorkerError(
+                f"rollout worker {w} (pid {proc.pid}) died with exit code {proc.exitcode}"
+            ) from None
+        if status == "error":
+            raise WorkerError(f"rollout worker {w} (pid {proc.pid}) raised:\n{result}")
+        return result
+
+    def _receive_all(self) -> list[Any]:
+        return [self._receive(w) for w in range(len(self._conns))]
+
+    def _send_all(self, message: tuple) -> None:
+        # plain pickle: Connection.send would share torch tensors through file descriptors,
+        # which starts a server thread here (and later workers could no longer fork)
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        for w, conn in enumerate(self._conns):
+            try:
+                conn.send_bytes(data)
+            except (BrokenPipeError, OSError):
+                raise WorkerError(
+                    f"rollout worker {w} (pid {self._procs[w].pid}) is gone "
+                    f"(exit code {self._procs[w].exitcode})"
+                ) from None
+
+    def collect(self, kind: str, model: ActorCritic, steps: int) -> list[EnvRollout]:
+        if self._local is not None:
+            return self._local.collect(kind, steps, model)
+        weights: Any = model if not self._sent_model else model.state_dict()
+        self._sent_model = True
+        self._send_all(("collect", (kind, steps, weights)))
+        out: list[EnvRollout | None] = [None] * self.n
+        for members, rolls in zip(self._members, self._receive_all(), strict=True):
+            for i, roll in zip(members, rolls, strict=True):
+                out[i] = roll
+        return out  # type: ignore[return-value]
+
+    def resync(self) -> None:
+        if self._local is not None:
+            self._local.resync()
+            return
+        self._send_all(("resync", None))
+        self._receive_all()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for conn in self._conns:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                conn.send_bytes(pickle.dumps(("close", None)))
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=5)
+
+    def __del__(self) -> None:  # a trainer that raised still ends its workers
+        with contextlib.suppress(Exception):
+            self.close()
+
+
+class IndependentCollector:
+    """The lock-step collector's interface (:class:`agents.ppo.Collector`) over one kind of
+    env of a :class:`RolloutPool`."""
+
+    def __init__(self, pool: RolloutPool, kind: str, args: Args):
+        from agents.ppo import ReturnScale
+
+        self.pool, self.kind = pool, kind
+        self.scenario, self.n_actions = pool.scenario, pool.n_actions
+        self.scale = ReturnScale(pool.n) if args.reward_norm else None
+        self.episodes: list[dict[str, Any]] = []
+
+    def resync(self) -> None:
+        self.pool.resync()
+
+    def collect(
+        self, model: ActorCritic, steps: int, rng: torch.Generator | None = None
+    ) -> tuple[Rollout, np.ndarray, np.ndarray]:
+        """The envs' rollouts as one (steps, envs) :class:`agents.ppo.Rollout`, its last
+        values and dones. ``rng`` is not used (each env samples from its own stream)."""
+        from agents.ppo import Rollout
+
+        rolls = self.pool.collect(self.kind, model, steps)
+
+        def stack(name: str) -> np.ndarray:
+            return np.stack([getattr(r, name) for r in rolls], axis=1)
+
+        buf = Rollout(
+            obs=stack("obs"),
+            actions=stack("actions"),
+            logprobs=stack("logprobs"),
+            rewards=stack("rewards"),
+            discounts=stack("discounts"),
+            dones=stack("dones"),
+            values=stack("values"),
+            masks=stack("masks"),
+        )
+        truncated, tails = stack("truncated"), stack("tails")
+        for t in range(steps):  # what couples the envs, in step order as in lock step
+            if self.scale is not None:
+                buf.rewards[t] = self.scale(buf.rewards[t], buf.discounts[t], truncated[t])
+            ended = truncated[t]
+            buf.rewards[t, ended] += buf.discounts[t, ended] * tails[t, ended]
+        ended_eps = sorted(
+            ((t, i, metrics) for i, r in enumerate(rolls) for t, metrics in r.episodes),
+            key=lambda e: (e[0], e[1]),
+        )  # step order, then env order, as the lock-step collector appends them
+        self.episodes.extend(metrics for _, _, metrics in ended_eps)
+        last_value = np.array([r.last_value for r in rolls], np.float32)
+        last_done = np.array([r.last_done for r in rolls], np.float32)
+        return buf, last_value, last_done
