@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from agents.vec import EnvSpec, _start_method
+from desim.rng import stream
 
 if TYPE_CHECKING:
     from agents.env import StationEnv
@@ -45,11 +46,10 @@ class WorkerError(RuntimeError):
     """A rollout worker died or raised; the message names it and says how."""
 
 
-def sampling_seed(seed: int, kind: str, index: int) -> int:
-    """The seed of env ``index``'s sampling generator (``kind`` phys or twin): one stream per
-    env, from the training seed alone (``SeedSequence``, as :mod:`desim.rng` does)."""
-    ss = np.random.SeedSequence(seed, spawn_key=(KINDS.index(kind), index))
-    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+def sampling_stream(seed: int, kind: str, index: int) -> np.random.Generator:
+    """Env ``index``'s sampling generator (``kind`` phys or twin): one stream per env, from
+    the training seed alone (:func:`desim.rng.stream`)."""
+    return stream(seed, "sampling", KINDS.index(kind), index)
 
 
 @dataclass
@@ -92,10 +92,13 @@ class EnvStream:
     step ended an episode, the seed of its next episode and its sampling generator."""
 
     def __init__(
-        self, env: StationEnv, seed: int, sample_seed: int, source: EnvStream | None = None
+        self,
+        env: StationEnv,
+        seed: int,
+        sampler: np.random.Generator,
+        source: EnvStream | None = None,
     ):
-        self.env, self.seed, self.source = env, seed, source
-        self.gen = torch.Generator().manual_seed(sample_seed)
+        self.env, self.seed, self.sampler, self.source = env, seed, sampler, source
         self.slot_s = env.scenario.horizon.slot_s
         self.done = 0.0
         self.reset()
@@ -112,10 +115,23 @@ class EnvStream:
         self.reset()
         self.done = 0.0
 
-    def rollout(self, model: ActorCritic, steps: int, settings: StreamSettings) -> EnvRollout:
-        from agents.ppo import sample_actions
+    def act(self, model: ActorCritic, obs: np.ndarray, mask: np.ndarray) -> tuple[int, float]:
+        """A sampled action and its log-probability: the actor's logits on this one
+        observation, the masked softmax and an inverse-CDF draw from this env's stream (masked
+        actions have probability 0, so ``side="right"`` never lands on one)."""
+        with torch.no_grad():
+            logits = model.actor(torch.from_numpy(obs[None]))[0].numpy().astype(np.float64)
+        logits = np.where(mask, logits, -np.inf)
+        logits -= logits.max()
+        cdf = np.cumsum(np.exp(logits))
+        action = min(
+            int(np.searchsorted(cdf, self.sampler.random() * cdf[-1], "right")), len(cdf) - 1
+        )
+        return action, float(logits[action] - np.log(cdf[-1]))
 
-        n_actions = model.n_actions
+    def rollout(self, model: ActorCritic, steps: int, settings: StreamSettings) -> EnvRollout:
+        """``steps`` decisions with ``model``. The critic's values come after, in one batch of
+        this env's observations (the steps', the truncated ones', the last)."""
         out = EnvRollout(
             obs=np.zeros((steps, self.obs.shape[0]), np.float32),
             actions=np.zeros(steps, np.int64),
@@ -124,39 +140,37 @@ class EnvStream:
             rewards=np.zeros(steps, np.float32),
             discounts=np.full(steps, settings.gamma, np.float32),
             dones=np.zeros(steps, np.float32),
-            masks=np.zeros((steps, n_actions), bool),
+            masks=np.zeros((steps, model.n_actions), bool),
             truncated=np.zeros(steps, bool),
             tails=np.zeros(steps, np.float32),
             last_value=0.0,
             last_done=0.0,
         )
-        env = self.env
+        env, tail_obs = self.env, []
+        for t in range(steps):
+            out.obs[t], out.dones[t], out.masks[t] = self.obs, self.done, self.mask
+            action, out.logprobs[t] = self.act(model, out.obs[t], out.masks[t])
+            out.actions[t] = action
+            before = env.sim.env.now if env.sim is not None else 0.0
+            self.obs, reward, _, truncated, info = env.step(action)
+            elapsed = (env.sim.env.now - before) if env.sim is not None else 0.0
+            self.mask = info["action_mask"]
+            out.rewards[t] = reward
+            if settings.time_discount:  # gamma per slot of simulated time spanned
+                out.discounts[t] = settings.gamma ** (elapsed / self.slot_s)
+            self.done = float(truncated)
+            if truncated:
+                out.truncated[t] = True
+                out.episodes.append((t, info["metrics"]))
+                tail_obs.append(np.asarray(self.obs, np.float32))
+                self.reset()
         with torch.no_grad():
-            for t in range(steps):
-                out.obs[t], out.dones[t], out.masks[t] = self.obs, self.done, self.mask
-                obs_t = torch.from_numpy(out.obs[t : t + 1])
-                dist = model.dist(obs_t, torch.from_numpy(out.masks[t : t + 1]))
-                action = sample_actions(dist, self.gen)
-                out.logprobs[t] = float(dist.log_prob(action)[0])
-                out.values[t] = float(model.value(obs_t)[0])
-                out.actions[t] = int(action[0])
-                before = env.sim.env.now if env.sim is not None else 0.0
-                self.obs, reward, _, truncated, info = env.step(int(action[0]))
-                elapsed = (env.sim.env.now - before) if env.sim is not None else 0.0
-                self.mask = info["action_mask"]
-                out.rewards[t] = reward
-                if settings.time_discount:  # gamma per slot of simulated time spanned
-                    out.discounts[t] = settings.gamma ** (elapsed / self.slot_s)
-                self.done = float(truncated)
-                if truncated:
-                    out.truncated[t] = True
-                    out.episodes.append((t, info["metrics"]))
-                    if settings.bootstrap:  # a truncation, not an end: V of where it stopped
-                        last = torch.from_numpy(np.asarray(self.obs, np.float32)[None])
-                        out.tails[t] = float(model.value(last)[0])
-                    self.reset()
-            out.last_value = float(model.value(torch.from_numpy(self.obs[None]))[0])
-        out.last_done = self.done
+            rows = np.concatenate([out.obs, np.asarray([*tail_obs, self.obs], np.float32)])
+            values = model.value(torch.from_numpy(rows)).numpy()
+        out.values[:] = values[:steps]
+        if settings.bootstrap:  # a truncation, not an end: V of where it stopped
+            out.tails[out.truncated] = values[steps:-1]
+        out.last_value, out.last_done = float(values[-1]), self.done
         return out
 
 
@@ -184,9 +198,8 @@ class EnvGroup:
                 env = specs[kind][i].build(station)
                 station = station or env.station
                 source = self.streams["phys"][k] if kind == "twin" else None
-                streams.append(
-                    EnvStream(env, seeds[kind][i], sampling_seed(train_seed, kind, i), source)
-                )
+                sampler = sampling_stream(train_seed, kind, i)
+                streams.append(EnvStream(env, seeds[kind][i], sampler, source))
             self.streams[kind] = streams
 
     def collect(self, kind: str, steps: int, weights: Any) -> list[EnvRollout]:
@@ -202,8 +215,8 @@ class EnvGroup:
         return [s.rollout(self.model, steps, self.settings) for s in self.streams[kind]]
 
     def resync(self) -> None:
-        for stream in self.streams["twin"]:
-            stream.resync()
+        for twin in self.streams["twin"]:
+            twin.resync()
 
 
 def _worker(conn, group_args: tuple) -> None:

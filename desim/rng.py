@@ -26,6 +26,8 @@ STREAMS: dict[str, int] = {
     "pso": 11,
     "ga": 12,
     "aco": 13,
+    # the PPO trainer's per-env action sampling (agents.rollout), sub-streams (kind, env)
+    "sampling": 14,
 }
 
 
