@@ -288,18 +288,27 @@ class RolloutPool:
             self._procs.append(proc)
         self._receive_all()  # every worker has built its envs (or says why not)
 
+    @property
+    def worker_pids(self) -> list[int]:
+        """The worker processes' ids (none when the envs run in this process)."""
+        return [int(proc.pid) for proc in self._procs]
+
     def _receive(self, w: int) -> Any:
         conn, proc = self._conns[w], self._procs[w]
+
+        def died() -> WorkerError:
+            proc.join(timeout=1)
+            return WorkerError(
+                f"rollout worker {w} (pid {proc.pid}) died with exit code {proc.exitcode}"
+            )
+
         try:
             while not conn.poll(self._poll_s):
-                if not proc.is_alive():
-                    break
+                if not proc.is_alive() and not conn.poll(0):
+                    raise died()
             status, result = conn.recv()
         except (EOFError, OSError):
-            proc.join(timeout=1)
-            raise WorkerError(
-                f"rollout worker {w} (pid {proc.pid}) died with exit code {proc.exitcode}"
-            ) from None
+            raise died() from None
         if status == "error":
             raise WorkerError(f"rollout worker {w} (pid {proc.pid}) raised:\n{result}")
         return result
