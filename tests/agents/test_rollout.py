@@ -89,7 +89,10 @@ def test_pool_rollouts_match_in_process_ones():
     remote, _ = _pool(2)
     try:
         for _ in range(2):  # the second collect sends weights only
-            for a, b in zip(local.collect("phys", model, 32), remote.collect("phys", model, 32)):
+            pairs = zip(
+                local.collect("phys", model, 32), remote.collect("phys", model, 32), strict=True
+            )
+            for a, b in pairs:
                 for name in ("obs", "actions", "logprobs", "values", "rewards", "masks"):
                     assert np.array_equal(getattr(a, name), getattr(b, name)), name
     finally:
