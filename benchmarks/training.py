@@ -12,12 +12,17 @@ environment's cost depends on what the policy does: a policy that waits a lot ma
 steps, one that serves tasks plans paths), the bare environment's decisions per second under
 a random policy, and our policy's inference latency per decision.
 
-Then the same training in wall-clock time, where worker processes count: ours with its envs
-in ``--workers`` (default 2) processes (``agents.vec``) against MaskablePPO on its default
-in-process ``DummyVecEnv`` and on ``SubprocVecEnv`` (one process per env). Final line:
-``ratio: <ours with workers / MaskablePPO (DummyVecEnv)>`` in environment steps per wall
-second, both measured in this run, one after the other (on a shared machine, compare the
-ratio, not the absolute rates).
+Then the same training in wall-clock time, where worker processes count. The headline: ours
+with ``--rollout independent`` (:mod:`agents.rollout`: each of ``--workers`` (default 2)
+processes holds its envs and a copy of the actor, gets the weights once per iteration and
+sends its whole rollout back in one message; each env samples from its own stream) against
+MaskablePPO on its default in-process ``DummyVecEnv``, the two run one after the other without
+the CPU-time instrumentation, each with its mean evaluation return. For information: ours in
+lock step with its envs in worker processes (``agents.vec``, a round trip per step) and
+MaskablePPO on ``SubprocVecEnv`` (one process per env). Final line: ``ratio: <ours independent
+with workers / MaskablePPO (DummyVecEnv)>`` in environment steps per wall second, both measured
+in this run (on a shared machine, compare the ratio, not the absolute rates; the printed
+two-process speed-up says how much of a second core was free).
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.env import StationEnv  # noqa: E402
 from agents.learned import LearnedPolicy  # noqa: E402
 from agents.ppo import Args, train  # noqa: E402
+from agents.vec import EnvBatch  # noqa: E402
 
 EVAL_SEEDS = (100, 101, 102)
 ENV_CPU = [0.0]  # CPU seconds spent inside StationEnv.step / reset, by whoever trains
@@ -91,7 +97,9 @@ def bare_env_rate(seconds: float) -> float:
     return steps / (_cpu() - t0)
 
 
-def ours(steps: int, out: Path, workers: int = 0) -> tuple[float, float, LearnedPolicy, float]:
+def ours(
+    steps: int, out: Path, workers: int = 0, rollout: str = "lockstep"
+) -> tuple[float, float, LearnedPolicy, float]:
     """(steps per CPU second of this process, mean eval return, policy, steps per wall s)."""
     args = Args(
         scenario="gas_station",
@@ -105,12 +113,13 @@ def ours(steps: int, out: Path, workers: int = 0) -> tuple[float, float, Learned
         progress=False,
         tensorboard=False,
         workers=workers,
+        rollout=rollout,
     )
     t0, env0, w0 = _cpu(), ENV_CPU[0], time.perf_counter()
     result = train(args)
     total, wall = _cpu() - t0, time.perf_counter() - w0
     rate = result.global_step / total
-    if not workers:
+    if not workers and rollout == "lockstep":
         TRAINER_OVERHEAD["ours"] = (total - (ENV_CPU[0] - env0)) / result.global_step
     env = StationEnv("gas_station", reward="cost")
     policy = LearnedPolicy(result.checkpoint, env.scenario)
@@ -188,25 +197,35 @@ def inference_latency(policy: LearnedPolicy, n: int) -> tuple[float, float]:
     return float(np.median(arr)), float(np.percentile(arr, 95))
 
 
-def collect_rate(n_envs: int, workers: int, iterations: int) -> float:
+def collect_rate(n_envs: int, workers: int, iterations: int, rollout: str = "lockstep") -> float:
     """Environment steps per wall second of rollout collection alone (``drl``, untrained
-    actor, ``iterations`` x 128 steps of ``n_envs`` envs), in-process or with workers."""
+    actor, ``iterations`` x 128 steps of ``n_envs`` envs), in-process or with workers, in
+    lock step (``agents.vec``) or independent (``agents.rollout``)."""
     from agents.env import observation_layout
     from agents.ppo import ActorCritic, Collector, env_specs
+    from agents.rollout import IndependentCollector, RolloutPool
     from agents.vec import make_batch
 
     args = Args(scenario="gas_station", algo="drl", progress=False, tensorboard=False)
-    batch = make_batch(env_specs(args, "physical", "cost", n_envs), workers)
+    specs = env_specs(args, "physical", "cost", n_envs)
+    closer: RolloutPool | EnvBatch
+    if rollout == "independent":
+        closer = RolloutPool({"phys": specs}, {"phys": list(range(n_envs))}, args, workers)
+        collector: Collector | IndependentCollector = IndependentCollector(closer, "phys", args)
+    else:
+        closer = make_batch(specs, workers)
+        collector = Collector(closer, list(range(n_envs)), args)
     try:
-        collector = Collector(batch, list(range(n_envs)), args)
-        model = ActorCritic(observation_layout(batch.scenario), batch.n_actions, args.hidden)
+        model = ActorCritic(
+            observation_layout(collector.scenario), collector.n_actions, args.hidden
+        )
         rng = torch.Generator().manual_seed(0)
         t0 = time.perf_counter()
         for _ in range(iterations):
             collector.collect(model, 128, rng)
         return iterations * 128 * n_envs / (time.perf_counter() - t0)
     finally:
-        batch.close()
+        closer.close()
 
 
 def _spin(n: int) -> int:
@@ -267,29 +286,40 @@ def main() -> int:
     med, p95 = inference_latency(policy, 200 if a.quick else 2000)
     print(f"policy inference per decision: median {med:.3f} ms, p95 {p95:.3f} ms")
     print(f"in-process ratio (ours / MaskablePPO, steps per CPU second): {our_rate / sb3_rate:.3f}")
+    StationEnv.step, StationEnv.reset = _step, _reset  # the wall runs: no instrumentation
     with tempfile.TemporaryDirectory() as tmp:
-        _, _, _, workers_wall = ours(steps, Path(tmp), workers=a.workers)
+        _, ind_ret, _, ind_wall = ours(steps, Path(tmp), a.workers, "independent")
+    _, dummy_ret, dummy_wall = maskable(steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        _, _, _, lock_wall = ours(steps, Path(tmp), workers=a.workers)
     _, _, sub_wall = maskable(steps, subproc=True)
     print(f"load averages: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
-        f"steps per wall second: ours in-process {our_wall:.0f}, ours with {a.workers} workers "
-        f"{workers_wall:.0f}, MaskablePPO DummyVecEnv {sb3_wall:.0f}, SubprocVecEnv {sub_wall:.0f}"
+        f"steps per wall second: ours independent with {a.workers} workers {ind_wall:.0f}, "
+        f"MaskablePPO DummyVecEnv {dummy_wall:.0f}; ours in-process {our_wall:.0f}, "
+        f"ours lock step with {a.workers} workers {lock_wall:.0f}, "
+        f"MaskablePPO SubprocVecEnv {sub_wall:.0f}"
     )
-    print(f"ours with workers / MaskablePPO SubprocVecEnv: {workers_wall / sub_wall:.3f}")
+    print(
+        f"mean evaluation return (seeds {EVAL_SEEDS}) after {steps} steps: ours independent "
+        f"with {a.workers} workers {ind_ret:.3f}, MaskablePPO DummyVecEnv {dummy_ret:.3f}"
+    )
+    print(f"ours independent with workers / MaskablePPO SubprocVecEnv: {ind_wall / sub_wall:.3f}")
+    print(f"ours lock step with workers / MaskablePPO DummyVecEnv: {lock_wall / dummy_wall:.3f}")
     iters = 1 if a.quick else 8
-    rates = {
-        (n, w): collect_rate(n, w, iters) for n in (4, 16) for w in (0, a.workers)
-    }  # fmt: skip
+    modes = [(4, 0, "lockstep"), (4, a.workers, "lockstep"), (4, 0, "independent")]
+    modes += [(4, a.workers, "independent"), (16, 0, "lockstep"), (16, a.workers, "independent")]
+    rates = {(n, w, m): collect_rate(n, w, iters, m) for n, w, m in modes}
     print(
         "collection alone, steps per wall second: "
         + ", ".join(
-            f"{n} envs {'in-process' if not w else f'{w} workers'} {r:.0f}"
-            for (n, w), r in rates.items()
+            f"{n} envs {m} {'in-process' if not w else f'{w} workers'} {r:.0f}"
+            for (n, w, m), r in rates.items()
         )
     )
     spin = 2_000_000 if a.quick else 20_000_000
     print(f"pure-CPU speed-up of two processes over one: {two_process_speedup(spin):.2f}")
-    print(f"ratio: {workers_wall / sb3_wall:.3f}")
+    print(f"ratio: {ind_wall / dummy_wall:.3f}")
     return 0
 
 
