@@ -6,7 +6,9 @@ them with one action each, read their ``masks`` and take ``snapshots``. :class:`
 runs the envs here; :class:`ProcessEnvs` spreads them over worker processes (env ``i`` on
 worker ``i % workers``) and steps the workers concurrently, which is how a 2-core machine gets
 more than one core's worth of simulation. An env's trajectory depends only on its seed and
-its actions, so both give identical rollouts (a test pins it).
+its actions, so both give identical rollouts (a test pins it). Every step is a round trip to
+the workers, which on small batches costs about what the env steps do; :mod:`agents.rollout`
+(``Args.rollout = "independent"``) lets each worker roll out on its own instead.
 
 Written by hand rather than with ``gymnasium.vector.AsyncVectorEnv`` because the collector
 needs per-env resets with a seed and a snapshot, ``snapshot()`` calls, the elapsed simulated

@@ -47,14 +47,18 @@ def _same_weights(a, b) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-@pytest.mark.parametrize("algo", ["drl", "dtppo"])
-def test_any_number_of_workers_trains_the_same_weights(tmp_path, algo):
+@pytest.mark.parametrize(
+    "algo, net",
+    [("drl", {}), ("dtppo", {}), ("dtppo", {"net": "set", "d_model": 16, "layers": 1})],
+    ids=["drl", "dtppo", "dtppo-set"],
+)
+def test_any_number_of_workers_trains_the_same_weights(tmp_path, algo, net):
     """Env i samples from its own stream and the actor sees one observation at a time, so
     who runs env i does not matter: in this process, 1 worker, 2 workers."""
-    rows0, weights0 = _run(tmp_path / "w0", algo=algo, seed=2)
+    rows0, weights0 = _run(tmp_path / "w0", algo=algo, seed=2, **net)
     assert len(rows0) == 2  # 384 steps of 3 envs x 64
     for workers in (1, 2):
-        rows, weights = _run(tmp_path / f"w{workers}", algo=algo, seed=2, workers=workers)
+        rows, weights = _run(tmp_path / f"w{workers}", algo=algo, seed=2, workers=workers, **net)
         assert rows == rows0, workers
         assert _same_weights(weights, weights0), workers
 
