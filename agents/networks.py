@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["ObsLayout", "SlotScorer", "mlp"]
+__all__ = ["ObsLayout", "SlotScorer", "SlotScorerNumpy", "mlp"]
 
 
 @dataclass(frozen=True)
@@ -83,3 +83,34 @@ class SlotScorer(nn.Module):
         pair = torch.cat([slots, ctx.unsqueeze(1).expand(batch, lay.slots, ctx.shape[-1])], dim=-1)
         scores = self.slot(pair).squeeze(-1)
         return torch.cat([scores, self.fixed(ctx)], dim=-1)
+
+
+class SlotScorerNumpy:
+    """A :class:`SlotScorer`'s forward on one observation in numpy (float32), for rollouts:
+    the same weights and the same function as the module (to float rounding), without torch's
+    per-operation cost, which on a batch of one is most of the time. Built from the module's
+    current weights; rebuild it after they change."""
+
+    def __init__(self, scorer: SlotScorer):
+        lay = self.layout = scorer.layout
+        w = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in scorer.state_dict().items()}
+        self.context_w, self.context_b = w["context.0.weight"], w["context.0.bias"]
+        first = w["slot.0.weight"]  # (hidden, per_slot + hidden): the slot's part, the context's
+        self.slot_w0, self.slot_ctx_w0 = first[:, : lay.per_slot].T.copy(), first[:, lay.per_slot :]
+        self.slot_b0 = w["slot.0.bias"]
+        self.slot_w1, self.slot_b1 = w["slot.2.weight"].T.copy(), w["slot.2.bias"]
+        self.slot_w2, self.slot_b2 = w["slot.4.weight"][0], w["slot.4.bias"][0]
+        self.fixed_w, self.fixed_b = w["fixed.weight"], w["fixed.bias"]
+        self._end = lay.robot + lay.slots * lay.per_slot
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The logits (slots + 2) of one observation (1-D, float32)."""
+        lay, end = self.layout, self._end
+        ctx = np.tanh(
+            self.context_w @ np.concatenate([obs[: lay.robot], obs[end:]]) + self.context_b
+        )
+        slots = obs[lay.robot : end].reshape(lay.slots, lay.per_slot)
+        h = np.tanh(slots @ self.slot_w0 + (self.slot_ctx_w0 @ ctx + self.slot_b0))
+        h = np.tanh(h @ self.slot_w1 + self.slot_b1)
+        scores = h @ self.slot_w2 + self.slot_b2
+        return np.concatenate([scores, self.fixed_w @ ctx + self.fixed_b])

@@ -7,9 +7,11 @@ a round trip per step. Here (``Args.rollout = "independent"``) each env is an
 env's index, and rolls out ``steps`` decisions with the current weights without waiting for
 the others. A worker process holds its share of the envs (env ``i`` on worker
 ``i % workers``, its twin env beside it) and a copy of the actor-critic; per iteration it gets
-the weights once and sends the whole rollout back in one message. The policy is evaluated one
-env at a time (a batch of one), so no number depends on which envs share a batch: the run is
-the same for any number of workers, 0 (in this process) included (tests pin it).
+the weights once and sends the whole rollout back in one message. The actor is evaluated one
+env at a time (a batch of one; the slot network in numpy, :class:`agents.networks.
+SlotScorerNumpy`, since torch's cost per operation is most of the time at that size) and the
+critic once per env after its rollout, so no number depends on which envs share a batch: the
+run is the same for any number of workers, 0 (in this process) included (tests pin it).
 
 :class:`IndependentCollector` merges the envs' rollouts into the (steps, envs) arrays of
 :class:`agents.ppo.Rollout` and then does what couples the envs, in step order as the lock-step
@@ -24,12 +26,14 @@ import copy
 import multiprocessing as mp
 import pickle
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from agents.networks import SlotScorer, SlotScorerNumpy
 from agents.vec import EnvSpec, _start_method
 from desim.rng import stream
 
@@ -50,6 +54,23 @@ def sampling_stream(seed: int, kind: str, index: int) -> np.random.Generator:
     """Env ``index``'s sampling generator (``kind`` phys or twin): one stream per env, from
     the training seed alone (:func:`desim.rng.stream`)."""
     return stream(seed, "sampling", KINDS.index(kind), index)
+
+
+Logits = Callable[[np.ndarray], np.ndarray]
+
+
+def actor_logits(model: ActorCritic) -> Logits:
+    """The actor's logits of one observation: the slot network in numpy
+    (:class:`agents.networks.SlotScorerNumpy`, several times quicker on a batch of one), the
+    set network through torch."""
+    if isinstance(model.actor, SlotScorer):
+        return SlotScorerNumpy(model.actor)
+
+    def through_torch(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model.actor(torch.from_numpy(obs[None]))[0].numpy()
+
+    return through_torch
 
 
 @dataclass
@@ -115,23 +136,23 @@ class EnvStream:
         self.reset()
         self.done = 0.0
 
-    def act(self, model: ActorCritic, obs: np.ndarray, mask: np.ndarray) -> tuple[int, float]:
+    def act(self, logits_of: Logits, obs: np.ndarray, mask: np.ndarray) -> tuple[int, float]:
         """A sampled action and its log-probability: the actor's logits on this one
         observation, the masked softmax and an inverse-CDF draw from this env's stream (masked
         actions have probability 0, so ``side="right"`` never lands on one)."""
-        with torch.no_grad():
-            logits = model.actor(torch.from_numpy(obs[None]))[0].numpy().astype(np.float64)
-        logits = np.where(mask, logits, -np.inf)
+        logits = np.where(mask, logits_of(obs).astype(np.float64), -np.inf)
         logits -= logits.max()
         cdf = np.cumsum(np.exp(logits))
-        action = min(
-            int(np.searchsorted(cdf, self.sampler.random() * cdf[-1], "right")), len(cdf) - 1
-        )
+        action = int(np.searchsorted(cdf, self.sampler.random() * cdf[-1], "right"))
+        action = min(action, len(cdf) - 1)
         return action, float(logits[action] - np.log(cdf[-1]))
 
-    def rollout(self, model: ActorCritic, steps: int, settings: StreamSettings) -> EnvRollout:
-        """``steps`` decisions with ``model``. The critic's values come after, in one batch of
-        this env's observations (the steps', the truncated ones', the last)."""
+    def rollout(
+        self, model: ActorCritic, logits_of: Logits, steps: int, settings: StreamSettings
+    ) -> EnvRollout:
+        """``steps`` decisions with ``model``'s actor (``logits_of``: its logits of one
+        observation). The critic's values come after, in one batch of this env's observations
+        (the steps', the truncated ones', the last)."""
         out = EnvRollout(
             obs=np.zeros((steps, self.obs.shape[0]), np.float32),
             actions=np.zeros(steps, np.int64),
@@ -149,7 +170,7 @@ class EnvStream:
         env, tail_obs = self.env, []
         for t in range(steps):
             out.obs[t], out.dones[t], out.masks[t] = self.obs, self.done, self.mask
-            action, out.logprobs[t] = self.act(model, out.obs[t], out.masks[t])
+            action, out.logprobs[t] = self.act(logits_of, out.obs[t], out.masks[t])
             out.actions[t] = action
             before = env.sim.env.now if env.sim is not None else 0.0
             self.obs, reward, _, truncated, info = env.step(action)
@@ -212,7 +233,8 @@ class EnvGroup:
         if self.model is None:
             raise WorkerError("the first collect must carry the actor-critic, not weights")
         self.model.load_state_dict(weights)
-        return [s.rollout(self.model, steps, self.settings) for s in self.streams[kind]]
+        logits_of = actor_logits(self.model)
+        return [s.rollout(self.model, logits_of, steps, self.settings) for s in self.streams[kind]]
 
     def resync(self) -> None:
         for twin in self.streams["twin"]:

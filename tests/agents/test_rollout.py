@@ -12,6 +12,7 @@ import torch
 
 from agents.checkpoints import load_checkpoint
 from agents.env import observation_layout
+from agents.networks import SlotScorerNumpy
 from agents.ppo import ActorCritic, Args, env_specs, train
 from agents.rollout import RolloutPool, WorkerError
 
@@ -123,3 +124,19 @@ def test_a_worker_that_raises_is_an_error_with_its_traceback():
             pool.collect("phys", other, 4)
     finally:
         pool.close()
+
+
+def test_numpy_slot_actor_is_the_torch_one():
+    """The rollouts' numpy forward of the slot actor gives the module's logits (to float32
+    rounding), on trained-looking (perturbed) weights."""
+    _, model = _pool(0)
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in model.actor.parameters():
+            p += 0.3 * torch.randn(p.shape, generator=gen)
+        obs = torch.rand(16, model.obs_dim, generator=gen) * 2 - 1
+        want = model.actor(obs).numpy()
+    fast = SlotScorerNumpy(model.actor)
+    got = np.stack([fast(row) for row in obs.numpy()])
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
