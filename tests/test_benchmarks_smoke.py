@@ -18,7 +18,7 @@ BENCHMARKS = {
     "twin.py": ["fork + 600 s look-ahead"],
     "viewer.py": ["scene updates/s"] * 3,
     "allocators.py": ["## Sanity"],
-    "training.py": ["MaskablePPO steps per CPU second"],
+    "training.py": ["MaskablePPO steps per CPU second", "ours independent with 2 workers"],
     "planning.py": ["distance field"],
     "experiments.py": ["speed-up of 2 workers over 1", "same results.csv bytes: yes"],
     "scale.py": ["decision latency"] * 9,
