@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -70,6 +71,14 @@ TRAINER_OVERHEAD: dict[str, float] = {}
 
 def _cpu() -> float:
     return time.process_time()
+
+
+ALL_CPU: dict[str, float] = {}  # CPU seconds per step of this process and its ended children
+
+
+def _cpu_all() -> float:
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def episode_return(env: StationEnv, act, seed: int) -> float:
@@ -115,9 +124,11 @@ def ours(
         workers=workers,
         rollout=rollout,
     )
-    t0, env0, w0 = _cpu(), ENV_CPU[0], time.perf_counter()
-    result = train(args)
+    t0, env0, w0, all0 = _cpu(), ENV_CPU[0], time.perf_counter(), _cpu_all()
+    result = train(args)  # its worker processes have ended when it returns
     total, wall = _cpu() - t0, time.perf_counter() - w0
+    label = f"ours {rollout}" + (f" with {workers} workers" if workers else " in-process")
+    ALL_CPU[label] = (_cpu_all() - all0) / result.global_step
     rate = result.global_step / total
     if not workers and rollout == "lockstep":
         TRAINER_OVERHEAD["ours"] = (total - (ENV_CPU[0] - env0)) / result.global_step
@@ -164,14 +175,16 @@ def maskable(steps: int, subproc: bool = False) -> tuple[float, float, float]:
         seed=0,
         verbose=0,
     )
-    t0, env0, w0 = _cpu(), ENV_CPU[0], time.perf_counter()
+    t0, env0, w0, all0 = _cpu(), ENV_CPU[0], time.perf_counter(), _cpu_all()
     model.learn(total_timesteps=steps)
     total, wall = _cpu() - t0, time.perf_counter() - w0
     rate = steps / total
     if subproc:
         envs.close()
-    else:
+    elif "sb3" not in TRAINER_OVERHEAD:  # the first, instrumented run
         TRAINER_OVERHEAD["sb3"] = (total - (ENV_CPU[0] - env0)) / steps
+    label = f"MaskablePPO {'SubprocVecEnv' if subproc else 'DummyVecEnv'}"
+    ALL_CPU[label] = (_cpu_all() - all0) / steps
     env = StationEnv("gas_station", reward="cost")
 
     def act(obs, e):
@@ -303,6 +316,10 @@ def main() -> int:
     print(
         f"mean evaluation return (seeds {EVAL_SEEDS}) after {steps} steps: ours independent "
         f"with {a.workers} workers {ind_ret:.3f}, MaskablePPO DummyVecEnv {dummy_ret:.3f}"
+    )
+    print(
+        "CPU per step, all processes (start-up included): "
+        + ", ".join(f"{k} {v * 1e3:.3f} ms" for k, v in ALL_CPU.items())
     )
     print(f"ours independent with workers / MaskablePPO SubprocVecEnv: {ind_wall / sub_wall:.3f}")
     print(f"ours lock step with workers / MaskablePPO DummyVecEnv: {lock_wall / dummy_wall:.3f}")
