@@ -19,7 +19,8 @@ sends its whole rollout back in one message; each env samples from its own strea
 MaskablePPO on its default in-process ``DummyVecEnv``, the two run one after the other without
 the CPU-time instrumentation, each with its mean evaluation return. For information: ours in
 lock step with its envs in worker processes (``agents.vec``, a round trip per step) and
-MaskablePPO on ``SubprocVecEnv`` (one process per env). Final line: ``ratio: <ours independent
+MaskablePPO on ``SubprocVecEnv`` (one process per env), ours independent in-process (what the
+rollout code gives without a second process), and the CPU per step of all processes. Final line: ``ratio: <ours independent
 with workers / MaskablePPO (DummyVecEnv)>`` in environment steps per wall second, both measured
 in this run (on a shared machine, compare the ratio, not the absolute rates; the printed
 two-process speed-up says how much of a second core was free).
@@ -306,12 +307,15 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         _, _, _, lock_wall = ours(steps, Path(tmp), workers=a.workers)
     _, _, sub_wall = maskable(steps, subproc=True)
+    with tempfile.TemporaryDirectory() as tmp:  # the quicker code without a second process
+        _, _, _, ind_local_wall = ours(steps, Path(tmp), 0, "independent")
     print(f"load averages: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
         f"steps per wall second: ours independent with {a.workers} workers {ind_wall:.0f}, "
         f"MaskablePPO DummyVecEnv {dummy_wall:.0f}; ours in-process {our_wall:.0f}, "
         f"ours lock step with {a.workers} workers {lock_wall:.0f}, "
-        f"MaskablePPO SubprocVecEnv {sub_wall:.0f}"
+        f"MaskablePPO SubprocVecEnv {sub_wall:.0f}, ours independent in-process "
+        f"{ind_local_wall:.0f}"
     )
     print(
         f"mean evaluation return (seeds {EVAL_SEEDS}) after {steps} steps: ours independent "
