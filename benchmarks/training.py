@@ -20,10 +20,10 @@ MaskablePPO on its default in-process ``DummyVecEnv``, the two run one after the
 the CPU-time instrumentation, each with its mean evaluation return. For information: ours in
 lock step with its envs in worker processes (``agents.vec``, a round trip per step) and
 MaskablePPO on ``SubprocVecEnv`` (one process per env), ours independent in-process (what the
-rollout code gives without a second process), and the CPU per step of all processes. Final line: ``ratio: <ours independent
-with workers / MaskablePPO (DummyVecEnv)>`` in environment steps per wall second, both measured
-in this run (on a shared machine, compare the ratio, not the absolute rates; the printed
-two-process speed-up says how much of a second core was free).
+rollout code gives without a second process), and the CPU per step of all processes. Final
+line: ``ratio: <ours independent with workers / MaskablePPO (DummyVecEnv)>`` in environment
+steps per wall second, both measured in this run (on a shared machine, compare the ratio, not
+the absolute rates; the printed two-process speed-up says how much of a second core was free).
 """
 
 from __future__ import annotations
