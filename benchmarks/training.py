@@ -75,6 +75,7 @@ def _cpu() -> float:
 
 
 ALL_CPU: dict[str, float] = {}  # CPU seconds per step of this process and its ended children
+MAIN_CPU: dict[str, float] = {}  # of which this process, where there are worker processes
 
 
 def _cpu_all() -> float:
@@ -130,6 +131,8 @@ def ours(
     total, wall = _cpu() - t0, time.perf_counter() - w0
     label = f"ours {rollout}" + (f" with {workers} workers" if workers else " in-process")
     ALL_CPU[label] = (_cpu_all() - all0) / result.global_step
+    if workers:
+        MAIN_CPU[label] = total / result.global_step
     rate = result.global_step / total
     if not workers and rollout == "lockstep":
         TRAINER_OVERHEAD["ours"] = (total - (ENV_CPU[0] - env0)) / result.global_step
@@ -323,7 +326,11 @@ def main() -> int:
     )
     print(
         "CPU per step, all processes (start-up included): "
-        + ", ".join(f"{k} {v * 1e3:.3f} ms" for k, v in ALL_CPU.items())
+        + ", ".join(
+            f"{k} {v * 1e3:.3f} ms"
+            + (f" (this process {MAIN_CPU[k] * 1e3:.3f} ms)" if k in MAIN_CPU else "")
+            for k, v in ALL_CPU.items()
+        )
     )
     print(f"ours independent with workers / MaskablePPO SubprocVecEnv: {ind_wall / sub_wall:.3f}")
     print(f"ours lock step with workers / MaskablePPO DummyVecEnv: {lock_wall / dummy_wall:.3f}")
