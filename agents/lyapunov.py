@@ -13,7 +13,7 @@ and, for the ablations without Lyapunov shaping, r_cost = -V * C / R.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 from desim.queues import QueueState
 from desim.scenario import LyapunovSpec
@@ -54,7 +54,12 @@ class RewardTerms:
     reward_cost: float
 
     def as_info(self) -> dict[str, float]:
-        return asdict(self)
+        # the fields are floats, so a shallow dict is asdict's result; asdict's recursive
+        # deep copy cost 48 us an env step (8 % of a training step in one process)
+        return {name: getattr(self, name) for name in _TERM_NAMES}
+
+
+_TERM_NAMES = tuple(f.name for f in fields(RewardTerms))
 
 
 def reward_terms(before: QueueState, after: QueueState, spec: LyapunovSpec) -> RewardTerms:

@@ -500,10 +500,10 @@ def ppo_update(
             actor_opt.zero_grad()
             critic_opt.zero_grad()
             (pg_loss - args.ent_coef * entropy + args.vf_coef * v_loss).backward()
-            nn.utils.clip_grad_norm_(model.critic.parameters(), args.max_grad_norm)
+            nn.utils.clip_grad_norm_(model.critic.parameters(), args.max_grad_norm, foreach=True)
             critic_opt.step()
             if train_actor:
-                nn.utils.clip_grad_norm_(model.actor.parameters(), args.max_grad_norm)
+                nn.utils.clip_grad_norm_(model.actor.parameters(), args.max_grad_norm, foreach=True)
                 actor_opt.step()
             with torch.no_grad():
                 stats["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
@@ -673,8 +673,8 @@ def _train(
     model = build_model(args, phys.scenario, phys.n_actions)
     obs_dim = model.obs_dim
     optimizers = (
-        torch.optim.Adam(model.actor.parameters(), lr=args.lr_actor, eps=1e-5),
-        torch.optim.Adam(model.critic.parameters(), lr=args.lr_critic, eps=1e-5),
+        torch.optim.Adam(model.actor.parameters(), lr=args.lr_actor, eps=1e-5, foreach=True),
+        torch.optim.Adam(model.critic.parameters(), lr=args.lr_critic, eps=1e-5, foreach=True),
     )
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
