@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path as FsPath
 from typing import Any
 
+from desim.atomic import replacing
 from desim.errors import PolicyError
 
 __all__ = ["FORMAT", "CheckpointError", "load_checkpoint", "save_checkpoint"]
@@ -35,9 +36,8 @@ def save_checkpoint(path: str | FsPath, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     import torch  # here, not at module level: CheckpointError must import without torch
 
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({**data, "format": FORMAT}, tmp)
-    tmp.replace(path)
+    with replacing(path, "wb") as fh:
+        torch.save({**data, "format": FORMAT}, fh)
 
 
 MAX_FILE_BYTES = 512 * 2**20  # the shipped checkpoints are well under 1 MB

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from agents.experiments.spec import PAPER_METRICS
+from desim.atomic import replacing
 
 __all__ = [
     "HEAD_COLUMNS",
@@ -77,13 +78,11 @@ def columns_of(rows: Sequence[Mapping[str, Any]]) -> list[str]:
 def write_results_csv(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     """Write the rows (already in their order) with the columns of :func:`columns_of`."""
     columns = columns_of(rows)
-    tmp = Path(f"{path}.tmp")
-    with open(tmp, "w", encoding="utf-8", newline="") as fh:
+    with replacing(path, newline="") as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(columns)
         for row in rows:
             writer.writerow([_cell(row.get(c)) for c in columns])
-    tmp.replace(path)
 
 
 def read_results(path: str | Path) -> list[dict[str, str]]:

@@ -42,7 +42,6 @@ import multiprocessing
 import os
 import shutil
 import sys
-import tempfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -62,6 +61,7 @@ from agents.experiments.spec import (
     paper_method_of,
     plan_entries,
 )
+from desim.atomic import replacing
 from desim.scenario import Scenario
 
 __all__ = [
@@ -481,18 +481,11 @@ class Cache:
         return record
 
     def put(self, key: str, record: dict[str, Any]) -> None:
-        """Write ``record`` as ``<key>.json`` (temporary file, then os.replace)."""
+        """Write ``record`` as ``<key>.json``, whole or not at all (:func:`desim.atomic.replacing`)."""
         self.root.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{key[:16]}.", suffix=".tmp", dir=self.root)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(json.dumps(record, sort_keys=True, indent=1))
-                fh.write("\n")
-            os.replace(tmp, self.path(key))
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        with replacing(self.path(key)) as fh:
+            fh.write(json.dumps(record, sort_keys=True, indent=1))
+            fh.write("\n")
 
 
 # ----------------------------------------------------------------------------- the sweep
