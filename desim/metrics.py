@@ -97,12 +97,14 @@ class MetricsFold:
     def _advance(self, t: float) -> None:
         dt = t - self._last_t
         if dt > 0:
-            for k, n in enumerate(self._q):
-                self._q_area[k] += n * dt
+            self._q_area = [a + n * dt for a, n in zip(self._q_area, self._q, strict=True)]
             self._backlog_area += self._backlog * dt
             self._last_t = t
-        if self._deficit is not None:
-            self._close_slots(int(t // self._deficit.slot_s))
+        d = self._deficit
+        if d is not None:
+            target = int(t // d.slot_s)
+            if d.slot < target:  # else no slot closes (the common case, without a call)
+                self._close_slots(target)
 
     # slots closed one by one at most this many times per record; the empty ones after
     # them are summed in closed form (no loop runs once per slot of a long quiet span)
@@ -143,7 +145,10 @@ class MetricsFold:
     def feed(self, ev: TraceEvent) -> None:
         """Fold one record in (one handler per record kind, found by its type)."""
         self.events += 1
-        self._advance(ev.t)
+        if ev.t > self._last_t:
+            # at or before the last record's time nothing accrues and no slot closes: every
+            # _advance leaves the deficit in the slot of _last_t or a later one
+            self._advance(ev.t)
         handler = _HANDLERS.get(type(ev))
         if handler is None:  # no metric reads it (sync), or a subclass of a record kind
             handler = _handler_of(type(ev))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import typing
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, fields
 from pathlib import Path as FsPath
@@ -386,9 +387,9 @@ def _line_layout(cls: type[TraceEvent]) -> tuple[str, tuple[tuple[str, str, int]
 _LAYOUT = {cls: _line_layout(cls) for cls in EVENT_TYPES.values()}
 
 
-def canonical_line(event: TraceEvent) -> str:
-    """One canonical JSON line (no newline) of a record: ``json.dumps`` of the record with
-    sorted keys and rounded floats (:func:`_reference_line`), written field by field."""
+def _generic_line(event: TraceEvent) -> str:
+    """:func:`canonical_line` field by field, for any value of any field (the fallback of
+    the generated writers below when a value is not of its field's declared type)."""
     kind, parts = _LAYOUT[type(event)]
     out = []
     for lead, name, digits in parts:
@@ -396,6 +397,127 @@ def canonical_line(event: TraceEvent) -> str:
         out.append(kind if name == "event" else _json_value(getattr(event, name), digits))
     out.append("}")
     return "".join(out)
+
+
+# The text of a rounded float, remembered by value for each number of decimals: a run writes
+# the same coordinates (cell centres), nominal times and instants (several records at one
+# ``t``) again and again, and ``round`` + ``repr`` cost two decimal conversions each. Zeros are
+# never remembered (0.0 and -0.0 are equal keys but are written "0.0" and "-0.0"); a memo is
+# emptied once it holds _MEMO_SIZE texts, so memory stays flat over a long run.
+_MEMO_SIZE = 4096
+_MEMOS: dict[int, dict[float, str]] = {3: {}, 6: {}}
+
+
+def _float_text(value: float, digits: int) -> str:
+    """``repr(round(value, digits))`` of a float, remembered (a miss of the memo lookups
+    that the generated writers inline)."""
+    text = _json_value(value, digits)  # raises on inf and nan, as json.dumps does
+    if value != 0.0:
+        memo = _MEMOS[digits]
+        if len(memo) >= _MEMO_SIZE:
+            memo.clear()
+        memo[value] = text
+    return text
+
+
+def _waypoints_text(value: tuple[Any, ...], digits: int) -> str:
+    """A tuple of (x, y) float pairs as json.dumps writes its rounded form (else generic)."""
+    memo = _MEMOS[digits]
+    get = memo.get
+    out = []
+    for pair in value:
+        if type(pair) is not tuple or len(pair) != 2:
+            return _json_value(value, digits)
+        x, y = pair
+        if type(x) is not float or type(y) is not float:
+            return _json_value(value, digits)
+        xs = get(x) or _float_text(x, digits)
+        ys = get(y) or _float_text(y, digits)
+        out.append("[" + xs + "," + ys + "]")
+    return "[" + ",".join(out) + "]"
+
+
+def _field_code(name: str, hint: Any) -> tuple[str | None, list[str], str]:
+    """How a generated writer handles one field of declared type ``hint``: the test that the
+    value has that type (None: no test), the statements that turn it into text ``_<name>``
+    (memo lookups for floats), and the expression of that text."""
+    d = _digits(name)
+    v, out = name, f"_{name}"
+    memo = f"_m{d}"
+    if hint is float:
+        return (
+            f"type({v}) is float",
+            [f"{out} = {memo}.get({v}) or _ft({v}, {d})"],
+            out,
+        )
+    if hint == float | None:
+        return (
+            f"({v} is None or type({v}) is float)",
+            [f"{out} = 'null' if {v} is None else ({memo}.get({v}) or _ft({v}, {d}))"],
+            out,
+        )
+    if hint is int:
+        return f"type({v}) is int", [], f"_ir({v})"
+    if hint == int | None:
+        return f"({v} is None or type({v}) is int)", [], f"('null' if {v} is None else _ir({v}))"
+    if hint is bool:
+        return f"type({v}) is bool", [], f"('true' if {v} else 'false')"
+    if hint is str:
+        return f"type({v}) is str", [], f"_q({v})"
+    if typing.get_origin(hint) is tuple:
+        return f"type({v}) is tuple", [], f"_wp({v}, {d})"
+    raise TypeError(f"trace writer: no code for field {name!r} of type {hint!r}")
+
+
+def _make_writer(cls: type[TraceEvent]) -> Callable[[TraceEvent], str]:
+    """A writer of ``cls`` records generated from its field types: the bytes of
+    :func:`_generic_line` (tests/desim/test_trace_format.py) in one function, without a loop,
+    a dispatch on types or a call per field. A value not of its declared type (an int in a
+    float field, a numpy scalar) sends the record to :func:`_generic_line`."""
+    hints = typing.get_type_hints(cls)
+    keys = sorted((*_FIELD_NAMES[cls], "event"))
+    tests, body, pieces = [], [], []
+    for i, key in enumerate(keys):
+        lead = ("{" if i == 0 else ",") + _quote(key) + ":"
+        if key == "event":
+            pieces.append(repr(lead + _quote(cls.kind)))
+            continue
+        test, statements, text = _field_code(key, hints[key])
+        if test is not None:
+            tests.append(test)
+        body += statements
+        pieces += [repr(lead), text]
+    pieces.append(repr("}"))
+    src = ["def write(ev):"]
+    src += [f"    {key} = ev.{key}" for key in keys if key != "event"]
+    src.append(f"    if not ({' and '.join(tests) or 'True'}):")
+    src.append("        return _generic(ev)")
+    src += [f"    {line}" for line in body]
+    src.append(f"    return ''.join(({', '.join(pieces)},))")
+    scope: dict[str, Any] = {
+        "_generic": _generic_line,
+        "_ft": _float_text,
+        "_wp": _waypoints_text,
+        "_m3": _MEMOS[3],
+        "_m6": _MEMOS[6],
+        "_ir": _int_repr,
+        "_q": _quote,
+    }
+    exec(compile("\n".join(src), f"<trace writer of {cls.__name__}>", "exec"), scope)  # noqa: S102
+    return scope["write"]
+
+
+_WRITERS: dict[type, Callable[[TraceEvent], str]] = {
+    cls: _make_writer(cls) for cls in EVENT_TYPES.values()
+}
+
+
+def canonical_line(event: TraceEvent) -> str:
+    """One canonical JSON line (no newline) of a record: ``json.dumps`` of the record with
+    sorted keys and rounded floats (:func:`_reference_line`), by the writer generated for
+    its kind (any other subclass of a record kind field by field)."""
+    write = _WRITERS.get(type(event))
+    return write(event) if write is not None else _generic_line(event)
 
 
 def read_trace(path: str | FsPath, check: Any = None) -> Iterator[TraceEvent]:
@@ -446,6 +568,9 @@ class Recorder:
         # kept open for the whole run (streamed), closed by close()
         self._fh: IO[str] | None = open(path, "w", encoding="utf-8") if path else None  # noqa: SIM115
         self._hash = hashlib.sha256() if digest else None
+        # lines written and hashed a batch at a time (one write and one hash update per
+        # _BATCH lines instead of one of each per line); flush() empties it
+        self._lines: list[str] | None = [] if path or digest else None
 
     def listen(self, fn: Callable[[TraceEvent], None]) -> None:
         """Call ``fn(record)`` for every record from now on."""
@@ -456,8 +581,13 @@ class Recorder:
         if fn in self._listeners:
             self._listeners.remove(fn)
 
+    _BATCH = 256
+
     def emit(self, event: TraceEvent) -> None:
-        if isinstance(event, RunStart) and self.allocator and not event.allocator:
+        kind = type(event)
+        if kind is not RunStart and kind is not RunEnd and kind in _WRITERS:
+            pass  # the common case: a record kind that is neither the first nor the last
+        elif isinstance(event, RunStart) and self.allocator and not event.allocator:
             event = dataclasses.replace(event, allocator=self.allocator)
         elif (
             isinstance(event, RunEnd)
@@ -468,22 +598,35 @@ class Recorder:
         self.count += 1
         if self.keep:
             self.events.append(event)
-        if self._fh is not None or self._hash is not None:
-            line = canonical_line(event) + "\n"
-            if self._fh is not None:
-                self._fh.write(line)
-            if self._hash is not None:
-                self._hash.update(line.encode())
+        lines = self._lines
+        if lines is not None:
+            lines.append(canonical_line(event))
+            if len(lines) >= self._BATCH:
+                self.flush()
         for fn in self._listeners:
             fn(event)
+
+    def flush(self) -> None:
+        """Write and hash the lines emitted since the last flush (the file stays open)."""
+        lines = self._lines
+        if not lines:
+            return
+        text = "\n".join(lines) + "\n"
+        lines.clear()
+        if self._fh is not None:
+            self._fh.write(text)
+        if self._hash is not None:
+            self._hash.update(text.encode())
 
     def digest(self) -> str:
         """Digest of everything emitted so far (requires ``digest=True``)."""
         if self._hash is None:
             return digest_of(self.events)
+        self.flush()
         return self._hash.hexdigest()
 
     def close(self) -> None:
+        self.flush()
         if self._fh is not None:
             self._fh.close()
             self._fh = None

@@ -32,6 +32,8 @@ the Python descent otherwise (same results, slower). ``NUMBA`` says which is in 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 try:  # numba is a dependency; the fallback keeps a broken install usable
@@ -218,6 +220,53 @@ def _descend_into(masks, offs, costs, field, start, out):  # pragma: no cover - 
     return n
 
 
+def _grid_polyline(chain, width, cell_m):  # pragma: no cover - compiled
+    """The arrays of :meth:`planning.paths.Path.from_flat_indices` of the flat cells
+    ``chain`` in one pass, with the float operations of its numpy form (so the same bits):
+    rows and columns (``divmod``), waypoints at the cell centres, cumulative arc lengths
+    (``hypot`` of each step added in order, as ``cumsum`` adds), and the indices of the
+    waypoints that :meth:`Path.simplified_waypoints` keeps on a grid route (the first, the
+    last, and each where the step changes). The last value says whether the chain is a grid
+    route (every step to one of the 8 neighbours); if not, the kept indices mean nothing."""
+    n = chain.size
+    rows = np.empty(n, dtype=np.int64)
+    cols = np.empty(n, dtype=np.int64)
+    wp = np.empty((n, 2), dtype=np.float64)
+    cum = np.empty(n, dtype=np.float64)
+    keep = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        r = chain[i] // width
+        c = chain[i] - r * width
+        rows[i] = r
+        cols[i] = c
+        wp[i, 0] = (c + 0.5) * cell_m
+        wp[i, 1] = (r + 0.5) * cell_m
+    grid = True
+    if n > 0:
+        cum[0] = 0.0
+    for i in range(1, n):
+        cum[i] = cum[i - 1] + math.hypot(wp[i, 0] - wp[i - 1, 0], wp[i, 1] - wp[i - 1, 1])
+        dr = rows[i] - rows[i - 1]
+        dc = cols[i] - cols[i - 1]
+        if dr < -1 or dr > 1 or dc < -1 or dc > 1 or (dr == 0 and dc == 0):
+            grid = False
+    k = 0
+    if n > 0:
+        keep[0] = 0
+        k = 1
+    for i in range(1, n - 1):
+        if (
+            rows[i + 1] - rows[i] != rows[i] - rows[i - 1]
+            or cols[i + 1] - cols[i] != cols[i] - cols[i - 1]
+        ):
+            keep[k] = i
+            k += 1
+    if n > 1:
+        keep[k] = n - 1
+        k += 1
+    return rows, cols, wp, cum, keep[:k], grid
+
+
 if NUMBA:
     _jit = _numba.njit(cache=True, nogil=True)
     field_tree = _jit(_field_tree)
@@ -226,6 +275,7 @@ if NUMBA:
     decode_into = _jit(_decode_into)
     follow_codes = _jit(_follow_codes)
     descend_into = _jit(_descend_into)
+    grid_polyline = _jit(_grid_polyline)
 else:  # pragma: no cover
     field_tree = value_at = value_from_rows = decode_into = follow_codes = None  # type: ignore[assignment]
-    descend_into = None  # type: ignore[assignment]
+    descend_into = grid_polyline = None  # type: ignore[assignment]

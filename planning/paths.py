@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, overload
 
 import numpy as np
 
+from . import kernels
 from .grid import Cell
 
 if TYPE_CHECKING:
@@ -124,6 +125,21 @@ class Path:
         The same waypoints, bit for bit, built with a few array operations; the cells are a
         :class:`CellRoute` (made when read)."""
         idx = np.asarray(chain, dtype=np.int64)
+        if kernels.grid_polyline is not None and idx.ndim == 1 and idx.size:
+            # one compiled pass (the same bits as the numpy form below), which also finds
+            # the waypoints simplified_waypoints keeps
+            rows, cols, wp, cum, keep, grid_route = kernels.grid_polyline(
+                idx, grid.width, float(grid.cell_m)
+            )
+            path = object.__new__(cls)
+            object.__setattr__(path, "waypoints", _readonly(wp))
+            object.__setattr__(path, "cells", CellRoute(_readonly(rows), _readonly(cols)))
+            object.__setattr__(path, "cumulative", _readonly(cum))
+            object.__setattr__(path, "length_m", float(cum[-1]))
+            object.__setattr__(path, "_grid_route", True)
+            if grid_route:
+                object.__setattr__(path, "_kept_idx", keep)
+            return path
         rows, cols = np.divmod(idx, grid.width)
         wp = np.empty((idx.size, 2), dtype=np.float64)
         wp[:, 0] = (cols + 0.5) * grid.cell_m
@@ -277,6 +293,9 @@ class Path:
         if n < 3:
             return wp
         if self.__dict__.get("_grid_route") and 1e-12 <= tol <= 0.5:
+            kept = self.__dict__.get("_kept_idx")
+            if kept is not None:  # found by the compiled from_flat_indices
+                return wp if n == kept.size else wp[kept]
             return self._simplified_grid_route()
         step = wp[1:] - wp[:-1]  # step[i] = wp[i+1] - wp[i]
         v = step[1:]  # from each interior waypoint to its successor

@@ -279,3 +279,34 @@ def test_values_read_through_the_kept_rows_are_scipys_bits_everywhere():
         ref = scipy_field(grid, goal)
         got = np.array([[cache.value(goal, (r, c)) for c in range(70)] for r in range(70)])
         assert np.array_equal(got, ref)
+
+
+@pytest.mark.parametrize("cell_m", [1.0, 0.3, 2.5])
+def test_the_compiled_grid_polyline_gives_the_numpy_forms_bits(monkeypatch, cell_m):
+    """from_flat_indices in one compiled pass (planning.kernels.grid_polyline) against its
+    numpy form: the same waypoints, cumulative lengths, cells and simplified waypoints, bit
+    for bit, on descents of a yard and on chains that are not grid routes."""
+    from planning import kernels
+
+    if kernels.grid_polyline is None:
+        pytest.skip("numba is not installed")
+    grid = OccupancyGrid(yard(5, side=60, density=0.3).passable, cell_m=cell_m)
+    cache = DistanceCache(grid)
+    cells = free_cells(grid)
+    rng = np.random.default_rng(11)
+    chains = [[0], [0, 1], [0, 1, 1, 2, 62], [0, 2, 4, 64], [5, 66, 127, 128, 129]]
+    for _ in range(60):
+        a, b = (Cell(*cells[i]) for i in rng.choice(len(cells), 2, replace=False))
+        path = cache.path(a, b)
+        if path is not None:
+            chains.append([r * grid.width + c for r, c in path.cells])
+    fast = [Path.from_flat_indices(grid, chain) for chain in chains]
+    monkeypatch.setattr(kernels, "grid_polyline", None)
+    slow = [Path.from_flat_indices(grid, chain) for chain in chains]
+    for p, q in zip(fast, slow, strict=True):
+        assert np.array_equal(p.waypoints, q.waypoints)
+        assert np.array_equal(p.cumulative, q.cumulative)
+        assert p.length_m == q.length_m and p.cells == q.cells
+        for tol in (1e-9, 1e-3, 0.7):
+            assert np.array_equal(p.simplified_waypoints(tol), q.simplified_waypoints(tol))
+        assert not p.waypoints.flags.writeable and not p.cumulative.flags.writeable
