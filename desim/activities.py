@@ -182,9 +182,16 @@ class Activities:
             r.process.interrupt("record changed")
 
     # ------------------------------------------------------------------ travel
-    def _start_leg(self: Simulation, r: RobotRecord, goal: Cell, status: Status) -> None:
+    def _start_leg(
+        self: Simulation,
+        r: RobotRecord,
+        goal: Cell,
+        status: Status,
+        anchored: tuple[Cell, float] | None = None,
+    ) -> None:
+        """Start a leg to ``goal``; ``anchored``: :meth:`_anchor` of it, if the caller has it."""
         now = self.env.now
-        anchor, extra = self._anchor(r, goal)
+        anchor, extra = self._anchor(r, goal) if anchored is None else anchored
         path = self.station.distances.path(anchor, goal)
         assert path is not None, "reachability is checked when the station is built"
         cells = path.cells
@@ -196,7 +203,10 @@ class Activities:
             cells = (other, *cells)
         if self.physical:
             noise = self.scenario.noise
-            eps_v, eps_e = self.rng["noise"].normal(0.0, 1.0, size=2)
+            # normal(0.0, 1.0, size=2): the same two draws as floats (test_hot_path.py)
+            gen = self.rng["noise"]
+            eps_v = gen.standard_normal()
+            eps_e = gen.standard_normal()
             speed = (
                 self.scenario.robots.speed_mps
                 * (1 + noise.speed_bias)
@@ -269,14 +279,16 @@ class Activities:
         task.robot = r.id
         r.task = task.id
         goal = self.station.points[task.point].cell
-        self.recorder.emit(Assigned(self.env.now, r.id, task.id, self.distance_to(r, goal)))
-        self._start_leg(r, goal, Status.TRAVELLING)
+        anchored = self._anchor(r, goal)  # distance_to's, kept for the leg
+        distance = anchored[1] + self.station.distances.value(goal, anchored[0])
+        self.recorder.emit(Assigned(self.env.now, r.id, task.id, distance))
+        self._start_leg(r, goal, Status.TRAVELLING, anchored)
 
     def _start_inspection(self: Simulation, r: RobotRecord) -> None:
         now = self.env.now
         task = self.tasks[r.task]  # type: ignore[index]
         if self.physical:
-            eps = float(self.rng["noise"].normal())
+            eps = self.rng["noise"].standard_normal()  # normal(): the same draw
             factor = max(0.2, 1 + self.scenario.noise.service_noise * eps)
         else:
             factor = self.estimates.service_factor.get(task.kind, 1.0)

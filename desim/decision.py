@@ -16,12 +16,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from desim.frozen import fast_frozen_init
+
 if TYPE_CHECKING:
     from desim.sim import Simulation
 
 __all__ = ["Candidate", "Decision"]
 
 
+@fast_frozen_init
 @dataclass(frozen=True, slots=True)
 class Candidate:
     """A waiting task as the deciding robot sees it. Distances in m, energies Wh, times s.
@@ -46,6 +49,7 @@ class Candidate:
     feasible: bool
 
 
+@fast_frozen_init
 @dataclass(frozen=True, eq=False)
 class Decision:
     """One decision epoch. ``sim`` is the running plant, for allocators that look further

@@ -134,7 +134,13 @@ class Epochs:
         r = self.robots[decision.robot]
         self.decisions += 1
         self.recorder.emit(
-            Decided(self.env.now, r.id, action, int(decision.mask.sum()), decision.preemptive)
+            Decided(
+                self.env.now,
+                r.id,
+                action,
+                int(np.count_nonzero(decision.mask)),
+                decision.preemptive,
+            )
         )
         if action == decision.wait_action:
             if not decision.preemptive:

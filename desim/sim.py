@@ -25,6 +25,7 @@ interrupted), and activities still running at the horizon are not counted.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -127,6 +128,7 @@ class Simulation(Activities, Epochs):
         weights = [p.weight for p in self.station.points]
         self._point_p = [w / sum(weights) for w in weights]  # inspection weights, normalised once
         self._point_cdf = point_cdf(self._point_p)
+        self._point_cdf_list = self._point_cdf.tolist()  # bisect on a list: no array boxing
         self.next_task_id = 0
         self.next_routine_t = math.inf
         self.next_emergent_t = math.inf
@@ -276,7 +278,9 @@ class Simulation(Activities, Epochs):
             self._spawn(emergent)
 
     def _interarrival(self, name: str, rate_per_min: float) -> float:
-        return self.env.now + float(self.rng[name].exponential(60.0 / rate_per_min))
+        # exponential(scale) is scale * standard_exponential() in numpy, the same draw and
+        # the same bits without the parameter checks (tests/desim/test_hot_path.py)
+        return self.env.now + self.rng[name].standard_exponential() * (60.0 / rate_per_min)
 
     def _spawn(self, emergent: bool) -> None:
         """A Poisson arrival: draw the point (by inspection weight) and kind, then the next time."""
@@ -284,13 +288,15 @@ class Simulation(Activities, Epochs):
         gen = self.rng[name]
         points = self.station.points
         # gen.choice(len(points), p=self._point_p), without checking and summing p each time
-        point = points[int(self._point_cdf.searchsorted(gen.random(), side="right"))]
+        point = points[bisect_right(self._point_cdf_list, gen.random())]
         tasks = self.scenario.tasks
         if emergent:
             kind = "alarm"
             self.next_emergent_t = self._interarrival("emergent", tasks.emergent.rate_per_min)
         else:
-            kind = point.task_kinds[int(gen.integers(len(point.task_kinds)))]
+            kinds = point.task_kinds
+            # integers(1) is 0 and draws nothing: skipped
+            kind = kinds[int(gen.integers(len(kinds)))] if len(kinds) > 1 else kinds[0]
             self.next_routine_t = self._interarrival("routine", tasks.routine_rate_per_min)
         self.add_task(point.id, kind)
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path as FsPath
 from typing import IO, Any, ClassVar
 
+from desim.frozen import fast_frozen_init
+
 __all__ = [
     "EVENT_TYPES",
     "TRACE_FORMAT",
@@ -301,6 +303,8 @@ EVENT_TYPES: dict[str, type[TraceEvent]] = {
         RunEnd,
     )
 }
+for _cls in EVENT_TYPES.values():
+    fast_frozen_init(_cls)  # the plant makes several records an event
 _FIELD_NAMES: dict[type[TraceEvent], tuple[str, ...]] = {
     cls: tuple(f.name for f in fields(cls)) for cls in EVENT_TYPES.values()
 }
@@ -411,7 +415,10 @@ _MEMOS: dict[int, dict[float, str]] = {3: {}, 6: {}}
 def _float_text(value: float, digits: int) -> str:
     """``repr(round(value, digits))`` of a float, remembered (a miss of the memo lookups
     that the generated writers inline)."""
-    text = _json_value(value, digits)  # raises on inf and nan, as json.dumps does
+    rounded = round(value, digits)
+    if rounded - rounded != 0.0:  # inf or nan: json.dumps(allow_nan=False) refuses them too
+        raise ValueError(f"Out of range float values are not JSON compliant: {rounded!r}")
+    text = _float_repr(rounded)
     if value != 0.0:
         memo = _MEMOS[digits]
         if len(memo) >= _MEMO_SIZE:

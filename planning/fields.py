@@ -374,8 +374,11 @@ class DistanceCache:
             return None
         offs = _kernel_tables(self.grid)[1]
         chain = self._work()[1]
-        n = kernels.follow_codes(kept, offs, u, chain)
-        return Path.from_flat_indices(self.grid, chain[:n])  # type: ignore[arg-type]
+        # follow_codes and Path.from_flat_indices of the chain, in one compiled call
+        grid = self.grid
+        return Path._from_polyline(
+            *kernels.follow_polyline(kept, offs, u, chain, grid.width, float(grid.cell_m))
+        )
 
     @property
     def nbytes(self) -> int:

@@ -276,6 +276,13 @@ if NUMBA:
     follow_codes = _jit(_follow_codes)
     descend_into = _jit(_descend_into)
     grid_polyline = _jit(_grid_polyline)
+
+    @_jit
+    def follow_polyline(codes, offs, start, chain, width, cell_m):  # pragma: no cover
+        """``follow_codes`` then ``grid_polyline`` of the chain, in one call (a descent's
+        path costs one dispatch into compiled code instead of two)."""
+        n = follow_codes(codes, offs, start, chain)
+        return grid_polyline(chain[:n], width, cell_m)
 else:  # pragma: no cover
     field_tree = value_at = value_from_rows = decode_into = follow_codes = None  # type: ignore[assignment]
-    descend_into = grid_polyline = None  # type: ignore[assignment]
+    descend_into = grid_polyline = follow_polyline = None  # type: ignore[assignment]

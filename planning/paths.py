@@ -128,18 +128,7 @@ class Path:
         if kernels.grid_polyline is not None and idx.ndim == 1 and idx.size:
             # one compiled pass (the same bits as the numpy form below), which also finds
             # the waypoints simplified_waypoints keeps
-            rows, cols, wp, cum, keep, grid_route = kernels.grid_polyline(
-                idx, grid.width, float(grid.cell_m)
-            )
-            path = object.__new__(cls)
-            object.__setattr__(path, "waypoints", _readonly(wp))
-            object.__setattr__(path, "cells", CellRoute(_readonly(rows), _readonly(cols)))
-            object.__setattr__(path, "cumulative", _readonly(cum))
-            object.__setattr__(path, "length_m", float(cum[-1]))
-            object.__setattr__(path, "_grid_route", True)
-            if grid_route:
-                object.__setattr__(path, "_kept_idx", keep)
-            return path
+            return cls._from_polyline(*kernels.grid_polyline(idx, grid.width, float(grid.cell_m)))
         rows, cols = np.divmod(idx, grid.width)
         wp = np.empty((idx.size, 2), dtype=np.float64)
         wp[:, 0] = (cols + 0.5) * grid.cell_m
@@ -147,6 +136,28 @@ class Path:
         path = cls._trusted(wp, CellRoute(_readonly(rows), _readonly(cols)))
         object.__setattr__(path, "_grid_route", True)  # one cell a waypoint, unit steps
         return path
+
+    @classmethod
+    def _from_polyline(
+        cls,
+        rows: np.ndarray,
+        cols: np.ndarray,
+        wp: np.ndarray,
+        cum: np.ndarray,
+        keep: np.ndarray,
+        grid_route: bool,
+    ) -> Path:
+        """The Path of what :func:`planning.kernels.grid_polyline` returns (arrays taken)."""
+        self = object.__new__(cls)
+        setattr_ = object.__setattr__
+        setattr_(self, "waypoints", _readonly(wp))
+        setattr_(self, "cells", CellRoute(_readonly(rows), _readonly(cols)))
+        setattr_(self, "cumulative", _readonly(cum))
+        setattr_(self, "length_m", float(cum[-1]))
+        setattr_(self, "_grid_route", True)
+        if grid_route:
+            setattr_(self, "_kept_idx", keep)
+        return self
 
     @classmethod
     def _trusted(cls, wp: np.ndarray, cells: Sequence[Cell]) -> Path:

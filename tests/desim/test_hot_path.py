@@ -31,3 +31,24 @@ def test_point_draws_with_uneven_weights_of_a_thousand_points():
     draws = [int(a.choice(1000, p=p)) for _ in range(3000)]
     assert [int(cdf.searchsorted(b.random(), side="right")) for _ in range(3000)] == draws
     assert a.bit_generator.state == b.bit_generator.state
+
+
+def test_the_plants_cheaper_draws_are_the_draws_they_replace():
+    """standard_exponential() * scale is exponential(scale), two standard_normal() are
+    normal(0, 1, size=2), standard_normal() is normal(), integers(1) draws nothing, and
+    bisect on the cdf as a list is searchsorted on it: the same values, the same states."""
+    from bisect import bisect_right
+
+    cdf = point_cdf([0.1, 0.2, 0.3, 0.4])
+    cdf_list = cdf.tolist()
+    for seed in range(4):
+        a, b = stream(seed, "noise"), stream(seed, "noise")
+        for _ in range(300):
+            assert a.exponential(171.4) == b.standard_exponential() * 171.4
+            pair = a.normal(0.0, 1.0, size=2)
+            assert (float(pair[0]), float(pair[1])) == (b.standard_normal(), b.standard_normal())
+            assert float(a.normal()) == b.standard_normal()
+            assert int(a.integers(1)) == 0
+            u = a.random()
+            assert int(cdf.searchsorted(u, side="right")) == bisect_right(cdf_list, b.random())
+        assert a.bit_generator.state == b.bit_generator.state
