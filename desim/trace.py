@@ -412,13 +412,29 @@ _MEMO_SIZE = 4096
 _MEMOS: dict[int, dict[float, str]] = {3: {}, 6: {}}
 
 
+# Below these magnitudes '%.<d>f' of a float, trailing zeros stripped, is its
+# repr(round(value, d)): one correctly rounded decimal conversion instead of two (round's and
+# repr's) and a parse. Both round the exact binary value to d decimals the same way (CPython's
+# dtoa, mode 3); the result D has at most 15 significant digits below these bounds, and a
+# decimal of at most 15 digits is the shortest string that reads back as the double nearest to
+# it (no two such decimals read back as the same double), so repr writes D. From 1e-4 up repr
+# writes no exponent, and a value that rounds to zero is "0.0" or "-0.0" both ways.
+_PLAIN_BELOW = {3: 1e12, 6: 1e9}
+_FIXED = {3: "%.3f", 6: "%.6f"}
+
+
 def _float_text(value: float, digits: int) -> str:
     """``repr(round(value, digits))`` of a float, remembered (a miss of the memo lookups
     that the generated writers inline)."""
-    rounded = round(value, digits)
-    if rounded - rounded != 0.0:  # inf or nan: json.dumps(allow_nan=False) refuses them too
-        raise ValueError(f"Out of range float values are not JSON compliant: {rounded!r}")
-    text = _float_repr(rounded)
+    if 1e-4 <= abs(value) < _PLAIN_BELOW[digits] or value == 0.0:
+        text = (_FIXED[digits] % value).rstrip("0")
+        if text[-1] == ".":
+            text += "0"
+    else:
+        rounded = round(value, digits)
+        if rounded - rounded != 0.0:  # inf or nan: json.dumps(allow_nan=False) refuses them
+            raise ValueError(f"Out of range float values are not JSON compliant: {rounded!r}")
+        text = _float_repr(rounded)
     if value != 0.0:
         memo = _MEMOS[digits]
         if len(memo) >= _MEMO_SIZE:

@@ -155,6 +155,9 @@ DEFAULT_BUDGET_BYTES = 512 * 1024 * 1024
 ROW_EVERY = 16  # beside a field's codes, the distances of every 16th row (value reads)
 _DROW = np.array([dr for dr, _ in MOVES], dtype=np.int64)  # rows each move goes down
 _DECODED = 4  # whole float64 fields kept beside the descent codes for field() callers
+# ... or as many as fit in this many bytes, if more (all of them on a small map, where a value
+# read from a decoded field costs an array index instead of a call into compiled code)
+_DECODED_BYTES = 16 * 1024 * 1024
 _VALUES = 1 << 17  # single values remembered by DistanceCache.value (about 16 MiB)
 
 
@@ -262,7 +265,7 @@ class DistanceCache:
         field.flags.writeable = False
         self._decoded[cell] = field
         self._nbytes += field.nbytes
-        while len(self._decoded) > _DECODED:
+        while len(self._decoded) > max(_DECODED, _DECODED_BYTES // max(field.nbytes, 1)):
             self._nbytes -= self._decoded.popitem(last=False)[1].nbytes
         return field
 
@@ -345,6 +348,9 @@ class DistanceCache:
             self._fields.move_to_end(key)
         if not self._trees:
             return float(kept[cell[0], cell[1]])
+        decoded = self._decoded.get(key)
+        if decoded is not None:  # the same bits as decoding the codes (planning.kernels)
+            return float(decoded[cell[0], cell[1]])
         tables = self._value_tables
         if tables is None:
             _, offs, costs = _kernel_tables(self.grid)

@@ -75,3 +75,21 @@ def test_golden_records_are_written_back_to_their_lines(seed):
     path = GOLDEN / f"tiny_seed{seed}.jsonl"
     lines = path.read_text().splitlines()
     assert [canonical_line(ev) for ev in read_trace(path)] == lines
+
+
+@settings(max_examples=3000, deadline=None)
+@given(
+    st.floats(allow_nan=False, allow_infinity=False, min_value=-2e12, max_value=2e12)
+    | st.floats(allow_nan=False, allow_infinity=False, min_value=-1e-3, max_value=1e-3)
+    | st.integers(-(10**12), 10**12).map(lambda n: n / 1000.0)
+    | st.integers(-(10**9), 10**9).map(lambda n: n / 1e6 + 5e-7),
+    st.sampled_from([3, 6]),
+)
+def test_float_texts_are_repr_of_round(value, digits):
+    """The fixed-point shortcut of the writers is repr(round(x, d)) over and around its range
+    (ties such as n/1000 and n/1e6 + 5e-7 included), memo or no memo."""
+    trace._MEMOS[digits].clear()
+    want = repr(round(value, digits))
+    assert trace._float_text(value, digits) == want
+    assert trace._float_text(value, digits) == want  # now from the memo, where remembered
+    assert (trace._MEMOS[digits].get(value) or trace._float_text(value, digits)) == want

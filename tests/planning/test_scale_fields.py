@@ -278,7 +278,11 @@ def test_values_read_through_the_kept_rows_are_scipys_bits_everywhere():
     for goal in [Cell(*c) for c in free_cells(grid)[::900][:3]]:
         ref = scipy_field(grid, goal)
         got = np.array([[cache.value(goal, (r, c)) for c in range(70)] for r in range(70)])
-        assert np.array_equal(got, ref)
+        assert np.array_equal(got, ref)  # read from the decoded field (a small map)
+        cache._decoded.clear()
+        cache._values.clear()
+        got = np.array([[cache.value(goal, (r, c)) for c in range(70)] for r in range(70)])
+        assert np.array_equal(got, ref)  # read through the codes and the kept rows
 
 
 @pytest.mark.parametrize("cell_m", [1.0, 0.3, 2.5])
