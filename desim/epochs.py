@@ -63,7 +63,7 @@ class Epochs:
                 and not self.tasks[r.task].emergent
             ):
                 return self.build_decision(r, preemptive=True)
-        if not self.queue:
+        if not self.queue.count:
             return None
         if Status.IDLE not in map(_STATUS, self.robots):  # the common case, scanned in C
             return None
@@ -79,27 +79,28 @@ class Epochs:
         n = sc.tasks.candidates
         now = self.env.now
         est = self.estimates
+        move_wh_per_m, speed_mps = est.move_wh_per_m, est.speed_mps
         cap = sc.robots.battery_wh
         reserve = sc.robots.reserve_frac * cap
         battery = self.battery_now(r)
         points = self.station.points
-        others = [o for o in self._idle_robots() if o.id != r.id]
+        dock_distance = self.station.dock_distance
+        distance_to = self.distance_to
+        idle = Status.IDLE
+        others = [o for o in self.robots if o.status is idle and o.id != r.id]
         cands: list[Candidate] = []
         mask = [False] * (n + 2)
         for i, task in enumerate(self.queue.first(n)):
             cell = points[task.point].cell
-            dist = self.distance_to(r, cell)
-            dock_m = self.station.dock_distance(cell)[0]
+            dist = distance_to(r, cell)
+            dock_m = dock_distance(cell)[0]
             service = est.service_s(task)
-            need = est.move_wh_per_m * (dist + dock_m) + task.inspect_wh
+            need = move_wh_per_m * (dist + dock_m) + task.inspect_wh
             margin = battery - need - reserve
-            travel = dist / est.speed_mps
-            slack = (
-                (task.deadline_t - now - travel - service)
-                if task.deadline_t is not None
-                else math.inf
-            )
-            other = min((self.distance_to(o, cell) for o in others), default=math.inf)
+            travel = dist / speed_mps
+            deadline = task.deadline_t
+            slack = (deadline - now - travel - service) if deadline is not None else math.inf
+            other = min([distance_to(o, cell) for o in others]) if others else math.inf
             ok = math.isfinite(dist) and margin >= 0 and (task.emergent or not preemptive)
             cands.append(
                 Candidate(

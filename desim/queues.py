@@ -21,9 +21,11 @@ class TaskQueue:
     def __init__(self, levels: int):
         self.levels = levels
         self._fifo: list[list[tuple[float, int, Task]]] = [[] for _ in range(levels)]
+        self.count = 0  # tasks waiting, all levels (read on the plant's hot path)
 
     def push(self, task: Task) -> None:
         bisect.insort(self._fifo[task.priority - 1], (task.arrival_t, task.id, task))
+        self.count += 1
 
     def remove(self, task: Task) -> None:
         fifo = self._fifo[task.priority - 1]
@@ -31,12 +33,13 @@ class TaskQueue:
         if i == len(fifo) or fifo[i][2] is not task:
             raise KeyError(f"task {task.id} is not waiting")
         del fifo[i]
+        self.count -= 1
 
     def __len__(self) -> int:
-        return sum(len(f) for f in self._fifo)
+        return self.count
 
     def __bool__(self) -> bool:
-        return any(self._fifo)
+        return self.count > 0
 
     def lengths(self) -> tuple[int, ...]:
         """(Q_1, ..., Q_K)."""
@@ -49,12 +52,15 @@ class TaskQueue:
                 yield task
 
     def first(self, n: int) -> list[Task]:
-        """The first ``n`` tasks in candidate order."""
+        """The first ``n`` tasks in candidate order (all of them for a negative ``n``)."""
+        if n < 0:
+            return list(self.ordered())
         out: list[Task] = []
-        for task in self.ordered():
-            if len(out) == n:
-                break
-            out.append(task)
+        for fifo in reversed(self._fifo):
+            if fifo:
+                out += [entry[2] for entry in fifo[: n - len(out)]]
+                if len(out) >= n:
+                    break
         return out
 
 

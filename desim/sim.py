@@ -379,17 +379,18 @@ class Simulation(Activities, Epochs):
         """Run the plant to the next decision epoch; None once the horizon is reached, or
         (with ``until``) once no decision comes before that time, the clock then at ``until``."""
         env = self.env
+        step, next_decision = env.step, self._next_decision
         while True:
             if self.finished:
                 return None
-            decision = self._next_decision()
+            decision = next_decision()
             if decision is not None:
                 return decision
             if until is not None and env.peek() >= until:
                 if env.now < until:
                     env.run(until=until)
                 return None
-            env.step()
+            step()
 
     def advance(self, until: float, policy) -> None:
         """Run to time ``until`` (or the horizon), answering decisions with ``policy``."""

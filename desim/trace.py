@@ -608,7 +608,8 @@ class Recorder:
 
     def emit(self, event: TraceEvent) -> None:
         kind = type(event)
-        if kind is not RunStart and kind is not RunEnd and kind in _WRITERS:
+        write = _WRITERS.get(kind)
+        if write is not None and kind is not RunStart and kind is not RunEnd:
             pass  # the common case: a record kind that is neither the first nor the last
         elif isinstance(event, RunStart) and self.allocator and not event.allocator:
             event = dataclasses.replace(event, allocator=self.allocator)
@@ -623,7 +624,8 @@ class Recorder:
             self.events.append(event)
         lines = self._lines
         if lines is not None:
-            lines.append(canonical_line(event))
+            # canonical_line(event), inline (event may have been replaced above: same type)
+            lines.append(write(event) if write is not None else _generic_line(event))
             if len(lines) >= self._BATCH:
                 self.flush()
         for fn in self._listeners:

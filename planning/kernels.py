@@ -224,10 +224,11 @@ def _grid_polyline(chain, width, cell_m):  # pragma: no cover - compiled
     """The arrays of :meth:`planning.paths.Path.from_flat_indices` of the flat cells
     ``chain`` in one pass, with the float operations of its numpy form (so the same bits):
     rows and columns (``divmod``), waypoints at the cell centres, cumulative arc lengths
-    (``hypot`` of each step added in order, as ``cumsum`` adds), and the indices of the
-    waypoints that :meth:`Path.simplified_waypoints` keeps on a grid route (the first, the
-    last, and each where the step changes). The last value says whether the chain is a grid
-    route (every step to one of the 8 neighbours); if not, the kept indices mean nothing."""
+    (``hypot`` of each step added in order, as ``cumsum`` adds), and the waypoints that
+    :meth:`Path.simplified_waypoints` keeps on a grid route (the first, the last, and each
+    where the step changes). The last value says whether the chain is a grid
+    route (every step to one of the 8 neighbours); if not, the kept waypoints mean nothing.
+    Returns (rows, cols, waypoints, cumulative, kept waypoints, grid route)."""
     n = chain.size
     rows = np.empty(n, dtype=np.int64)
     cols = np.empty(n, dtype=np.int64)
@@ -264,7 +265,11 @@ def _grid_polyline(chain, width, cell_m):  # pragma: no cover - compiled
     if n > 1:
         keep[k] = n - 1
         k += 1
-    return rows, cols, wp, cum, keep[:k], grid
+    kept = np.empty((k, 2), dtype=np.float64)
+    for j in range(k):
+        kept[j, 0] = wp[keep[j], 0]
+        kept[j, 1] = wp[keep[j], 1]
+    return rows, cols, wp, cum, kept, grid
 
 
 if NUMBA:

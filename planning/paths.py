@@ -144,10 +144,11 @@ class Path:
         cols: np.ndarray,
         wp: np.ndarray,
         cum: np.ndarray,
-        keep: np.ndarray,
+        kept: np.ndarray,
         grid_route: bool,
     ) -> Path:
-        """The Path of what :func:`planning.kernels.grid_polyline` returns (arrays taken)."""
+        """The Path of what :func:`planning.kernels.grid_polyline` returns (arrays taken;
+        ``kept``, the simplified waypoints, is what :meth:`simplified_waypoints` returns)."""
         self = object.__new__(cls)
         setattr_ = object.__setattr__
         setattr_(self, "waypoints", _readonly(wp))
@@ -156,7 +157,7 @@ class Path:
         setattr_(self, "length_m", float(cum[-1]))
         setattr_(self, "_grid_route", True)
         if grid_route:
-            setattr_(self, "_kept_idx", keep)
+            setattr_(self, "_simple_wp", _readonly(kept))
         return self
 
     @classmethod
@@ -304,9 +305,9 @@ class Path:
         if n < 3:
             return wp
         if self.__dict__.get("_grid_route") and 1e-12 <= tol <= 0.5:
-            kept = self.__dict__.get("_kept_idx")
-            if kept is not None:  # found by the compiled from_flat_indices
-                return wp if n == kept.size else wp[kept]
+            kept = self.__dict__.get("_simple_wp")
+            if kept is not None:  # found by the compiled from_flat_indices (read-only)
+                return kept
             return self._simplified_grid_route()
         step = wp[1:] - wp[:-1]  # step[i] = wp[i+1] - wp[i]
         v = step[1:]  # from each interior waypoint to its successor

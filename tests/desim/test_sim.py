@@ -210,3 +210,24 @@ def test_charging_happens_and_battery_never_below_zero():
     sim = run(sc, 3, check=check_batteries)
     assert any(isinstance(e, ChargeStart) for e in sim.recorder.events)
     check_trace(sim.recorder.events, sim)
+
+
+def test_the_queue_count_and_first_agree_with_the_candidate_order():
+    from desim.queues import TaskQueue
+    from desim.records import Task
+
+    q = TaskQueue(3)
+    tasks = [
+        Task(i, 0, "k", 1 + i % 3, float(10 - i % 4), 1.0, 1.0, None, False, 1.0) for i in range(9)
+    ]
+    for t in tasks:
+        q.push(t)
+    q.remove(tasks[4])
+    order = list(q.ordered())
+    assert q.count == len(q) == 8 and bool(q) and len(order) == 8
+    for n in range(0, 11):
+        assert q.first(n) == order[:n]
+    assert q.first(-1) == order
+    for t in order:
+        q.remove(t)
+    assert q.count == 0 and not q and q.first(3) == []
