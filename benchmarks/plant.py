@@ -22,17 +22,32 @@ All figures come from one run, one figure a line:
 The last line is ``ratio: <plant events/s / bare SimPy events/s>``. ``--quick`` shrinks
 everything to a few seconds (the smoke test); ``--profile`` prints the cProfile top entries of
 the plant runs of 1. to stderr.
+
+``--instructions`` prints instead what does not depend on the machine's load: the instructions
+(valgrind's callgrind, ``Ir``) per SimPy event of the plant runs of 1. (seeds 1-3, each on a
+warmed station, after one warm-up run) and of the bare model with as many events, each counted
+in a child process under valgrind with ``PYTHONHASHSEED=0`` (dict layouts change the count by a
+few per cent otherwise), only inside the runs (``--toggle-collect`` on the C function
+``functools_reduce`` that the child calls them through). It ends with
+``instructions ratio: <bare Ir per event / plant Ir per event>``: the same count twice on the
+same machine and Python, but not a time (the plant retires fewer instructions per cycle than
+the bare loop, so its ratio by CPU time is lower).
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import functools
 import gc
 import io
+import os
 import pstats
 import random
+import re
+import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -308,11 +323,97 @@ def bench_memory(base: Scenario, tmp: FsPath, days: list[float]) -> None:
         )
 
 
+INSTRUCTION_SEEDS = 3
+
+
+def _counted_child(what: str) -> None:
+    """The workload of one ``--instructions`` child (run under valgrind): the plant runs or
+    the bare model, called through ``functools.reduce`` so that only they are counted; prints
+    the events processed."""
+    sc = load_scenario("gas_station")
+    events = [0]
+    if what == "plant":
+        stations = [ready_station(sc) for _ in range(INSTRUCTION_SEEDS + 1)]
+        with tempfile.TemporaryDirectory(prefix="gastwin-bench-") as tmp_name:
+            trace = FsPath(tmp_name) / "plant.jsonl"
+            run_plant(sc, 99, stations.pop(), trace)  # warm-up: compiled kernels loaded
+
+            def one(acc: int, seed: int) -> int:
+                run = run_plant(sc, seed, stations[seed - 1], trace)
+                events[0] += run.events
+                return acc
+
+            functools.reduce(one, range(1, INSTRUCTION_SEEDS + 1), 0)
+    else:
+        n = int(what.split(":")[1])
+        bare_simpy(n, BARE_PROCESSES, seed=99)  # warm-up
+
+        def bare(acc: int, seed: int) -> int:
+            events[0] += bare_simpy(n, BARE_PROCESSES, seed)[2]
+            return acc
+
+        functools.reduce(bare, range(1, INSTRUCTION_SEEDS + 1), 0)
+    print(f"events {events[0]}")
+
+
+def _count_instructions(what: str) -> tuple[int, int]:
+    """(instructions, events) of ``_counted_child(what)`` under callgrind."""
+    with tempfile.TemporaryDirectory(prefix="gastwin-cg-") as tmp_name:
+        cmd = [
+            "valgrind",
+            "--tool=callgrind",
+            "--collect-atstart=no",
+            "--toggle-collect=functools_reduce",
+            f"--callgrind-out-file={FsPath(tmp_name) / 'cg.out'}",
+            sys.executable,
+            str(FsPath(__file__).resolve()),
+            "--_counted-child",
+            what,
+        ]
+        env = {**os.environ, "PYTHONHASHSEED": "0"}
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+    collected = re.search(r"Collected : (\d+)", out.stderr)
+    events = re.search(r"^events (\d+)", out.stdout, re.MULTILINE)
+    if collected is None or events is None or int(collected.group(1)) == 0:
+        raise RuntimeError(f"callgrind counted nothing for {what}: {out.stderr[-300:]}")
+    return int(collected.group(1)), int(events.group(1))
+
+
+def bench_instructions() -> None:
+    """``--instructions``: Ir per SimPy event of the plant and of bare SimPy (see the module)."""
+    if shutil.which("valgrind") is None:
+        raise SystemExit("--instructions needs valgrind (Debian's valgrind package)")
+    try:
+        ir_plant, ev_plant = _count_instructions("plant")
+    except RuntimeError as err:  # e.g. a Python built without the symbol to toggle on
+        print(f"plant.py --instructions: {err}", file=sys.stderr)
+        raise SystemExit(3) from None
+    per_plant = ir_plant / ev_plant
+    print(f"plant: {ev_plant} SimPy events (seeds 1-{INSTRUCTION_SEEDS}), {per_plant:.0f} Ir/event")
+    ir_bare, ev_bare = _count_instructions(f"bare:{ev_plant // INSTRUCTION_SEEDS}")
+    per_bare = ir_bare / ev_bare
+    print(f"bare SimPy: {ev_bare} events, {per_bare:.0f} Ir/event")
+    print(f"instructions ratio: {per_bare / per_plant:.4f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="a few seconds: short runs, short days")
     p.add_argument("--profile", action="store_true", help="cProfile the plant runs (stderr)")
+    p.add_argument(
+        "--instructions",
+        action="store_true",
+        help="instructions per event of the plant and of bare SimPy (callgrind), not times",
+    )
+    p.add_argument("--_counted-child", dest="counted_child", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.counted_child:
+        _counted_child(args.counted_child)
+        return
+    if args.instructions:
+        print(machine_line(f"SimPy {simpy.__version__}"))
+        bench_instructions()
+        return
     args.min_wall = 0.2 if args.quick else 1.0
     complex_slots = 120 if args.quick else 1440
     days = [0.125, 0.25] if args.quick else [1.0, 3.0, 10.0, 30.0]

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
+    a.setflags(write=False)  # what a.flags.writeable = False does, without a flags object
     return a
 
 

@@ -45,3 +45,34 @@ def test_benchmark_quick_ends_with_the_ratio(script):
     for fragment in set(BENCHMARKS[script]):
         want = BENCHMARKS[script].count(fragment)
         assert sum(fragment in line for line in lines) >= want, (fragment, done.stdout[-2000:])
+
+
+@pytest.mark.slow
+def test_plant_instruction_counts_end_with_their_ratio():
+    """``plant.py --instructions`` (callgrind): the plant's and bare SimPy's instructions per
+    event, and their ratio; skipped where valgrind is missing or cannot toggle on the Python
+    function it counts inside."""
+    import shutil
+
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind is not installed")
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "plant.py"), "--instructions"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
+    if done.returncode == 3 and "counted nothing" in done.stderr:
+        pytest.skip(done.stderr.strip().splitlines()[-1][:200])
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.strip().splitlines()
+    plant = re.search(r"plant: (\d+) SimPy events .*, (\d+) Ir/event", done.stdout)
+    bare = re.search(r"bare SimPy: (\d+) events, (\d+) Ir/event", done.stdout)
+    assert plant and bare, done.stdout
+    assert int(plant.group(2)) > int(bare.group(2)) > 0  # a plant event does more than a timeout
+    ratio = re.fullmatch(r"instructions ratio: (\d+\.\d+)", lines[-1])
+    assert ratio, lines[-1]
+    assert float(ratio.group(1)) == pytest.approx(
+        int(bare.group(2)) / int(plant.group(2)), abs=1e-3
+    )
