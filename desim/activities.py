@@ -219,7 +219,9 @@ class Activities:
             )
         else:
             speed, wh_m = self.estimates.speed_mps, self.estimates.move_wh_per_m
-        r.x, r.y = path.start
+        # a list first: tuple(<generator>) leaves odd-sized tuples on CPython's free lists
+        waypoints = tuple(list(map(tuple, path.simplified_waypoints().tolist())))
+        r.x, r.y = waypoints[0]  # path.start: a simplified path keeps its first waypoint
         r.status = status
         r.since_t = now
         r.path = path
@@ -230,8 +232,6 @@ class Activities:
         reach = r.battery_wh / r.leg_wh_per_m if r.leg_wh_per_m > 0 else math.inf
         r.leg_stop_m = min(path.length_m, reach)
         r.leg_end_t = now + r.leg_stop_m / r.leg_speed_mps
-        # a list first: tuple(<generator>) leaves odd-sized tuples on CPython's free lists
-        waypoints = tuple(list(map(tuple, path.simplified_waypoints().tolist())))
         purpose = "task" if status is Status.TRAVELLING else "dock"
         self.recorder.emit(
             LegStart(

@@ -443,10 +443,16 @@ def _float_text(value: float, digits: int) -> str:
     return text
 
 
+# The text of a waypoint (x, y), remembered by the pair as the float texts are (cell centres
+# repeat); pairs with a zero are not remembered (0.0 == -0.0, see above)
+_PAIRS: dict[int, dict[tuple[float, float], str]] = {3: {}, 6: {}}
+
+
 def _waypoints_text(value: tuple[Any, ...], digits: int) -> str:
     """A tuple of (x, y) float pairs as json.dumps writes its rounded form (else generic)."""
     memo = _MEMOS[digits]
     get = memo.get
+    pairs = _PAIRS[digits]
     out = []
     for pair in value:
         if type(pair) is not tuple or len(pair) != 2:
@@ -454,9 +460,20 @@ def _waypoints_text(value: tuple[Any, ...], digits: int) -> str:
         x, y = pair
         if type(x) is not float or type(y) is not float:
             return _json_value(value, digits)
-        xs = get(x) or _float_text(x, digits)
-        ys = get(y) or _float_text(y, digits)
-        out.append("[" + xs + "," + ys + "]")
+        text = pairs.get(pair)
+        if text is None:
+            text = (
+                "["
+                + (get(x) or _float_text(x, digits))
+                + ","
+                + (get(y) or _float_text(y, digits))
+                + "]"
+            )
+            if x != 0.0 and y != 0.0:
+                if len(pairs) >= _MEMO_SIZE:
+                    pairs.clear()
+                pairs[pair] = text
+        out.append(text)
     return "[" + ",".join(out) + "]"
 
 

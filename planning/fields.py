@@ -369,13 +369,12 @@ class DistanceCache:
     def path(self, a: tuple[int, int], b: tuple[int, int]) -> Path | None:
         """Exact shortest path from ``a`` to ``b`` by descent on the field of ``b`` (the cells
         and bits of :func:`path_from_field`). Not cached: a descent costs microseconds."""
-        start = Cell(int(a[0]), int(a[1]))
+        start = a if type(a) is Cell else Cell(int(a[0]), int(a[1]))
         if not self._trees:
             return path_from_field(self.grid, self.field(b), start)
-        _source_index(self.grid, start)
-        key = Cell(int(b[0]), int(b[1]))
+        u = _source_index(self.grid, start)
+        key = b if type(b) is Cell else Cell(int(b[0]), int(b[1]))
         kept = self._entry(key)
-        u = self.grid.flat_index(start)
         if kept[u] == kernels.NONE:
             return None
         offs = _kernel_tables(self.grid)[1]

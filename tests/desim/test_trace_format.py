@@ -93,3 +93,15 @@ def test_float_texts_are_repr_of_round(value, digits):
     assert trace._float_text(value, digits) == want
     assert trace._float_text(value, digits) == want  # now from the memo, where remembered
     assert (trace._MEMOS[digits].get(value) or trace._float_text(value, digits)) == want
+
+
+def test_remembered_texts_keep_the_sign_of_zero():
+    """0.0 == -0.0 as dict keys: the memos must not give one's text for the other."""
+    for first, second in [(0.0, -0.0), (-0.0, 0.0)]:
+        for ev in (
+            trace.LegStart(1.0, 0, None, "dock", 1.0, 1.0, 2.0, ((first, 1.5), (2.5, first))),
+            trace.LegStart(1.0, 0, None, "dock", 1.0, 1.0, 2.0, ((second, 1.5), (2.5, second))),
+            trace.Assigned(first, 0, 1, second),
+            trace.Assigned(second, 0, 1, first),
+        ):
+            assert canonical_line(ev) == trace._reference_line(ev)
