@@ -65,13 +65,20 @@ class Epochs:
                 return self.build_decision(r, preemptive=True)
         if not self.queue.count:
             return None
-        if Status.IDLE not in map(_STATUS, self.robots):  # the common case, scanned in C
+        statuses = list(map(_STATUS, self.robots))  # scanned in C: no Python loop per robot
+        idle = Status.IDLE
+        if idle not in statuses:  # the common case
             return None
         now = self.env.now
-        for r in self.robots:
-            if r.status is Status.IDLE and r.hold_until_t <= now:
+        i = statuses.index(idle)
+        while True:  # the idle robots in id order, each found by list.index
+            r = self.robots[i]
+            if r.hold_until_t <= now:
                 return self.build_decision(r)
-        return None
+            try:
+                i = statuses.index(idle, i + 1)
+            except ValueError:
+                return None
 
     def build_decision(self: Simulation, r: RobotRecord, preemptive: bool = False) -> Decision:
         """The decision robot ``r`` faces now (candidates, features and mask)."""
@@ -88,6 +95,15 @@ class Epochs:
         distance_to = self.distance_to
         idle = Status.IDLE
         others = [o for o in self.robots if o.status is idle and o.id != r.id]
+        # the other idle robots' anchors, when none stands between two cells (then its anchor
+        # does not depend on the goal): their distances to a task in one values() call, the
+        # same floats as distance_to (extra + the field's value)
+        values = self.station.distances.values
+        fixed = None
+        if others and all(o.next_cell is None for o in others):
+            fixed = [self._anchor(o, o.cell) for o in others]
+            fixed_cells = [anchor for anchor, _ in fixed]
+            fixed_extra = [extra for _, extra in fixed]
         cands: list[Candidate] = []
         mask = [False] * (n + 2)
         for i, task in enumerate(self.queue.first(n)):
@@ -100,7 +116,13 @@ class Epochs:
             travel = dist / speed_mps
             deadline = task.deadline_t
             slack = (deadline - now - travel - service) if deadline is not None else math.inf
-            other = min([distance_to(o, cell) for o in others]) if others else math.inf
+            if not others:
+                other = math.inf
+            elif fixed is not None:
+                got = values(cell, fixed_cells)
+                other = min([extra + v for extra, v in zip(fixed_extra, got, strict=True)])
+            else:
+                other = min([distance_to(o, cell) for o in others])
             ok = math.isfinite(dist) and margin >= 0 and (task.emergent or not preemptive)
             cands.append(
                 Candidate(

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components as _cc
@@ -359,6 +359,26 @@ class DistanceCache:
         flat = int(cell[0]) * w + int(cell[1])
         rows = self._rows[key]
         return kernels.value_from_rows(kept, offs, costs, _DROW, rows, ROW_EVERY, w, flat, stack)
+
+    def values(self, goal: tuple[int, int], cells: Sequence[tuple[int, int]]) -> list[float]:
+        """``[value(goal, c) for c in cells]``, the same floats, in one pass: one call into
+        compiled code for all the cells (a plant asks for the distances of every idle robot
+        to a task at once), without the single-value memo."""
+        key = goal if type(goal) is Cell else Cell(int(goal[0]), int(goal[1]))
+        if not self._trees or key in self._decoded or len(cells) < 2:
+            return [self._value(key, c) for c in cells]  # an array index a value, or one
+        kept = self._entry(key)  # one look-up of the field for all the cells
+        tables = self._value_tables
+        if tables is None:
+            _, offs, costs = _kernel_tables(self.grid)
+            tables = self._value_tables = (offs, costs, self.grid.width, self._work()[1])
+        offs, costs, w, stack = tables
+        flats = np.array([int(c[0]) * w + int(c[1]) for c in cells], dtype=np.int64)
+        out = np.empty(flats.size)
+        kernels.values_from_rows(
+            kept, offs, costs, _DROW, self._rows[key], ROW_EVERY, w, flats, stack, out
+        )
+        return out.tolist()
 
     def distance(self, a: tuple[int, int], b: tuple[int, int]) -> float:
         """Shortest distance in metres from cell ``a`` to cell ``b`` (inf if unreachable): the

@@ -283,6 +283,14 @@ if NUMBA:
     grid_polyline = _jit(_grid_polyline)
 
     @_jit
+    def values_from_rows(
+        codes, offs, costs, drow, rows, every, width, vs, stack, out
+    ):  # pragma: no cover
+        """``value_from_rows`` of each flat cell of ``vs`` into ``out``, in one call."""
+        for i in range(vs.size):
+            out[i] = value_from_rows(codes, offs, costs, drow, rows, every, width, vs[i], stack)
+
+    @_jit
     def follow_polyline(codes, offs, start, chain, width, cell_m):  # pragma: no cover
         """``follow_codes`` then ``grid_polyline`` of the chain, in one call (a descent's
         path costs one dispatch into compiled code instead of two)."""
@@ -290,4 +298,4 @@ if NUMBA:
         return grid_polyline(chain[:n], width, cell_m)
 else:  # pragma: no cover
     field_tree = value_at = value_from_rows = decode_into = follow_codes = None  # type: ignore[assignment]
-    descend_into = grid_polyline = follow_polyline = None  # type: ignore[assignment]
+    descend_into = grid_polyline = follow_polyline = values_from_rows = None  # type: ignore[assignment]

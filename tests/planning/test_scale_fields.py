@@ -314,3 +314,18 @@ def test_the_compiled_grid_polyline_gives_the_numpy_forms_bits(monkeypatch, cell
         for tol in (1e-9, 1e-3, 0.7):
             assert np.array_equal(p.simplified_waypoints(tol), q.simplified_waypoints(tol))
         assert not p.waypoints.flags.writeable and not p.cumulative.flags.writeable
+
+
+def test_values_are_the_single_values_read_through_codes_or_decoded_fields():
+    grid = OccupancyGrid(yard(13, side=70, density=0.3).passable, cell_m=0.3)
+    cache = DistanceCache(grid)
+    cells = [Cell(*c) for c in free_cells(grid)]
+    rng = np.random.default_rng(5)
+    goal = cells[17]
+    asked = [cells[i] for i in rng.choice(len(cells), 40, replace=False)] + [goal, Cell(0, 0)]
+    want = [cache.value(goal, c) for c in asked]
+    assert cache.values(goal, asked) == want  # a small map: from the decoded field
+    cache._decoded.clear()
+    cache._values.clear()
+    assert cache.values(goal, asked) == want  # through the codes, one compiled call
+    assert cache.values(goal, asked[:1]) == want[:1] and cache.values(goal, []) == []
