@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 __all__ = ["Epochs"]
 
 _STATUS = attrgetter("status")
+_BATCHED_OTHERS = 8  # other idle robots from which their distances are read in one call
 
 
 class Epochs:
@@ -95,12 +96,12 @@ class Epochs:
         distance_to = self.distance_to
         idle = Status.IDLE
         others = [o for o in self.robots if o.status is idle and o.id != r.id]
-        # the other idle robots' anchors, when none stands between two cells (then its anchor
-        # does not depend on the goal): their distances to a task in one values() call, the
-        # same floats as distance_to (extra + the field's value)
+        # with many other idle robots, none between two cells (then a robot's anchor does not
+        # depend on the goal), their distances to a task in one values() call: the same floats
+        # as distance_to (extra + the field's value)
         values = self.station.distances.values
         fixed = None
-        if others and all(o.next_cell is None for o in others):
+        if len(others) >= _BATCHED_OTHERS and all(o.next_cell is None for o in others):
             fixed = [self._anchor(o, o.cell) for o in others]
             fixed_cells = [anchor for anchor, _ in fixed]
             fixed_extra = [extra for _, extra in fixed]

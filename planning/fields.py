@@ -361,12 +361,13 @@ class DistanceCache:
         return kernels.value_from_rows(kept, offs, costs, _DROW, rows, ROW_EVERY, w, flat, stack)
 
     def values(self, goal: tuple[int, int], cells: Sequence[tuple[int, int]]) -> list[float]:
-        """``[value(goal, c) for c in cells]``, the same floats, in one pass: one call into
-        compiled code for all the cells (a plant asks for the distances of every idle robot
-        to a task at once), without the single-value memo."""
+        """``[value(goal, c) for c in cells]``, the same floats. Where the field of ``goal``
+        is kept as codes only, in one call into compiled code for all the cells (a plant asks
+        for the distances of every idle robot to a task at once), bypassing the single-value
+        memo."""
         key = goal if type(goal) is Cell else Cell(int(goal[0]), int(goal[1]))
         if not self._trees or key in self._decoded or len(cells) < 2:
-            return [self._value(key, c) for c in cells]  # an array index a value, or one
+            return [self.value(key, c) for c in cells]  # remembered, or an array index
         kept = self._entry(key)  # one look-up of the field for all the cells
         tables = self._value_tables
         if tables is None:
