@@ -66,10 +66,10 @@ class Epochs:
                 return self.build_decision(r, preemptive=True)
         if not self.queue.count:
             return None
-        statuses = list(map(_STATUS, self.robots))  # scanned in C: no Python loop per robot
         idle = Status.IDLE
-        if idle not in statuses:  # the common case
+        if idle not in map(_STATUS, self.robots):  # the common case, scanned in C
             return None
+        statuses = list(map(_STATUS, self.robots))
         now = self.env.now
         i = statuses.index(idle)
         while True:  # the idle robots in id order, each found by list.index
@@ -94,8 +94,7 @@ class Epochs:
         points = self.station.points
         dock_distance = self.station.dock_distance
         distance_to = self.distance_to
-        idle = Status.IDLE
-        others = [o for o in self.robots if o.status is idle and o.id != r.id]
+        others = [o for o in self._idle_robots() if o.id != r.id]
         # with many other idle robots, none between two cells (then a robot's anchor does not
         # depend on the goal), their distances to a task in one values() call: the same floats
         # as distance_to (extra + the field's value)

@@ -97,7 +97,8 @@ class MetricsFold:
     def _advance(self, t: float) -> None:
         dt = t - self._last_t
         if dt > 0:
-            self._q_area = [a + n * dt for a, n in zip(self._q_area, self._q, strict=True)]
+            if any(self._q):  # adding 0 * dt to every level changes no area
+                self._q_area = [a + n * dt for a, n in zip(self._q_area, self._q, strict=True)]
             self._backlog_area += self._backlog * dt
             self._last_t = t
         d = self._deficit
@@ -145,18 +146,10 @@ class MetricsFold:
     def feed(self, ev: TraceEvent) -> None:
         """Fold one record in (one handler per record kind, found by its type)."""
         self.events += 1
-        t = ev.t
-        if t > self._last_t:
-            # _advance(t), inline (at or before the last record's time nothing accrues and no
-            # slot closes: every _advance leaves the deficit in the slot of _last_t or later)
-            dt = t - self._last_t
-            if any(self._q):  # adding 0 * dt to every level changes no area
-                self._q_area = [a + n * dt for a, n in zip(self._q_area, self._q, strict=True)]
-            self._backlog_area += self._backlog * dt
-            self._last_t = t
-            d = self._deficit
-            if d is not None and d.slot < int(t // d.slot_s):
-                self._close_slots(int(t // d.slot_s))
+        if ev.t > self._last_t:
+            # at or before the last record's time nothing accrues and no slot closes: every
+            # _advance leaves the deficit in the slot of _last_t or a later one
+            self._advance(ev.t)
         handler = _HANDLERS.get(type(ev))
         if handler is None:  # no metric reads it (sync), or a subclass of a record kind
             handler = _handler_of(type(ev))

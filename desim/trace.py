@@ -430,11 +430,8 @@ def _float_text(value: float, digits: int) -> str:
         text = (_FIXED[digits] % value).rstrip("0")
         if text[-1] == ".":
             text += "0"
-    else:
-        rounded = round(value, digits)
-        if rounded - rounded != 0.0:  # inf or nan: json.dumps(allow_nan=False) refuses them
-            raise ValueError(f"Out of range float values are not JSON compliant: {rounded!r}")
-        text = _float_repr(rounded)
+    else:  # round + repr, and inf or nan refused as json.dumps refuses them
+        text = _json_value(value, digits)
     if value != 0.0:
         memo = _MEMOS[digits]
         if len(memo) >= _MEMO_SIZE:
@@ -593,6 +590,8 @@ class Recorder:
     Listeners are called with each record as it is emitted.
     """
 
+    _BATCH = 256  # lines written and hashed at a time
+
     def __init__(
         self,
         keep: bool = True,
@@ -620,8 +619,6 @@ class Recorder:
         """Stop calling ``fn`` (no error if it was not listening)."""
         if fn in self._listeners:
             self._listeners.remove(fn)
-
-    _BATCH = 256
 
     def emit(self, event: TraceEvent) -> None:
         kind = type(event)

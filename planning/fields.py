@@ -351,14 +351,18 @@ class DistanceCache:
         decoded = self._decoded.get(key)
         if decoded is not None:  # the same bits as decoding the codes (planning.kernels)
             return float(decoded[cell[0], cell[1]])
+        offs, costs, w, stack = self._value_kernel_tables()
+        flat = int(cell[0]) * w + int(cell[1])
+        rows = self._rows[key]
+        return kernels.value_from_rows(kept, offs, costs, _DROW, rows, ROW_EVERY, w, flat, stack)
+
+    def _value_kernel_tables(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """(offsets, step costs, width, scratch stack) of the value kernels, made once."""
         tables = self._value_tables
         if tables is None:
             _, offs, costs = _kernel_tables(self.grid)
             tables = self._value_tables = (offs, costs, self.grid.width, self._work()[1])
-        offs, costs, w, stack = tables
-        flat = int(cell[0]) * w + int(cell[1])
-        rows = self._rows[key]
-        return kernels.value_from_rows(kept, offs, costs, _DROW, rows, ROW_EVERY, w, flat, stack)
+        return tables
 
     def values(self, goal: tuple[int, int], cells: Sequence[tuple[int, int]]) -> list[float]:
         """``[value(goal, c) for c in cells]``, the same floats. Where the field of ``goal``
@@ -369,11 +373,7 @@ class DistanceCache:
         if not self._trees or key in self._decoded or len(cells) < 2:
             return [self.value(key, c) for c in cells]  # remembered, or an array index
         kept = self._entry(key)  # one look-up of the field for all the cells
-        tables = self._value_tables
-        if tables is None:
-            _, offs, costs = _kernel_tables(self.grid)
-            tables = self._value_tables = (offs, costs, self.grid.width, self._work()[1])
-        offs, costs, w, stack = tables
+        offs, costs, w, stack = self._value_kernel_tables()
         flats = np.array([int(c[0]) * w + int(c[1]) for c in cells], dtype=np.int64)
         out = np.empty(flats.size)
         kernels.values_from_rows(

@@ -149,25 +149,21 @@ class Path:
     ) -> Path:
         """The Path of what :func:`planning.kernels.grid_polyline` returns (arrays taken;
         ``kept``, the simplified waypoints, is what :meth:`simplified_waypoints` returns)."""
-        self = object.__new__(cls)
-        setattr_ = object.__setattr__
-        setattr_(self, "waypoints", _readonly(wp))
-        setattr_(self, "cells", CellRoute(_readonly(rows), _readonly(cols)))
-        setattr_(self, "cumulative", _readonly(cum))
-        setattr_(self, "length_m", float(cum[-1]))
-        setattr_(self, "_grid_route", True)
+        path = cls._trusted(wp, CellRoute(_readonly(rows), _readonly(cols)), cum)
+        object.__setattr__(path, "_grid_route", True)
         if grid_route:
-            setattr_(self, "_simple_wp", _readonly(kept))
-        return self
+            object.__setattr__(path, "_simple_wp", _readonly(kept))
+        return path
 
     @classmethod
-    def _trusted(cls, wp: np.ndarray, cells: Sequence[Cell]) -> Path:
+    def _trusted(cls, wp: np.ndarray, cells: Sequence[Cell], cum: np.ndarray | None = None) -> Path:
         """A Path of finite (n, 2) float64 ``wp`` (taken, not copied) and a tuple of
         :class:`Cell` (or a :class:`CellRoute`): what ``__init__`` computes, without
-        re-checking or converting."""
+        re-checking or converting. ``cum``: its cumulative lengths, if already computed."""
         self = object.__new__(cls)
-        seg = np.hypot(*np.diff(wp, axis=0).T) if wp.shape[0] > 1 else np.zeros(0)
-        cum = np.concatenate(([0.0], np.cumsum(seg)))
+        if cum is None:
+            seg = np.hypot(*np.diff(wp, axis=0).T) if wp.shape[0] > 1 else np.zeros(0)
+            cum = np.concatenate(([0.0], np.cumsum(seg)))
         object.__setattr__(self, "waypoints", _readonly(wp))
         object.__setattr__(self, "cells", cells)
         object.__setattr__(self, "cumulative", _readonly(cum))
