@@ -31,7 +31,8 @@ few per cent otherwise), only inside the runs (``--toggle-collect`` on the C fun
 ``functools_reduce`` that the child calls them through). It ends with
 ``instructions ratio: <bare Ir per event / plant Ir per event>``: the same count twice on the
 same machine and Python, but not a time (the plant retires fewer instructions per cycle than
-the bare loop, so its ratio by CPU time is lower).
+the bare loop, so its ratio by CPU time is lower). ``--cache-sim`` adds callgrind's cache and
+branch simulation: L1 data read misses and mispredicted branches per event, which show why.
 """
 
 from __future__ import annotations
@@ -356,15 +357,27 @@ def _counted_child(what: str) -> None:
     print(f"events {events[0]}")
 
 
-def _count_instructions(what: str) -> tuple[int, int]:
-    """(instructions, events) of ``_counted_child(what)`` under callgrind."""
+# callgrind's names of what --cache-sim shows beside Ir: L1 data read misses, mispredicted
+# conditional and indirect branches
+_SIMULATED = {
+    "D1mr": "L1 data read misses",
+    "Bcm": "conditional branches mispredicted",
+    "Bim": "indirect branches mispredicted",
+}
+
+
+def _count_instructions(what: str, cache_sim: bool = False) -> tuple[dict[str, int], int]:
+    """(callgrind's totals by event name, SimPy events) of ``_counted_child(what)``; with
+    ``cache_sim`` its cache and branch simulation too."""
     with tempfile.TemporaryDirectory(prefix="gastwin-cg-") as tmp_name:
+        out_file = FsPath(tmp_name) / "cg.out"
         cmd = [
             "valgrind",
             "--tool=callgrind",
             "--collect-atstart=no",
             "--toggle-collect=functools_reduce",
-            f"--callgrind-out-file={FsPath(tmp_name) / 'cg.out'}",
+            *(["--cache-sim=yes", "--branch-sim=yes"] if cache_sim else []),
+            f"--callgrind-out-file={out_file}",
             sys.executable,
             str(FsPath(__file__).resolve()),
             "--_counted-child",
@@ -372,27 +385,42 @@ def _count_instructions(what: str) -> tuple[int, int]:
         ]
         env = {**os.environ, "PYTHONHASHSEED": "0"}
         out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
-    collected = re.search(r"Collected : (\d+)", out.stderr)
+        text = out_file.read_text() if out_file.exists() else ""
+    names = re.search(r"^events: (.+)$", text, re.MULTILINE)
+    totals = re.search(r"^totals: (.+)$", text, re.MULTILINE)
     events = re.search(r"^events (\d+)", out.stdout, re.MULTILINE)
-    if collected is None or events is None or int(collected.group(1)) == 0:
+    counts = (
+        dict(zip(names.group(1).split(), map(int, totals.group(1).split()), strict=False))
+        if names and totals
+        else {}
+    )
+    if events is None or counts.get("Ir", 0) == 0:
         raise RuntimeError(f"callgrind counted nothing for {what}: {out.stderr[-300:]}")
-    return int(collected.group(1)), int(events.group(1))
+    return counts, int(events.group(1))
 
 
-def bench_instructions() -> None:
-    """``--instructions``: Ir per SimPy event of the plant and of bare SimPy (see the module)."""
+def bench_instructions(cache_sim: bool = False) -> None:
+    """``--instructions``: Ir per SimPy event of the plant and of bare SimPy (see the module);
+    ``cache_sim``: also the simulated cache misses and branch mispredictions per event."""
     if shutil.which("valgrind") is None:
         raise SystemExit("--instructions needs valgrind (Debian's valgrind package)")
     try:
-        ir_plant, ev_plant = _count_instructions("plant")
+        plant, ev_plant = _count_instructions("plant", cache_sim)
     except RuntimeError as err:  # e.g. a Python built without the symbol to toggle on
         print(f"plant.py --instructions: {err}", file=sys.stderr)
         raise SystemExit(3) from None
-    per_plant = ir_plant / ev_plant
+    per_plant = plant["Ir"] / ev_plant
     print(f"plant: {ev_plant} SimPy events (seeds 1-{INSTRUCTION_SEEDS}), {per_plant:.0f} Ir/event")
-    ir_bare, ev_bare = _count_instructions(f"bare:{ev_plant // INSTRUCTION_SEEDS}")
-    per_bare = ir_bare / ev_bare
+    bare, ev_bare = _count_instructions(f"bare:{ev_plant // INSTRUCTION_SEEDS}", cache_sim)
+    per_bare = bare["Ir"] / ev_bare
     print(f"bare SimPy: {ev_bare} events, {per_bare:.0f} Ir/event")
+    for key, label in _SIMULATED.items():
+        if key in plant and key in bare:
+            print(
+                f"{label} per event: plant {plant[key] / ev_plant:.0f}, bare "
+                f"{bare[key] / ev_bare:.0f}; per 1000 Ir: plant "
+                f"{1000 * plant[key] / plant['Ir']:.1f}, bare {1000 * bare[key] / bare['Ir']:.1f}"
+            )
     print(f"instructions ratio: {per_bare / per_plant:.4f}")
 
 
@@ -405,6 +433,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="instructions per event of the plant and of bare SimPy (callgrind), not times",
     )
+    p.add_argument(
+        "--cache-sim",
+        action="store_true",
+        help="with --instructions: callgrind's cache and branch simulation too (slower)",
+    )
     p.add_argument("--_counted-child", dest="counted_child", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.counted_child:
@@ -412,7 +445,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.instructions:
         print(machine_line(f"SimPy {simpy.__version__}"))
-        bench_instructions()
+        bench_instructions(args.cache_sim)
         return
     args.min_wall = 0.2 if args.quick else 1.0
     complex_slots = 120 if args.quick else 1440

@@ -105,3 +105,29 @@ def test_remembered_texts_keep_the_sign_of_zero():
             trace.Assigned(second, 0, 1, first),
         ):
             assert canonical_line(ev) == trace._reference_line(ev)
+
+
+@pytest.mark.slow
+def test_float_texts_over_millions_of_values():
+    """The fixed-point shortcut against repr(round(x, d)) over 4.2 M seeded values (each of
+    2.1 M at 3 and at 6 decimals): uniform over the whole range and near zero, ties of
+    milliseconds and micro-units, exponential and log-uniform magnitudes."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    samples = [
+        rng.uniform(-1e12, 1e12, 300_000),
+        rng.uniform(-1e4, 1e4, 300_000),
+        rng.uniform(-1, 1, 300_000),
+        np.round(rng.uniform(0, 1e6, 300_000), 3) + 0.0005,
+        np.round(rng.uniform(0, 1e3, 300_000), 6) + 5e-7,
+        rng.exponential(1e-3, 300_000),
+        10.0 ** rng.uniform(-5, 12.5, 300_000),
+    ]
+    bad = []
+    for arr in samples:
+        for x in arr.tolist():
+            for d in (3, 6):
+                if trace._float_text(x, d) != repr(round(x, d)):
+                    bad.append((x, d))
+    assert bad == []
