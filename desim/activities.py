@@ -167,6 +167,7 @@ class Activities:
 
     def _become_idle(self: Simulation, r: RobotRecord) -> None:
         r.status = Status.IDLE
+        self.maybe_idle = True  # the next decision check scans the robots again
         r.task = None
         r.since_t = self.env.now
         r.hold_until_t = self.env.now

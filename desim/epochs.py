@@ -10,7 +10,8 @@ offered a preemptive decision. Simultaneous epochs are taken in robot-id order.
 from __future__ import annotations
 
 import math
-from operator import attrgetter
+from itertools import compress, repeat
+from operator import attrgetter, is_
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -21,6 +22,7 @@ from desim.errors import PolicyError, ScenarioError
 from desim.records import RobotRecord, Status, Task, TaskState
 from desim.scenario import MIN_STEP_S
 from desim.trace import Decided
+from planning.grid import Cell
 
 if TYPE_CHECKING:
     from desim.sim import Simulation
@@ -34,8 +36,12 @@ _BATCHED_OTHERS = 8  # other idle robots from which their distances are read in 
 class Epochs:
     """Mixin of :class:`desim.sim.Simulation` holding the decision epochs."""
 
+    maybe_idle: bool  # may a robot be idle? (Simulation.__init__, Activities._become_idle)
+
     def _idle_robots(self: Simulation) -> list[RobotRecord]:
-        return [r for r in self.robots if r.status is Status.IDLE]
+        robots = self.robots
+        # [r for r in robots if r.status is Status.IDLE], in C
+        return list(compress(robots, map(is_, repeat(Status.IDLE), map(_STATUS, robots))))
 
     def _request_preemption(self: Simulation, task: Task) -> None:
         cell = self.station.points[task.point].cell
@@ -64,10 +70,11 @@ class Epochs:
                 and not self.tasks[r.task].emergent
             ):
                 return self.build_decision(r, preemptive=True)
-        if not self.queue.count:
+        if not self.queue.count or not self.maybe_idle:
             return None
         idle = Status.IDLE
-        if idle not in map(_STATUS, self.robots):  # the common case, scanned in C
+        if idle not in map(_STATUS, self.robots):  # scanned in C, until a robot becomes idle
+            self.maybe_idle = False
             return None
         statuses = list(map(_STATUS, self.robots))
         now = self.env.now
@@ -94,21 +101,24 @@ class Epochs:
         points = self.station.points
         dock_distance = self.station.dock_distance
         distance_to = self.distance_to
+        distances = self.station.distances
+        value, values = distances.value, distances.values
         others = [o for o in self._idle_robots() if o.id != r.id]
-        # with many other idle robots, none between two cells (then a robot's anchor does not
-        # depend on the goal), their distances to a task in one values() call: the same floats
-        # as distance_to (extra + the field's value)
-        values = self.station.distances.values
-        fixed = None
-        if len(others) >= _BATCHED_OTHERS and all(o.next_cell is None for o in others):
-            fixed = [self._anchor(o, o.cell) for o in others]
-            fixed_cells = [anchor for anchor, _ in fixed]
-            fixed_extra = [extra for _, extra in fixed]
+        # a robot that is not between two cells starts from its cell whatever the goal
+        # (Activities._anchor): its anchor is read once, and a distance is then extra + the
+        # field's value, the same float as distance_to; with many other idle robots, all
+        # anchored, their distances to a task come in one values() call
+        own = self._anchor(r, r.cell) if r.next_cell is None else None
+        anchors = [self._anchor(o, o.cell) if o.next_cell is None else None for o in others]
+        fixed_cells: list[Cell] | None = None
+        if len(others) >= _BATCHED_OTHERS and None not in anchors:
+            fixed_cells = [a[0] for a in anchors if a is not None]
+            fixed_extra = [a[1] for a in anchors if a is not None]
         cands: list[Candidate] = []
         mask = [False] * (n + 2)
         for i, task in enumerate(self.queue.first(n)):
             cell = points[task.point].cell
-            dist = distance_to(r, cell)
+            dist = distance_to(r, cell) if own is None else own[1] + value(cell, own[0])
             dock_m = dock_distance(cell)[0]
             service = est.service_s(task)
             need = move_wh_per_m * (dist + dock_m) + task.inspect_wh
@@ -118,11 +128,16 @@ class Epochs:
             slack = (deadline - now - travel - service) if deadline is not None else math.inf
             if not others:
                 other = math.inf
-            elif fixed is not None:
+            elif fixed_cells is not None:
                 got = values(cell, fixed_cells)
                 other = min([extra + v for extra, v in zip(fixed_extra, got, strict=True)])
             else:
-                other = min([distance_to(o, cell) for o in others])
+                other = min(
+                    [
+                        distance_to(o, cell) if a is None else a[1] + value(cell, a[0])
+                        for o, a in zip(others, anchors, strict=True)
+                    ]
+                )
             ok = math.isfinite(dist) and margin >= 0 and (task.emergent or not preemptive)
             cands.append(
                 Candidate(

@@ -139,6 +139,9 @@ class Simulation(Activities, Epochs):
         self._backlog_t = float(t0)
         self.finished = False
         self.preempt_requests: list[tuple[int, int]] = []
+        # False once a scan found no idle robot, True again when one becomes idle
+        # (Activities._become_idle): the steps in between skip the scan (Epochs._next_decision)
+        self.maybe_idle = True
         self.decisions = 0
         self.arrivals_on = arrivals
         self.faults_on = faults

@@ -237,6 +237,8 @@ def _field_store(grid: OccupancyGrid, setting: FieldStore | str | None) -> Field
         return setting
     if setting.strip().lower() in ("off", "none"):
         return None
+    if not setting.strip():  # Path("") is the working directory: never a store by accident
+        raise ValueError("field_store: an empty path (None or 'off' for no store)")
     try:
         if setting == "auto":
             return default_store(grid, ROW_EVERY)

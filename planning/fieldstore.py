@@ -225,11 +225,16 @@ class FieldStore:
         rows_n = -(-h // self.row_every)
         if (fh, fw, every) != (h, w, self.row_every) or (clen, rlen) != (h * w, rows_n * w * 8):
             raise StoreFileError(f"shape {fh} x {fw} (every {every}), expected {h} x {w}")
-        codes = np.frombuffer(data, dtype=np.uint8, count=clen, offset=_HEADER.size).copy()
+        codes = np.frombuffer(data, dtype=np.uint8, count=clen, offset=_HEADER.size)
         if codes[row * w + col] != kernels.SOURCE:
             raise StoreFileError("the goal cell is not the field's source")
         rows = np.frombuffer(data, dtype="<f8", count=rows_n * w, offset=_HEADER.size + clen)
-        return codes, rows.astype(np.float64).reshape(rows_n, w)  # aligned, native copies
+        # read-only views of ``data`` where they are aligned native arrays (bytes objects are:
+        # the rows start at a multiple of 8 bytes), copies otherwise; the cache keeps them
+        # read-only either way
+        if not rows.flags.aligned or rows.dtype != np.float64:
+            rows = rows.astype(np.float64)
+        return codes, rows.reshape(rows_n, w)
 
     # -- writing -------------------------------------------------------------------------------
     def encode(self, goal: tuple[int, int], codes: np.ndarray, rows: np.ndarray) -> bytes:

@@ -52,3 +52,36 @@ def test_the_plants_cheaper_draws_are_the_draws_they_replace():
             u = a.random()
             assert int(cdf.searchsorted(u, side="right")) == bisect_right(cdf_list, b.random())
         assert a.bit_generator.state == b.bit_generator.state
+
+
+@pytest.mark.parametrize(
+    ("name", "overrides"),
+    [
+        ("gas_station", {"faults.mtbf_s": 3600.0}),  # failures and repairs
+        ("gas_station_heavy", {}),  # preemptions, a queue that rarely empties
+        ("pathfinding_heavy", {"horizon.horizon_slots": 360}),  # a MovingAI map
+    ],
+)
+def test_the_idle_hint_is_off_only_while_no_robot_is_idle(name, overrides):
+    """``Simulation.maybe_idle`` lets the decision check skip its scan of the robots: it
+    may be False only while no robot is idle (else a decision would be missed)."""
+    from desim.policy import make_policy
+    from desim.records import Status
+    from desim.scenario import with_overrides
+
+    sc = with_overrides(load_scenario(name), **overrides)
+    sim = Simulation(sc, seed=2)
+    policy = make_policy("greedy", sc)
+    policy.reset(2)
+    step, skipped = sim.env.step, [0]
+
+    def checked_step() -> None:
+        if not sim.maybe_idle:
+            assert Status.IDLE not in [r.status for r in sim.robots], sim.env.now
+            skipped[0] += 1
+        step()
+
+    sim.env.step = checked_step  # type: ignore[method-assign]
+    sim.run(policy)
+    assert skipped[0] > 0  # the hint was off at some steps: the check ran
+    assert sim.decisions > 0

@@ -84,6 +84,14 @@ def test_traces_are_the_same_with_the_field_store_off_cold_warm_or_damaged(tmp_p
     assert _digest(sc, "off") == (off, computed, 0)
 
 
+def test_an_empty_field_store_path_is_refused_not_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for blank in ("", "  "):
+        with pytest.raises(ValueError, match="field_store: an empty path"):
+            build_station(load_scenario("gas_station"), field_store=blank)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_the_default_field_store_is_for_large_maps_only():
     assert build_station(load_scenario("gas_station")).distances.store is None
     store = build_station(load_scenario("yard256")).distances.store
