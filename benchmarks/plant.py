@@ -9,9 +9,12 @@ All figures come from one run, one figure a line:
 1. Events per second of the plant (greedy policy, ``gas_station``, default horizon, seeds 1,
    2, ... until the runs took 1 s, 0.2 s with ``--quick``), counted as SimPy events processed,
    with the trace streamed to a file, its digest and the online metrics fold (a long run's way);
-   then the same without any trace output, for information. Against it, a bare SimPy model
-   that processes the same number of events: a few processes, each yielding ``env.timeout``
-   with exponential delays.
+   then the same without any trace output (records are still built: nobody writes, hashes or
+   folds them). Against it, a bare SimPy model that processes the same number of events: a
+   few processes, each yielding ``env.timeout`` with exponential delays. Then the trace output
+   alone: the records of those runs replayed through their construction, a streaming
+   recorder and the fold, each as the rate the plant would reach if it did only that (the
+   reciprocal sum of the three bounds the ratio by CPU time from above).
 2. Simulated seconds per wall second on ``gas_station`` (the runs of 1.) and on 24 h of
    ``gas_station_complex`` with 20 robots, trace streamed to a temporary file.
 3. Peak traced memory (tracemalloc) of 1, 3, 10 and 30-day runs of ``gas_station`` with the
@@ -39,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import dataclasses
 import functools
 import gc
 import io
@@ -185,7 +189,9 @@ def bench_events(sc: Scenario, tmp: FsPath, args: argparse.Namespace) -> float:
 
     quiet = run_plant_seeds(sc, tmp, args.min_wall, 3, traced=False)
     q_wall = sum(r.wall_s for r in quiet)
-    print(f"plant events/s without trace output: {sum(r.events for r in quiet) / q_wall:.0f}")
+    q_events, q_cpu = sum(r.events for r in quiet), sum(r.cpu_s for r in quiet)
+    print(f"plant events/s without trace output: {q_events / q_wall:.0f}")
+    print(f"plant events per CPU-s without trace output: {q_events / q_cpu:.0f}")
 
     # one bare run of that many events takes milliseconds: repeat it, take the median rate
     rates, b_cpu = [], 0.0
@@ -203,6 +209,8 @@ def bench_events(sc: Scenario, tmp: FsPath, args: argparse.Namespace) -> float:
     )
     print(f"bare SimPy events per CPU-s: {bare_cpu_rate:.0f}")
     print(f"ratio by CPU time: {events / cpu / bare_cpu_rate:.3f}")
+    print(f"ratio by CPU time without trace output: {q_events / q_cpu / bare_cpu_rate:.3f}")
+    trace_alone(sc, len(runs), events, bare_cpu_rate, tmp, args.min_wall / 4)
     sim_s = sum(r.sim_s for r in runs)
     print(
         f"gas_station {sc.horizon.horizon_slots} slots x {sc.horizon.slot_s:g} s: "
@@ -211,6 +219,67 @@ def bench_events(sc: Scenario, tmp: FsPath, args: argparse.Namespace) -> float:
     if args.profile:
         profile_plant(sc, tmp, len(runs))
     return plant_rate / bare_rate
+
+
+def trace_alone(
+    sc: Scenario, n_runs: int, events: int, bare_cpu_rate: float, tmp: FsPath, min_cpu: float
+) -> None:
+    """What the trace output costs by itself, as the rate the plant would reach if it did
+    nothing else: the records of the runs of 1. (seeds 1-``n_runs``, kept by a second, untimed
+    run of each) replayed through their construction, a streaming :class:`Recorder` (writers,
+    file, SHA-256) and the metrics fold, each repeated until it took ``min_cpu`` of CPU.
+    Printed as ``events / CPU s`` of the replay over bare SimPy's events per CPU second: the
+    share of the ratio's budget the trace output takes (its sum bounds the ratio from above,
+    whatever the rest of the plant costs)."""
+    kept: list[list] = []
+    for seed in range(1, n_runs + 1):
+        rec = Recorder(keep=True, path=None, digest=False)
+        sim = Simulation(sc, seed=seed, recorder=rec, station=ready_station(sc))
+        policy = make_policy("greedy", sc)
+        policy.reset(seed)
+        sim.run(policy)
+        kept.append(rec.events)
+    values = [
+        [(type(r), tuple(getattr(r, f.name) for f in dataclasses.fields(r))) for r in rs]
+        for rs in kept
+    ]
+
+    def construct() -> None:
+        for rs in values:
+            for cls, args in rs:
+                cls(*args)
+
+    def record() -> None:
+        for rs in kept:
+            rec = Recorder(keep=False, path=tmp / "alone.jsonl", digest=True)
+            for r in rs:
+                rec.emit(r)
+            rec.close()
+
+    def fold() -> None:
+        for rs in kept:
+            f = MetricsFold()
+            for r in rs:
+                f.feed(r)
+            f.result()
+
+    total = 0.0
+    for label, fn in (
+        ("records built", construct),
+        ("recorder (writers, file, digest)", record),
+        ("metrics fold", fold),
+    ):
+        n, c0 = 0, time.process_time()
+        while n == 0 or time.process_time() - c0 < min_cpu:
+            fn()
+            n += 1
+        share = (time.process_time() - c0) / n / events  # CPU s per plant event
+        total += share
+        print(f"trace output alone, {label}: {1 / share / bare_cpu_rate:.3f} of bare SimPy's rate")
+    print(
+        f"trace output alone, all three: {1 / total / bare_cpu_rate:.3f} of bare SimPy's rate "
+        f"({sum(map(len, kept))} records of {n_runs} runs replayed)"
+    )
 
 
 def profile_plant(sc: Scenario, tmp: FsPath, n_runs: int) -> None:

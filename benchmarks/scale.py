@@ -14,8 +14,8 @@ robot has about as much to do everywhere. For each size, one line a figure:
    the trace digested but not kept (a long run's way), on a station built beforehand: CPU
    seconds of the run (``time.process_time``, the allocator included), CPU per simulated
    robot-hour, the distance fields computed (and loaded) and the bytes the cache holds at
-   the end. Greedy runs ``--repeats`` times (the same trace each time) and the ratios use the
-   median CPU per robot-hour.
+   the end. Greedy runs ``--repeats`` times (the same trace each time) and the ratios
+   printed after the sizes use the median CPU per robot-hour.
 3. Decision latency of greedy, routing and dtppo: p50 and p95 of the CPU time of
    ``policy.act`` over the decisions of those runs (dtppo over ``--dtppo-hours``).
 
@@ -25,11 +25,19 @@ computed in the run, nothing written), *cold store* (computed and written: a map
 and *warm store* (every field loaded: the runs after it); routing and dtppo run on the warm
 store. Smaller maps have no store: their fields are computed in the run.
 
-The last line is ``ratio: <greedy CPU per robot-hour at 100 robots, warm store / greedy CPU
-per robot-hour on gas_station>`` (target: at most 2): a map's fields are computed once and
-loaded by every later run, so the warm figure is the cost per robot-hour of a run; the
-lines before it give the ratio with the store off and cold too. The process's peak RSS is
-printed before them.
+4. The ratio in rounds (``--rounds``, default 5): each round times one greedy run of yard512
+   on the warm store and, right before or after it (the order alternates), greedy runs of
+   gas_station until they took 1 s of CPU (a 24 h gas_station run is 0.1 s: one blip moves
+   a single one), both over the ``--hours`` span; the round's ratio is yard512's CPU per
+   robot-hour over the median of gas_station's. The two sizes are thus timed in the same
+   seconds: this machine's speed moves by up to 2x between minutes, which a ratio of two
+   sizes timed minutes apart (the medians of 2.) takes in full.
+
+The last line is ``ratio: <median of the rounds' ratios>``, greedy CPU per robot-hour at 100
+robots on the warm store over that on gas_station (target: at most 2): a map's fields are
+computed once and loaded by every later run, so the warm figure is the cost per robot-hour
+of a run; the lines before it give the ratios of the medians of 2., with the store off and
+cold too. The process's peak RSS is printed before them.
 """
 
 from __future__ import annotations
@@ -159,9 +167,17 @@ def main(argv: list[str] | None = None) -> None:
         help="greedy runs of each size (yard512: on the warm store) whose median CPU per "
         "robot-hour the ratios use (a 24 h gas_station run is 0.12 s of CPU: one blip moves it)",
     )
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=5,
+        help="rounds of the final ratio: yard512 (warm store) and gas_station timed side by side",
+    )
     args = p.parse_args(argv)
+    if args.rounds < 1:
+        p.error(f"--rounds: at least 1, got {args.rounds}")
     if args.quick:
-        args.hours, args.dtppo_hours, args.repeats = 0.25, 0.25, 2
+        args.hours, args.dtppo_hours, args.repeats, args.rounds = 0.25, 0.25, 2, 2
         args.routing_hours = args.routing_hours or 0.02
     print(machine_line(f"numpy {np.__version__}"))
     t0 = time.perf_counter()
@@ -178,6 +194,7 @@ def main(argv: list[str] | None = None) -> None:
 
     with tempfile.TemporaryDirectory(prefix="gastwin-scale-fields-") as store:
         per_hour = sizes(args, store)
+        ratios = rounds(args, store)
     base = per_hour["gas_station"]
     for name, _ in SIZES[1:]:
         print(
@@ -190,8 +207,42 @@ def main(argv: list[str] | None = None) -> None:
         )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     print(f"peak RSS of this process: {rss:.0f} MiB")
-    print("the ratio below: yard512 on the warm store (its fields computed once, by the cold run)")
-    print(f"ratio: {per_hour['yard512'] / base:.3f}")
+    print(
+        f"the ratio below: the median of {len(ratios)} rounds "
+        f"({', '.join(f'{x:.3f}' for x in ratios)}), yard512 on the warm store"
+    )
+    print(f"ratio: {statistics.median(ratios):.3f}")
+
+
+def rounds(args: argparse.Namespace, store_dir: str) -> list[float]:
+    """Section 4: per round, yard512's greedy CPU per robot-hour on the warm store (filled by
+    :func:`sizes`) over the median of gas_station's, timed in the same seconds."""
+    big = scenario("yard512", 100, args.hours)
+    small = scenario("gas_station", 4, args.hours)
+    min_cpu = 0.2 if args.quick else 1.0
+    ratios: list[float] = []
+    for i in range(args.rounds):
+
+        def time_small() -> list[float]:
+            runs: list[Run] = []
+            while sum(r.cpu_s for r in runs) < min_cpu or len(runs) < 3:
+                runs.append(run(small, "greedy", None))
+            return [r.per_robot_hour for r in runs]
+
+        if i % 2 == 0:
+            figures = time_small()
+            y = run(big, "greedy", store_dir)
+        else:
+            y = run(big, "greedy", store_dir)
+            figures = time_small()
+        g = statistics.median(figures)
+        ratios.append(y.per_robot_hour / g)
+        print(
+            f"round {i + 1} of {args.rounds}: yard512 (warm store) {y.per_robot_hour * 1e3:.2f} ms "
+            f"CPU per robot-hour ({y.loaded} fields loaded, digest {y.digest}), gas_station "
+            f"median {g * 1e3:.2f} ms of {len(figures)} runs, ratio {ratios[-1]:.3f}"
+        )
+    return ratios
 
 
 def print_run(label: str, policy_name: str, hours: float, r: Run, store: str) -> None:
