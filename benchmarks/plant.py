@@ -10,11 +10,13 @@ All figures come from one run, one figure a line:
    2, ... until the runs took 1 s, 0.2 s with ``--quick``), counted as SimPy events processed,
    with the trace streamed to a file, its digest and the online metrics fold (a long run's way);
    then the same without any trace output (records are still built: nobody writes, hashes or
-   folds them). Against it, a bare SimPy model that processes the same number of events: a
-   few processes, each yielding ``env.timeout`` with exponential delays. Then the trace output
-   alone: the records of those runs replayed through their construction, a streaming
-   recorder and the fold, each as the rate the plant would reach if it did only that (the
-   reciprocal sum of the three bounds the ratio by CPU time from above).
+   folds them). Against each, bare SimPy: one run of 16,000 events right after each plant
+   run, so that both are timed in the same seconds (this machine's speed moves by up to 2x
+   between minutes), each a few processes yielding ``env.timeout`` with exponential delays.
+   Then the trace output alone: the records of those runs replayed through their
+   construction, a streaming recorder and the fold, each as the rate the plant would reach
+   if it did only that (the reciprocal sum of the three bounds the ratio by CPU time from
+   above).
 2. Simulated seconds per wall second on ``gas_station`` (the runs of 1.) and on 24 h of
    ``gas_station_complex`` with 20 robots, trace streamed to a temporary file.
 3. Peak traced memory (tracemalloc) of 1, 3, 10 and 30-day runs of ``gas_station`` with the
@@ -51,7 +53,6 @@ import pstats
 import random
 import re
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -76,7 +77,9 @@ from desim.trace import Recorder  # noqa: E402
 
 MIB = 1024 * 1024
 BARE_PROCESSES = 8  # about as many processes as the plant keeps alive (robots, arrivals)
-BARE_MIN_REPEAT = 5
+# events of the bare run beside each plant run: it takes about as long as one (at a few
+# thousand events and more, the bare rate no longer depends on the count)
+BARE_EVENTS = 16_000
 
 
 def events_processed(env: simpy.Environment) -> int:
@@ -135,18 +138,30 @@ def ready_station(sc: Scenario) -> StationMap:
 
 
 def run_plant_seeds(
-    sc: Scenario, tmp: FsPath, min_wall: float, min_runs: int, traced: bool
+    sc: Scenario,
+    tmp: FsPath,
+    min_wall: float,
+    min_runs: int,
+    traced: bool,
+    bare: list[tuple[float, float, int]] | None = None,
 ) -> list[PlantRun]:
     """Seeds 1, 2, ... until the runs took ``min_wall`` seconds and there are ``min_runs``.
 
     Each run gets a station of its own, built and warmed outside the timing
     (:func:`ready_station`): its caches (single distance values) fill as a run goes, so
-    sharing one would make every run faster than the one before it."""
+    sharing one would make every run faster than the one before it. ``bare``: after each
+    plant run, a bare SimPy run of ``BARE_EVENTS`` events is appended to it (wall s, CPU s,
+    events), so that the two are timed in the same seconds."""
     runs: list[PlantRun] = []
     while sum(r.wall_s for r in runs) < min_wall or len(runs) < min_runs:
         seed = len(runs) + 1
         station = ready_station(sc)
         runs.append(run_plant(sc, seed, station, tmp / f"plant_{seed}.jsonl", traced))
+        if bare is not None:
+            done = bare_simpy(BARE_EVENTS, BARE_PROCESSES, seed=len(bare) + 1)
+            if done[2] != BARE_EVENTS:
+                raise AssertionError(f"bare model processed {done[2]} events, not {BARE_EVENTS}")
+            bare.append(done)
     return runs
 
 
@@ -173,7 +188,8 @@ def bare_simpy(n_events: int, n_procs: int, seed: int) -> tuple[float, float, in
 
 def bench_events(sc: Scenario, tmp: FsPath, args: argparse.Namespace) -> float:
     """Section 1 and the gas_station part of section 2; returns plant rate / bare rate."""
-    runs = run_plant_seeds(sc, tmp, args.min_wall, 3, traced=True)
+    bare: list[tuple[float, float, int]] = []
+    runs = run_plant_seeds(sc, tmp, args.min_wall, 3, traced=True, bare=bare)
     wall = sum(r.wall_s for r in runs)
     events = sum(r.events for r in runs)
     records = sum(r.records for r in runs)
@@ -187,29 +203,27 @@ def bench_events(sc: Scenario, tmp: FsPath, args: argparse.Namespace) -> float:
     print(f"plant events per CPU-s: {events / cpu:.0f}")
     print(f"plant trace records/s: {records / wall:.0f}")
 
-    quiet = run_plant_seeds(sc, tmp, args.min_wall, 3, traced=False)
+    q_bare: list[tuple[float, float, int]] = []
+    quiet = run_plant_seeds(sc, tmp, args.min_wall, 3, traced=False, bare=q_bare)
     q_wall = sum(r.wall_s for r in quiet)
     q_events, q_cpu = sum(r.events for r in quiet), sum(r.cpu_s for r in quiet)
     print(f"plant events/s without trace output: {q_events / q_wall:.0f}")
     print(f"plant events per CPU-s without trace output: {q_events / q_cpu:.0f}")
 
-    # one bare run of that many events takes milliseconds: repeat it, take the median rate
-    rates, b_cpu = [], 0.0
-    while len(rates) < BARE_MIN_REPEAT or b_cpu < args.min_wall / 4:
-        b_wall, cpu_s, b_events = bare_simpy(events, BARE_PROCESSES, seed=len(rates) + 1)
-        if b_events != events:
-            raise AssertionError(f"bare model processed {b_events} events, expected {events}")
-        rates.append(b_events / b_wall)
-        b_cpu += cpu_s
-    bare_rate = statistics.median(rates)
-    bare_cpu_rate = len(rates) * events / b_cpu
+    # bare SimPy ran right after each plant run (the machine's speed moves between seconds)
+    bare_rate = sum(b[2] for b in bare) / sum(b[0] for b in bare)
+    bare_cpu_rate = sum(b[2] for b in bare) / sum(b[1] for b in bare)
+    q_bare_cpu_rate = sum(b[2] for b in q_bare) / sum(b[1] for b in q_bare)
     print(
-        f"bare SimPy events/s: {bare_rate:.0f} ({events} events a run, {BARE_PROCESSES} "
-        f"processes, median of {len(rates)} runs)"
+        f"bare SimPy events/s: {bare_rate:.0f} ({len(bare)} runs of {BARE_EVENTS} events, "
+        f"{BARE_PROCESSES} processes, each right after a plant run)"
     )
     print(f"bare SimPy events per CPU-s: {bare_cpu_rate:.0f}")
     print(f"ratio by CPU time: {events / cpu / bare_cpu_rate:.3f}")
-    print(f"ratio by CPU time without trace output: {q_events / q_cpu / bare_cpu_rate:.3f}")
+    print(
+        f"ratio by CPU time without trace output: {q_events / q_cpu / q_bare_cpu_rate:.3f} "
+        f"(bare SimPy {q_bare_cpu_rate:.0f} events per CPU-s beside these runs)"
+    )
     trace_alone(sc, len(runs), events, bare_cpu_rate, tmp, args.min_wall / 4)
     sim_s = sum(r.sim_s for r in runs)
     print(
