@@ -48,16 +48,22 @@ def distance_field(grid: OccupancyGrid, source: Cell) -> np.ndarray:
 
 
 def field_and_codes(
-    grid: OccupancyGrid, source: int, scratch: list[np.ndarray] | None = None
+    grid: OccupancyGrid,
+    source: int,
+    scratch: list[np.ndarray] | None = None,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Flat float64 field and uint8 descent codes (:mod:`planning.kernels`) of flat free cell
     ``source``; needs numba. ``scratch``: the search's two queues (:func:`field_scratch`),
-    reused between calls by a cache; grown in place when a search needs more room."""
+    reused between calls by a cache; grown in place when a search needs more room. ``out``:
+    a flat float64 array of the grid's size to write the field into (and return), else a new
+    one."""
     masks, offs, costs = _kernel_tables(grid)
     n = grid.height * grid.width
     if scratch is None:
         scratch = field_scratch(n)
-    out = np.empty(n)
+    if out is None:
+        out = np.empty(n)
     codes = np.empty(n, dtype=np.uint8)
     while not kernels.field_tree(masks, offs, costs, source, out, codes, *scratch):
         scratch[:] = field_scratch(4 * n)  # the bound: a cell enters a queue at most 4 times
@@ -159,6 +165,12 @@ _DECODED = 4  # whole float64 fields kept beside the descent codes for field() c
 # read from a decoded field costs an array index instead of a call into compiled code)
 _DECODED_BYTES = 16 * 1024 * 1024
 _VALUES = 1 << 17  # single values remembered by DistanceCache.value (about 16 MiB)
+# A computed field is kept decoded as well (a value read is then an array index) where its
+# float64 array is smaller than this: there the decoded fields kept are many (on a small map
+# all of them). On a larger map, where they are a few of a thousand, the search writes into
+# one reused array instead: a fresh array of 2 MiB a field (yard512) costs more in page
+# faults than the reads of the few kept ones gain.
+_KEEP_COMPUTED_BELOW = 1 << 20
 
 
 class DistanceCache:
@@ -208,6 +220,7 @@ class DistanceCache:
         self._trees = kernels.NUMBA
         self._scratch: tuple[list[np.ndarray], np.ndarray] | None = None
         self._value_tables: tuple[np.ndarray, np.ndarray, int, np.ndarray] | None = None
+        self._field_out: np.ndarray | None = None  # the search's output on larger maps
 
     # -- storage -------------------------------------------------------------------------------
     def _work(self) -> tuple[list[np.ndarray], np.ndarray]:
@@ -241,9 +254,17 @@ class DistanceCache:
             if stored is not None:
                 self.loaded += 1
                 return self._store(key, *stored)
-        field, codes = field_and_codes(self.grid, self.grid.flat_index(key), self._work()[0])
+        scratch = self._work()[0]
+        source = self.grid.flat_index(key)
+        if n * 8 < _KEEP_COMPUTED_BELOW:
+            flat, codes = field_and_codes(self.grid, source, scratch)
+            field = self._keep_decoded(key, flat)
+        else:
+            if self._field_out is None:
+                self._field_out = np.empty(n)
+            flat, codes = field_and_codes(self.grid, source, scratch, self._field_out)
+            field = flat.reshape(self.grid.shape)
         self.computed += 1
-        field = self._keep_decoded(key, field)
         rows = field[::ROW_EVERY].copy()
         if store is not None:
             store.save(key, codes, rows)

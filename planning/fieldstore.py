@@ -225,6 +225,8 @@ class FieldStore:
         rows_n = -(-h // self.row_every)
         if (fh, fw, every) != (h, w, self.row_every) or (clen, rlen) != (h * w, rows_n * w * 8):
             raise StoreFileError(f"shape {fh} x {fw} (every {every}), expected {h} x {w}")
+        if type(data) is not bytes:  # the arrays below are views: of an immutable copy
+            data = bytes(data)
         codes = np.frombuffer(data, dtype=np.uint8, count=clen, offset=_HEADER.size)
         if codes[row * w + col] != kernels.SOURCE:
             raise StoreFileError("the goal cell is not the field's source")

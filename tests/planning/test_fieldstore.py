@@ -88,6 +88,23 @@ BAD = {
 }
 
 
+def test_decoded_arrays_are_read_only_and_never_alias_a_callers_buffer(tmp_path):
+    """decode() returns views of the bytes it reads (no copies); of a mutable buffer it
+    makes an immutable copy first, so a caller changing theirs cannot change a kept field."""
+    grid = yard()
+    g = goals(grid, 1)[0]
+    store = FieldStore(tmp_path, grid, ROW_EVERY)
+    reads(DistanceCache(grid, store=store), grid, [g])
+    data = store.path(g).read_bytes()
+    codes, rows = store.decode(data, g)
+    assert not codes.flags.writeable and not rows.flags.writeable
+    assert rows.dtype == np.float64 and rows.flags.aligned
+    buf = bytearray(data)
+    codes_b, rows_b = store.decode(buf, g)
+    buf[:] = bytes(len(buf))  # the caller wipes their buffer
+    assert np.array_equal(codes_b, codes) and np.array_equal(rows_b, rows)
+
+
 @pytest.mark.parametrize("damage", sorted(BAD))
 def test_a_bad_file_is_refused_recomputed_and_replaced(tmp_path, caplog, damage):
     grid = yard(1)

@@ -226,6 +226,30 @@ def test_cache_on_a_512_yard_matches_scipy():
 
 
 @pytest.mark.skipif(not kernels.NUMBA, reason="the compiled search needs numba")
+def test_fields_searched_into_one_reused_array_stay_scipys_bits():
+    """On a map whose float64 field is 1 MiB or more the search writes into one reused array
+    and the field is kept as codes and rows only: every field computed before stays exact."""
+    from planning.fields import _KEEP_COMPUTED_BELOW
+
+    grid = yard(12, side=400, density=0.25)
+    assert grid.height * grid.width * 8 >= _KEEP_COMPUTED_BELOW
+    cache = DistanceCache(grid)
+    rng = np.random.default_rng(5)
+    cells = free_cells(grid)
+    goals = [Cell(*cells[i]) for i in rng.choice(len(cells), 3, replace=False)]
+    starts = [Cell(*cells[j]) for j in rng.choice(len(cells), 40, replace=False)]
+    for g in goals:  # computed one after another
+        cache.value(g, starts[0])
+    assert cache.computed == 3 and not cache._decoded
+    cache._values.clear()  # read again through the kept codes and rows
+    for g in goals:
+        ref = scipy_field(grid, g)
+        assert [cache.value(g, s) for s in starts] == [ref[s] for s in starts]
+        assert cache.values(g, starts) == [ref[s] for s in starts]
+        assert np.array_equal(cache.field(g), ref)
+
+
+@pytest.mark.skipif(not kernels.NUMBA, reason="the compiled search needs numba")
 def test_search_queues_that_run_out_of_room_are_grown_and_the_field_is_the_same():
     from planning.fields import field_and_codes, field_scratch
 
