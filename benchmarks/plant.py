@@ -15,8 +15,9 @@ All figures come from one run, one figure a line:
    between minutes), each a few processes yielding ``env.timeout`` with exponential delays.
    Then the trace output alone: the records of those runs replayed through their
    construction, a streaming recorder and the fold, each as the rate the plant would reach
-   if it did only that (the reciprocal sum of the three bounds the ratio by CPU time from
-   above).
+   if it did only that. With the untraced plant's, these rates add up as reciprocals
+   (costs): 1 / traced ratio is about 1 / untraced + 1 / all three. A replay of few records
+   (``--quick``) runs in warm caches and is faster than the trace output in a run.
 2. Simulated seconds per wall second on ``gas_station`` (the runs of 1.) and on 24 h of
    ``gas_station_complex`` with 20 robots, trace streamed to a temporary file.
 3. Peak traced memory (tracemalloc) of 1, 3, 10 and 30-day runs of ``gas_station`` with the
@@ -242,9 +243,8 @@ def trace_alone(
     nothing else: the records of the runs of 1. (seeds 1-``n_runs``, kept by a second, untimed
     run of each) replayed through their construction, a streaming :class:`Recorder` (writers,
     file, SHA-256) and the metrics fold, each repeated until it took ``min_cpu`` of CPU.
-    Printed as ``events / CPU s`` of the replay over bare SimPy's events per CPU second: the
-    share of the ratio's budget the trace output takes (its sum bounds the ratio from above,
-    whatever the rest of the plant costs)."""
+    Printed as ``events / CPU s`` of the replay over bare SimPy's events per CPU second: its
+    reciprocal is what the trace output costs an event, in bare SimPy events."""
     kept: list[list] = []
     for seed in range(1, n_runs + 1):
         rec = Recorder(keep=True, path=None, digest=False)
