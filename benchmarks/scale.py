@@ -221,14 +221,14 @@ def rounds(args: argparse.Namespace, store_dir: str) -> list[float]:
     small = scenario("gas_station", 4, args.hours)
     min_cpu = 0.2 if args.quick else 1.0
     ratios: list[float] = []
+
+    def time_small() -> list[float]:
+        runs: list[Run] = []
+        while sum(r.cpu_s for r in runs) < min_cpu or len(runs) < 3:
+            runs.append(run(small, "greedy", None))
+        return [r.per_robot_hour for r in runs]
+
     for i in range(args.rounds):
-
-        def time_small() -> list[float]:
-            runs: list[Run] = []
-            while sum(r.cpu_s for r in runs) < min_cpu or len(runs) < 3:
-                runs.append(run(small, "greedy", None))
-            return [r.per_robot_hour for r in runs]
-
         if i % 2 == 0:
             figures = time_small()
             y = run(big, "greedy", store_dir)

@@ -14,14 +14,18 @@ ROOT = Path(__file__).parents[1]
 
 # script -> lines or fragments its quick run must print beside the final ratio
 BENCHMARKS = {
-    "plant.py": ["bare SimPy events/s"],
+    "plant.py": [
+        "bare SimPy events/s",
+        "ratio by CPU time without trace output",
+        "trace output alone, all three",
+    ],
     "twin.py": ["fork + 600 s look-ahead"],
     "viewer.py": ["scene updates/s"] * 3,
     "allocators.py": ["## Sanity"],
     "training.py": ["MaskablePPO steps per CPU second", "ours independent with 2 workers"],
     "planning.py": ["distance field"],
     "experiments.py": ["speed-up of 2 workers over 1", "same results.csv bytes: yes"],
-    "scale.py": ["decision latency"] * 9,
+    "scale.py": ["decision latency"] * 9 + ["of 2: yard512 (warm store)"] * 2,
     "fleet.py": ["master msg/s"],
 }
 # how each script makes its short run
