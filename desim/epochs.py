@@ -104,10 +104,15 @@ class Epochs:
         distances = self.station.distances
         value, values = distances.value, distances.values
         others = [o for o in self._idle_robots() if o.id != r.id]
+
         # a robot that is not between two cells starts from its cell whatever the goal
         # (Activities._anchor): its anchor is read once, and a distance is then extra + the
         # field's value, the same float as distance_to; with many other idle robots, all
         # anchored, their distances to a task come in one values() call
+        def reach(o: RobotRecord, anchor: tuple[Cell, float] | None, cell: Cell) -> float:
+            # distance_to(o, cell), from o's anchor where it was read beforehand
+            return distance_to(o, cell) if anchor is None else anchor[1] + value(cell, anchor[0])
+
         own = self._anchor(r, r.cell) if r.next_cell is None else None
         anchors = [self._anchor(o, o.cell) if o.next_cell is None else None for o in others]
         fixed_cells: list[Cell] | None = None
@@ -118,7 +123,7 @@ class Epochs:
         mask = [False] * (n + 2)
         for i, task in enumerate(self.queue.first(n)):
             cell = points[task.point].cell
-            dist = distance_to(r, cell) if own is None else own[1] + value(cell, own[0])
+            dist = reach(r, own, cell)
             dock_m = dock_distance(cell)[0]
             service = est.service_s(task)
             need = move_wh_per_m * (dist + dock_m) + task.inspect_wh
@@ -132,12 +137,7 @@ class Epochs:
                 got = values(cell, fixed_cells)
                 other = min([extra + v for extra, v in zip(fixed_extra, got, strict=True)])
             else:
-                other = min(
-                    [
-                        distance_to(o, cell) if a is None else a[1] + value(cell, a[0])
-                        for o, a in zip(others, anchors, strict=True)
-                    ]
-                )
+                other = min([reach(o, a, cell) for o, a in zip(others, anchors, strict=True)])
             ok = math.isfinite(dist) and margin >= 0 and (task.emergent or not preemptive)
             cands.append(
                 Candidate(

@@ -231,9 +231,9 @@ class FieldStore:
         if codes[row * w + col] != kernels.SOURCE:
             raise StoreFileError("the goal cell is not the field's source")
         rows = np.frombuffer(data, dtype="<f8", count=rows_n * w, offset=_HEADER.size + clen)
-        # read-only views of ``data`` where they are aligned native arrays (bytes objects are:
-        # the rows start at a multiple of 8 bytes), copies otherwise; the cache keeps them
-        # read-only either way
+        # read-only views of ``data``; the rows copied where they are not an aligned native
+        # array (they start 80 + h * w bytes in: aligned where h * w is a multiple of 8, as on
+        # yard512), the cache keeps them read-only either way
         if not rows.flags.aligned or rows.dtype != np.float64:
             rows = rows.astype(np.float64)
         return codes, rows.reshape(rows_n, w)
