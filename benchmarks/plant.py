@@ -241,14 +241,16 @@ def trace_alone(
 ) -> None:
     """What the trace output costs by itself, as the rate the plant would reach if it did
     nothing else: the records of the runs of 1. (seeds 1-``n_runs``, kept by a second, untimed
-    run of each) replayed through their construction, a streaming :class:`Recorder` (writers,
+    run of each, on one shared station: the records do not depend on it) replayed through
+    their construction, a streaming :class:`Recorder` (writers,
     file, SHA-256) and the metrics fold, each repeated until it took ``min_cpu`` of CPU.
     Printed as ``events / CPU s`` of the replay over bare SimPy's events per CPU second: its
     reciprocal is what the trace output costs an event, in bare SimPy events."""
     kept: list[list] = []
+    station = build_station(sc)
     for seed in range(1, n_runs + 1):
         rec = Recorder(keep=True, path=None, digest=False)
-        sim = Simulation(sc, seed=seed, recorder=rec, station=ready_station(sc))
+        sim = Simulation(sc, seed=seed, recorder=rec, station=station)
         policy = make_policy("greedy", sc)
         policy.reset(seed)
         sim.run(policy)

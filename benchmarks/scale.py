@@ -14,8 +14,9 @@ robot has about as much to do everywhere. For each size, one line a figure:
    the trace digested but not kept (a long run's way), on a station built beforehand: CPU
    seconds of the run (``time.process_time``, the allocator included), CPU per simulated
    robot-hour, the distance fields computed (and loaded) and the bytes the cache holds at
-   the end. Greedy runs ``--repeats`` times (the same trace each time) and the ratios
-   printed after the sizes use the median CPU per robot-hour.
+   the end. Greedy runs ``--repeats`` times (the same trace each time) on the maps without a
+   store and the ratios printed after the sizes use the median CPU per robot-hour; on
+   yard512's warm store it runs once here and once a round in 4., whose median they use.
 3. Decision latency of greedy, routing and dtppo: p50 and p95 of the CPU time of
    ``policy.act`` over the decisions of those runs (dtppo over ``--dtppo-hours``).
 
@@ -164,8 +165,9 @@ def main(argv: list[str] | None = None) -> None:
         "--repeats",
         type=int,
         default=5,
-        help="greedy runs of each size (yard512: on the warm store) whose median CPU per "
-        "robot-hour the ratios use (a 24 h gas_station run is 0.12 s of CPU: one blip moves it)",
+        help="greedy runs of each size without a field store whose median CPU per robot-hour "
+        "the ratios use (a 24 h gas_station run is 0.12 s of CPU: one blip moves it); yard512's "
+        "warm runs are those of the rounds",
     )
     p.add_argument(
         "--rounds",
@@ -194,7 +196,12 @@ def main(argv: list[str] | None = None) -> None:
 
     with tempfile.TemporaryDirectory(prefix="gastwin-scale-fields-") as store:
         per_hour = sizes(args, store)
-        ratios = rounds(args, store)
+        ratios, warm = rounds(args, store)
+    per_hour["yard512"] = statistics.median(warm)
+    print(
+        f"yard512 (100 robots) greedy {args.hours:g} h (warm store): median "
+        f"{per_hour['yard512'] * 1e3:.2f} ms CPU per robot-hour of the {len(warm)} rounds' runs"
+    )
     base = per_hour["gas_station"]
     for name, _ in SIZES[1:]:
         print(
@@ -214,13 +221,15 @@ def main(argv: list[str] | None = None) -> None:
     print(f"ratio: {statistics.median(ratios):.3f}")
 
 
-def rounds(args: argparse.Namespace, store_dir: str) -> list[float]:
+def rounds(args: argparse.Namespace, store_dir: str) -> tuple[list[float], list[float]]:
     """Section 4: per round, yard512's greedy CPU per robot-hour on the warm store (filled by
-    :func:`sizes`) over the median of gas_station's, timed in the same seconds."""
+    :func:`sizes`) over the median of gas_station's, timed in the same seconds. Returns the
+    rounds' ratios and yard512's CPU per robot-hour in each."""
     big = scenario("yard512", 100, args.hours)
     small = scenario("gas_station", 4, args.hours)
     min_cpu = 0.2 if args.quick else 1.0
     ratios: list[float] = []
+    warm: list[float] = []
 
     def time_small() -> list[float]:
         runs: list[Run] = []
@@ -237,12 +246,13 @@ def rounds(args: argparse.Namespace, store_dir: str) -> list[float]:
             figures = time_small()
         g = statistics.median(figures)
         ratios.append(y.per_robot_hour / g)
+        warm.append(y.per_robot_hour)
         print(
             f"round {i + 1} of {args.rounds}: yard512 (warm store) {y.per_robot_hour * 1e3:.2f} ms "
             f"CPU per robot-hour ({y.loaded} fields loaded, digest {y.digest}), gas_station "
             f"median {g * 1e3:.2f} ms of {len(figures)} runs, ratio {ratios[-1]:.3f}"
         )
-    return ratios
+    return ratios, warm
 
 
 def print_run(label: str, policy_name: str, hours: float, r: Run, store: str) -> None:
@@ -263,7 +273,8 @@ def print_run(label: str, policy_name: str, hours: float, r: Run, store: str) ->
 
 def sizes(args: argparse.Namespace, store_dir: str) -> dict[str, float]:
     """Every size's lines; returns greedy CPU per robot-hour by size (and, for yard512, by
-    store state: ``yard512 store off``, ``yard512 cold store``; ``yard512`` is warm)."""
+    store state: ``yard512 store off``, ``yard512 cold store``; ``yard512``: its one warm run,
+    which :func:`main` replaces by the median of the rounds' runs)."""
     per_hour: dict[str, float] = {}
     for name, robots in SIZES:
         sc = scenario(name, robots, args.hours)
@@ -290,7 +301,8 @@ def sizes(args: argparse.Namespace, store_dir: str) -> dict[str, float]:
                     per_hour[f"{name} {state}"] = r.per_robot_hour
             where = store_dir if stored else None
             state = "warm store" if stored else "no store"
-            repeats = args.repeats if policy_name == "greedy" else 1
+            # yard512's warm greedy runs again in every round (rounds())
+            repeats = args.repeats if policy_name == "greedy" and not stored else 1
             figures = []
             for i in range(repeats):
                 r = run(sc_p, policy_name, where)
