@@ -58,7 +58,7 @@ from agents.networks import ObsLayout
 from agents.set_obs import SetLayout, SetObserver
 from agents.variants import ScenarioRange
 from desim.decision import Decision
-from desim.metrics import MetricsFold
+from desim.metrics import MetricsFold, RunMetrics
 from desim.records import Status
 from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
@@ -258,7 +258,7 @@ class StationEnv(gym.Env):
             raise RuntimeError("step() before reset()")
         if self.decision is None:  # reset landed on a plant with no decision left
             info = {
-                "metrics": self.metrics(),
+                "metrics": self.metrics().as_row(),
                 "action_mask": self._dead_mask(),
                 "masked_action": False,
                 "reward_terms": {},
@@ -278,7 +278,7 @@ class StationEnv(gym.Env):
         truncated = self.decision is None
         info: dict[str, Any] = {"reward_terms": terms.as_info(), "masked_action": masked}
         if truncated:
-            info["metrics"] = self.metrics()
+            info["metrics"] = self.metrics().as_row()
             info["action_mask"] = self._dead_mask()
             obs = self._last_obs.copy()
         else:
@@ -301,8 +301,9 @@ class StationEnv(gym.Env):
             return ansi_frame(snap, self.station, self.scenario.robots.battery_wh)
         return rgb_frame(snap, self.station, self.scenario.robots.battery_wh)
 
-    def metrics(self) -> dict[str, Any]:
-        """Metrics of the current episode so far (MODEL.md section 6)."""
+    def metrics(self) -> RunMetrics:
+        """Metrics of the current episode so far (MODEL.md section 6); ``info["metrics"]`` at
+        the end of an episode is their plain row (:meth:`RunMetrics.as_row`)."""
         if self.sim is None:
             raise RuntimeError("no running plant: call reset() first")
         return self._fold.result(end_t=self.sim.env.now)

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
-from desim.metrics import METRIC_LABELS
+from desim.metrics import METRIC_LABELS, RunMetrics
 from desim.options import add_scenario_options, scenario_from_args
 from desim.policy import Policy, make_policy
 from desim.scenario import Scenario
@@ -96,13 +96,13 @@ def evaluate(
     *,
     station: StationMap | None = None,
     progress: bool = False,
-) -> list[dict[str, Any]]:
-    """One :func:`run_seed` per seed; returns the metrics dictionaries."""
+) -> list[RunMetrics]:
+    """One :func:`run_seed` per seed; returns their metrics."""
     station = station if station is not None else build_station(scenario)
     runs = []
     for seed in tqdm(seeds, desc="evaluate", unit="run", disable=not progress, leave=False):
         runs.append(run_seed(scenario, policy, seed, station=station).metrics())
-        log.debug("seed %d: completion %.2f %%", seed, runs[-1]["completion_pct"])
+        log.debug("seed %d: completion %.2f %%", seed, runs[-1].completion_pct)
     return runs
 
 
@@ -127,7 +127,7 @@ class PolicySpec:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_run(spec: PolicySpec, seed: int) -> dict[str, Any]:
+def _worker_run(spec: PolicySpec, seed: int) -> RunMetrics:
     """One seed in a worker process; the allocator and station are built once per process."""
     if _WORKER.get("spec") != spec:
         scenario, policy = spec.build()
@@ -139,7 +139,7 @@ def _worker_run(spec: PolicySpec, seed: int) -> dict[str, Any]:
 
 def evaluate_parallel(
     spec: PolicySpec, seeds: Sequence[int], workers: int, *, progress: bool = False
-) -> list[dict[str, Any]]:
+) -> list[RunMetrics]:
     """:func:`evaluate` over ``workers`` processes: the same runs in seed order (each run
     resets its allocator to its seed, so which process ran it changes nothing)."""
     import multiprocessing as mp
@@ -165,9 +165,10 @@ def evaluate_parallel(
     return runs
 
 
-def summary(runs: list[dict[str, Any]]) -> dict[str, tuple[float, float]]:
+def summary(runs: Sequence[RunMetrics]) -> dict[str, tuple[float, float]]:
     """Mean and 95% half-width of each headline metric (half-width NaN for one run)."""
-    return {key: mean_ci([m[key] for m in runs]) for key in HEADLINE}
+    rows = [m.as_row() for m in runs]
+    return {key: mean_ci([row[key] for row in rows]) for key in HEADLINE}
 
 
 def build_parser() -> CommandParser:
@@ -220,7 +221,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         # one run has no interval: its half-width is null in JSON (NaN is not JSON)
         halves = {k: (m, h if math.isfinite(h) else None) for k, (m, h) in table.items()}
-        print(json.dumps({"seeds": seeds, "summary": halves, "runs": runs}, sort_keys=True))
+        print(
+            json.dumps(
+                {"seeds": seeds, "summary": halves, "runs": [m.as_row() for m in runs]},
+                sort_keys=True,
+            )
+        )
         return 0
     name = args.checkpoint or args.policy
     print(

@@ -171,7 +171,7 @@ def collect_episode(
         "labels": np.asarray(ys, dtype=np.int64),
         "skipped": skipped,
         "agreed": agreed,
-        "completion_pct": metrics["completion_pct"],
+        "completion_pct": metrics.completion_pct,
         "robots": scenario.robots.count,
         "rate": scenario.tasks.routine_rate_per_min,
     }

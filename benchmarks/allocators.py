@@ -160,8 +160,8 @@ def run_job(job: Job) -> Result:
         return out
     one_torch_thread()  # as the experiment runner: two workers must not oversubscribe 2 cores
     sim = run_seed(sc, _Timed(policy, out), job.seed, station=station)
-    m = sim.metrics()
-    out.metrics = {key: float(m[key]) for key, _, _ in METRICS + HEAVY_METRICS}
+    row = sim.metrics().as_row()
+    out.metrics = {key: float(row[key]) for key, _, _ in METRICS + HEAVY_METRICS}
     out.digest = sim.recorder.digest()
     return out
 

@@ -15,12 +15,13 @@ import os
 import shlex
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from desim.errors import PolicyError, ScenarioError
 from desim.export import ROBOT_FIELDS, TASK_FIELDS, RunTables, check_writable, write_csv
 from desim.load import offered_load
-from desim.metrics import METRIC_LABELS
+from desim.metrics import METRIC_LABELS, RunMetrics
 from desim.options import (
     DEFAULT_SCENARIO,
     CommandParser,
@@ -43,6 +44,7 @@ __all__ = [
     "default_policy",
     "main",
     "parse_sets",
+    "ScenarioRun",
     "run_scenario",
     "scenario_from_args",
     "with_run_options",
@@ -152,6 +154,29 @@ def default_policy(scenario: Scenario) -> str:
     return scenario.policy
 
 
+@dataclass(frozen=True)
+class ScenarioRun:
+    """What one run of the command gives: its metrics, allocator, offered load and digest,
+    and the twin's errors when it ran with one."""
+
+    metrics: RunMetrics
+    policy: str
+    offered_load: float
+    digest: str
+    twin: dict[str, Any] | None = None
+
+    def as_row(self) -> dict[str, Any]:
+        """The ``--json`` object: the metrics' row with ``policy``, ``offered_load``,
+        ``digest`` and (with a twin) ``twin``."""
+        row = self.metrics.as_row()
+        if self.twin is not None:
+            row["twin"] = self.twin
+        row["policy"] = self.policy
+        row["offered_load"] = self.offered_load
+        row["digest"] = self.digest
+        return row
+
+
 def run_scenario(
     scenario: Scenario,
     policy_name: str,
@@ -159,10 +184,10 @@ def run_scenario(
     trace_path: str | None = None,
     twin: bool = False,
     tables: RunTables | None = None,
-) -> tuple[dict[str, Any], str]:
-    """Run one scenario to its horizon; returns (metrics, trace digest). With ``twin``, the
-    plant runs with a synced digital twin and ``metrics["twin"]`` holds its errors; ``tables``
-    is fed every record of the run (the per-task and per-robot CSVs)."""
+) -> ScenarioRun:
+    """Run one scenario to its horizon. With ``twin``, the plant runs with a synced digital
+    twin and the result's ``twin`` holds its errors; ``tables`` is fed every record of the run
+    (the per-task and per-robot CSVs)."""
     policy = make_policy(policy_name, scenario)
     try:
         recorder = Recorder(keep=True, path=trace_path, allocator=policy_name)
@@ -190,15 +215,17 @@ def run_scenario(
         sim.run(policy)
     recorder.close()
     metrics = sim.metrics()
-    log.info("%d records, %d decisions", recorder.count, metrics["decisions"])
+    log.info("%d records, %d decisions", recorder.count, metrics.decisions)
     cache = sim.station.distances
     where = f"the store {cache.store.root}" if cache.store is not None else "no store"
     log.info("distance fields: %d computed, %d loaded (%s)", cache.computed, cache.loaded, where)
-    if twin:
-        metrics["twin"] = model.report.summary(sim, model.calibrator)
-    metrics["policy"] = policy_name
-    metrics["offered_load"] = offered_load(scenario, sim.station).rho
-    return metrics, recorder.digest()
+    return ScenarioRun(
+        metrics=metrics,
+        policy=policy_name,
+        offered_load=offered_load(scenario, sim.station).rho,
+        digest=recorder.digest(),
+        twin=model.report.summary(sim, model.calibrator) if twin else None,
+    )
 
 
 def _list(width: int | None = None) -> None:
@@ -262,34 +289,34 @@ def hints(args: argparse.Namespace, policy_name: str) -> list[str]:
     ]
 
 
-def _print_table(
-    metrics: dict[str, Any], scenario: Scenario, digest: str, hint_lines: Sequence[str] = ()
-) -> None:
+def _print_table(run: ScenarioRun, scenario: Scenario, hint_lines: Sequence[str] = ()) -> None:
     from rich.console import Console
     from rich.table import Table
 
     console = Console()
+    m = run.metrics
     title = (
-        f"{scenario.name}: {metrics['policy']}, seed {metrics['seed']}, "
-        f"{metrics['robots']} robots, {metrics['horizon_min']:.0f} min, rho {metrics['offered_load']:.2f}"
+        f"{scenario.name}: {run.policy}, seed {m.seed}, "
+        f"{m.robots} robots, {m.horizon_min:.0f} min, rho {run.offered_load:.2f}"
     )
     table = Table(title=title)
     table.add_column("metric")
     table.add_column("value", justify="right")
+    row = m.as_row()
     for key, label in METRIC_LABELS.items():
-        value = metrics[key]
+        value = row[key]
         table.add_row(label, f"{value:.2f}" if isinstance(value, float) else str(value))
-    queues = " / ".join(f"{q:.2f}" for q in metrics["mean_queue"])
+    queues = " / ".join(f"{q:.2f}" for q in m.mean_queue)
     table.add_row("mean Q_1..Q_K", queues)
     console.print(table)
-    if "twin" in metrics:
+    if run.twin is not None:
         ttable = Table(title="digital twin (errors measured before each sync)")
         ttable.add_column("twin metric")
         ttable.add_column("value", justify="right")
-        for key, value in metrics["twin"].items():
+        for key, value in run.twin.items():
             ttable.add_row(key, f"{value:.3f}" if isinstance(value, float) else str(value))
         console.print(ttable)
-    console.print(f"trace digest {digest[:16]}")
+    console.print(f"trace digest {run.digest[:16]}")
     for line in hint_lines:  # plain text: a path or a --set value is not markup
         console.print(line, markup=False, highlight=False, soft_wrap=True)
 
@@ -334,9 +361,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenario = scenario_from_args(args)
         policy_name = args.policy or default_policy(scenario)
         seed = scenario.seed if args.seed is None else args.seed
-        metrics, digest = run_scenario(
-            scenario, policy_name, seed, args.trace, twin=args.twin, tables=tables
-        )
+        run = run_scenario(scenario, policy_name, seed, args.trace, twin=args.twin, tables=tables)
         if tables is not None:
             for path, rows, fields in (
                 (args.tasks_csv, tables.task_rows, TASK_FIELDS),
@@ -352,8 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err.filename or 'file'}: {err.strerror or err}", file=sys.stderr)
         return 2
     if args.json:
-        metrics["digest"] = digest
-        print(json.dumps(finite_json(metrics), sort_keys=True, allow_nan=False))
+        print(json.dumps(finite_json(run.as_row()), sort_keys=True, allow_nan=False))
     else:
-        _print_table(metrics, scenario, digest, hints(args, policy_name))
+        _print_table(run, scenario, hints(args, policy_name))
     return 0

@@ -8,7 +8,8 @@ it. Times in the result are minutes where the name says ``_min``, energies Wh, l
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, fields
 from typing import Any
 
 from desim.queues import EnergyDeficit
@@ -33,7 +34,7 @@ from desim.trace import (
     TraceEvent,
 )
 
-__all__ = ["METRIC_LABELS", "MetricsFold", "compute_metrics"]
+__all__ = ["METRIC_LABELS", "MetricsFold", "RunMetrics", "compute_metrics"]
 
 METRIC_LABELS: dict[str, str] = {
     "completion_pct": "completion rate (%)",
@@ -61,16 +62,98 @@ METRIC_LABELS: dict[str, str] = {
 }
 
 
+@dataclass(frozen=True, slots=True)
+class RunMetrics:
+    """The metrics of one run (MODEL.md section 6), as PyVRP's ``Result``: typed, frozen.
+
+    Units are in the names: ``_pct`` percent (100 when there is nothing to count), ``_min``
+    minutes, ``_wh`` watt-hours, ``_m`` metres; the counts are tasks, records or sessions, and
+    ``cost`` is C = w_E E + w_T tau F (Wh). :meth:`as_row` gives the plain dictionary that
+    CSV and JSON outputs write (its keys are the field names, in this order)."""
+
+    scenario: str
+    seed: int
+    robots: int
+    horizon_min: float
+    generated: int
+    carried: int  # open at the snapshot a resumed run started from
+    completed: int
+    dropped: int
+    completion_pct: float
+    # no allocator completes a task that arrives less than its service time before the end
+    ceiling_pct: float
+    completion_pct_by_priority: Mapping[str, float]  # priority level ("1".."K") -> percent
+    emergent: int
+    # over the alarms that are decided: served, dropped, or open past their deadline
+    emergent_on_time_pct: float
+    energy_wh: float
+    charged_wh: float
+    charges: int
+    robots_charged: int
+    mean_wait_min: float
+    never_started: int
+    completion_min: float  # mean arrival-to-completion time F of the completed tasks
+    # every task to its completion or drop, or to the end if open
+    time_in_system_min: float
+    cost: float
+    distance_m: float
+    mean_queue: tuple[float, ...]  # time-averaged Q_1..Q_K (tasks)
+    mean_backlog: float  # time-averaged B (tasks waiting or in service)
+    mean_deficit_wh: float  # mean D over the closed slots
+    open_waiting: int
+    open_in_system: int
+    utilization: float  # busy robot-seconds over robot-seconds of the span (0..1)
+    makespan_min: float  # last completion, from the run's start
+    decisions: int
+    faults: int
+    preempted: int
+    events: int  # trace records folded
+
+    def as_row(self) -> dict[str, Any]:
+        """The plain dictionary of CSV and JSON outputs (``completion_pct_by_priority`` a dict,
+        ``mean_queue`` a list), keys in field order."""
+        row = {name: getattr(self, name) for name in _FIELD_NAMES}
+        row["completion_pct_by_priority"] = dict(self.completion_pct_by_priority)
+        row["mean_queue"] = list(self.mean_queue)
+        return row
+
+    @classmethod
+    def from_row(cls, row: Mapping[str, Any]) -> RunMetrics:
+        """The metrics from :meth:`as_row`'s dictionary (keys it does not know are ignored)."""
+        values = {name: row[name] for name in _FIELD_NAMES}
+        values["completion_pct_by_priority"] = dict(values["completion_pct_by_priority"])
+        values["mean_queue"] = tuple(values["mean_queue"])
+        return cls(**values)
+
+
+_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(RunMetrics))
+
+
+@dataclass(slots=True)
+class _OpenTask:
+    """What the fold keeps of a task until it is completed or dropped."""
+
+    arrival_t: float
+    priority: int
+    emergent: bool
+    deadline_t: float | None
+    start_t: float | None  # its first inspection start (None: not started yet)
+
+
+@dataclass(slots=True)
+class _PriorityCount:
+    generated: int = 0
+    completed: int = 0
+
+
 class MetricsFold:
     """Accumulates the metrics of one run, one record at a time."""
 
     def __init__(self) -> None:
         self.start: RunStart | None = None
         self.end_t: float | None = None
-        self.tasks: dict[
-            int, list[Any]
-        ] = {}  # id -> [arrival, priority, emergent, deadline, start]
-        self.by_priority: dict[int, list[int]] = {}  # priority -> [generated, completed]
+        self.tasks: dict[int, _OpenTask] = {}  # the open tasks by id
+        self.by_priority: dict[int, _PriorityCount] = {}
         self.generated = self.completed = self.dropped = self.carried = 0
         self.emergent = self.emergent_on_time = self.emergent_resolved = 0
         self.energy = self.charged = self.distance = 0.0
@@ -162,10 +245,10 @@ class MetricsFold:
     def _inspect_start(self, ev: InspectStart) -> None:
         self._busy(ev.robot, ev.t, True)
         info = self.tasks[ev.task]
-        if info[4] is None:
-            info[4] = ev.t
+        if info.start_t is None:
+            info.start_t = ev.t
             self.started += 1
-            self.wait_sum += ev.t - info[0]
+            self.wait_sum += ev.t - info.arrival_t
 
     def _charge_start(self, ev: ChargeStart) -> None:
         self._busy(ev.robot, ev.t, True)
@@ -180,14 +263,14 @@ class MetricsFold:
         self._busy(ev.robot, ev.t, False)
         self._energy(ev.t, ev.energy_wh)
         if ev.completed:
-            arrival, priority, emergent, deadline, _ = self.tasks.pop(ev.task)
+            task = self.tasks.pop(ev.task)
             self.completed += 1
-            self.by_priority[priority][1] += 1
-            self.flow_sum += ev.t - arrival
+            self.by_priority[task.priority].completed += 1
+            self.flow_sum += ev.t - task.arrival_t
             self.makespan = max(self.makespan, ev.t)
             self._backlog -= 1
-            self.emergent_resolved += int(emergent)
-            if emergent and (deadline is None or ev.t <= deadline):
+            self.emergent_resolved += int(task.emergent)
+            if task.emergent and (task.deadline_t is None or ev.t <= task.deadline_t):
                 self.emergent_on_time += 1
 
     def _charge_end(self, ev: ChargeEnd) -> None:
@@ -197,8 +280,8 @@ class MetricsFold:
     def _task_arrived(self, ev: TaskArrived) -> None:
         self.generated += 1
         self._ready_t.append(ev.t + ev.service_s)
-        self.tasks[ev.task] = [ev.t, ev.priority, ev.emergent, ev.deadline_t, None]
-        self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
+        self.tasks[ev.task] = _OpenTask(ev.t, ev.priority, ev.emergent, ev.deadline_t, None)
+        self._priority(ev.priority).generated += 1
         self.emergent += int(ev.emergent)
         self._q[ev.priority - 1] += 1
         self._backlog += 1
@@ -207,8 +290,10 @@ class MetricsFold:
         """Open at the snapshot a resumed run started from."""
         self.carried += 1
         self.generated += 1
-        self.tasks[ev.task] = [ev.arrival_t, ev.priority, ev.emergent, ev.deadline_t, ev.start_t]
-        self.by_priority.setdefault(ev.priority, [0, 0])[0] += 1
+        self.tasks[ev.task] = _OpenTask(
+            ev.arrival_t, ev.priority, ev.emergent, ev.deadline_t, ev.start_t
+        )
+        self._priority(ev.priority).generated += 1
         self.emergent += int(ev.emergent)
         self._q[ev.priority - 1] += int(ev.state == "waiting")
         self._backlog += 1
@@ -216,21 +301,27 @@ class MetricsFold:
             self.started += 1
             self.wait_sum += ev.start_t - ev.arrival_t
 
+    def _priority(self, level: int) -> _PriorityCount:
+        count = self.by_priority.get(level)
+        if count is None:
+            count = self.by_priority[level] = _PriorityCount()
+        return count
+
     def _assigned(self, ev: Assigned) -> None:
-        self._q[self.tasks[ev.task][1] - 1] -= 1
+        self._q[self.tasks[ev.task].priority - 1] -= 1
 
     def _requeued(self, ev: Requeued) -> None:
-        self._q[self.tasks[ev.task][1] - 1] += 1
+        self._q[self.tasks[ev.task].priority - 1] += 1
 
     def _idle_end(self, ev: IdleEnd) -> None:
         self._energy(ev.t, ev.energy_wh)
 
     def _dropped(self, ev: Dropped) -> None:
-        info = self.tasks.pop(ev.task)
+        task = self.tasks.pop(ev.task)
         self.dropped += 1
-        self.dropped_flow_sum += ev.t - info[0]
-        self.emergent_resolved += int(info[2])
-        self._q[info[1] - 1] -= 1
+        self.dropped_flow_sum += ev.t - task.arrival_t
+        self.emergent_resolved += int(task.emergent)
+        self._q[task.priority - 1] -= 1
         self._backlog -= 1
 
     def _decided(self, ev: Decided) -> None:
@@ -253,9 +344,9 @@ class MetricsFold:
     def _run_end(self, ev: RunEnd) -> None:
         self.end_t = ev.t
 
-    def result(self, end_t: float | None = None) -> dict[str, Any]:
-        """The metrics dictionary (see METRIC_LABELS for the headline ones). ``end_t``: where
-        an unfinished run stands now (default: its run_end, else its last record)."""
+    def result(self, end_t: float | None = None) -> RunMetrics:
+        """The metrics so far (see METRIC_LABELS for the headline ones). ``end_t``: where an
+        unfinished run stands now (default: its run_end, else its last record)."""
         s = self.start
         if s is None:
             raise ValueError("trace has no run_start record")
@@ -264,65 +355,69 @@ class MetricsFold:
         span = end - s.t
         flow_min = self.flow_sum / 60.0
         open_waiting = sum(self._q)
-        return {
-            "scenario": s.scenario,
-            "seed": s.seed,
-            "robots": s.robots,
-            "horizon_min": span / 60.0,
-            "generated": self.generated,
-            "carried": self.carried,
-            "completed": self.completed,
-            "dropped": self.dropped,
-            "completion_pct": pct(self.completed, self.generated),
+        return RunMetrics(
+            scenario=s.scenario,
+            seed=s.seed,
+            robots=s.robots,
+            horizon_min=span / 60.0,
+            generated=self.generated,
+            carried=self.carried,
+            completed=self.completed,
+            dropped=self.dropped,
+            completion_pct=pct(self.completed, self.generated),
             # no allocator completes a task that arrives less than its service time before
             # the end, even with a robot standing at its point (tasks carried into a resumed
             # run count as completable)
-            "ceiling_pct": pct(
+            ceiling_pct=pct(
                 self.carried + sum(1 for x in self._ready_t if x <= end), self.generated
             ),
-            "completion_pct_by_priority": {
-                str(k): pct(v[1], v[0]) for k, v in sorted(self.by_priority.items())
+            completion_pct_by_priority={
+                str(k): pct(v.completed, v.generated) for k, v in sorted(self.by_priority.items())
             },
-            "emergent": self.emergent,
+            emergent=self.emergent,
             # over the alarms that are decided: served, dropped, or open past their deadline
             # (an open alarm still within its deadline may yet be on time)
-            "emergent_on_time_pct": pct(
+            emergent_on_time_pct=pct(
                 self.emergent_on_time,
                 self.emergent_resolved
-                + sum(1 for v in self.tasks.values() if v[2] and v[3] is not None and v[3] <= end),
+                + sum(
+                    1
+                    for v in self.tasks.values()
+                    if v.emergent and v.deadline_t is not None and v.deadline_t <= end
+                ),
             ),
-            "energy_wh": self.energy,
-            "charged_wh": self.charged,
-            "charges": sum(self.charges.values()),
-            "robots_charged": len(self.charges),
-            "mean_wait_min": self.wait_sum / self.started / 60.0 if self.started else 0.0,
-            "never_started": self.generated - self.started,
-            "completion_min": flow_min / self.completed if self.completed else 0.0,
+            energy_wh=self.energy,
+            charged_wh=self.charged,
+            charges=sum(self.charges.values()),
+            robots_charged=len(self.charges),
+            mean_wait_min=self.wait_sum / self.started / 60.0 if self.started else 0.0,
+            never_started=self.generated - self.started,
+            completion_min=flow_min / self.completed if self.completed else 0.0,
             # every task, started or not: to its completion or drop, or to the end if open (an
             # allocator that leaves tasks unstarted gets no credit for their missing waits)
-            "time_in_system_min": (
-                self.flow_sum + self.dropped_flow_sum + sum(end - v[0] for v in self.tasks.values())
+            time_in_system_min=(
+                self.flow_sum
+                + self.dropped_flow_sum
+                + sum(end - v.arrival_t for v in self.tasks.values())
             )
             / self.generated
             / 60.0
             if self.generated
             else 0.0,
-            "cost": s.w_energy * self.energy + s.w_time * s.time_weight_wh_per_min * flow_min,
-            "distance_m": self.distance,
-            "mean_queue": [a / span if span else 0.0 for a in self._q_area],
-            "mean_backlog": self._backlog_area / span if span else 0.0,
-            "mean_deficit_wh": self._deficit_sum / self._deficit_slots
-            if self._deficit_slots
-            else 0.0,
-            "open_waiting": open_waiting,
-            "open_in_system": self._backlog,
-            "utilization": self.busy_s / (span * s.robots) if span else 0.0,
-            "makespan_min": max(self.makespan - s.t, 0.0) / 60.0,
-            "decisions": self.decisions,
-            "faults": self.faults,
-            "preempted": self.preempted,
-            "events": self.events,
-        }
+            cost=s.w_energy * self.energy + s.w_time * s.time_weight_wh_per_min * flow_min,
+            distance_m=self.distance,
+            mean_queue=tuple(a / span if span else 0.0 for a in self._q_area),
+            mean_backlog=self._backlog_area / span if span else 0.0,
+            mean_deficit_wh=self._deficit_sum / self._deficit_slots if self._deficit_slots else 0.0,
+            open_waiting=open_waiting,
+            open_in_system=self._backlog,
+            utilization=self.busy_s / (span * s.robots) if span else 0.0,
+            makespan_min=max(self.makespan - s.t, 0.0) / 60.0,
+            decisions=self.decisions,
+            faults=self.faults,
+            preempted=self.preempted,
+            events=self.events,
+        )
 
 
 _HANDLERS: dict[type, Callable[[MetricsFold, Any], None]] = {
@@ -359,7 +454,7 @@ def pct(part: int, whole: int) -> float:
     return 100.0 * part / whole if whole else 100.0
 
 
-def compute_metrics(events: Iterable[TraceEvent], end_t: float | None = None) -> dict[str, Any]:
+def compute_metrics(events: Iterable[TraceEvent], end_t: float | None = None) -> RunMetrics:
     """Metrics of a whole trace (``end_t``: the current time of an unfinished run)."""
     fold = MetricsFold()
     for ev in events:

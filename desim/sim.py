@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import simpy
@@ -49,6 +50,9 @@ from desim.trace import (
     TaskArrived,
     TaskCarried,
 )
+
+if TYPE_CHECKING:
+    from desim.metrics import RunMetrics
 
 __all__ = ["Estimates", "Simulation", "point_cdf"]
 
@@ -533,7 +537,7 @@ class Simulation(Activities, Epochs):
             self.answer(d, policy.act(d))
         return self
 
-    def metrics(self):
+    def metrics(self) -> RunMetrics:
         """Metrics of the run so far, from the kept trace (see :mod:`desim.metrics`)."""
         from desim.metrics import compute_metrics
 

@@ -34,7 +34,7 @@ def test_python_example_prints_what_the_readme_says(capsys):
     assert printed == said.group(1)
     # and that is the golden trace's: its completion rate and the start of its digest
     golden = ROOT / "tests" / "desim" / "golden" / "tiny_seed1.jsonl"
-    completion = compute_metrics(read_trace(golden))["completion_pct"]
+    completion = compute_metrics(read_trace(golden)).completion_pct
     assert (
         printed == f"{round(completion, 1)} {hashlib.sha256(golden.read_bytes()).hexdigest()[:12]}"
     )

@@ -48,7 +48,8 @@ def _runs(job: tuple[str, str, list[int]]) -> tuple[str, str, list[dict]]:
     import agents.registry  # noqa: F401 - registers the allocators of agents
 
     scenario = load_scenario(scenario_name)
-    return scenario_name, policy_name, evaluate(scenario, make_policy(policy_name, scenario), seeds)
+    runs = evaluate(scenario, make_policy(policy_name, scenario), seeds)
+    return scenario_name, policy_name, [m.as_row() for m in runs]
 
 
 def _fmt(values: list[float]) -> str:

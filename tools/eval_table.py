@@ -32,7 +32,7 @@ def _one(job: tuple[str, str, str, list[int], dict]) -> tuple[str, list[dict]]:
         from desim.policy import make_policy
 
         policy = make_policy(what, scenario)
-    return label, evaluate(scenario, policy, seeds)
+    return label, [m.as_row() for m in evaluate(scenario, policy, seeds)]
 
 
 def main() -> int:

@@ -463,8 +463,8 @@ def case_runs(b: Bases, rng: random.Random, path: Path) -> str:
         return "mismatch"
     m = sim.metrics()
     open_tasks = len(sim.tasks)
-    if m["generated"] != m["completed"] + m["dropped"] + open_tasks or sim.generated != (
-        sim.completed + m["dropped"] + open_tasks
+    if m.generated != m.completed + m.dropped + open_tasks or sim.generated != (
+        sim.completed + m.dropped + open_tasks
     ):
         return "lost"
     return "ok"

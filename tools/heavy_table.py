@@ -70,7 +70,7 @@ def run_one(job: tuple[str, str, str, int]) -> dict[str, Any]:
     label, what, scenario_name, seed = job
     scenario = load_scenario(scenario_name)
     policy = _Timed(_policy(what, scenario))
-    m = run_seed(scenario, policy, seed, station=build_station(scenario)).metrics()
+    m = run_seed(scenario, policy, seed, station=build_station(scenario)).metrics().as_row()
     lat = np.asarray(policy.cpu_s) * 1e3
     return {
         "label": label,

@@ -56,7 +56,7 @@ def run_one(job: tuple[int, int]) -> tuple[int, int, float, float]:
     policy.reset(seed)
     sim.run(policy)
     m = sim.metrics()
-    return index, seed, float(m["completion_pct"]), float(m["time_in_system_min"])
+    return index, seed, float(m.completion_pct), float(m.time_in_system_min)
 
 
 def main() -> int:

@@ -31,8 +31,8 @@ def main(argv: list[str] | None = None) -> None:
             m = run_seed(scenario, policy, seed, station=station).metrics()
             rule = "none" if frac is None else f"below {frac:.0%}"
             print(
-                f"{seed} | {rule} | {m['completion_pct']:.2f} | {m['ceiling_pct']:.2f} | "
-                f"{m['charged_wh']:.0f} | {m['charges']}",
+                f"{seed} | {rule} | {m.completion_pct:.2f} | {m.ceiling_pct:.2f} | "
+                f"{m.charged_wh:.0f} | {m.charges}",
                 flush=True,
             )
 

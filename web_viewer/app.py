@@ -194,7 +194,7 @@ class LiveViewer(_Viewer):
     def _summary(self) -> str:
         runner = self.runner
         fold = getattr(runner, "fold", None)
-        metrics = fold.result() if fold is not None else {}
+        metrics = fold.result() if fold is not None else None
         twin = getattr(runner, "twin", None)
         twin_figures = None
         if twin is not None:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from desim.metrics import METRIC_LABELS
+from desim.metrics import METRIC_LABELS, RunMetrics
 from desim.records import Status
 from desim.trace import (
     Assigned,
@@ -424,17 +424,16 @@ def twin_markdown(twin: Any, frame: Frame, threshold_m: float) -> str:
 
 
 # ---------------------------------------------------------------------- end of run
-def summary_markdown(metrics: dict[str, Any], twin: dict[str, Any] | None = None) -> str:
-    """The metrics table of a finished run (the rows ``python -m desim.scenario`` prints),
-    and the twin's link figures when given."""
+def summary_markdown(metrics: RunMetrics | None, twin: dict[str, Any] | None = None) -> str:
+    """The metrics table of a finished run (the rows ``python -m desim.scenario`` prints;
+    none without metrics), and the twin's link figures when given."""
     rows = []
-    for key, label in METRIC_LABELS.items():
-        if key not in metrics:
-            continue
-        value = metrics[key]
-        rows.append((label, f"{value:.2f}" if isinstance(value, float) else str(value)))
-    if "mean_queue" in metrics:
-        rows.append(("mean Q_1..Q_K", " / ".join(f"{q:.2f}" for q in metrics["mean_queue"])))
+    if metrics is not None:
+        row = metrics.as_row()
+        for key, label in METRIC_LABELS.items():
+            value = row[key]
+            rows.append((label, f"{value:.2f}" if isinstance(value, float) else str(value)))
+        rows.append(("mean Q_1..Q_K", " / ".join(f"{q:.2f}" for q in metrics.mean_queue)))
     for key, value in (twin or {}).items():
         rows.append((f"twin: {key}", f"{value:.3f}" if isinstance(value, float) else str(value)))
     return "| metric | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)

@@ -20,8 +20,8 @@ import copy
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any
 
+from desim.metrics import RunMetrics
 from desim.records import Status, TaskState
 from desim.sim import Simulation
 from planning import Path
@@ -323,12 +323,12 @@ def live_frame(
     plant: Simulation,
     twin: Simulation | None = None,
     ghost_threshold_m: float = 0.5,
-    metrics: dict[str, Any] | None = None,
+    metrics: RunMetrics | None = None,
     paths: PathCache | None = None,
 ) -> Frame:
     """The frame of ``plant`` now. ``twin``: the twin's simulation, already brought to the
     plant's time, drawn as ghosts where it is more than ``ghost_threshold_m`` off. ``metrics``:
-    a metrics dictionary of the run so far (:class:`desim.metrics.MetricsFold`) for the panel."""
+    the metrics of the run so far (:class:`desim.metrics.MetricsFold`) for the panel."""
     robots = robot_frames(plant, paths, eta=True)
     ghosts: tuple[GhostFrame, ...] = ()
     if twin is not None:
@@ -344,22 +344,22 @@ def live_frame(
 
 
 def metrics_view(
-    metrics: dict[str, Any], t: float, queue: tuple[int, ...], backlog: int, deficit_wh: float
+    metrics: RunMetrics, t: float, queue: tuple[int, ...], backlog: int, deficit_wh: float
 ) -> MetricsView:
-    """The panel's figures at ``t`` from a metrics dictionary (:mod:`desim.metrics`) and
+    """The panel's figures at ``t`` from the metrics so far (:mod:`desim.metrics`) and
     theta(t) = (Q, B, D)."""
     return MetricsView(
         t=float(t),
-        completion_pct=float(metrics["completion_pct"]),
-        mean_wait_min=float(metrics["mean_wait_min"]),
-        energy_wh=float(metrics["energy_wh"]),
-        cost=float(metrics["cost"]),
+        completion_pct=float(metrics.completion_pct),
+        mean_wait_min=float(metrics.mean_wait_min),
+        energy_wh=float(metrics.energy_wh),
+        cost=float(metrics.cost),
         queue=tuple(int(q) for q in queue),
         backlog=int(backlog),
         deficit_wh=float(deficit_wh),
-        generated=int(metrics["generated"]),
-        completed=int(metrics["completed"]),
-        emergent_on_time_pct=float(metrics["emergent_on_time_pct"]),
+        generated=int(metrics.generated),
+        completed=int(metrics.completed),
+        emergent_on_time_pct=float(metrics.emergent_on_time_pct),
     )
 
 

@@ -21,7 +21,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from desim.metrics import MetricsFold
+from desim.metrics import MetricsFold, RunMetrics
 from desim.queues import EnergyDeficit
 from desim.records import Status
 from desim.scenario import Scenario
@@ -276,8 +276,8 @@ class TraceTimeline:
         q = self._query_t(t)
         return self._metrics(q, self._tasks_at(q))
 
-    def run_metrics(self) -> dict:
-        """The metrics dictionary of the whole recorded run (:mod:`desim.metrics`)."""
+    def run_metrics(self) -> RunMetrics:
+        """The metrics of the whole recorded run (:mod:`desim.metrics`)."""
         fold, _ = self._fold_to(self.t_end + 1.0)
         return fold.result()
 

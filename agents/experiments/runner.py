@@ -271,7 +271,7 @@ def _eval(payload: Payload) -> dict[str, Any]:
         policy = make_policy(payload["allocator"], scenario)
     one_torch_thread()
     sim = run_seed(scenario, policy, int(payload["seed"]), station=station)
-    return {"key": payload["key"], "metrics": flatten_metrics(sim.metrics())}
+    return {"key": payload["key"], "metrics": flatten_metrics(sim.metrics().as_row())}
 
 
 def _train(payload: Payload) -> dict[str, Any]:

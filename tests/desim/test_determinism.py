@@ -78,7 +78,7 @@ PINNED_RANDOM = {"generated": 11, "completed": 10, "energy_wh": 19.02933}
 
 @pytest.mark.parametrize(("seed", "policy"), sorted(PINNED))
 def test_pinned_metrics(seed, policy):
-    m = run(tiny(), seed, policy=policy).metrics()
+    m = run(tiny(), seed, policy=policy).metrics().as_row()
     want = PINNED[(seed, policy)] or PINNED_RANDOM
     got = {k: round(m[k], 6) if isinstance(m[k], float) else m[k] for k in want}
     assert got == want, json.dumps(m, sort_keys=True)

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import pytest
 
-from desim.metrics import MetricsFold, compute_metrics
+from desim.metrics import MetricsFold, RunMetrics, compute_metrics
 from desim.policy import make_policy
 from desim.sim import Simulation
 from desim.trace import Recorder, read_trace
@@ -25,9 +28,68 @@ def test_online_fold_equals_offline_and_file_replay(tmp_path):
     assert fold.result() == offline
     replay = compute_metrics(read_trace(tmp_path / "t.jsonl"))
     for key in ("generated", "completed", "decisions", "faults", "preempted"):
-        assert replay[key] == offline[key]
+        assert getattr(replay, key) == getattr(offline, key)
     for key in ("energy_wh", "cost", "distance_m", "mean_wait_min", "completion_min"):
-        assert replay[key] == pytest.approx(offline[key], rel=1e-5, abs=1e-3)
+        assert getattr(replay, key) == pytest.approx(getattr(offline, key), rel=1e-5, abs=1e-3)
+
+
+#: the keys of the metrics dictionary before it became RunMetrics: --json, results.csv and the
+#: result tables read them, so as_row keeps them (and their order)
+ROW_KEYS = [
+    "scenario",
+    "seed",
+    "robots",
+    "horizon_min",
+    "generated",
+    "carried",
+    "completed",
+    "dropped",
+    "completion_pct",
+    "ceiling_pct",
+    "completion_pct_by_priority",
+    "emergent",
+    "emergent_on_time_pct",
+    "energy_wh",
+    "charged_wh",
+    "charges",
+    "robots_charged",
+    "mean_wait_min",
+    "never_started",
+    "completion_min",
+    "time_in_system_min",
+    "cost",
+    "distance_m",
+    "mean_queue",
+    "mean_backlog",
+    "mean_deficit_wh",
+    "open_waiting",
+    "open_in_system",
+    "utilization",
+    "makespan_min",
+    "decisions",
+    "faults",
+    "preempted",
+    "events",
+]
+
+
+def test_metrics_are_frozen_typed_and_their_row_keeps_the_keys():
+    sc = tiny(**{"horizon.horizon_slots": 30})
+    sim = Simulation(sc, seed=2)
+    pol = make_policy("greedy", sc)
+    pol.reset(2)
+    m = sim.run(pol).metrics()
+    assert isinstance(m, RunMetrics)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.completed = 0  # type: ignore[misc]
+    row = m.as_row()
+    assert list(row) == ROW_KEYS
+    assert isinstance(row["mean_queue"], list) and isinstance(
+        row["completion_pct_by_priority"], dict
+    )
+    assert json.loads(json.dumps(row)) == row  # plain JSON values
+    assert RunMetrics.from_row(json.loads(json.dumps(row))) == m
+    assert row["completed"] == m.completed and row["energy_wh"] == m.energy_wh
 
 
 def test_cost_is_alpha_energy_plus_beta_phi_flow_time():
@@ -38,9 +100,9 @@ def test_cost_is_alpha_energy_plus_beta_phi_flow_time():
     sim.run(pol)
     m = sim.metrics()
     lam = sc.lyapunov
-    flow_min = m["completion_min"] * m["completed"]
-    assert m["cost"] == pytest.approx(
-        lam.w_energy * m["energy_wh"] + lam.w_time * lam.time_weight_wh_per_min * flow_min
+    flow_min = m.completion_min * m.completed
+    assert m.cost == pytest.approx(
+        lam.w_energy * m.energy_wh + lam.w_time * lam.time_weight_wh_per_min * flow_min
     )
 
 
@@ -52,8 +114,8 @@ def test_queue_state_backlog_integral_matches_metric():
     sim.run(pol)
     qs = sim.queue_state()
     m = sim.metrics()
-    assert qs.backlog_min == pytest.approx(m["mean_backlog"] * m["horizon_min"])
-    assert qs.energy_wh == pytest.approx(m["energy_wh"])
+    assert qs.backlog_min == pytest.approx(m.mean_backlog * m.horizon_min)
+    assert qs.energy_wh == pytest.approx(m.energy_wh)
 
 
 def test_ceiling_counts_the_tasks_that_fit_before_the_end_and_bounds_completion():
@@ -64,10 +126,10 @@ def test_ceiling_counts_the_tasks_that_fit_before_the_end_and_bounds_completion(
     sim.run(pol)
     m = sim.metrics()
     arrived = [e for e in sim.recorder.events if e.kind == "task_arrived"]
-    fit = sum(1 for e in arrived if e.t + e.service_s <= m["horizon_min"] * 60.0)
+    fit = sum(1 for e in arrived if e.t + e.service_s <= m.horizon_min * 60.0)
     assert fit < len(arrived)  # this seed has a task too late to finish
-    assert m["ceiling_pct"] == pytest.approx(100.0 * fit / len(arrived))
-    assert m["completion_pct"] <= m["ceiling_pct"]
+    assert m.ceiling_pct == pytest.approx(100.0 * fit / len(arrived))
+    assert m.completion_pct <= m.ceiling_pct
 
 
 def test_time_in_system_counts_every_task_by_hand():
@@ -104,6 +166,6 @@ def test_time_in_system_counts_every_task_by_hand():
         RunEnd(120.0),
     ]
     m = compute_metrics(events)
-    assert m["time_in_system_min"] == pytest.approx((60.0 + 40.0 + 100.0) / 3 / 60.0)
-    assert m["mean_wait_min"] == pytest.approx(30.0 / 60.0)
-    assert m["never_started"] == 2
+    assert m.time_in_system_min == pytest.approx((60.0 + 40.0 + 100.0) / 3 / 60.0)
+    assert m.mean_wait_min == pytest.approx(30.0 / 60.0)
+    assert m.never_started == 2

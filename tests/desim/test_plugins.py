@@ -107,7 +107,7 @@ def test_the_readme_example_is_the_tested_plugin():
         action = policy.act(decision)
         assert decision.mask[action]
         sim.answer(decision, action)
-    assert sim.metrics()["completed"] > 0
+    assert sim.metrics().completed > 0
 
 
 @pytest.mark.slow

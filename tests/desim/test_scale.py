@@ -148,7 +148,7 @@ def test_yard512_one_hour_greedy_run(tmp_path):
         policy.reset(1)
         sim.run(policy)
         m = sim.metrics()
-        assert m["completed"] > 200
+        assert m.completed > 200
         assert all(r.distance_m > 0 for r in sim.robots)
         assert st.distances.nbytes <= st.distances.budget_bytes
         digests.append(sim.recorder.digest())

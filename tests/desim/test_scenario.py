@@ -126,5 +126,5 @@ def test_offered_load_is_calibrated_and_matches_a_long_run(name):
         offered_load(with_overrides(sc, **{"tasks.routine_rate_per_min": 0.5}), station).rho > 1.0
     )
     long = with_overrides(sc, **{"horizon.horizon_slots": 2880})
-    util = run(long, 1).metrics()["utilization"]
+    util = run(long, 1).metrics().utilization
     assert util == pytest.approx(rho, abs=0.06)

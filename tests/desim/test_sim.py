@@ -35,9 +35,9 @@ def test_corridor_takes_length_over_speed_and_wait_equals_travel(tmp_path):
     assert leg.t == pytest.approx(7.0 / sc.robots.speed_mps, abs=1e-12)
     assert start.t == leg.t
     m = sim.metrics()
-    assert m["completed"] == 1
-    assert m["mean_wait_min"] == pytest.approx(7.0 / 60.0)
-    assert m["completion_min"] == pytest.approx((7.0 + 30.0) / 60.0)
+    assert m.completed == 1
+    assert m.mean_wait_min == pytest.approx(7.0 / 60.0)
+    assert m.completion_min == pytest.approx((7.0 + 30.0) / 60.0)
     assert task.id == 0
 
 
@@ -49,7 +49,7 @@ def test_corridor_energy_is_eta_times_distance_plus_inspection_plus_idle(tmp_pat
     m = sim.metrics()
     idle_s = sc.horizon.horizon_s - 37.0
     expected = 0.05 * 7.0 + 1.0 + sc.robots.idle_w * idle_s / 3600.0
-    assert m["energy_wh"] == pytest.approx(expected)
+    assert m.energy_wh == pytest.approx(expected)
     r = sim.robots[0]
     assert r.battery_wh == pytest.approx(sc.robots.battery_wh - expected)
 
@@ -96,7 +96,7 @@ def test_infeasible_task_is_masked_and_low_robot_charges(tmp_path):
     _drive(sim)
     kinds = [type(e).__name__ for e in sim.recorder.events]
     assert "ChargeStart" in kinds and "ChargeEnd" in kinds
-    assert sim.metrics()["completed"] == 1  # after charging it came back for the task
+    assert sim.metrics().completed == 1  # after charging it came back for the task
 
 
 def test_wait_action_holds_until_next_arrival(tmp_path):
@@ -127,7 +127,7 @@ def test_preemption_keeps_arrival_and_remaining_service(tmp_path):
     assert routine.arrival_t == 0.0 and routine.remaining_s == pytest.approx(17.0)
     _drive(sim)
     m = sim.metrics()
-    assert m["completed"] == 2 and m["preempted"] == 1
+    assert m.completed == 2 and m.preempted == 1
     check_trace(sim.recorder.events, sim)
 
 
@@ -144,7 +144,7 @@ def test_fault_requeues_task_and_robot_recovers(tmp_path):
     assert r.status is Status.FAILED and r.x == pytest.approx(1.5 + 3.0)
     assert [type(e) for e in sim.recorder.events[-2:]] == [Fault, Requeued]
     _drive(sim)
-    assert sim.metrics()["completed"] == 1
+    assert sim.metrics().completed == 1
     check_trace(sim.recorder.events, sim)
 
 
@@ -196,9 +196,9 @@ def test_invariants_over_seeds_and_small_scenarios(p):
     m = sim.metrics()
     # energy in the metrics is the sum over legs, inspections and idle stretches of the trace
     parts = sum(e.energy_wh for e in events if hasattr(e, "energy_wh"))
-    assert m["energy_wh"] == pytest.approx(parts)
-    assert m["energy_wh"] == pytest.approx(sim.energy_wh)
-    assert m["completed"] + m["dropped"] + m["open_in_system"] == m["generated"]
+    assert m.energy_wh == pytest.approx(parts)
+    assert m.energy_wh == pytest.approx(sim.energy_wh)
+    assert m.completed + m.dropped + m.open_in_system == m.generated
     # a requeued task keeps its arrival time
     arrivals = {e.task: e.t for e in events if isinstance(e, TaskArrived)}
     for task in sim.tasks.values():

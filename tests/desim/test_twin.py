@@ -110,7 +110,7 @@ def test_fork_runs_ahead_without_touching_twin_or_plant():
     _drive(physical, twin, policy, 500.0)
     before = (physical.snapshot(), twin.sim.snapshot(), len(physical.recorder.events))
     metrics, events = twin.lookahead(make_policy("greedy", sc), 600.0, arrivals="sample", seed=7)
-    assert events and metrics["horizon_min"] == pytest.approx(10.0)
+    assert events and metrics.horizon_min == pytest.approx(10.0)
     assert (physical.snapshot(), twin.sim.snapshot(), len(physical.recorder.events)) == before
     with pytest.raises(ValueError, match="arrivals"):
         twin.fork(arrivals="sometimes")
@@ -142,8 +142,8 @@ def test_lookahead_metrics_count_work_already_under_way():
     metrics, _ = twin.lookahead(make_policy("greedy", sc), 600.0, arrivals="off")
     started_before = sum(1 for t in twin.sim.tasks.values() if t.start_t is not None)
     assert started_before > 0
-    assert metrics["never_started"] <= metrics["generated"] - started_before
-    assert metrics["mean_wait_min"] > 0.0
-    assert metrics["utilization"] > 0.0 and metrics["makespan_min"] <= 10.0
+    assert metrics.never_started <= metrics.generated - started_before
+    assert metrics.mean_wait_min > 0.0
+    assert metrics.utilization > 0.0 and metrics.makespan_min <= 10.0
     twin.close()
     assert twin.calibrator.feed not in physical.recorder._listeners

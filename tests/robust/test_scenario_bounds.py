@@ -11,7 +11,7 @@ import pytest
 
 from desim.cli import finite_json, main
 from desim.errors import ScenarioError
-from desim.metrics import MetricsFold
+from desim.metrics import MetricsFold, RunMetrics
 from desim.policy import make_policy
 from desim.scenario import load_scenario, with_overrides
 from desim.sim import Simulation
@@ -100,7 +100,7 @@ def test_waiting_at_the_shortest_wait_is_bounded_by_the_clock():
     assert sim.finished and sim.decisions <= n + sim.generated * sc.robots.count + 10
 
 
-def _quiet_fold(slots_one_by_one: int) -> dict:
+def _quiet_fold(slots_one_by_one: int) -> RunMetrics:
     fold = MetricsFold()
     fold._SLOTS_ONE_BY_ONE = slots_one_by_one
     fold.feed(RunStart(0.0, "quiet", 0, 1, 3, 2e5, 1.0, 100.0, 0.5, 0.5, 1.0, 0.25, True))
@@ -113,8 +113,8 @@ def _quiet_fold(slots_one_by_one: int) -> dict:
 def test_the_deficit_fold_jumps_over_quiet_slots_with_the_same_mean():
     reference = _quiet_fold(10**9)  # one slot at a time, as before
     jumped = _quiet_fold(64)
-    assert jumped["mean_deficit_wh"] == pytest.approx(reference["mean_deficit_wh"], rel=1e-12)
-    assert jumped["mean_deficit_wh"] > 0
+    assert jumped.mean_deficit_wh == pytest.approx(reference.mean_deficit_wh, rel=1e-12)
+    assert jumped.mean_deficit_wh > 0
 
 
 def test_finite_json_replaces_non_finite_numbers():

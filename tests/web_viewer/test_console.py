@@ -237,7 +237,7 @@ def test_the_summary_has_the_command_lines_metrics_and_the_twins_figures():
     metrics = runner.fold.result()
     text = summary_markdown(metrics, {"syncs": 3, "position_err_m_mean": 0.25})
     assert text.splitlines()[0] == "| metric | value |"
-    assert f"| completion rate (%) | {metrics['completion_pct']:.2f} |" in text
+    assert f"| completion rate (%) | {metrics.completion_pct:.2f} |" in text
     assert "| tasks generated |" in text and "| mean Q_1..Q_K |" in text
     assert "| twin: syncs | 3 |" in text and "| twin: position_err_m_mean | 0.250 |" in text
 

@@ -37,7 +37,7 @@ def _in_process(sc, seed):
     sim = Simulation(sc, seed)
     pol = make_policy("greedy", sc)
     pol.reset(seed)
-    return sim.run(pol).metrics()["completion_pct"]
+    return sim.run(pol).metrics().completion_pct
 
 
 def _schema_invalid(messages):

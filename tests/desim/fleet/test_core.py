@@ -39,7 +39,7 @@ def test_bus_run_matches_the_in_process_plant():
     pol.reset(1)
     m = sim.run(pol).metrics()
     assert s["generated"] == sim.generated  # same arrivals: schedule inside, alarms by bus
-    assert abs(s["completion_pct"] - m["completion_pct"]) <= 5.0
+    assert abs(s["completion_pct"] - m.completion_pct) <= 5.0
     assert s["position_err_m_p95"] <= 1.0 and s["position_err_m_p95_moving"] <= 1.0
     assert s["rejected"] == {} and s["ignored"] == {}
 
