@@ -182,7 +182,7 @@ def build_problem(decision: Decision, tables: StationTables, max_tasks: int) -> 
     """The planning problem of ``decision`` over the first ``max_tasks`` waiting tasks."""
     sim = decision.sim
     sc = sim.scenario
-    now = sim.env.now
+    now = sim.now
     est = sim.estimates
     tasks = sim.queue.first(max(max_tasks, 0))
     n = len(tasks)

@@ -23,14 +23,13 @@ from agents.assignment import (
     plan_action,
     station_tables,
 )
+from agents.params import AuctionParams
 from desim.decision import Decision
-from desim.policy import register_policy
 from desim.scenario import Scenario
 
 __all__ = ["AuctionPolicy"]
 
 
-@register_policy("auction", "sequential single-item auction, marginal-cost bids, idle robots first")
 class AuctionPolicy:
     """Sequential single-item auction; the decider takes the first task of its plan.
 
@@ -52,9 +51,9 @@ class AuctionPolicy:
         self,
         scenario: Scenario | None = None,
         *,
-        prefer_idle: bool = True,
-        insertion: str = "best",
-        max_tasks: int | None = None,
+        prefer_idle: bool = AuctionParams.prefer_idle,
+        insertion: str = AuctionParams.insertion,
+        max_tasks: int | None = AuctionParams.max_tasks,
     ):
         if insertion not in ("best", "end"):
             raise ValueError(f"insertion: '{insertion}' is not 'best' or 'end'")

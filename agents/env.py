@@ -138,7 +138,7 @@ def observe(decision: Decision) -> np.ndarray:
         qs.backlog / 10.0,
         qs.energy_deficit / (10.0 * budget),
         free / len(sim.robots),
-        sim.env.now / sim.horizon_s,
+        sim.now / sim.horizon_s,
         sum(sim.battery_now(o) for o in sim.robots) / (cap * len(sim.robots)),
     ]
     return np.clip(np.asarray(out, dtype=np.float32), -10.0, 10.0)
@@ -306,7 +306,7 @@ class StationEnv(gym.Env):
         the end of an episode is their plain row (:meth:`RunMetrics.as_row`)."""
         if self.sim is None:
             raise RuntimeError("no running plant: call reset() first")
-        return self._fold.result(end_t=self.sim.env.now)
+        return self._fold.result(end_t=self.sim.now)
 
     def action_masks(self) -> np.ndarray:
         """The valid actions of the pending decision (all-False but 'wait' when none)."""

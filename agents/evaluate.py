@@ -23,8 +23,13 @@ from tqdm import tqdm
 from desim.cli import CommandParser
 from desim.errors import PolicyError, ScenarioError
 from desim.metrics import METRIC_LABELS, RunMetrics
-from desim.options import add_scenario_options, scenario_from_args
-from desim.policy import Policy, make_policy
+from desim.options import (
+    add_policy_set_option,
+    add_scenario_options,
+    policy_sets_from_args,
+    scenario_from_args,
+)
+from desim.policy import Policy, make_policy, policy_changes
 from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.station import StationMap, build_station
@@ -113,6 +118,7 @@ class PolicySpec:
     scenario_json: str
     checkpoint: str | None = None
     policy: str | None = None
+    policy_params: tuple[tuple[str, Any], ...] = ()  # (name, value) changed from the defaults
 
     def build(self) -> tuple[Scenario, Policy]:
         scenario = Scenario.model_validate_json(self.scenario_json)
@@ -121,7 +127,7 @@ class PolicySpec:
 
             return scenario, LearnedPolicy(self.checkpoint, scenario)
         assert self.policy is not None
-        return scenario, make_policy(self.policy, scenario)
+        return scenario, make_policy(self.policy, scenario, **dict(self.policy_params))
 
 
 _WORKER: dict[str, Any] = {}
@@ -176,6 +182,7 @@ def build_parser() -> CommandParser:
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", metavar="FILE", help="a checkpoint file (PPO or DQN)")
     who.add_argument("--policy", metavar="NAME", help="a registered allocator name")
+    add_policy_set_option(p)
     add_scenario_options(p)
     p.add_argument(
         "--seeds",
@@ -202,15 +209,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--workers: {args.workers} is negative")
         scenario = scenario_from_args(args)
         seeds = parse_seeds(args.seeds)
+        sets = policy_sets_from_args(args)
+        changes: dict[str, Any] = {}
         if args.checkpoint:
+            if sets:
+                raise ValueError("--policy-set: a checkpoint has no parameters (use --policy)")
             from agents.learned import LearnedPolicy
 
             policy: Policy = LearnedPolicy(args.checkpoint, scenario)
         else:
-            policy = make_policy(args.policy, scenario)
+            changes = policy_changes(args.policy, sets)
+            policy = make_policy(args.policy, scenario, **changes)
         log.info("evaluating on %s, %d seeds, %d workers", scenario.name, len(seeds), args.workers)
         if args.workers > 1 and len(seeds) > 1:
-            spec = PolicySpec(scenario.model_dump_json(), args.checkpoint, args.policy)
+            spec = PolicySpec(
+                scenario.model_dump_json(), args.checkpoint, args.policy, tuple(changes.items())
+            )
             runs = evaluate_parallel(spec, seeds, args.workers, progress=progress)
         else:
             runs = evaluate(scenario, policy, seeds, progress=progress)

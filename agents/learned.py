@@ -5,9 +5,9 @@ model card (``MODEL_CARD.md``) giving the exact command, seed and steps that mad
 policy ``dtppo`` on scenario S loads ``dtppo-S.pt``, or ``dtppo-gas_station.pt`` when there is
 no checkpoint for S (observation shapes must fit: a checkpoint for another shape is refused).
 
-Registering these names imports neither torch nor gymnasium: the policy registry is loaded by
-every ``python -m desim.scenario``, and torch alone took about a second to import. The policy
-class (:class:`agents.learned_policy.LearnedPolicy`, also reachable here) loads on first use.
+The registry (:mod:`agents.registry`) names them without importing this module, torch or
+gymnasium; the policy class (:class:`agents.learned_policy.LearnedPolicy`, also reachable
+here) loads on first use.
 """
 
 from __future__ import annotations
@@ -17,8 +17,6 @@ from pathlib import Path as FsPath
 from typing import Any
 
 from agents.checkpoints import CheckpointError
-from desim.policy import register_policy
-from desim.scenario import Scenario
 
 __all__ = ["shipped_checkpoint"]  # and LearnedPolicy, loaded lazily (module __getattr__)
 
@@ -39,31 +37,3 @@ def shipped_checkpoint(algo: str, scenario: str) -> FsPath:
         if path.is_file():
             return path
     raise CheckpointError(f"{folder}/{algo}-{scenario}.pt: no shipped checkpoint for '{algo}'")
-
-
-def _factory(algo: str):
-    def make(scenario: Scenario):
-        from agents.learned_policy import LearnedPolicy
-
-        return LearnedPolicy(shipped_checkpoint(algo, scenario.name), scenario)
-
-    return make
-
-
-for _algo, _text in (
-    (
-        "dtppo",
-        "Ly+DTPPO: twin-assisted PPO with the Lyapunov drift-plus-penalty reward (shipped checkpoint)",
-    ),
-    (
-        "dtppo-noly",
-        "DTPPO without Lyapunov shaping: twin-assisted PPO on the cost reward (ablation)",
-    ),
-    ("drl", "DRL: PPO on the physical plant only, cost reward (ablation)"),
-    (
-        "dqn",
-        "DQN: value-based deep RL baseline (the paper's DRL), masked greedy (shipped checkpoint)",
-    ),
-    ("ddqn", "DDQN: Double DQN baseline, masked greedy (shipped checkpoint)"),
-):
-    register_policy(_algo, _text)(_factory(_algo))

@@ -44,8 +44,9 @@ import numpy as np
 
 from agents.ly import queue_state_running
 from agents.lyapunov import reward_terms
+from agents.params import LookaheadParams
 from desim.decision import Decision
-from desim.policy import Policy, make_policy, register_policy
+from desim.policy import Policy, make_policy
 from desim.scenario import Scenario
 from desim.trace import Recorder
 
@@ -91,14 +92,14 @@ class LookaheadPolicy:
         self,
         scenario: Scenario | None = None,
         *,
-        base: str | Policy = "greedy",
-        rollout: str | Policy | None = None,
-        k: int = 2,
-        horizon_s: float = 600.0,
-        samples: int = 3,
-        nearest: bool = False,
-        work_conserving: bool = True,
-        charge_below_frac: float | None = 0.8,
+        base: str | Policy = LookaheadParams.base,
+        rollout: str | Policy | None = LookaheadParams.rollout,
+        k: int = LookaheadParams.k,
+        horizon_s: float = LookaheadParams.horizon_s,
+        samples: int = LookaheadParams.samples,
+        nearest: bool = LookaheadParams.nearest,
+        work_conserving: bool = LookaheadParams.work_conserving,
+        charge_below_frac: float | None = LookaheadParams.charge_below_frac,
     ):
         if k < 1:
             raise ValueError(f"k: {k} must be at least 1")
@@ -173,21 +174,3 @@ class LookaheadPolicy:
         self.forks += 1
         after = queue_state_running(fork)
         return reward_terms(before, after, sim.scenario.lyapunov).reward_lyapunov
-
-
-@register_policy(
-    "lookahead",
-    "greedy's top 2 actions and the nearest task, scored by 10-min drift-plus-penalty "
-    "rollouts in 3 sampled twin futures",
-)
-def _lookahead(scenario: Scenario) -> LookaheadPolicy:
-    return LookaheadPolicy(scenario, base="greedy", nearest=True)
-
-
-@register_policy(
-    "dtppo-lookahead",
-    "the shipped dtppo's top 2 actions scored by 10-min rollouts of dtppo in 3 sampled twin "
-    "futures",
-)
-def _dtppo_lookahead(scenario: Scenario) -> LookaheadPolicy:
-    return LookaheadPolicy(scenario, base="dtppo")

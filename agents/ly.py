@@ -10,8 +10,9 @@ prediction (the plant's estimates, and its own noise streams as they stand).
 from __future__ import annotations
 
 from agents.lyapunov import reward_terms
+from agents.params import LyapunovParams
 from desim.decision import Decision
-from desim.policy import Policy, make_policy, register_policy
+from desim.policy import Policy, make_policy
 from desim.queues import EnergyDeficit, QueueState
 from desim.scenario import Scenario
 from desim.sim import Simulation
@@ -22,7 +23,6 @@ __all__ = ["LyapunovPolicy", "queue_state_running"]
 _EPS_S = 1e-6  # past the common end: events at that very instant are included
 
 
-@register_policy("ly", "Ly: one-step drift-plus-penalty minimization on forks of the twin")
 class LyapunovPolicy:
     """Each valid action is tried on a fork and scored by its drift-plus-penalty reward.
 
@@ -58,13 +58,13 @@ class LyapunovPolicy:
         self,
         scenario: Scenario | None = None,
         *,
-        lookahead_s: float = 300.0,
-        until_decision: bool = True,
-        base: str = "greedy",
-        count_running: bool = True,
-        common_interval: bool = True,
-        work_conserving: bool = True,
-        charge_below_frac: float | None = 0.8,
+        lookahead_s: float = LyapunovParams.lookahead_s,
+        until_decision: bool = LyapunovParams.until_decision,
+        base: str = LyapunovParams.base,
+        count_running: bool = LyapunovParams.count_running,
+        common_interval: bool = LyapunovParams.common_interval,
+        work_conserving: bool = LyapunovParams.work_conserving,
+        charge_below_frac: float | None = LyapunovParams.charge_below_frac,
     ):
         self.lookahead_s = lookahead_s
         self.until_decision = until_decision
@@ -97,13 +97,13 @@ class LyapunovPolicy:
         """``reward_lyapunov`` of each action over one common interval (see the class)."""
         horizon = decision.t + self.lookahead_s
         runs = {a: self._run(decision, a, horizon, self.until_decision) for a in actions}
-        end = min(fork.env.now for fork, _ in runs.values())
+        end = min(fork.now for fork, _ in runs.values())
         if not self.common_interval:
             end = horizon
         spec = decision.sim.scenario.lyapunov
         out: dict[int, float] = {}
         for a, (fork, before) in runs.items():
-            if fork.env.now > end + _EPS_S:  # ran past the common end: run it again to there
+            if fork.now > end + _EPS_S:  # ran past the common end: run it again to there
                 fork, before = self._run(decision, a, end + _EPS_S, False)
             out[a] = reward_terms(before, self._state(fork), spec).reward_lyapunov
         return out
@@ -119,9 +119,9 @@ class LyapunovPolicy:
         before = self._state(fork)
         mine = fork.build_decision(fork.robots[decision.robot], preemptive=decision.preemptive)
         fork.answer(mine, action)
-        t0 = fork.env.now
+        t0 = fork.now
         while (d := fork.run_until_decision(until)) is not None:
-            if stop and fork.env.now > t0:
+            if stop and fork.now > t0:
                 break
             fork.answer(d, base.act(d))
         return fork, before

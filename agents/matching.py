@@ -20,8 +20,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from agents.assignment import StationTables, build_problem, plan_action, station_tables
+from agents.params import MatchingParams
 from desim.decision import Decision
-from desim.policy import register_policy
 from desim.scenario import Scenario
 
 __all__ = ["PROHIBITIVE_S", "MatchingPolicy"]
@@ -30,9 +30,6 @@ __all__ = ["PROHIBITIVE_S", "MatchingPolicy"]
 PROHIBITIVE_S = 1.0e9
 
 
-@register_policy(
-    "matching", "min-cost matching of free robots to tasks (travel + service, priority)"
-)
 class MatchingPolicy:
     """Min-cost one-to-one matching of free robots to waiting tasks; the decider takes its
     match. Cost = travel time + service time - ``priority_offset_s`` x (priority - 1); battery-
@@ -47,8 +44,8 @@ class MatchingPolicy:
         self,
         scenario: Scenario | None = None,
         *,
-        priority_offset_s: float = 1800.0,
-        max_tasks: int | None = None,
+        priority_offset_s: float = MatchingParams.priority_offset_s,
+        max_tasks: int | None = MatchingParams.max_tasks,
     ):
         self.priority_offset_s = priority_offset_s
         self.max_tasks = max_tasks

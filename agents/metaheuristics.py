@@ -25,8 +25,8 @@ from agents.assignment import (
     plan_action,
     station_tables,
 )
+from agents.params import AntColonyParams, GeneticParams, SwarmParams
 from desim.decision import Decision
-from desim.policy import register_policy
 from desim.rng import stream
 from desim.scenario import Scenario
 
@@ -72,9 +72,6 @@ def _random_perms(rng: np.random.Generator, count: int, n: int) -> np.ndarray:
     return perms
 
 
-@register_policy(
-    "pso", "random-key particle swarm over the fleet plan; decider takes its first task"
-)
 class SwarmPolicy(_FleetSearch):
     """Random-key PSO: a particle is a key vector in [0, 1]^n, decoded to the permutation that
     sorts it (stable); velocities follow the standard inertia-weight update towards the
@@ -91,13 +88,13 @@ class SwarmPolicy(_FleetSearch):
         self,
         scenario: Scenario | None = None,
         *,
-        particles: int = 20,
-        iterations: int = 25,
-        inertia: float = 0.7,
-        c_personal: float = 1.5,
-        c_social: float = 1.5,
-        v_max: float = 0.3,
-        task_factor: int = 3,
+        particles: int = SwarmParams.particles,
+        iterations: int = SwarmParams.iterations,
+        inertia: float = SwarmParams.inertia,
+        c_personal: float = SwarmParams.c_personal,
+        c_social: float = SwarmParams.c_social,
+        v_max: float = SwarmParams.v_max,
+        task_factor: int = SwarmParams.task_factor,
     ):
         super().__init__(scenario, task_factor=task_factor)
         self.particles, self.iterations = particles, iterations
@@ -166,7 +163,6 @@ def swap_mutation(perms: np.ndarray, rate: float, rng: np.random.Generator) -> n
     return out
 
 
-@register_policy("ga", "genetic algorithm (order crossover, swap mutation) over the fleet plan")
 class GeneticPolicy(_FleetSearch):
     """GA on permutations: binary tournament selection, order crossover (OX) with probability
     ``crossover``, swap mutation with probability ``mutation`` per child, the ``elite`` best
@@ -182,12 +178,12 @@ class GeneticPolicy(_FleetSearch):
         self,
         scenario: Scenario | None = None,
         *,
-        population: int = 20,
-        generations: int = 25,
-        crossover: float = 0.9,
-        mutation: float = 0.3,
-        elite: int = 2,
-        task_factor: int = 3,
+        population: int = GeneticParams.population,
+        generations: int = GeneticParams.generations,
+        crossover: float = GeneticParams.crossover,
+        mutation: float = GeneticParams.mutation,
+        elite: int = GeneticParams.elite,
+        task_factor: int = GeneticParams.task_factor,
     ):
         super().__init__(scenario, task_factor=task_factor)
         self.population, self.generations = population, generations
@@ -219,9 +215,6 @@ class GeneticPolicy(_FleetSearch):
         return pop[int(np.argmin(cost))]
 
 
-@register_policy(
-    "aco", "ant colony (pheromone on position x task, evaporation) over the fleet plan"
-)
 class AntColonyPolicy(_FleetSearch):
     """Ant colony: each ant builds a permutation position by position while the plan decodes,
     choosing the next task with probability ~ tau[pos, task]^alpha * eta^beta, where the
@@ -241,14 +234,14 @@ class AntColonyPolicy(_FleetSearch):
         self,
         scenario: Scenario | None = None,
         *,
-        ants: int = 10,
-        iterations: int = 10,
-        alpha: float = 1.0,
-        beta: float = 2.0,
-        evaporation: float = 0.2,
-        tau_min: float = 0.05,
-        tau_max: float = 5.0,
-        task_factor: int = 3,
+        ants: int = AntColonyParams.ants,
+        iterations: int = AntColonyParams.iterations,
+        alpha: float = AntColonyParams.alpha,
+        beta: float = AntColonyParams.beta,
+        evaporation: float = AntColonyParams.evaporation,
+        tau_min: float = AntColonyParams.tau_min,
+        tau_max: float = AntColonyParams.tau_max,
+        task_factor: int = AntColonyParams.task_factor,
     ):
         super().__init__(scenario, task_factor=task_factor)
         self.ants, self.iterations = ants, iterations

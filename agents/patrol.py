@@ -14,7 +14,6 @@ import numpy as np
 
 from agents.assignment import idle_fallback
 from desim.decision import Decision
-from desim.policy import register_policy
 from desim.scenario import Scenario
 from desim.station import StationMap
 from planning import patrol_tour, point_graph
@@ -35,9 +34,6 @@ def patrol_shares(station: StationMap, robots: int) -> list[list[int]]:
     return shares
 
 
-@register_policy(
-    "patrol", "fixed patrol tours: each robot serves its slice of one TSP tour, alarms first"
-)
 class PatrolPolicy:
     """Each robot cycles its own fixed tour and serves the waiting tasks it comes to: it goes to
     the next point of its tour (from where it last served) that has a valid candidate task

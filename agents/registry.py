@@ -1,41 +1,130 @@
-"""Registers the allocators of ``agents`` with desim's policy registry.
+"""Registers the allocators of ``agents`` with desim's policy registry, without importing them.
 
 Loaded through the entry point ``agents`` of group ``gastwin.policies`` (pyproject.toml), so
-``desim`` finds these allocators by name without importing ``agents`` itself. Each module
-listed here registers its policies with :func:`desim.policy.register_policy` on import.
+``desim`` finds these allocators by name without importing ``agents`` itself. Each allocator
+is named here with its description, where its class lives and its parameters' defaults
+(:mod:`agents.params`); its module (and torch or OR-Tools with it) loads when it is first
+built (:func:`desim.policy.register_lazy`), so listing the allocators or running a classical
+one imports neither.
 """
 
 from __future__ import annotations
 
-import importlib
+from typing import Any
 
-MODULES: tuple[str, ...] = (
-    "agents.learned",
-    "agents.ly",
-    "agents.metaheuristics",
-    "agents.auction",
-    "agents.matching",
-    "agents.patrol",
-    "agents.routing",
-    "agents.lookahead",
+from agents.params import (
+    AntColonyParams,
+    AuctionParams,
+    GeneticParams,
+    LookaheadParams,
+    LyapunovParams,
+    MatchingParams,
+    RoutingParams,
+    SwarmParams,
+)
+from desim.policy import Policy, register_lazy, register_policy
+from desim.scenario import Scenario
+
+#: (name, description, "module:class", parameters with this name's defaults or None)
+ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
+    (
+        "routing",
+        "rolling-horizon VRP (OR-Tools, guided local search, solution limit)",
+        "agents.routing:RoutingPolicy",
+        RoutingParams(),
+    ),
+    (
+        "pso",
+        "random-key particle swarm over the fleet plan; decider takes its first task",
+        "agents.metaheuristics:SwarmPolicy",
+        SwarmParams(),
+    ),
+    (
+        "ga",
+        "genetic algorithm (order crossover, swap mutation) over the fleet plan",
+        "agents.metaheuristics:GeneticPolicy",
+        GeneticParams(),
+    ),
+    (
+        "aco",
+        "ant colony (pheromone on position x task, evaporation) over the fleet plan",
+        "agents.metaheuristics:AntColonyPolicy",
+        AntColonyParams(),
+    ),
+    (
+        "auction",
+        "sequential single-item auction, marginal-cost bids, idle robots first",
+        "agents.auction:AuctionPolicy",
+        AuctionParams(),
+    ),
+    (
+        "matching",
+        "min-cost matching of free robots to tasks (travel + service, priority)",
+        "agents.matching:MatchingPolicy",
+        MatchingParams(),
+    ),
+    (
+        "patrol",
+        "fixed patrol tours: each robot serves its slice of one TSP tour, alarms first",
+        "agents.patrol:PatrolPolicy",
+        None,
+    ),
+    (
+        "ly",
+        "Ly: one-step drift-plus-penalty minimization on forks of the twin",
+        "agents.ly:LyapunovPolicy",
+        LyapunovParams(),
+    ),
+    (
+        "lookahead",
+        "greedy's top 2 actions and the nearest task, scored by 10-min drift-plus-penalty "
+        "rollouts in 3 sampled twin futures",
+        "agents.lookahead:LookaheadPolicy",
+        LookaheadParams(base="greedy", nearest=True),
+    ),
+    (
+        "dtppo-lookahead",
+        "the shipped dtppo's top 2 actions scored by 10-min rollouts of dtppo in 3 sampled twin "
+        "futures",
+        "agents.lookahead:LookaheadPolicy",
+        LookaheadParams(base="dtppo"),
+    ),
+)
+
+#: the shipped checkpoints (agents/checkpoints/<algo>-<scenario>.pt) as allocators
+LEARNED: tuple[tuple[str, str], ...] = (
+    (
+        "dtppo",
+        "Ly+DTPPO: twin-assisted PPO with the Lyapunov drift-plus-penalty reward (shipped checkpoint)",
+    ),
+    (
+        "dtppo-noly",
+        "DTPPO without Lyapunov shaping: twin-assisted PPO on the cost reward (ablation)",
+    ),
+    ("drl", "DRL: PPO on the physical plant only, cost reward (ablation)"),
+    (
+        "dqn",
+        "DQN: value-based deep RL baseline (the paper's DRL), masked greedy (shipped checkpoint)",
+    ),
+    ("ddqn", "DDQN: Double DQN baseline, masked greedy (shipped checkpoint)"),
 )
 
 
-def _load(name: str) -> None:
-    """Import one module; a broken one is listed as such instead of hiding all the others."""
-    try:
-        importlib.import_module(name)
-    except Exception as err:  # noqa: BLE001 - any import failure of a plugin module
-        from desim.errors import PolicyError
-        from desim.policy import register_policy
+def _learned(algo: str):
+    """The factory of the shipped checkpoint of ``algo``: torch loads when it is called."""
 
-        short = name.rsplit(".", 1)[-1]
+    def make(scenario: Scenario) -> Policy:
+        from agents.learned import LearnedPolicy, shipped_checkpoint
 
-        def broken(_scenario, _err=err, _name=name):
-            raise PolicyError(f"module '{_name}' failed to load: {_err}")
+        return LearnedPolicy(shipped_checkpoint(algo, scenario.name), scenario)
 
-        register_policy(short, f"(failed to load: {err})")(broken)
+    return make
 
 
-for _name in MODULES:
-    _load(_name)
+#: the install extra an allocator's libraries come with, where the core install lacks them
+EXTRAS = {"routing": "routing", "dtppo-lookahead": "learning"}
+
+for _name, _text, _target, _params in ALLOCATORS:
+    register_lazy(_name, _text, _target, _params, EXTRAS.get(_name))
+for _algo, _text in LEARNED:
+    register_policy(_algo, _text)(_learned(_algo))

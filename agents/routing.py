@@ -41,8 +41,8 @@ from agents.assignment import (
     plan_action,
     station_tables,
 )
+from agents.params import RoutingParams
 from desim.decision import Decision
-from desim.policy import register_policy
 from desim.scenario import Scenario
 
 __all__ = ["RoutingPolicy", "solve_routes"]
@@ -138,7 +138,6 @@ def solve_routes(
     return routes
 
 
-@register_policy("routing", "rolling-horizon VRP (OR-Tools, guided local search, solution limit)")
 class RoutingPolicy:
     """Open-route VRP over all robots re-solved at every epoch; the decider takes its first
     stop (an empty route: it waits, or charges when its battery is below
@@ -154,10 +153,10 @@ class RoutingPolicy:
         self,
         scenario: Scenario | None = None,
         *,
-        solution_limit: int = 60,
-        deadline_weight: float = 100.0,
-        task_factor: int = 3,
-        branch_limit: int = 5_000,
+        solution_limit: int = RoutingParams.solution_limit,
+        deadline_weight: float = RoutingParams.deadline_weight,
+        task_factor: int = RoutingParams.task_factor,
+        branch_limit: int = RoutingParams.branch_limit,
     ):
         self.solution_limit = solution_limit
         self.branch_limit = branch_limit

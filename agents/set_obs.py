@@ -132,7 +132,7 @@ class SetObserver:
             qs.backlog / 50.0,
             qs.energy_deficit / (10.0 * budget),
             sum(1 for r in sim.robots if r.status is Status.IDLE) / m,
-            sim.env.now / sim.horizon_s,
+            sim.now / sim.horizon_s,
             sum(batteries) / (cap * m),
             m / 10.0,
             float(decision.preemptive),

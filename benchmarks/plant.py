@@ -123,7 +123,7 @@ def run_plant(
         fold.result()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     size = trace.stat().st_size if traced and trace is not None else 0
-    return PlantRun(wall, cpu, events_processed(sim.env), rec.count, sim.env.now, size)
+    return PlantRun(wall, cpu, events_processed(sim.env), rec.count, sim.now, size)
 
 
 def ready_station(sc: Scenario) -> StationMap:

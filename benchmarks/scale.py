@@ -129,7 +129,7 @@ def run(sc: Scenario, policy_name: str, store: str | None, seed: int = 1) -> Run
         sim.answer(decision, action)
     rec.close()
     cpu = clock() - c0
-    hours = sim.env.now / 3600.0
+    hours = sim.now / 3600.0
     cache = station.distances
     return Run(
         cpu,

@@ -111,7 +111,7 @@ def describe(label: str, sim: Simulation) -> None:
     status = Counter(r.status.value for r in sim.robots)
     robots = ", ".join(f"{k} {v}" for k, v in sorted(status.items()))
     print(
-        f"{label} state at {sim.env.now:g} s: robots {robots}; open tasks {len(sim.tasks)}, "
+        f"{label} state at {sim.now:g} s: robots {robots}; open tasks {len(sim.tasks)}, "
         f"waiting in Q {len(sim.queue)}; {sim.recorder.count} trace records so far"
     )
 

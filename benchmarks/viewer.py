@@ -89,12 +89,12 @@ def run_viewer(robots: int, speed: float, seconds: float, tasks: int) -> dict[st
     viewer = LiveViewer(runner, "127.0.0.1", 0)
     build, apply = Timed(runner.frame), Timed(viewer.scene.apply)
     runner.frame, viewer.scene.apply = build, apply  # type: ignore[method-assign]
-    t0_sim = runner.plant.env.now
+    t0_sim = runner.plant.now
     viewer.start()
     start = time.perf_counter()
     time.sleep(seconds)
     wall = time.perf_counter() - start
-    sim = runner.plant.env.now - t0_sim
+    sim = runner.plant.now - t0_sim
     updates = viewer.scene.applied
     viewer.stop()
     return {
@@ -126,7 +126,7 @@ def plant_rate(robots: int, span_s: float, tasks: int, viewer: bool) -> float:
         view.stop()
     else:
         runner.stop()
-    return runner.plant.env.now / wall
+    return runner.plant.now / wall
 
 
 def main() -> int:

@@ -8,14 +8,15 @@ unreachable point) prints one line ``error: ...`` naming the field or file and e
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
 import os
 import shlex
 import sys
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 from desim.errors import PolicyError, ScenarioError
@@ -25,12 +26,14 @@ from desim.metrics import METRIC_LABELS, RunMetrics
 from desim.options import (
     DEFAULT_SCENARIO,
     CommandParser,
+    add_policy_set_option,
     add_scenario_options,
     given_scenario_options,
     parse_sets,
+    policy_sets_from_args,
     scenario_from_args,
 )
-from desim.policy import available_policies, make_policy
+from desim.policy import available_policies, make_policy, policy_changes, policy_label
 from desim.scenario import Scenario, builtin_names, load_scenario, with_overrides, with_run_options
 from desim.sim import Simulation
 from desim.station import build_station
@@ -65,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="NAME",
         help="allocator (default: the scenario's policy field; see --list)",
     )
+    add_policy_set_option(p)
     p.add_argument(
         "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
     )
@@ -81,9 +85,15 @@ def _parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="write one CSV row per robot (distance, energy, charges, faults, utilisation)",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument(
-        "--list", action="store_true", help="list the scenarios (with their load) and allocators"
+        "--json",
+        action="store_true",
+        help="print one JSON object of metrics (with --list: the scenarios and allocators)",
+    )
+    p.add_argument(
+        "--list",
+        action="store_true",
+        help="list the scenarios (with their load) and allocators (with --json: their parameters)",
     )
     p.add_argument(
         "--twin", action="store_true", help="run with a synced digital twin and report its error"
@@ -118,7 +128,8 @@ def view_argv(args: argparse.Namespace) -> list[str]:
     refused += [k for k in ("json", "list", "twin") if getattr(args, k)]
     if refused:
         raise ScenarioError(
-            f"--view: the live view takes the scenario options, --policy, --seed and --port, "
+            f"--view: the live view takes the scenario options, --policy, --policy-set, --seed "
+            f"and --port, "
             f"not --{refused[0].replace('_', '-')}"
         )
     argv = [sys.executable, "-m", "web_viewer", "--scenario", args.scenario]
@@ -126,6 +137,8 @@ def view_argv(args: argparse.Namespace) -> list[str]:
     for key in VIEW_OPTIONS:
         if getattr(args, key) is not None:
             argv += [f"--{key}", str(getattr(args, key))]
+    for item in args.policy_set:
+        argv += ["--policy-set", item]
     if args.verbose:
         argv.append("-" + "v" * args.verbose)
     if args.quiet:
@@ -164,13 +177,16 @@ class ScenarioRun:
     offered_load: float
     digest: str
     twin: dict[str, Any] | None = None
+    policy_params: dict[str, Any] = field(default_factory=dict)  # the --policy-set changes
 
     def as_row(self) -> dict[str, Any]:
         """The ``--json`` object: the metrics' row with ``policy``, ``offered_load``,
-        ``digest`` and (with a twin) ``twin``."""
+        ``digest``, with a twin ``twin`` and with ``--policy-set`` ``policy_params``."""
         row = self.metrics.as_row()
         if self.twin is not None:
             row["twin"] = self.twin
+        if self.policy_params:
+            row["policy_params"] = dict(self.policy_params)
         row["policy"] = self.policy
         row["offered_load"] = self.offered_load
         row["digest"] = self.digest
@@ -184,13 +200,17 @@ def run_scenario(
     trace_path: str | None = None,
     twin: bool = False,
     tables: RunTables | None = None,
+    policy_params: Mapping[str, Any] | None = None,
 ) -> ScenarioRun:
     """Run one scenario to its horizon. With ``twin``, the plant runs with a synced digital
     twin and the result's ``twin`` holds its errors; ``tables`` is fed every record of the run
-    (the per-task and per-robot CSVs)."""
-    policy = make_policy(policy_name, scenario)
+    (the per-task and per-robot CSVs); ``policy_params`` change the allocator's parameters
+    (its trace's ``run_start`` names them beside the allocator)."""
+    changes = policy_changes(policy_name, policy_params or {})
+    policy = make_policy(policy_name, scenario, **changes)
+    label = policy_label(policy_name, changes)
     try:
-        recorder = Recorder(keep=True, path=trace_path, allocator=policy_name)
+        recorder = Recorder(keep=True, path=trace_path, allocator=label)
     except OSError as err:
         raise ScenarioError(f"--trace: cannot write '{trace_path}' ({err.strerror})") from None
     if tables is not None:
@@ -201,13 +221,13 @@ def run_scenario(
         scenario.name,
         scenario.robots.count,
         scenario.horizon.horizon_slots,
-        policy_name,
+        label,
         seed,
     )
     if twin:
         from desim.twin import run_with_twin
 
-        twin_policy = make_policy(policy_name, scenario)
+        twin_policy = make_policy(policy_name, scenario, **changes)
         twin_policy.reset(seed)
         sim, model = run_with_twin(scenario, policy, twin_policy, seed, recorder=recorder)
     else:
@@ -225,12 +245,70 @@ def run_scenario(
         offered_load=offered_load(scenario, sim.station).rho,
         digest=recorder.digest(),
         twin=model.report.summary(sim, model.calibrator) if twin else None,
+        policy_params=changes,
     )
 
 
-def _list(width: int | None = None) -> None:
+@dataclass(frozen=True)
+class ScenarioListing:
+    """One built-in scenario as ``--list`` shows it (rho: the offered load)."""
+
+    name: str
+    robots: int
+    routine_rate_per_min: float
+    rho: float
+    rho_at_chi_half: float  # the load at chi = 0.5 per minute
+    policy: str
+    description: str
+
+
+def scenario_listing() -> list[ScenarioListing]:
+    """The built-in scenarios with their offered load, in name order."""
+    out = []
+    for name in builtin_names():
+        sc = load_scenario(name)
+        station = build_station(sc)
+        heavy = with_overrides(sc, **{"tasks.routine_rate_per_min": 0.5})
+        out.append(
+            ScenarioListing(
+                name,
+                sc.robots.count,
+                sc.tasks.routine_rate_per_min,
+                offered_load(sc, station).rho,
+                offered_load(heavy, station).rho,
+                sc.policy,
+                sc.description,
+            )
+        )
+    return out
+
+
+def _list(width: int | None = None, as_json: bool = False) -> None:
     """The scenarios (robots, rate, load, default allocator) and the allocators, the default
-    of the default scenario marked; readable at 80 columns (``width`` for tests)."""
+    of the default scenario marked; readable at 80 columns (``width`` for tests). With
+    ``as_json``, one JSON object: the scenarios and each allocator's parameters."""
+    scenarios = scenario_listing()
+    default = default_policy(load_scenario(DEFAULT_SCENARIO))
+    policies = available_policies()
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "scenarios": [dataclasses.asdict(s) for s in scenarios],
+                    "allocators": [
+                        {
+                            "name": info.name,
+                            "description": info.description,
+                            "parameters": info.parameters(),
+                            "default": info.name == default,
+                        }
+                        for info in policies.values()
+                    ],
+                },
+                sort_keys=True,
+            )
+        )
+        return
     from rich.console import Console
     from rich.table import Table
 
@@ -240,28 +318,22 @@ def _list(width: int | None = None) -> None:
     for col in ("robots", "chi /min", "rho", "rho at chi 0.5"):
         table.add_column(col, justify="right")
     table.add_column("allocator", no_wrap=True)
-    descriptions = []
-    for name in builtin_names():
-        sc = load_scenario(name)
-        station = build_station(sc)
-        heavy = with_overrides(sc, **{"tasks.routine_rate_per_min": 0.5})
+    for s in scenarios:
         table.add_row(
-            name,
-            str(sc.robots.count),
-            f"{sc.tasks.routine_rate_per_min:g}",
-            f"{offered_load(sc, station).rho:.2f}",
-            f"{offered_load(heavy, station).rho:.2f}",
-            sc.policy,
+            s.name,
+            str(s.robots),
+            f"{s.routine_rate_per_min:g}",
+            f"{s.rho:.2f}",
+            f"{s.rho_at_chi_half:.2f}",
+            s.policy,
         )
-        descriptions.append((name, sc.description))
     console.print(table)
-    for name, text in descriptions:
-        console.print(f"[bold]{name}[/bold]: {text}", highlight=False)
-    default = default_policy(load_scenario(DEFAULT_SCENARIO))
+    for s in scenarios:
+        console.print(f"[bold]{s.name}[/bold]: {s.description}", highlight=False)
     ptable = Table(title=f"allocators (--policy; * = default of {DEFAULT_SCENARIO})")
     ptable.add_column("name", no_wrap=True)
     ptable.add_column("description")
-    for info in available_policies().values():
+    for info in policies.values():
         mark = " *" if info.name == default else ""
         ptable.add_row(info.name + mark, info.description)
     console.print(ptable)
@@ -355,13 +427,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     tables = RunTables() if args.tasks_csv or args.robots_csv else None
     try:
         if args.list:
-            _list()
+            _list(as_json=args.json)
             return 0
         _check_outputs(args)
         scenario = scenario_from_args(args)
         policy_name = args.policy or default_policy(scenario)
         seed = scenario.seed if args.seed is None else args.seed
-        run = run_scenario(scenario, policy_name, seed, args.trace, twin=args.twin, tables=tables)
+        run = run_scenario(
+            scenario,
+            policy_name,
+            seed,
+            args.trace,
+            twin=args.twin,
+            tables=tables,
+            policy_params=policy_sets_from_args(args),
+        )
         if tables is not None:
             for path, rows, fields in (
                 (args.tasks_csv, tables.task_rows, TASK_FIELDS),

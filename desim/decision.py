@@ -19,7 +19,7 @@ import numpy as np
 from desim.frozen import fast_frozen_init
 
 if TYPE_CHECKING:
-    from desim.sim import Simulation
+    from desim.view import PlantView
 
 __all__ = ["Candidate", "Decision"]
 
@@ -52,8 +52,8 @@ class Candidate:
 @fast_frozen_init
 @dataclass(frozen=True, eq=False)
 class Decision:
-    """One decision epoch. ``sim`` is the running plant, for allocators that look further
-    (fork the twin, read all robots); they must treat it as read-only."""
+    """One decision epoch. ``sim`` is the plant's read-only :class:`~desim.view.PlantView`,
+    for allocators that look further (read all robots, fork the twin)."""
 
     t: float
     robot: int
@@ -61,7 +61,7 @@ class Decision:
     mask: np.ndarray
     preemptive: bool
     n_slots: int
-    sim: Simulation
+    sim: PlantView
 
     @property
     def charge_action(self) -> int:

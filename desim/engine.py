@@ -48,6 +48,15 @@ class PlantEnv(simpy.Environment):
     def at(self, t: float, order: int) -> At:
         return At(self, t, order)
 
+    def restore_clock(self, t: float) -> None:
+        """Set the clock of an environment that has nothing scheduled yet to ``t`` (s): the
+        one place that sets SimPy's clock other than by running, used when a plant is
+        restored from a snapshot (:func:`desim.snapshot.restore_into`). SimPy keeps it in
+        ``_now`` and has no public setter."""
+        if self._queue:
+            raise RuntimeError("restore_clock: events are already scheduled")
+        self._now = float(t)
+
     def schedule_at(self, event: Event, t: float, order: int) -> None:
         """Schedule ``event`` at exactly time ``t`` with tie-break ``order``."""
         heappush(self._queue, (t, EventPriority(order), next(self._eid), event))

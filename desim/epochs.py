@@ -158,7 +158,9 @@ class Epochs:
             mask[i] = ok
         mask[n] = (not preemptive) and battery < cap * 0.99
         mask[n + 1] = True
-        return Decision(now, r.id, tuple(cands), np.array(mask, dtype=bool), preemptive, n, self)
+        return Decision(
+            now, r.id, tuple(cands), np.array(mask, dtype=bool), preemptive, n, self.view
+        )
 
     def answer(self: Simulation, decision: Decision, action: int) -> None:
         """Carry out ``action`` for the robot of ``decision`` (raises PolicyError if masked)."""

@@ -71,7 +71,8 @@ def _mean_travel_m(station: StationMap, weights: np.ndarray) -> float:
     drawn with probability ``weights`` (an unbiased estimate; a fixed seed, so repeatable)."""
     cells = [p.cell for p in station.points]
     if len(cells) <= EXACT_POINTS:
-        dist = np.array([[station.distances.distance(a, b) for b in cells] for a in cells])
+        # dist[a, b] = distance(a, b) = the field of b read at a: one call per goal b
+        dist = np.array([station.distances.values(b, cells) for b in cells]).T
         return float(weights @ dist @ weights)
     rows = np.array([c.row for c in cells])
     cols = np.array([c.col for c in cells])

@@ -28,10 +28,12 @@ __all__ = [
     "CommandParser",
     "HelpFormatter",
     "add_logging_options",
+    "add_policy_set_option",
     "add_scenario_options",
     "configure_logging",
     "parse_sets",
     "plain",
+    "policy_sets_from_args",
     "scenario_from_args",
 ]
 
@@ -182,6 +184,26 @@ def add_scenario_options(
 
 
 RUN_OPTIONS = ("horizon_slots", "robots", "rate")
+
+
+def add_policy_set_option(p: argparse.ArgumentParser) -> None:
+    """``--policy-set KEY=VALUE``, beside every ``--policy``: one of the allocator's parameters
+    (``--list --json`` shows them with their defaults)."""
+    p.add_argument(
+        "--policy-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change a parameter of the allocator, e.g. k=3 or horizon_s=900 (repeatable; "
+        "see --list --json of python -m desim.scenario for each allocator's parameters)",
+    )
+
+
+def policy_sets_from_args(args: argparse.Namespace) -> dict[str, str]:
+    """The ``--policy-set`` items as KEY -> VALUE text (PolicyError on a malformed one)."""
+    from desim.policy import parse_policy_sets
+
+    return parse_policy_sets(getattr(args, "policy_set", None) or [])
 
 
 def parse_sets(items: Sequence[str], option: str | None = "--set") -> dict[str, Any]:

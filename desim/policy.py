@@ -8,8 +8,14 @@ Policies register by name; other packages extend the registry through the entry-
   ``FirstValid(scenario)``, or ``FirstValid()`` if its constructor takes no argument;
 - a factory ``f(scenario) -> Policy`` (``name = "pkg.alloc:make_policy"``): registered as
   ``name``;
-- a module (``name = "pkg.register"``) that calls :func:`register_policy` on import, under
-  the names it chooses (how ``agents`` registers its allocators).
+- a module (``name = "pkg.register"``) that calls :func:`register_policy` or
+  :func:`register_lazy` on import, under the names it chooses (how ``agents`` registers its
+  allocators: lazily, so that listing them imports neither torch nor OR-Tools).
+
+An allocator may have parameters: a frozen dataclass whose fields are keyword arguments of its
+factory, registered with their defaults under its name (``params=``). ``make_policy(name,
+scenario, **params)`` checks the names and values against it (a string value, as
+``--policy-set KEY=VALUE`` gives, is read as the field's type) and passes every field.
 
 A class's or factory's ``description`` attribute, else the first line of its docstring, is
 what ``--list`` shows. A plugin that fails to load, or builds something that is not a Policy,
@@ -18,10 +24,13 @@ is listed as such and fails with a PolicyError when asked for; the others work o
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
 import inspect
 import logging
 import types
-from collections.abc import Callable
+import typing
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any, Protocol, runtime_checkable
@@ -41,6 +50,10 @@ __all__ = [
     "available_policies",
     "greedy_task",
     "make_policy",
+    "parse_policy_sets",
+    "policy_changes",
+    "policy_label",
+    "register_lazy",
     "register_policy",
 ]
 
@@ -58,9 +71,17 @@ class Policy(Protocol):
 
 @dataclass(frozen=True)
 class PolicyInfo:
+    """A registered allocator: its name, what ``--list`` says of it, how to build it, and its
+    parameters with their defaults under this name (a frozen dataclass; None: it has none)."""
+
     name: str
     description: str
-    factory: Callable[[Scenario], Policy]
+    factory: Callable[..., Policy]
+    params: Any = None
+
+    def parameters(self) -> dict[str, Any]:
+        """The parameters' defaults by name (empty: the allocator takes none)."""
+        return dataclasses.asdict(self.params) if self.params is not None else {}
 
 
 log = logging.getLogger(__name__)
@@ -69,14 +90,38 @@ _REGISTRY: dict[str, PolicyInfo] = {}
 _ENTRY_POINTS_LOADED = False
 
 
-def register_policy(name: str, description: str) -> Callable:
-    """Decorator: register a factory ``f(scenario) -> Policy`` (or a class) under ``name``."""
+def register_policy(name: str, description: str, params: Any = None) -> Callable:
+    """Decorator: register a factory ``f(scenario, **params) -> Policy`` (or a class) under
+    ``name``; ``params``: its parameters' dataclass with this name's defaults."""
 
-    def wrap(factory: Callable[[Scenario], Policy]) -> Callable[[Scenario], Policy]:
-        _REGISTRY[name] = PolicyInfo(name, description, factory)
+    def wrap(factory: Callable[..., Policy]) -> Callable[..., Policy]:
+        _REGISTRY[name] = PolicyInfo(name, description, factory, params)
         return factory
 
     return wrap
+
+
+def register_lazy(
+    name: str, description: str, target: str, params: Any = None, extra: str | None = None
+) -> None:
+    """Register ``target`` (``"module:attribute"``, a class or factory) under ``name``
+    without importing it: the module loads when the policy is first built (as Gymnasium's
+    ``register(id, entry_point="module:Class")``). ``extra``: the install extra that brings
+    its libraries, named in the error when one is missing."""
+    module, _, attribute = target.partition(":")
+    if not module or not attribute:
+        raise ValueError(f"target '{target}' is not 'module:attribute'")
+
+    def factory(scenario: Scenario, **values: Any) -> Policy:
+        try:
+            built = getattr(importlib.import_module(module), attribute)
+        except ImportError as err:  # an optional dependency of the allocator is missing
+            hint = f"; pip install 'gastwin[{extra}]'" if extra else ""
+            raise PolicyError(f"policy '{name}': cannot load {module} ({err}{hint})") from None
+        return built(scenario, **values)
+
+    factory.__qualname__ = f"lazy({target})"
+    _REGISTRY[name] = PolicyInfo(name, description, factory, params)
 
 
 def _load_entry_points() -> None:
@@ -153,12 +198,122 @@ def available_policies() -> dict[str, PolicyInfo]:
     return dict(sorted(_REGISTRY.items()))
 
 
-def make_policy(name: str, scenario: Scenario) -> Policy:
-    """Build policy ``name`` for ``scenario``; unknown names raise PolicyError listing the known."""
+def make_policy(name: str, scenario: Scenario, **params: Any) -> Policy:
+    """Build policy ``name`` for ``scenario`` with ``params`` changed from its defaults;
+    unknown names (of policies or parameters) and bad values raise PolicyError naming them."""
     policies = available_policies()
     if name not in policies:
         raise PolicyError(f"policy '{name}': unknown (have: {', '.join(policies)})")
-    return policies[name].factory(scenario)
+    info = policies[name]
+    if info.params is None:
+        if params:
+            policy_params(info, params)  # raises, naming what was given
+        return info.factory(scenario)
+    values = policy_params(info, params)
+    return info.factory(scenario, **dataclasses.asdict(values))
+
+
+def policy_changes(name: str, given: Mapping[str, Any]) -> dict[str, Any]:
+    """``given`` (``--policy-set`` values, strings or typed) checked against policy ``name``'s
+    parameters and read as their types: the changes a run records (sorted by name)."""
+    policies = available_policies()
+    if name not in policies:
+        raise PolicyError(f"policy '{name}': unknown (have: {', '.join(policies)})")
+    if not given:
+        return {}
+    values = policy_params(policies[name], given)
+    return {key: getattr(values, key) for key in sorted(given)}
+
+
+def policy_params(info: PolicyInfo, given: Mapping[str, Any]) -> Any:
+    """``info``'s parameters with ``given`` changed (strings read as the field's type), checked
+    by the dataclass; a bad name or value raises PolicyError naming ``--policy-set`` and it."""
+    if info.params is None:
+        raise PolicyError(
+            f"--policy-set: policy '{info.name}' takes no parameters (given: {', '.join(given)})"
+        )
+    hints = typing.get_type_hints(type(info.params))
+    known = [f.name for f in dataclasses.fields(info.params)]
+    changes = {}
+    for key, value in given.items():
+        if key not in known:
+            raise PolicyError(
+                f"--policy-set {key}: policy '{info.name}' has no parameter '{key}' "
+                f"(have: {', '.join(known)})"
+            )
+        changes[key] = _read_value(info.name, key, value, hints[key])
+    try:
+        return dataclasses.replace(info.params, **changes)
+    except (ValueError, TypeError) as err:
+        raise PolicyError(f"--policy-set: policy '{info.name}': {err}") from None
+
+
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def _read_value(policy: str, key: str, value: Any, kind: Any) -> Any:
+    """``value`` as field type ``kind`` (int, float, bool, str, or one of them or None)."""
+    options = (
+        typing.get_args(kind)
+        if typing.get_origin(kind) in (types.UnionType, typing.Union)
+        else (kind,)
+    )
+    if not isinstance(value, str):
+        if any(_is_instance(value, k) for k in options):
+            return value
+        raise PolicyError(f"--policy-set {key}: {value!r} is not {_type_text(options)}")
+    text = value.strip()
+    if type(None) in options and text.lower() in ("none", "null", ""):
+        return None
+    for k in options:
+        if k is bool:
+            if text.lower() in _TRUE + _FALSE:
+                return text.lower() in _TRUE
+        elif k in (int, float):
+            try:
+                return k(text)
+            except ValueError:
+                continue
+        elif k is str:
+            return text
+    raise PolicyError(
+        f"--policy-set {key}: '{value}' is not {_type_text(options)} (policy '{policy}')"
+    )
+
+
+def _is_instance(value: Any, kind: Any) -> bool:
+    if kind is type(None):
+        return value is None
+    if kind is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if kind is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, kind)
+
+
+def _type_text(options: Iterable[Any]) -> str:
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a text"}
+    return " or ".join(names.get(k, "none") if k is not type(None) else "none" for k in options)
+
+
+def parse_policy_sets(items: Iterable[str]) -> dict[str, str]:
+    """``--policy-set KEY=VALUE`` items as a dict (a later KEY wins); a malformed item
+    raises PolicyError naming it."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise PolicyError(f"--policy-set: '{item}' is not KEY=VALUE")
+        out[key.strip()] = value
+    return out
+
+
+def policy_label(name: str, params: Mapping[str, Any] | None = None) -> str:
+    """The allocator as a trace's ``run_start`` names it: ``name``, and the parameters that
+    were set as ``name key=value ...`` (sorted), so a run without any keeps its trace."""
+    if not params:
+        return name
+    return " ".join([name, *(f"{k}={params[k]}" for k in sorted(params))])
 
 
 def best_task(decision: Decision, key: Callable[[int, Any], tuple]) -> int | None:

@@ -24,8 +24,10 @@ interrupted), and activities still running at the horizon are not counted.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from bisect import bisect_right
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -50,6 +52,7 @@ from desim.trace import (
     TaskArrived,
     TaskCarried,
 )
+from desim.view import PlantView
 
 if TYPE_CHECKING:
     from desim.metrics import RunMetrics
@@ -149,8 +152,19 @@ class Simulation(Activities, Epochs):
         self.decisions = 0
         self.arrivals_on = arrivals
         self.faults_on = faults
+        self.view = PlantView(self)  # what decisions hand allocators: reads only
         if start:
             self._start_fresh()
+
+    def use_estimates(self, estimates: Estimates) -> None:
+        """The fleet manager's model the allocators see from now on (a twin's calibration:
+        :func:`desim.twin.run_with_twin`, the live view)."""
+        self.estimates = estimates
+
+    @property
+    def now(self) -> float:
+        """The plant's clock (s): ``env.now``, which code outside desim reads through this."""
+        return self.env.now
 
     # ------------------------------------------------------------------ construction
     def _start_fresh(self) -> None:
@@ -403,6 +417,53 @@ class Simulation(Activities, Epochs):
         """Run to time ``until`` (or the horizon), answering decisions with ``policy``."""
         while (d := self.run_until_decision(until)) is not None:
             self.answer(d, policy.act(d))
+
+    @classmethod
+    def from_state(
+        cls,
+        scenario: Scenario,
+        *,
+        t: float,
+        robots: Iterable[RobotRecord],
+        waiting: Iterable[Task],
+        known: Iterable[Task] = (),
+        next_task_id: int,
+        seed: int | None = None,
+        station: StationMap | None = None,
+        estimates: Estimates | None = None,
+        recorder: Recorder | None = None,
+    ) -> Simulation:
+        """A plant at time ``t`` holding ``robots``, the ``waiting`` tasks in queue order and the
+        other ``known`` tasks (assigned or in service), not started: no processes, random
+        streams, arrivals or faults, so it costs little for a large fleet. It answers queries
+        and :meth:`build_decision` as a running plant in that state would (the fleet bus's
+        decisions, :mod:`desim.fleet.decide`); to run on from a whole state, use
+        :meth:`from_snapshot`. Every record is copied (``dataclasses.replace``, all fields),
+        so the caller's stay its own; a twin (``physical=False``) on ``estimates``."""
+        sim = cls(
+            scenario,
+            seed,
+            physical=False,
+            recorder=recorder if recorder is not None else Recorder(keep=False, digest=False),
+            station=station,
+            estimates=estimates,
+            arrivals=False,
+            faults=False,
+            _restore_at=t,
+        )
+        # a record's runtime handles belong to its own plant's processes: never copied
+        sim.robots.extend(
+            dataclasses.replace(r, process=None, wake=None, dock_request=None) for r in robots
+        )
+        for task in waiting:
+            copy = dataclasses.replace(task)
+            sim.queue.push(copy)
+            sim.tasks[copy.id] = copy
+        for task in known:
+            if task.id not in sim.tasks:
+                sim.tasks[task.id] = dataclasses.replace(task)
+        sim.next_task_id = next_task_id
+        return sim
 
     # ------------------------------------------------------------------ snapshots
     def snapshot(self) -> Snapshot:

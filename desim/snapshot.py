@@ -240,7 +240,7 @@ def restore_into(sim: Simulation, snap: Snapshot) -> None:
     from desim.rng import restore_generator
 
     validate(snap, sim)
-    sim.env._now = snap.t  # a fresh environment starts at the snapshot's instant
+    sim.env.restore_clock(snap.t)  # a fresh environment starts at the snapshot's instant
     try:
         counters = Counters(**dict(snap.counters))
     except TypeError as err:

@@ -294,7 +294,7 @@ def run_with_twin(
     """Run the physical plant to its horizon with ``policy``, its twin kept in step."""
     physical = Simulation(scenario, seed=seed, recorder=recorder)
     twin = Twin(physical, twin_policy)
-    physical.estimates = twin.estimates()
+    physical.use_estimates(twin.estimates())
     while True:
         decision = physical.run_until_decision(twin.next_event_t())
         if decision is None:
@@ -304,5 +304,5 @@ def run_with_twin(
             continue
         physical.answer(decision, policy.act(decision))
         twin.tick(on_decision=True)
-        physical.estimates = twin.estimates()  # the allocators see the calibrated model
+        physical.use_estimates(twin.estimates())  # the allocators see the calibrated model
     return physical, twin

@@ -230,6 +230,9 @@ def test_keys_follow_content_not_install_location(tmp_path):
     assert key != eval_key(scenario, "greedy", "ab" * 32, 5, "1.0")
     assert key != eval_key(scenario, "greedy", None, 5, "1.1")
     assert key != eval_key(load_scenario("tiny"), "greedy", None, 5, "1.0")
+    assert key == eval_key(scenario, "greedy", None, 5, "1.0", {})  # no parameters: same key
+    with_k = eval_key(scenario, "lookahead", None, 5, "1.0", {"k": 2})
+    assert with_k != eval_key(scenario, "lookahead", None, 5, "1.0", {"k": 3})
     # the same scenario and layout copied elsewhere (another base_dir, another file name)
     shipped = ROOT / "desim" / "data"
     text = (shipped / "scenarios" / "tiny.toml").read_text()

@@ -115,3 +115,100 @@ def test_no_module_outside_desim_reads_a_private_attribute_of_the_plant():
         for line, text in private_accesses(path.read_text(encoding="utf-8"), names)
     ]
     assert not offences, "\n".join(offences)
+
+
+#: names that hold a plant or a view of one outside desim (a decision's ``sim``, the viewer's
+#: ``plant``, a fork, the twin's plant, its records)
+PLANT_HOLDERS = {
+    "sim", "plant", "physical", "ahead", "fork", "simulation", "decision",
+}  # fmt: skip
+
+
+def _chain(node: ast.expr) -> list[str]:
+    """The names along ``a.b[c].d``'s base: ['a', 'b'] (the last attribute left out)."""
+    names: list[str] = []
+    node = node.value if isinstance(node, ast.Attribute | ast.Subscript) else node
+    while True:
+        if isinstance(node, ast.Attribute):
+            names.append(node.attr)
+            node = node.value
+        elif isinstance(node, ast.Subscript):
+            node = node.value
+        elif isinstance(node, ast.Call):
+            node = node.func
+        else:
+            if isinstance(node, ast.Name):
+                names.append(node.id)
+            return names[::-1]
+
+
+def plant_writes(source: str) -> list[tuple[int, str]]:
+    """Assignments, augmented assignments and deletions through a plant object (``sim.x = 1``,
+    ``decision.sim.robots[0].battery_wh -= 1``, ``plant.env.now = t``), and ``setattr`` on
+    one: outside desim a plant changes only through its public methods (``answer``,
+    ``add_task``, ...). ``self.sim = ...`` rebinds the caller's own attribute: not a write."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        targets: list[ast.expr] = []
+        if isinstance(node, ast.Assign):
+            targets = list(node.targets)
+        elif isinstance(node, ast.AugAssign | ast.AnnAssign):
+            targets = [node.target]
+        elif isinstance(node, ast.Delete):
+            targets = list(node.targets)
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in ("setattr", "delattr")
+            and node.args
+        ):
+            targets = [ast.Attribute(value=node.args[0], attr="?", ctx=ast.Store())]
+        for target in targets:
+            for one in target.elts if isinstance(target, ast.Tuple | ast.List) else [target]:
+                if not isinstance(one, ast.Attribute | ast.Subscript):
+                    continue
+                chain = _chain(one)
+                if chain[:1] in (["self"], ["cls"]) and len(chain) == 1:
+                    continue  # self.plant = ...: the module's own attribute
+                if PLANT_HOLDERS & set(chain):
+                    found.append((node.lineno, ast.unparse(one)))
+    return found
+
+
+def test_the_write_check_finds_what_it_looks_for():
+    code = (
+        "sim.finished = True\n"
+        "decision.sim.robots[0].battery_wh -= 1.0\n"
+        "self.plant.env.now = t\n"
+        "setattr(plant, 'seed', 3)\n"
+        "self.plant = replace(self.plant, now=t)\n"
+        "self.sim = Simulation(sc)\n"
+        "frame.t = 1\n"
+    )
+    assert [line for line, _ in plant_writes(code)] == [1, 2, 3, 4]
+
+
+def test_no_module_outside_desim_writes_to_the_plant():
+    offences = [
+        f"{path.relative_to(ROOT)}:{line}: {text}"
+        for package in OUTSIDE
+        for path in _modules(package)
+        for line, text in plant_writes(path.read_text(encoding="utf-8"))
+    ]
+    assert not offences, "\n".join(offences)
+
+
+def test_a_plant_view_cannot_be_written_to():
+    from desim.sim import Simulation
+    from tests.desim.helpers import tiny
+
+    sim = Simulation(tiny(), seed=1)
+    view = sim.view
+    with pytest.raises(AttributeError):
+        view.now = 5.0  # type: ignore[misc]
+    with pytest.raises(AttributeError):
+        view._sim = None  # type: ignore[misc]
+    with pytest.raises(TypeError):
+        view.tasks[99] = None  # type: ignore[index]
+    assert not hasattr(view, "env") and not hasattr(view, "answer")
+    assert view.now == sim.now == sim.env.now and view.robots == tuple(sim.robots)

@@ -171,7 +171,7 @@ class LiveViewer(_Viewer):
         runner.subscribe(self._draw)
 
     def _now(self) -> float:
-        return self.runner.plant.env.now
+        return self.runner.plant.now
 
     def _draw(self, frame: Frame) -> None:
         self.scene.apply(frame)
@@ -258,7 +258,7 @@ class LiveViewer(_Viewer):
 
         def done(fut) -> None:
             err = fut.exception()
-            t = self.runner.plant.env.now
+            t = self.runner.plant.now
             if not err:
                 self.panel.log.add(t, f"operator switches the allocator to {name}")
             self.panel.note_policy(
@@ -270,7 +270,7 @@ class LiveViewer(_Viewer):
     def _raise_alarm(self, point: int) -> None:
         def done(fut) -> None:
             err = fut.exception()
-            t = self.runner.plant.env.now
+            t = self.runner.plant.now
             where = self.layout.point_labels[point] if 0 <= point < len(self.layout.points) else ""
             if err:
                 text = f"error: {err}"

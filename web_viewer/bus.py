@@ -11,6 +11,7 @@ allocator are not the viewer's to change (those panel commands report that).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 from collections.abc import Callable
@@ -86,20 +87,16 @@ def frame_of_view(view: dict[str, Any], station: StationMap, levels: int) -> Fra
     return Frame(t, robots, stack_slots(tasks), (), metrics, finished)
 
 
-@dataclass
-class _Clock:
-    now: float = 0.0
-
-
-@dataclass
-class _PlantView:
-    """What the viewer reads of a plant: station, scenario, robots, horizon, clock."""
+@dataclass(frozen=True)
+class _BusPlant:
+    """What the viewer reads of a plant, as the master's twin views tell it: station,
+    scenario, robots, horizon, clock (the last view's time)."""
 
     scenario: Scenario
     station: StationMap
     robots: list
     horizon_s: float
-    env: _Clock
+    now: float = 0.0
 
 
 class BusRunner:
@@ -108,12 +105,8 @@ class BusRunner:
     def __init__(self, scenario: Scenario, url: str, *, station: StationMap | None = None):
         self.scenario = scenario
         station = station if station is not None else build_station(scenario)
-        self.plant = _PlantView(
-            scenario,
-            station,
-            list(range(scenario.robots.count)),
-            scenario.horizon.horizon_s,
-            _Clock(),
+        self.plant = _BusPlant(
+            scenario, station, list(range(scenario.robots.count)), scenario.horizon.horizon_s
         )
         self.seed = scenario.seed
         self.speed = 1.0
@@ -139,7 +132,7 @@ class BusRunner:
             self.failed = f"bad twin view: {err}"
             return
         self.failed = ""
-        self.plant.env.now = frame.t
+        self.plant = dataclasses.replace(self.plant, now=frame.t)
         self.views += 1
         self._publish_frame(frame)
 

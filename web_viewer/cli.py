@@ -21,7 +21,13 @@ from collections.abc import Sequence
 
 from desim.cli import DEFAULT_SCENARIO, CommandParser, default_policy
 from desim.errors import PolicyError, ScenarioError
-from desim.options import add_scenario_options, given_scenario_options, scenario_from_args
+from desim.options import (
+    add_policy_set_option,
+    add_scenario_options,
+    given_scenario_options,
+    policy_sets_from_args,
+    scenario_from_args,
+)
 from desim.scenario import (
     Scenario,
     builtin_names,
@@ -56,6 +62,7 @@ def _parser() -> argparse.ArgumentParser:
         "with --trace: the trace's)",
     )
     p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
+    add_policy_set_option(p)
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
     p.add_argument("--speed", type=float, default=60.0, help="simulated seconds per wall second")
     p.add_argument(
@@ -177,7 +184,12 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     seed = scenario.seed if args.seed is None else args.seed
     scenario = live_link(scenario, args.sync_s, args.sync_loss, args.sync_latency_s)
     runner = LiveRunner(
-        scenario, policy, seed, speed=args.speed, ghost_threshold_m=args.ghost_threshold
+        scenario,
+        policy,
+        seed,
+        speed=args.speed,
+        ghost_threshold_m=args.ghost_threshold,
+        policy_params=policy_sets_from_args(args),
     )
     return LiveViewer(runner, args.host, args.port, token=_token(args), save_dir=args.save_dir)
 

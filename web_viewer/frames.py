@@ -16,14 +16,13 @@ in a trace, so a replayed frame has no ghosts.
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 from dataclasses import dataclass
 
 from desim.metrics import RunMetrics
 from desim.records import Status, TaskState
-from desim.sim import Simulation
+from desim.view import PlantView
 from planning import Path
 
 __all__ = [
@@ -273,7 +272,7 @@ class PathCache:
 
 
 def robot_frames(
-    sim: Simulation, paths: PathCache | None = None, eta: bool = False
+    sim: PlantView, paths: PathCache | None = None, eta: bool = False
 ) -> tuple[RobotFrame, ...]:
     """The robots of a running plant (or twin) at its current time; with ``eta``, when each
     will next be free (:meth:`desim.sim.Simulation.robot_free_at`)."""
@@ -296,9 +295,9 @@ def robot_frames(
     return tuple(out)
 
 
-def task_frames(sim: Simulation) -> tuple[TaskFrame, ...]:
+def task_frames(sim: PlantView) -> tuple[TaskFrame, ...]:
     """The open tasks of a running plant, by id, stacked per point."""
-    now = sim.env.now
+    now = sim.now
     grid = sim.station.grid
     points = sim.station.points
     stacked: dict[int, int] = {}
@@ -320,8 +319,8 @@ def task_frames(sim: Simulation) -> tuple[TaskFrame, ...]:
 
 
 def live_frame(
-    plant: Simulation,
-    twin: Simulation | None = None,
+    plant: PlantView,
+    twin: PlantView | None = None,
     ghost_threshold_m: float = 0.5,
     metrics: RunMetrics | None = None,
     paths: PathCache | None = None,
@@ -335,12 +334,9 @@ def live_frame(
         ghosts = ghosts_beyond(robots, robot_frames(twin), ghost_threshold_m)
     view = None
     if metrics is not None:
-        # a copy: reading D must not close the plant's slots
-        deficit = copy.copy(plant.deficit).value(plant.env.now)
-        view = metrics_view(
-            metrics, plant.env.now, plant.queue.lengths(), len(plant.tasks), deficit
-        )
-    return Frame(plant.env.now, robots, task_frames(plant), ghosts, view, plant.finished)
+        deficit = plant.deficit_now()  # D read without closing the plant's slots
+        view = metrics_view(metrics, plant.now, plant.queue.lengths(), len(plant.tasks), deficit)
+    return Frame(plant.now, robots, task_frames(plant), ghosts, view, plant.finished)
 
 
 def metrics_view(

@@ -21,12 +21,12 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from typing import Any
 
 from desim.metrics import MetricsFold
-from desim.policy import Policy, make_policy
+from desim.policy import Policy, make_policy, policy_changes, policy_label
 from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.station import StationMap
@@ -70,7 +70,9 @@ class LiveRunner:
     robot's twin is drawn when it believes the robot more than this far off. ``keep_trace``:
     keep the run's records in memory (what "save trace" writes; a few hundred bytes a record).
     ``min_idle``: the share of each frame period the plant's thread sleeps even when it falls
-    behind, so that the web server's thread is served."""
+    behind, so that the web server's thread is served. ``policy_params``: parameters of
+    ``policy_name`` changed from its defaults (``--policy-set``; kept while that allocator
+    runs, not given to another one switched to)."""
 
     def __init__(
         self,
@@ -85,10 +87,13 @@ class LiveRunner:
         recorder: Recorder | None = None,
         keep_trace: bool = True,
         min_idle: float = 0.2,
+        policy_params: Mapping[str, Any] | None = None,
     ):
         self.scenario = scenario
         self.seed = seed
         self.policy_name = policy_name
+        # PolicyError on an unknown name or parameter, before anything else
+        self._policy_params = (policy_name, policy_changes(policy_name, policy_params or {}))
         self.keep_trace = keep_trace
         self._make_policy(policy_name)  # PolicyError on an unknown name, before anything else
         self._station = station
@@ -124,7 +129,9 @@ class LiveRunner:
         self.fold = MetricsFold()
         if recorder is None:
             # kept (not streamed): "save trace" writes it; run_end gets its digest at the end
-            recorder = Recorder(keep=self.keep_trace, digest=False, allocator=self.policy_name)
+            name = self.policy_name
+            label = policy_label(name, self._params_of(name))
+            recorder = Recorder(keep=self.keep_trace, digest=False, allocator=label)
         self.recorder = recorder
         self.recorder.listen(self.fold.feed)
         for fn in self._listeners:
@@ -134,14 +141,18 @@ class LiveRunner:
         )
         self._station = self.plant.station
         self.twin = Twin(self.plant, twin_policy)
-        self.plant.estimates = self.twin.estimates()
+        self.plant.use_estimates(self.twin.estimates())
         self.history = MetricsHistory(every_s=max(scenario.horizon.horizon_s / 500.0, 5.0))
         self._paths = PathCache()
         self.gauge.reset()
         self._reanchor = True
 
+    def _params_of(self, name: str) -> dict[str, Any]:
+        owner, params = self._policy_params
+        return params if name == owner else {}
+
     def _make_policy(self, name: str) -> Policy:
-        policy = make_policy(name, self.scenario)
+        policy = make_policy(name, self.scenario, **self._params_of(name))
         policy.reset(self.seed)
         return policy
 
@@ -159,24 +170,24 @@ class LiveRunner:
             if decision is None:
                 if plant.finished:
                     return True
-                if stop is not None and plant.env.now >= stop:
+                if stop is not None and plant.now >= stop:
                     twin.tick()
                     continue
                 return True  # reached ``until``
             plant.answer(decision, self.policy.act(decision))
             twin.tick(on_decision=True)
-            plant.estimates = twin.estimates()
+            plant.use_estimates(twin.estimates())
             if deadline is not None and time.perf_counter() > deadline:
                 return False
         return True
 
     def frame(self) -> Frame:
         """The frame of the plant now (the twin brought to the plant's time first)."""
-        now = self.plant.env.now
+        now = self.plant.now
         self.twin.predict_to(now)
         return live_frame(
-            self.plant,
-            self.twin.sim,
+            self.plant.view,
+            self.twin.sim.view,
             self.ghost_threshold_m,
             metrics=self.fold.result(end_t=now),
             paths=self._paths,
@@ -323,7 +334,7 @@ class LiveRunner:
     def _loop(self) -> None:
         frames = self.frame_hz > 0  # 0: no frames at all (the benchmark's bare plant)
         period = 1.0 / self.frame_hz if frames else 0.05
-        self._anchor = (time.perf_counter(), self.plant.env.now)
+        self._anchor = (time.perf_counter(), self.plant.now)
         next_frame = time.perf_counter()
         while not self._stop.is_set():
             try:
@@ -346,10 +357,10 @@ class LiveRunner:
         """One slice of plant towards where the wall clock says it should be."""
         wall = time.perf_counter()
         if self._reanchor:
-            self._anchor, self._reanchor = (wall, self.plant.env.now), False
+            self._anchor, self._reanchor = (wall, self.plant.now), False
         if self.paused or self.plant.finished:
             return
-        now = self.plant.env.now
+        now = self.plant.now
         if math.isinf(self.speed):
             target = now + self.unthrottled_slice_s
         else:
@@ -365,4 +376,4 @@ class LiveRunner:
         # either: stop after the decision that overruns this frame's time, and let the clock
         # fall behind rather than owe the lost time
         if target > now and not self.step_to(target, deadline=wall + period):
-            self._anchor = (time.perf_counter(), self.plant.env.now)
+            self._anchor = (time.perf_counter(), self.plant.now)

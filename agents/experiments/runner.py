@@ -176,22 +176,23 @@ def eval_key(
     checkpoint_sha256: str | None,
     seed: int,
     software: str,
+    policy_params: dict[str, Any] | None = None,
 ) -> str:
     """The content key of one evaluation job (``scenario`` may be its
-    :func:`scenario_identity`, computed once per setting)."""
+    :func:`scenario_identity`, computed once per setting; ``policy_params``: the allocator's
+    parameters, part of the key when it has any)."""
     identity = scenario if isinstance(scenario, dict) else scenario_identity(scenario)
-    return sha256_text(
-        canonical_json(
-            {
-                "job": "eval",
-                **identity,
-                "allocator": allocator,
-                "checkpoint_sha256": checkpoint_sha256,
-                "seed": seed,
-                "gastwin": software,
-            }
-        )
-    )
+    job = {
+        "job": "eval",
+        **identity,
+        "allocator": allocator,
+        "checkpoint_sha256": checkpoint_sha256,
+        "seed": seed,
+        "gastwin": software,
+    }
+    if policy_params:
+        job["policy_params"] = policy_params
+    return sha256_text(canonical_json(job))
 
 
 def train_key(
@@ -577,7 +578,12 @@ def _eval_plan(
                 shipped[(entry.setting, entry.allocator)] = (path.name, file_sha256(path))
             checkpoint_sha = shipped[(entry.setting, entry.allocator)][1]
         key = eval_key(
-            identities[entry.setting], entry.allocator, checkpoint_sha, entry.seed, software
+            identities[entry.setting],
+            entry.allocator,
+            checkpoint_sha,
+            entry.seed,
+            software,
+            _allocator_params(entry.allocator),
         )
         keys.append(key)
         if key not in payloads:
@@ -593,6 +599,15 @@ def _eval_plan(
                 "_cost": COST_HINT.get(entry.allocator, 1.0) * scenario.horizon.horizon_slots,
             }
     return keys, payloads, shipped
+
+
+def _allocator_params(name: str) -> dict[str, Any]:
+    """The parameters (defaults) the registry gives allocator ``name`` (empty: none)."""
+    import agents.registry  # noqa: F401 - registers every allocator of agents
+    from desim.policy import available_policies
+
+    info = available_policies().get(name)
+    return info.parameters() if info is not None else {}
 
 
 def _resolve_settings(

@@ -23,7 +23,13 @@ from desim.fleet.common import SimClock
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
-from desim.options import CommandParser, add_scenario_options, scenario_from_args
+from desim.options import (
+    CommandParser,
+    add_policy_set_option,
+    add_scenario_options,
+    policy_sets_from_args,
+    scenario_from_args,
+)
 from desim.policy import make_policy
 from desim.station import build_station
 
@@ -65,6 +71,7 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument(
             "--policy", default=None, help="allocator (default: the scenario's policy field)"
         )
+        add_policy_set_option(sp)
         sp.add_argument("--json", action="store_true", help="print the summary as JSON")
         sp.add_argument(
             "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
@@ -124,7 +131,7 @@ def _scenario(args):
 
 
 def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
-    policy = make_policy(args.policy or sc.policy, sc)
+    policy = make_policy(args.policy or sc.policy, sc, **policy_sets_from_args(args))
     policy.reset(seed)
     core = MasterCore(sc, policy, seed, _clock(args), station=station, stale_s=args.stale_s)
     return MasterNode(core, addr)

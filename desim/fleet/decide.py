@@ -15,11 +15,10 @@ import math
 from typing import TYPE_CHECKING
 
 from desim.decision import Decision
-from desim.records import RobotRecord, Status, Task
+from desim.records import RobotRecord, Status
 from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.station import StationMap
-from desim.trace import Recorder
 
 if TYPE_CHECKING:
     from desim.fleet.master import AgvTwin, MasterCore
@@ -36,72 +35,45 @@ class DecisionBoard:
     def plant(self, master: MasterCore) -> Simulation:
         """A plant at the master's time holding the fleet's state (built without starting it:
         no RNG streams, no processes, so one costs little even for a large fleet)."""
-        sim = Simulation(
+        return Simulation.from_state(
             self.scenario,
-            self.seed,
-            physical=False,
-            recorder=Recorder(keep=False, digest=False),
+            t=master.now,
+            robots=[self._robot(master, agv) for agv in master.agvs],
+            waiting=master.queue.ordered(),
+            known=master.tasks.values(),
+            next_task_id=master.next_task_id,
+            seed=self.seed,
             station=self.station,
             estimates=master.calibrator.estimates(),
-            _restore_at=master.now,  # unstarted, at the master's time (desim-internal)
-            arrivals=False,
-            faults=False,
         )
+
+    def _robot(self, master: MasterCore, agv: AgvTwin) -> RobotRecord:
+        """The robot record of ``agv`` as the master's twin predicts it now."""
         grid = self.station.grid
         docks = self.station.docks
-        for agv in master.agvs:
-            if agv.seen and math.isfinite(agv.x):
-                x, y = master.predict_xy(agv, master.now)
-                battery = master.predict_battery(agv, master.now)
-            else:  # not heard of yet: where the plant would start it
-                x, y = grid.cell_center_xy(docks[agv.index % len(docks)])
-                battery = (
-                    self.scenario.robots.battery_wh * self.scenario.robots.initial_battery_frac
-                )
-            cell = grid.cell_at_xy(x, y)
-            cx, cy = grid.cell_center_xy(cell)
-            if math.hypot(x - cx, y - cy) <= 1e-9:
-                x, y = cx, cy
-            r = RobotRecord(agv.index, Status.IDLE, x, y, cell, battery, since_t=master.now)
-            r.hold_until_t = agv.hold_until_t
-            if master.is_free(agv):
-                r.status = Status.IDLE
-            elif agv.fault or agv.fatal:
-                r.status = Status.FAILED
-            elif agv.order_kind == "task" and agv.task is not None:
-                r.status = Status.TRAVELLING
-                r.task = agv.task
-            else:
-                r.status = Status.TO_DOCK if agv.order_kind == "charge" else Status.FAILED
-            sim.robots.append(r)
-        for task in master.queue.ordered():
-            copy = _copy(task)
-            sim.queue.push(copy)
-            sim.tasks[copy.id] = copy
-        for task in master.tasks.values():
-            if task.id not in sim.tasks:
-                sim.tasks[task.id] = _copy(task)
-        sim.next_task_id = master.next_task_id
-        return sim
+        if agv.seen and math.isfinite(agv.x):
+            x, y = master.predict_xy(agv, master.now)
+            battery = master.predict_battery(agv, master.now)
+        else:  # not heard of yet: where the plant would start it
+            x, y = grid.cell_center_xy(docks[agv.index % len(docks)])
+            battery = self.scenario.robots.battery_wh * self.scenario.robots.initial_battery_frac
+        cell = grid.cell_at_xy(x, y)
+        cx, cy = grid.cell_center_xy(cell)
+        if math.hypot(x - cx, y - cy) <= 1e-9:
+            x, y = cx, cy
+        r = RobotRecord(agv.index, Status.IDLE, x, y, cell, battery, since_t=master.now)
+        r.hold_until_t = agv.hold_until_t
+        if master.is_free(agv):
+            r.status = Status.IDLE
+        elif agv.fault or agv.fatal:
+            r.status = Status.FAILED
+        elif agv.order_kind == "task" and agv.task is not None:
+            r.status = Status.TRAVELLING
+            r.task = agv.task
+        else:
+            r.status = Status.TO_DOCK if agv.order_kind == "charge" else Status.FAILED
+        return r
 
     def decision(self, master: MasterCore, agv: AgvTwin, preemptive: bool = False) -> Decision:
         sim = self.plant(master)
         return sim.build_decision(sim.robots[agv.index], preemptive=preemptive)
-
-
-def _copy(task: Task) -> Task:
-    return Task(
-        task.id,
-        task.point,
-        task.kind,
-        task.priority,
-        task.arrival_t,
-        task.service_s,
-        task.inspect_wh,
-        task.deadline_t,
-        task.emergent,
-        task.remaining_s,
-        task.state,
-        task.robot,
-        task.start_t,
-    )

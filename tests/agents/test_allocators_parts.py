@@ -142,7 +142,7 @@ def test_busy_robots_start_where_and_when_they_will_be_free():
         p = build_problem(d, tables, 24)
         for r in sim.robots:
             if r.status.value == "inspecting":
-                assert p.free_s[r.id] == pytest.approx(r.service_end_t - sim.env.now)
+                assert p.free_s[r.id] == pytest.approx(r.service_end_t - sim.now)
                 task = sim.tasks[r.task]
                 assert (p.start_m[r.id] == tables.point_m[task.point, p.points]).all()
                 checked += 1
@@ -192,5 +192,5 @@ def test_ly_scores_all_actions_over_one_interval(tmp_path):
     rewards = ly.rewards(d, d.valid_actions())
     assert set(rewards) == set(d.valid_actions())
     assert all(math.isfinite(r) for r in rewards.values())
-    ends = {ly._run(d, a, d.t + 300.0, True)[0].env.now for a in d.valid_actions()}
+    ends = {ly._run(d, a, d.t + 300.0, True)[0].now for a in d.valid_actions()}
     assert len(ends) > 1  # own intervals differ; the scores above use the earliest for all

@@ -93,7 +93,7 @@ def test_twin_plant_from_a_physical_snapshot():
     twin = phys.twin_env()
     obs, info = twin.reset(seed=9, options={"snapshot": phys.snapshot()})
     assert twin.sim is not None and not twin.sim.physical
-    assert twin.sim.env.now == phys.sim.env.now
+    assert twin.sim.now == phys.sim.now
     assert np.array_equal(info["action_mask"], phys.action_masks())
     assert obs.shape == (observation_size(phys.scenario),)
 

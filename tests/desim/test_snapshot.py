@@ -143,3 +143,34 @@ def test_inconsistent_snapshots_are_refused():
         Simulation.from_snapshot(twice, sc)
     with pytest.raises(SnapshotError, match="snapshot field .scenario.: missing"):
         from_dict({"t": 1.0})
+
+
+def test_from_state_copies_every_field_of_the_records_a_new_task_field_too():
+    """``Simulation.from_state`` copies records with ``dataclasses.replace``: every field, and
+    a field a subclass of Task adds survives (a copy by position would drop it)."""
+    from desim.records import Task, TaskState
+
+    @dataclasses.dataclass(slots=True)
+    class TaggedTask(Task):
+        tag: str = "untagged"
+
+    sc = tiny()
+    plant = Simulation(sc, seed=1)
+    robot = dataclasses.replace(plant.robots[0], status=Status.TRAVELLING, task=7, since_t=50.0)
+    waiting = TaggedTask(3, 1, "visual", 2, 40.0, 30.0, 1.5, None, False, 30.0, tag="from the bus")
+    busy = TaggedTask(
+        7, 2, "visual", 1, 10.0, 20.0, 1.0, 300.0, True, 5.0, TaskState.IN_SERVICE, 0, 45.0
+    )
+    sim = Simulation.from_state(
+        sc, t=60.0, robots=[robot], waiting=[waiting], known=[waiting, busy], next_task_id=8
+    )
+    assert sim.env.now == 60.0 and sim.next_task_id == 8 and not sim.rng
+    assert [t.id for t in sim.queue.ordered()] == [3] and sorted(sim.tasks) == [3, 7]
+    for original in (waiting, busy):
+        copy = sim.tasks[original.id]
+        assert copy is not original and type(copy) is TaggedTask
+        assert dataclasses.astuple(copy) == dataclasses.astuple(original)
+    assert sim.tasks[3].tag == "from the bus"
+    assert sim.robots[0] is not robot and sim.robots[0] == robot
+    decision = sim.build_decision(sim.robots[0])  # answers as a plant in that state would
+    assert decision.t == 60.0

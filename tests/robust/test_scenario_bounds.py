@@ -168,5 +168,5 @@ def test_the_twin_jumps_over_sync_periods_of_a_long_gap():
     twin = Twin(physical, policy)
     physical.run_until_decision(until=1000.25)  # nothing happens: one gap of 1000 periods
     twin.tick()
-    assert physical.env.now < twin.next_sync_t <= physical.env.now + 1.0
+    assert physical.now < twin.next_sync_t <= physical.now + 1.0
     assert twin.next_sync_t == pytest.approx(1001.0)

@@ -219,7 +219,7 @@ def test_live_view_renders_moves_takes_alarms_and_serves_late_browsers(tmp_path)
         runner.set_paused(False)
         (tmp_path / "viewer.png").write_bytes(png)
         assert Image.open(tmp_path / "viewer.png").size[0] >= 1000
-        assert runner.running and runner.plant.env.now > 0
+        assert runner.running and runner.plant.now > 0
     finally:
         browser.close()
         viewer.stop()

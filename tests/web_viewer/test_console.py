@@ -272,7 +272,7 @@ def test_a_restart_runs_the_same_seed_again_with_the_allocator_now_chosen():
     future = runner.restart()
     runner.drain()
     assert future.result(timeout=0) == 1 and restarted == [1]
-    assert runner.plant.env.now == 0.0 and not runner.plant.finished
+    assert runner.plant.now == 0.0 and not runner.plant.finished
     runner.step_to(runner.plant.horizon_s)
     assert [type(e).__name__ for e in runner.trace_events] == first  # same seed, same run
     # the listener carried over to the new recorder: it saw the whole second run

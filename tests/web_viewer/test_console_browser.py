@@ -310,7 +310,7 @@ def test_live_console_fleet_legend_alarms_log_speed_twin_summary_and_late_join(t
             shot = _shot(page, tmp_path, "readme", scroll_to="gastwin")
             # a small PNG for the repository: 256 colours
             Image.open(shot).convert("RGB").quantize(256).save(ROOT / target, optimize=True)
-        assert runner.running and math.isfinite(runner.plant.env.now)
+        assert runner.running and math.isfinite(runner.plant.now)
     finally:
         viewer.stop()
 

@@ -85,18 +85,18 @@ def test_the_thread_runs_in_scaled_real_time_pauses_and_changes_speed_without_br
     runner.start()
     try:
         time.sleep(1.0)
-        t1 = runner.plant.env.now
+        t1 = runner.plant.now
         assert 100.0 < t1 < 320.0  # 200 sim s per wall s, give or take start-up
         assert 10 <= len(frames) <= 30  # about 20 frames a second
         runner.set_paused(True).result(timeout=5)
-        paused_at = runner.plant.env.now
+        paused_at = runner.plant.now
         time.sleep(0.4)
-        assert runner.plant.env.now == paused_at
+        assert runner.plant.now == paused_at
         assert len(frames) > 0 and frames[-1].t == paused_at
         runner.set_speed(1000.0).result(timeout=5)
         runner.set_paused(False).result(timeout=5)
         time.sleep(0.5)
-        assert runner.plant.env.now - paused_at > 250.0
+        assert runner.plant.now - paused_at > 250.0
     finally:
         runner.stop()
     assert not runner.running

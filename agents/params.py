@@ -1,0 +1,192 @@
+"""The parameters of the searching allocators as data: one frozen dataclass per allocator.
+
+Each allocator's constructor takes these fields as keyword arguments, with these defaults
+(the constructors read them from here, so there is one source). The registry
+(:mod:`agents.registry`) names each allocator with its parameters' defaults, so
+``python -m desim.scenario --list --json`` shows them and ``--policy-set KEY=VALUE`` changes
+one, checked here, without importing the allocator (nor torch, nor OR-Tools). Searches take
+iteration budgets, never wall-clock ones, so results repeat (docs/ARCHITECTURE.md habit 11).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = [
+    "AntColonyParams",
+    "AuctionParams",
+    "GeneticParams",
+    "LookaheadParams",
+    "LyapunovParams",
+    "MatchingParams",
+    "RoutingParams",
+    "SwarmParams",
+]
+
+#: the battery fraction under which the work-conserving mask lets an idle robot charge
+CHARGE_BELOW_FRAC = 0.8
+
+
+def _at_least(name: str, value: float, low: float) -> None:
+    if value < low:
+        raise ValueError(f"{name}: {value} must be at least {low:g}")
+
+
+def _fraction(name: str, value: float | None, *, optional: bool = False) -> None:
+    if value is None and optional:
+        return
+    if value is None or not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name}: {value} must be within [0, 1]")
+
+
+@dataclass(frozen=True)
+class RoutingParams:
+    """Rolling-horizon VRP (``routing``): OR-Tools' guided local search, stopped after
+    ``solution_limit`` solutions (and ``branch_limit`` branches of the first one)."""
+
+    solution_limit: int = 60
+    deadline_weight: float = 100.0  # Wh-equivalent per minute an alarm is predicted late
+    task_factor: int = 3  # tasks planned: task_factor x tasks.candidates
+    branch_limit: int = 5_000
+
+    def __post_init__(self) -> None:
+        _at_least("solution_limit", self.solution_limit, 1)
+        _at_least("deadline_weight", self.deadline_weight, 0)
+        _at_least("task_factor", self.task_factor, 1)
+        _at_least("branch_limit", self.branch_limit, 1)
+
+
+@dataclass(frozen=True)
+class SwarmParams:
+    """Random-key particle swarm over the fleet plan (``pso``)."""
+
+    particles: int = 20
+    iterations: int = 25
+    inertia: float = 0.7
+    c_personal: float = 1.5
+    c_social: float = 1.5
+    v_max: float = 0.3
+    task_factor: int = 3
+
+    def __post_init__(self) -> None:
+        _at_least("particles", self.particles, 1)
+        _at_least("iterations", self.iterations, 0)
+        for name in ("inertia", "c_personal", "c_social"):
+            _at_least(name, getattr(self, name), 0)
+        _at_least("v_max", self.v_max, 0)
+        _at_least("task_factor", self.task_factor, 1)
+
+
+@dataclass(frozen=True)
+class GeneticParams:
+    """Genetic algorithm over the fleet plan (``ga``)."""
+
+    population: int = 20
+    generations: int = 25
+    crossover: float = 0.9
+    mutation: float = 0.3
+    elite: int = 2
+    task_factor: int = 3
+
+    def __post_init__(self) -> None:
+        _at_least("population", self.population, 2)
+        _at_least("generations", self.generations, 0)
+        _fraction("crossover", self.crossover)
+        _fraction("mutation", self.mutation)
+        _at_least("elite", self.elite, 0)
+        if self.elite >= self.population:
+            raise ValueError(f"elite: {self.elite} must be below population {self.population}")
+        _at_least("task_factor", self.task_factor, 1)
+
+
+@dataclass(frozen=True)
+class AntColonyParams:
+    """Ant colony over the fleet plan (``aco``)."""
+
+    ants: int = 10
+    iterations: int = 10
+    alpha: float = 1.0
+    beta: float = 2.0
+    evaporation: float = 0.2
+    tau_min: float = 0.05
+    tau_max: float = 5.0
+    task_factor: int = 3
+
+    def __post_init__(self) -> None:
+        _at_least("ants", self.ants, 1)
+        _at_least("iterations", self.iterations, 0)
+        _at_least("alpha", self.alpha, 0)
+        _at_least("beta", self.beta, 0)
+        _fraction("evaporation", self.evaporation)
+        if not 0 < self.tau_min <= self.tau_max:
+            raise ValueError(f"tau_min, tau_max: need 0 < {self.tau_min} <= {self.tau_max}")
+        _at_least("task_factor", self.task_factor, 1)
+
+
+@dataclass(frozen=True)
+class AuctionParams:
+    """Sequential single-item auction (``auction``)."""
+
+    prefer_idle: bool = True
+    insertion: str = "best"  # "best": cheapest position in the plan; "end": append only
+    max_tasks: int | None = None  # tasks auctioned (None: tasks.candidates)
+
+    def __post_init__(self) -> None:
+        if self.insertion not in ("best", "end"):
+            raise ValueError(f"insertion: '{self.insertion}' is not 'best' or 'end'")
+        if self.max_tasks is not None:
+            _at_least("max_tasks", self.max_tasks, 1)
+
+
+@dataclass(frozen=True)
+class MatchingParams:
+    """Min-cost matching of free robots to tasks (``matching``)."""
+
+    priority_offset_s: float = 1800.0  # seconds of cost taken off per priority level
+    max_tasks: int | None = None  # tasks matched (None: 3 x tasks.candidates)
+
+    def __post_init__(self) -> None:
+        _at_least("priority_offset_s", self.priority_offset_s, 0)
+        if self.max_tasks is not None:
+            _at_least("max_tasks", self.max_tasks, 1)
+
+
+@dataclass(frozen=True)
+class LyapunovParams:
+    """One-step drift-plus-penalty minimisation on forks (``ly``)."""
+
+    lookahead_s: float = 300.0
+    until_decision: bool = True
+    base: str = "greedy"  # the allocator that runs the forks on
+    count_running: bool = True
+    common_interval: bool = True
+    work_conserving: bool = True
+    charge_below_frac: float | None = CHARGE_BELOW_FRAC
+
+    def __post_init__(self) -> None:
+        if self.lookahead_s <= 0:
+            raise ValueError(f"lookahead_s: {self.lookahead_s} must be positive")
+        _fraction("charge_below_frac", self.charge_below_frac, optional=True)
+
+
+@dataclass(frozen=True)
+class LookaheadParams:
+    """Decision-time look-ahead over a base allocator (``lookahead``, ``dtppo-lookahead``):
+    the base's top ``k`` actions (and the nearest task with ``nearest``) scored by
+    ``horizon_s`` rollouts of ``rollout`` (the base when empty) in ``samples`` futures."""
+
+    base: str = "greedy"
+    rollout: str | None = None
+    k: int = 2
+    horizon_s: float = 600.0
+    samples: int = 3
+    nearest: bool = False
+    work_conserving: bool = True
+    charge_below_frac: float | None = CHARGE_BELOW_FRAC
+
+    def __post_init__(self) -> None:
+        _at_least("k", self.k, 1)
+        _at_least("samples", self.samples, 0)
+        if self.horizon_s <= 0:
+            raise ValueError(f"horizon_s: {self.horizon_s} must be positive")
+        _fraction("charge_below_frac", self.charge_below_frac, optional=True)
