@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from desim.atomic import replacing
+from desim.fold import BusyTime, TraceFold
 from desim.trace import (
     Assigned,
     ChargeEnd,
@@ -77,7 +78,7 @@ ROBOT_FIELDS = (
 )
 
 
-class RunTables:
+class RunTables(TraceFold):
     """Folds a run's records into its task and robot tables (feed every record in order)."""
 
     def __init__(self) -> None:
@@ -86,7 +87,7 @@ class RunTables:
         self.last_t = 0.0
         self.tasks: dict[int, dict[str, Any]] = {}
         self.robots: dict[int, dict[str, Any]] = {}
-        self._busy_since: dict[int, float] = {}
+        self.busy = BusyTime()  # the rule of the utilization metric
 
     def _robot(self, robot: int) -> dict[str, Any]:
         if robot not in self.robots:
@@ -108,72 +109,97 @@ class RunTables:
         self.tasks[task] = row
         return row
 
-    def feed(self, ev: TraceEvent) -> None:  # noqa: C901 - one branch per record kind reads best
+    def feed(self, ev: TraceEvent) -> None:
+        """Fold one record in (its ``on_<kind>`` handler, :class:`desim.fold.TraceFold`)."""
         self.last_t = max(self.last_t, ev.t)
-        if isinstance(ev, LegStart | InspectStart | ChargeStart):
-            self._busy_since[ev.robot] = ev.t
-        elif isinstance(ev, LegEnd | InspectEnd | ChargeEnd):
-            # the same rule as the utilization metric: an activity already running when a
-            # resumed run started counts from that start
-            start = self.start.t if self.start is not None else ev.t
-            self._robot(ev.robot)["busy_s"] += ev.t - self._busy_since.pop(ev.robot, start)
-        if isinstance(ev, RunStart):
-            self.start = ev
-            for r in range(ev.robots):
-                self._robot(r)
-        elif isinstance(ev, TaskArrived):
-            self._task(
-                ev.task,
-                point=ev.point,
-                kind=ev.task_kind,
-                priority=ev.priority,
-                emergent=ev.emergent,
-                arrival_s=ev.t,
-                deadline_s=ev.deadline_t,
-            )
-        elif isinstance(ev, TaskCarried):  # open at the snapshot a resumed run started from
-            row = self._task(
-                ev.task,
-                priority=ev.priority,
-                emergent=ev.emergent,
-                arrival_s=ev.arrival_t,
-                deadline_s=ev.deadline_t,
-                start_s=ev.start_t,
-            )
-            if ev.start_t is not None:
-                row["outcome"] = "in_service"
-        elif isinstance(ev, Assigned):
-            self.tasks[ev.task]["robot"] = ev.robot
-        elif isinstance(ev, InspectStart):
-            row = self.tasks[ev.task]
-            row["robot"] = ev.robot
+        super().feed(ev)
+
+    def _start_busy(self, ev: LegStart | InspectStart | ChargeStart) -> None:
+        self.busy.start(ev.robot, ev.t)
+
+    def _end_busy(self, ev: LegEnd | InspectEnd | ChargeEnd) -> None:
+        start = self.start.t if self.start is not None else None
+        self._robot(ev.robot)["busy_s"] += self.busy.end(ev.robot, ev.t, start)
+
+    def on_run_start(self, ev: RunStart) -> None:
+        self.start = ev
+        for r in range(ev.robots):
+            self._robot(r)
+
+    def on_task_arrived(self, ev: TaskArrived) -> None:
+        self._task(
+            ev.task,
+            point=ev.point,
+            kind=ev.task_kind,
+            priority=ev.priority,
+            emergent=ev.emergent,
+            arrival_s=ev.t,
+            deadline_s=ev.deadline_t,
+        )
+
+    def on_task_carried(self, ev: TaskCarried) -> None:
+        """Open at the snapshot a resumed run started from."""
+        row = self._task(
+            ev.task,
+            priority=ev.priority,
+            emergent=ev.emergent,
+            arrival_s=ev.arrival_t,
+            deadline_s=ev.deadline_t,
+            start_s=ev.start_t,
+        )
+        if ev.start_t is not None:
             row["outcome"] = "in_service"
-            if row["start_s"] is None:
-                row["start_s"] = ev.t
-        elif isinstance(ev, InspectEnd):
-            self._robot(ev.robot)["energy_wh"] += ev.energy_wh
-            if ev.completed:
-                row = self.tasks[ev.task]
-                row.update(end_s=ev.t, robot=ev.robot, outcome="completed")
-                self._robot(ev.robot)["tasks_completed"] += 1
-        elif isinstance(ev, Preempted):
-            self.tasks[ev.task]["preemptions"] += 1
-        elif isinstance(ev, LegEnd):
-            robot = self._robot(ev.robot)
-            robot["energy_wh"] += ev.energy_wh
-            robot["distance_m"] += ev.distance_m
-        elif isinstance(ev, IdleEnd):
-            self._robot(ev.robot)["energy_wh"] += ev.energy_wh
-        elif isinstance(ev, ChargeStart):
-            self._robot(ev.robot)["charges"] += 1
-        elif isinstance(ev, ChargeEnd):
-            self._robot(ev.robot)["charged_wh"] += ev.energy_in_wh
-        elif isinstance(ev, Fault):
-            self._robot(ev.robot)["faults"] += 1
-        elif isinstance(ev, Dropped):
-            self.tasks[ev.task].update(end_s=ev.t, outcome="dropped")
-        elif isinstance(ev, RunEnd):
-            self.end_t = ev.t
+
+    def on_assigned(self, ev: Assigned) -> None:
+        self.tasks[ev.task]["robot"] = ev.robot
+
+    def on_leg_start(self, ev: LegStart) -> None:
+        self._start_busy(ev)
+
+    def on_inspect_start(self, ev: InspectStart) -> None:
+        self._start_busy(ev)
+        row = self.tasks[ev.task]
+        row["robot"] = ev.robot
+        row["outcome"] = "in_service"
+        if row["start_s"] is None:
+            row["start_s"] = ev.t
+
+    def on_inspect_end(self, ev: InspectEnd) -> None:
+        self._end_busy(ev)
+        self._robot(ev.robot)["energy_wh"] += ev.energy_wh
+        if ev.completed:
+            row = self.tasks[ev.task]
+            row.update(end_s=ev.t, robot=ev.robot, outcome="completed")
+            self._robot(ev.robot)["tasks_completed"] += 1
+
+    def on_preempted(self, ev: Preempted) -> None:
+        self.tasks[ev.task]["preemptions"] += 1
+
+    def on_leg_end(self, ev: LegEnd) -> None:
+        self._end_busy(ev)
+        robot = self._robot(ev.robot)
+        robot["energy_wh"] += ev.energy_wh
+        robot["distance_m"] += ev.distance_m
+
+    def on_idle_end(self, ev: IdleEnd) -> None:
+        self._robot(ev.robot)["energy_wh"] += ev.energy_wh
+
+    def on_charge_start(self, ev: ChargeStart) -> None:
+        self._start_busy(ev)
+        self._robot(ev.robot)["charges"] += 1
+
+    def on_charge_end(self, ev: ChargeEnd) -> None:
+        self._end_busy(ev)
+        self._robot(ev.robot)["charged_wh"] += ev.energy_in_wh
+
+    def on_fault(self, ev: Fault) -> None:
+        self._robot(ev.robot)["faults"] += 1
+
+    def on_dropped(self, ev: Dropped) -> None:
+        self.tasks[ev.task].update(end_s=ev.t, outcome="dropped")
+
+    def on_run_end(self, ev: RunEnd) -> None:
+        self.end_t = ev.t
 
     def task_rows(self) -> list[dict[str, Any]]:
         """One row per task, by task id."""

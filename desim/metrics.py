@@ -8,10 +8,11 @@ it. Times in the result are minutes where the name says ``_min``, energies Wh, l
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from desim.fold import BusyTime, TraceFold
 from desim.queues import EnergyDeficit
 from desim.trace import (
     Assigned,
@@ -146,7 +147,7 @@ class _PriorityCount:
     completed: int = 0
 
 
-class MetricsFold:
+class MetricsFold(TraceFold):
     """Accumulates the metrics of one run, one record at a time."""
 
     def __init__(self) -> None:
@@ -172,9 +173,8 @@ class MetricsFold:
         self._deficit: EnergyDeficit | None = None
         self._deficit_sum = 0.0
         self._deficit_slots = 0
-        self._busy_since: dict[int, float] = {}
+        self.busy = BusyTime()
         self.charges: dict[int, int] = {}  # robot -> charging sessions started
-        self.busy_s = 0.0
 
     # queue time-averages: integrate the piecewise-constant counts between records
     def _advance(self, t: float) -> None:
@@ -218,13 +218,11 @@ class MetricsFold:
             self._deficit.add(t, wh)
 
     def _busy(self, robot: int, t: float, starting: bool) -> None:
-        """Robot busy time: travel, service and charging (not idle, queued or failed)."""
+        """Robot busy time (:class:`desim.fold.BusyTime`, the rule of the robot table too)."""
         if starting:
-            self._busy_since[robot] = t
+            self.busy.start(robot, t)
         else:
-            # an activity already running when a resumed run started counts from its start
-            since = self._busy_since.pop(robot, self.start.t if self.start is not None else t)
-            self.busy_s += t - since
+            self.busy.end(robot, t, self.start.t if self.start is not None else None)
 
     def feed(self, ev: TraceEvent) -> None:
         """Fold one record in (one handler per record kind, found by its type)."""
@@ -233,16 +231,16 @@ class MetricsFold:
             # at or before the last record's time nothing accrues and no slot closes: every
             # _advance leaves the deficit in the slot of _last_t or a later one
             self._advance(ev.t)
-        handler = _HANDLERS.get(type(ev))
-        if handler is None:  # no metric reads it (sync), or a subclass of a record kind
-            handler = _handler_of(type(ev))
-        if handler is not None:
+        handler = self._handlers.get(type(ev))
+        if handler is None and type(ev) not in self._handlers:  # a subclass of a record kind
+            handler = self.handler_of(type(ev))
+        if handler is not None:  # None: no metric reads it (sync)
             handler(self, ev)
 
-    def _leg_start(self, ev: LegStart) -> None:
+    def on_leg_start(self, ev: LegStart) -> None:
         self._busy(ev.robot, ev.t, True)
 
-    def _inspect_start(self, ev: InspectStart) -> None:
+    def on_inspect_start(self, ev: InspectStart) -> None:
         self._busy(ev.robot, ev.t, True)
         info = self.tasks[ev.task]
         if info.start_t is None:
@@ -250,16 +248,16 @@ class MetricsFold:
             self.started += 1
             self.wait_sum += ev.t - info.arrival_t
 
-    def _charge_start(self, ev: ChargeStart) -> None:
+    def on_charge_start(self, ev: ChargeStart) -> None:
         self._busy(ev.robot, ev.t, True)
         self.charges[ev.robot] = self.charges.get(ev.robot, 0) + 1
 
-    def _leg_end(self, ev: LegEnd) -> None:
+    def on_leg_end(self, ev: LegEnd) -> None:
         self._busy(ev.robot, ev.t, False)
         self._energy(ev.t, ev.energy_wh)
         self.distance += ev.distance_m
 
-    def _inspect_end(self, ev: InspectEnd) -> None:
+    def on_inspect_end(self, ev: InspectEnd) -> None:
         self._busy(ev.robot, ev.t, False)
         self._energy(ev.t, ev.energy_wh)
         if ev.completed:
@@ -273,11 +271,11 @@ class MetricsFold:
             if task.emergent and (task.deadline_t is None or ev.t <= task.deadline_t):
                 self.emergent_on_time += 1
 
-    def _charge_end(self, ev: ChargeEnd) -> None:
+    def on_charge_end(self, ev: ChargeEnd) -> None:
         self._busy(ev.robot, ev.t, False)
         self.charged += ev.energy_in_wh
 
-    def _task_arrived(self, ev: TaskArrived) -> None:
+    def on_task_arrived(self, ev: TaskArrived) -> None:
         self.generated += 1
         self._ready_t.append(ev.t + ev.service_s)
         self.tasks[ev.task] = _OpenTask(ev.t, ev.priority, ev.emergent, ev.deadline_t, None)
@@ -286,7 +284,7 @@ class MetricsFold:
         self._q[ev.priority - 1] += 1
         self._backlog += 1
 
-    def _task_carried(self, ev: TaskCarried) -> None:
+    def on_task_carried(self, ev: TaskCarried) -> None:
         """Open at the snapshot a resumed run started from."""
         self.carried += 1
         self.generated += 1
@@ -307,16 +305,16 @@ class MetricsFold:
             count = self.by_priority[level] = _PriorityCount()
         return count
 
-    def _assigned(self, ev: Assigned) -> None:
+    def on_assigned(self, ev: Assigned) -> None:
         self._q[self.tasks[ev.task].priority - 1] -= 1
 
-    def _requeued(self, ev: Requeued) -> None:
+    def on_requeued(self, ev: Requeued) -> None:
         self._q[self.tasks[ev.task].priority - 1] += 1
 
-    def _idle_end(self, ev: IdleEnd) -> None:
+    def on_idle_end(self, ev: IdleEnd) -> None:
         self._energy(ev.t, ev.energy_wh)
 
-    def _dropped(self, ev: Dropped) -> None:
+    def on_dropped(self, ev: Dropped) -> None:
         task = self.tasks.pop(ev.task)
         self.dropped += 1
         self.dropped_flow_sum += ev.t - task.arrival_t
@@ -324,16 +322,16 @@ class MetricsFold:
         self._q[task.priority - 1] -= 1
         self._backlog -= 1
 
-    def _decided(self, ev: Decided) -> None:
+    def on_decided(self, ev: Decided) -> None:
         self.decisions += 1
 
-    def _fault(self, ev: Fault) -> None:
+    def on_fault(self, ev: Fault) -> None:
         self.faults += 1
 
-    def _preempted(self, ev: Preempted) -> None:
+    def on_preempted(self, ev: Preempted) -> None:
         self.preempted += 1
 
-    def _run_start(self, ev: RunStart) -> None:
+    def on_run_start(self, ev: RunStart) -> None:
         self.start = ev
         self._q = [0] * ev.levels
         self._q_area = [0.0] * ev.levels
@@ -341,7 +339,7 @@ class MetricsFold:
         self._deficit.slot = int(ev.t // ev.slot_s)  # a resumed run starts mid-horizon
         self._last_t = ev.t
 
-    def _run_end(self, ev: RunEnd) -> None:
+    def on_run_end(self, ev: RunEnd) -> None:
         self.end_t = ev.t
 
     def result(self, end_t: float | None = None) -> RunMetrics:
@@ -411,42 +409,13 @@ class MetricsFold:
             mean_deficit_wh=self._deficit_sum / self._deficit_slots if self._deficit_slots else 0.0,
             open_waiting=open_waiting,
             open_in_system=self._backlog,
-            utilization=self.busy_s / (span * s.robots) if span else 0.0,
+            utilization=self.busy.total_s / (span * s.robots) if span else 0.0,
             makespan_min=max(self.makespan - s.t, 0.0) / 60.0,
             decisions=self.decisions,
             faults=self.faults,
             preempted=self.preempted,
             events=self.events,
         )
-
-
-_HANDLERS: dict[type, Callable[[MetricsFold, Any], None]] = {
-    LegStart: MetricsFold._leg_start,
-    InspectStart: MetricsFold._inspect_start,
-    ChargeStart: MetricsFold._charge_start,
-    LegEnd: MetricsFold._leg_end,
-    InspectEnd: MetricsFold._inspect_end,
-    ChargeEnd: MetricsFold._charge_end,
-    TaskArrived: MetricsFold._task_arrived,
-    TaskCarried: MetricsFold._task_carried,
-    Assigned: MetricsFold._assigned,
-    Requeued: MetricsFold._requeued,
-    IdleEnd: MetricsFold._idle_end,
-    Dropped: MetricsFold._dropped,
-    Decided: MetricsFold._decided,
-    Fault: MetricsFold._fault,
-    Preempted: MetricsFold._preempted,
-    RunStart: MetricsFold._run_start,
-    RunEnd: MetricsFold._run_end,
-}
-
-
-def _handler_of(kind: type) -> Callable[[MetricsFold, Any], None] | None:
-    """The handler of the nearest record kind ``kind`` derives from (None: none, e.g. sync)."""
-    for base in kind.__mro__[1:]:
-        if base in _HANDLERS:
-            return _HANDLERS[base]
-    return None
 
 
 def pct(part: int, whole: int) -> float:

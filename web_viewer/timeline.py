@@ -21,6 +21,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from desim.fold import TraceFold
 from desim.metrics import MetricsFold, RunMetrics
 from desim.queues import EnergyDeficit
 from desim.records import Status
@@ -116,7 +117,7 @@ class _TaskLog:
     state_v: list[tuple[str, int | None]] = field(default_factory=list)
 
 
-class TraceTimeline:
+class TraceTimeline(TraceFold):
     """A recorded run, asked for frames at any time (see the module docstring)."""
 
     def __init__(self, events: Iterable[TraceEvent], station: StationMap, scenario: Scenario):
@@ -143,8 +144,7 @@ class TraceTimeline:
         for r in self.robots:
             r.tail_rate_wh_s = -self._idle_wh_s
         self.tasks: dict[int, _TaskLog] = {}
-        for ev in self.events:
-            self._read(ev)
+        self.read(self.events)
         self._task_order = sorted(self.tasks.values(), key=lambda k: (k.arrival_t, k.id))
         self._arrivals = [k.arrival_t for k in self._task_order]
         self._fold: MetricsFold | None = None
@@ -158,88 +158,112 @@ class TraceTimeline:
         return cls(read_trace(path), station, scenario)
 
     # ------------------------------------------------------------------ reading
-    def _read(self, ev: TraceEvent) -> None:  # noqa: C901 - one branch per record kind reads best
+    # one handler per record kind (desim.fold.TraceFold): what each record changes
+    def on_task_arrived(self, ev: TaskArrived) -> None:
         t = ev.t
-        if isinstance(ev, TaskArrived):
-            log = _TaskLog(ev.task, ev.point, ev.priority, ev.emergent, ev.deadline_t, t)
-            self._task_wh[ev.task] = self._inspect_wh(ev.task_kind, ev.service_s)
-            log.state_t.append(t)
-            log.state_v.append(("waiting", None))
-            self.tasks[ev.task] = log
-        elif isinstance(ev, Assigned):
-            self._task_state(ev.task, t, "assigned", ev.robot)
-            self.robots[ev.robot].set(t, task=ev.task)
-        elif isinstance(ev, Requeued):
-            self._task_state(ev.task, t, "waiting", None)
-        elif isinstance(ev, Dropped):
-            if ev.task in self.tasks:
-                self.tasks[ev.task].end_t = t
-        elif isinstance(ev, LegStart):
-            r = self.robots[ev.robot]
-            r.purpose = ev.purpose
-            r.knot(t, r.battery)
-            r.legs.append(_Leg(t, Path.from_waypoints(ev.waypoints), ev.speed_mps))
-            r.leg_t.append(t)
-            moving = Status.TRAVELLING if ev.purpose == "task" else Status.TO_DOCK
-            r.set(t, moving, ev.task if ev.purpose == "task" else None)
-            r.tail_rate_wh_s = (
-                -self._move_wh_per_m * ev.speed_mps
-            )  # nominal: the leg's own is unknown
-        elif isinstance(ev, LegEnd):
-            r = self.robots[ev.robot]
-            if not r.legs:  # a leg already running when a resumed run's trace starts
-                r.legs.append(
-                    _Leg(self.t_start, Path.from_waypoints([(ev.x, ev.y), (ev.x, ev.y)]), 0.0)
-                )
-                r.leg_t.append(self.t_start)
-            leg = r.legs[-1]
-            leg.t1, leg.end, leg.distance_m = t, (ev.x, ev.y), ev.distance_m
-            r.knot(t, r.battery - ev.energy_wh)
-            r.tail_rate_wh_s = -self._idle_wh_s
-            if ev.interrupted:
-                r.set(t, Status.IDLE, None)
-            else:
-                r.set(t, Status.QUEUED if r.purpose == "dock" else Status.IDLE)
-        elif isinstance(ev, InspectStart):
-            self._task_state(ev.task, t, "in_service", ev.robot)
-            r = self.robots[ev.robot]
-            r.knot(t, r.battery)
-            r.set(t, Status.INSPECTING)
-            r.tail_rate_wh_s = -self._service_wh(ev) / ev.service_s if ev.service_s > 0 else 0.0
-        elif isinstance(ev, InspectEnd):
-            r = self.robots[ev.robot]
-            r.knot(t, r.battery - ev.energy_wh)
+        log = _TaskLog(ev.task, ev.point, ev.priority, ev.emergent, ev.deadline_t, t)
+        self._task_wh[ev.task] = self._inspect_wh(ev.task_kind, ev.service_s)
+        log.state_t.append(t)
+        log.state_v.append(("waiting", None))
+        self.tasks[ev.task] = log
+
+    def on_assigned(self, ev: Assigned) -> None:
+        t = ev.t
+        self._task_state(ev.task, t, "assigned", ev.robot)
+        self.robots[ev.robot].set(t, task=ev.task)
+
+    def on_requeued(self, ev: Requeued) -> None:
+        t = ev.t
+        self._task_state(ev.task, t, "waiting", None)
+
+    def on_dropped(self, ev: Dropped) -> None:
+        t = ev.t
+        if ev.task in self.tasks:
+            self.tasks[ev.task].end_t = t
+
+    def on_leg_start(self, ev: LegStart) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        r.purpose = ev.purpose
+        r.knot(t, r.battery)
+        r.legs.append(_Leg(t, Path.from_waypoints(ev.waypoints), ev.speed_mps))
+        r.leg_t.append(t)
+        moving = Status.TRAVELLING if ev.purpose == "task" else Status.TO_DOCK
+        r.set(t, moving, ev.task if ev.purpose == "task" else None)
+        r.tail_rate_wh_s = -self._move_wh_per_m * ev.speed_mps  # nominal: the leg's own is unknown
+
+    def on_leg_end(self, ev: LegEnd) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        if not r.legs:  # a leg already running when a resumed run's trace starts
+            r.legs.append(
+                _Leg(self.t_start, Path.from_waypoints([(ev.x, ev.y), (ev.x, ev.y)]), 0.0)
+            )
+            r.leg_t.append(self.t_start)
+        leg = r.legs[-1]
+        leg.t1, leg.end, leg.distance_m = t, (ev.x, ev.y), ev.distance_m
+        r.knot(t, r.battery - ev.energy_wh)
+        r.tail_rate_wh_s = -self._idle_wh_s
+        if ev.interrupted:
             r.set(t, Status.IDLE, None)
-            r.tail_rate_wh_s = -self._idle_wh_s
-            if ev.completed and ev.task in self.tasks:
-                self.tasks[ev.task].end_t = t
-        elif isinstance(ev, IdleEnd):
-            r = self.robots[ev.robot]
-            r.knot(t, r.battery - ev.energy_wh)
-        elif isinstance(ev, ChargeStart):
-            r = self.robots[ev.robot]
-            r.knot(t, ev.battery_wh)
-            r.set(t, Status.CHARGING)
-            r.tail_rate_wh_s = self._charge_wh_s
-        elif isinstance(ev, ChargeEnd):
-            r = self.robots[ev.robot]
-            r.knot(t, ev.battery_wh)
-            r.set(t, Status.IDLE)
-            r.tail_rate_wh_s = -self._idle_wh_s
-        elif isinstance(ev, Fault):
-            r = self.robots[ev.robot]
-            r.empty_fault = ev.cause == "battery_empty"
-            r.knot(t, r.battery)
-            r.set(t, Status.FAILED, None)
-            r.tail_rate_wh_s = 0.0
-        elif isinstance(ev, Repaired):
-            r = self.robots[ev.robot]
-            r.knot(t, r.battery, self.capacity_wh if r.empty_fault else r.battery)
-            r.empty_fault = False
-            r.set(t, Status.IDLE)
-            r.tail_rate_wh_s = -self._idle_wh_s
-        elif isinstance(ev, RunEnd):
-            self.end_t = t
+        else:
+            r.set(t, Status.QUEUED if r.purpose == "dock" else Status.IDLE)
+
+    def on_inspect_start(self, ev: InspectStart) -> None:
+        t = ev.t
+        self._task_state(ev.task, t, "in_service", ev.robot)
+        r = self.robots[ev.robot]
+        r.knot(t, r.battery)
+        r.set(t, Status.INSPECTING)
+        r.tail_rate_wh_s = -self._service_wh(ev) / ev.service_s if ev.service_s > 0 else 0.0
+
+    def on_inspect_end(self, ev: InspectEnd) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        r.knot(t, r.battery - ev.energy_wh)
+        r.set(t, Status.IDLE, None)
+        r.tail_rate_wh_s = -self._idle_wh_s
+        if ev.completed and ev.task in self.tasks:
+            self.tasks[ev.task].end_t = t
+
+    def on_idle_end(self, ev: IdleEnd) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        r.knot(t, r.battery - ev.energy_wh)
+
+    def on_charge_start(self, ev: ChargeStart) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        r.knot(t, ev.battery_wh)
+        r.set(t, Status.CHARGING)
+        r.tail_rate_wh_s = self._charge_wh_s
+
+    def on_charge_end(self, ev: ChargeEnd) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        r.knot(t, ev.battery_wh)
+        r.set(t, Status.IDLE)
+        r.tail_rate_wh_s = -self._idle_wh_s
+
+    def on_fault(self, ev: Fault) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        r.empty_fault = ev.cause == "battery_empty"
+        r.knot(t, r.battery)
+        r.set(t, Status.FAILED, None)
+        r.tail_rate_wh_s = 0.0
+
+    def on_repaired(self, ev: Repaired) -> None:
+        t = ev.t
+        r = self.robots[ev.robot]
+        r.knot(t, r.battery, self.capacity_wh if r.empty_fault else r.battery)
+        r.empty_fault = False
+        r.set(t, Status.IDLE)
+        r.tail_rate_wh_s = -self._idle_wh_s
+
+    def on_run_end(self, ev: RunEnd) -> None:
+        t = ev.t
+        self.end_t = t
 
     def _inspect_wh(self, kind: str, service_s: float) -> tuple[float, float]:
         spec = self._tasks_spec
