@@ -110,7 +110,7 @@ class RunTables(TraceFold):
         return row
 
     def feed(self, ev: TraceEvent) -> None:
-        """Fold one record in (its ``on_<kind>`` handler, :class:`desim.fold.TraceFold`)."""
+        """Fold one record in (its ``_on_<kind>`` handler, :class:`desim.fold.TraceFold`)."""
         self.last_t = max(self.last_t, ev.t)
         super().feed(ev)
 
@@ -121,12 +121,12 @@ class RunTables(TraceFold):
         start = self.start.t if self.start is not None else None
         self._robot(ev.robot)["busy_s"] += self.busy.end(ev.robot, ev.t, start)
 
-    def on_run_start(self, ev: RunStart) -> None:
+    def _on_run_start(self, ev: RunStart) -> None:
         self.start = ev
         for r in range(ev.robots):
             self._robot(r)
 
-    def on_task_arrived(self, ev: TaskArrived) -> None:
+    def _on_task_arrived(self, ev: TaskArrived) -> None:
         self._task(
             ev.task,
             point=ev.point,
@@ -137,7 +137,7 @@ class RunTables(TraceFold):
             deadline_s=ev.deadline_t,
         )
 
-    def on_task_carried(self, ev: TaskCarried) -> None:
+    def _on_task_carried(self, ev: TaskCarried) -> None:
         """Open at the snapshot a resumed run started from."""
         row = self._task(
             ev.task,
@@ -150,13 +150,13 @@ class RunTables(TraceFold):
         if ev.start_t is not None:
             row["outcome"] = "in_service"
 
-    def on_assigned(self, ev: Assigned) -> None:
+    def _on_assigned(self, ev: Assigned) -> None:
         self.tasks[ev.task]["robot"] = ev.robot
 
-    def on_leg_start(self, ev: LegStart) -> None:
+    def _on_leg_start(self, ev: LegStart) -> None:
         self._start_busy(ev)
 
-    def on_inspect_start(self, ev: InspectStart) -> None:
+    def _on_inspect_start(self, ev: InspectStart) -> None:
         self._start_busy(ev)
         row = self.tasks[ev.task]
         row["robot"] = ev.robot
@@ -164,7 +164,7 @@ class RunTables(TraceFold):
         if row["start_s"] is None:
             row["start_s"] = ev.t
 
-    def on_inspect_end(self, ev: InspectEnd) -> None:
+    def _on_inspect_end(self, ev: InspectEnd) -> None:
         self._end_busy(ev)
         self._robot(ev.robot)["energy_wh"] += ev.energy_wh
         if ev.completed:
@@ -172,33 +172,33 @@ class RunTables(TraceFold):
             row.update(end_s=ev.t, robot=ev.robot, outcome="completed")
             self._robot(ev.robot)["tasks_completed"] += 1
 
-    def on_preempted(self, ev: Preempted) -> None:
+    def _on_preempted(self, ev: Preempted) -> None:
         self.tasks[ev.task]["preemptions"] += 1
 
-    def on_leg_end(self, ev: LegEnd) -> None:
+    def _on_leg_end(self, ev: LegEnd) -> None:
         self._end_busy(ev)
         robot = self._robot(ev.robot)
         robot["energy_wh"] += ev.energy_wh
         robot["distance_m"] += ev.distance_m
 
-    def on_idle_end(self, ev: IdleEnd) -> None:
+    def _on_idle_end(self, ev: IdleEnd) -> None:
         self._robot(ev.robot)["energy_wh"] += ev.energy_wh
 
-    def on_charge_start(self, ev: ChargeStart) -> None:
+    def _on_charge_start(self, ev: ChargeStart) -> None:
         self._start_busy(ev)
         self._robot(ev.robot)["charges"] += 1
 
-    def on_charge_end(self, ev: ChargeEnd) -> None:
+    def _on_charge_end(self, ev: ChargeEnd) -> None:
         self._end_busy(ev)
         self._robot(ev.robot)["charged_wh"] += ev.energy_in_wh
 
-    def on_fault(self, ev: Fault) -> None:
+    def _on_fault(self, ev: Fault) -> None:
         self._robot(ev.robot)["faults"] += 1
 
-    def on_dropped(self, ev: Dropped) -> None:
+    def _on_dropped(self, ev: Dropped) -> None:
         self.tasks[ev.task].update(end_s=ev.t, outcome="dropped")
 
-    def on_run_end(self, ev: RunEnd) -> None:
+    def _on_run_end(self, ev: RunEnd) -> None:
         self.end_t = ev.t
 
     def task_rows(self) -> list[dict[str, Any]]:

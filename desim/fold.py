@@ -2,8 +2,8 @@
 
 The metrics (:class:`desim.metrics.MetricsFold`), the per-task and per-robot tables
 (:class:`desim.export.RunTables`) and the viewer's timeline read records the same way: a
-subclass of :class:`TraceFold` defines ``on_<kind>(self, ev)`` for the kinds it reads
-(``on_leg_start``, ``on_task_arrived``, ...); :meth:`TraceFold.feed` finds the handler by the
+subclass of :class:`TraceFold` defines ``_on_<kind>(self, ev)`` for the kinds it reads
+(``_on_leg_start``, ``_on_task_arrived``, ...); :meth:`TraceFold.feed` finds the handler by the
 record's type in a table made once per class (a subclass of a record kind gets the handler
 of the kind it derives from; a kind nobody reads costs one lookup). The rule of a robot's
 busy time, which both the ``utilization`` metric and the robot table's ``busy_s`` follow, is
@@ -70,7 +70,7 @@ class TraceFold:
         super().__init_subclass__(**kwargs)
         cls._handlers = {}
         for name, kind in EVENT_TYPES.items():
-            handler = getattr(cls, f"on_{name}", None)
+            handler = getattr(cls, f"_on_{name}", None)
             if handler is not None:
                 cls._handlers[kind] = handler
 

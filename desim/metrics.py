@@ -237,10 +237,10 @@ class MetricsFold(TraceFold):
         if handler is not None:  # None: no metric reads it (sync)
             handler(self, ev)
 
-    def on_leg_start(self, ev: LegStart) -> None:
+    def _on_leg_start(self, ev: LegStart) -> None:
         self._busy(ev.robot, ev.t, True)
 
-    def on_inspect_start(self, ev: InspectStart) -> None:
+    def _on_inspect_start(self, ev: InspectStart) -> None:
         self._busy(ev.robot, ev.t, True)
         info = self.tasks[ev.task]
         if info.start_t is None:
@@ -248,16 +248,16 @@ class MetricsFold(TraceFold):
             self.started += 1
             self.wait_sum += ev.t - info.arrival_t
 
-    def on_charge_start(self, ev: ChargeStart) -> None:
+    def _on_charge_start(self, ev: ChargeStart) -> None:
         self._busy(ev.robot, ev.t, True)
         self.charges[ev.robot] = self.charges.get(ev.robot, 0) + 1
 
-    def on_leg_end(self, ev: LegEnd) -> None:
+    def _on_leg_end(self, ev: LegEnd) -> None:
         self._busy(ev.robot, ev.t, False)
         self._energy(ev.t, ev.energy_wh)
         self.distance += ev.distance_m
 
-    def on_inspect_end(self, ev: InspectEnd) -> None:
+    def _on_inspect_end(self, ev: InspectEnd) -> None:
         self._busy(ev.robot, ev.t, False)
         self._energy(ev.t, ev.energy_wh)
         if ev.completed:
@@ -271,11 +271,11 @@ class MetricsFold(TraceFold):
             if task.emergent and (task.deadline_t is None or ev.t <= task.deadline_t):
                 self.emergent_on_time += 1
 
-    def on_charge_end(self, ev: ChargeEnd) -> None:
+    def _on_charge_end(self, ev: ChargeEnd) -> None:
         self._busy(ev.robot, ev.t, False)
         self.charged += ev.energy_in_wh
 
-    def on_task_arrived(self, ev: TaskArrived) -> None:
+    def _on_task_arrived(self, ev: TaskArrived) -> None:
         self.generated += 1
         self._ready_t.append(ev.t + ev.service_s)
         self.tasks[ev.task] = _OpenTask(ev.t, ev.priority, ev.emergent, ev.deadline_t, None)
@@ -284,7 +284,7 @@ class MetricsFold(TraceFold):
         self._q[ev.priority - 1] += 1
         self._backlog += 1
 
-    def on_task_carried(self, ev: TaskCarried) -> None:
+    def _on_task_carried(self, ev: TaskCarried) -> None:
         """Open at the snapshot a resumed run started from."""
         self.carried += 1
         self.generated += 1
@@ -305,16 +305,16 @@ class MetricsFold(TraceFold):
             count = self.by_priority[level] = _PriorityCount()
         return count
 
-    def on_assigned(self, ev: Assigned) -> None:
+    def _on_assigned(self, ev: Assigned) -> None:
         self._q[self.tasks[ev.task].priority - 1] -= 1
 
-    def on_requeued(self, ev: Requeued) -> None:
+    def _on_requeued(self, ev: Requeued) -> None:
         self._q[self.tasks[ev.task].priority - 1] += 1
 
-    def on_idle_end(self, ev: IdleEnd) -> None:
+    def _on_idle_end(self, ev: IdleEnd) -> None:
         self._energy(ev.t, ev.energy_wh)
 
-    def on_dropped(self, ev: Dropped) -> None:
+    def _on_dropped(self, ev: Dropped) -> None:
         task = self.tasks.pop(ev.task)
         self.dropped += 1
         self.dropped_flow_sum += ev.t - task.arrival_t
@@ -322,16 +322,16 @@ class MetricsFold(TraceFold):
         self._q[task.priority - 1] -= 1
         self._backlog -= 1
 
-    def on_decided(self, ev: Decided) -> None:
+    def _on_decided(self, ev: Decided) -> None:
         self.decisions += 1
 
-    def on_fault(self, ev: Fault) -> None:
+    def _on_fault(self, ev: Fault) -> None:
         self.faults += 1
 
-    def on_preempted(self, ev: Preempted) -> None:
+    def _on_preempted(self, ev: Preempted) -> None:
         self.preempted += 1
 
-    def on_run_start(self, ev: RunStart) -> None:
+    def _on_run_start(self, ev: RunStart) -> None:
         self.start = ev
         self._q = [0] * ev.levels
         self._q_area = [0.0] * ev.levels
@@ -339,7 +339,7 @@ class MetricsFold(TraceFold):
         self._deficit.slot = int(ev.t // ev.slot_s)  # a resumed run starts mid-horizon
         self._last_t = ev.t
 
-    def on_run_end(self, ev: RunEnd) -> None:
+    def _on_run_end(self, ev: RunEnd) -> None:
         self.end_t = ev.t
 
     def result(self, end_t: float | None = None) -> RunMetrics:

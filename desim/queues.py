@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -123,8 +122,3 @@ class QueueState:
     @property
     def waiting(self) -> int:
         return sum(self.q)
-
-
-def finite_or(value: float, default: float) -> float:
-    """``value`` if finite, else ``default`` (for deadlines and distances shown to policies)."""
-    return value if math.isfinite(value) else default

@@ -73,10 +73,6 @@ class Task:
     robot: int | None = None
     start_t: float | None = None
 
-    def sort_key(self) -> tuple[float, int]:
-        """FIFO order inside a priority level: arrival time, then id."""
-        return (self.arrival_t, self.id)
-
 
 @dataclass(slots=True)
 class RobotRecord:

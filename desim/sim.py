@@ -56,6 +56,7 @@ from desim.view import PlantView
 
 if TYPE_CHECKING:
     from desim.metrics import RunMetrics
+    from desim.policy import Policy
 
 __all__ = ["Estimates", "Simulation", "point_cdf"]
 
@@ -413,7 +414,7 @@ class Simulation(Activities, Epochs):
                 return None
             step()
 
-    def advance(self, until: float, policy) -> None:
+    def advance(self, until: float, policy: Policy) -> None:
         """Run to time ``until`` (or the horizon), answering decisions with ``policy``."""
         while (d := self.run_until_decision(until)) is not None:
             self.answer(d, policy.act(d))
@@ -592,7 +593,7 @@ class Simulation(Activities, Epochs):
         self.deficit.add(self.env.now, wh)
 
     # ------------------------------------------------------------------ running whole
-    def run(self, policy) -> Simulation:
+    def run(self, policy: Policy) -> Simulation:
         """Run to the horizon with ``policy`` (``reset`` is the caller's business)."""
         while (d := self.run_until_decision()) is not None:
             self.answer(d, policy.act(d))

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from desim.metrics import RunMetrics
 from desim.policy import Policy
 from desim.rng import stream
 from desim.scenario import Scenario
@@ -276,7 +277,9 @@ class Twin:
                 ahead.start_arrivals()
         return ahead
 
-    def lookahead(self, policy: Policy, horizon_s: float, arrivals: str = "sample", seed: int = 0):
+    def lookahead(
+        self, policy: Policy, horizon_s: float, arrivals: str = "sample", seed: int = 0
+    ) -> tuple[RunMetrics, list[TraceEvent]]:
         """Fork and run ``horizon_s`` ahead under ``policy``: (predicted metrics, records)."""
         recorder = Recorder(keep=True, digest=False)
         ahead = self.fork(arrivals=arrivals, seed=seed, recorder=recorder)

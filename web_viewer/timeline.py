@@ -159,7 +159,7 @@ class TraceTimeline(TraceFold):
 
     # ------------------------------------------------------------------ reading
     # one handler per record kind (desim.fold.TraceFold): what each record changes
-    def on_task_arrived(self, ev: TaskArrived) -> None:
+    def _on_task_arrived(self, ev: TaskArrived) -> None:
         t = ev.t
         log = _TaskLog(ev.task, ev.point, ev.priority, ev.emergent, ev.deadline_t, t)
         self._task_wh[ev.task] = self._inspect_wh(ev.task_kind, ev.service_s)
@@ -167,21 +167,21 @@ class TraceTimeline(TraceFold):
         log.state_v.append(("waiting", None))
         self.tasks[ev.task] = log
 
-    def on_assigned(self, ev: Assigned) -> None:
+    def _on_assigned(self, ev: Assigned) -> None:
         t = ev.t
         self._task_state(ev.task, t, "assigned", ev.robot)
         self.robots[ev.robot].set(t, task=ev.task)
 
-    def on_requeued(self, ev: Requeued) -> None:
+    def _on_requeued(self, ev: Requeued) -> None:
         t = ev.t
         self._task_state(ev.task, t, "waiting", None)
 
-    def on_dropped(self, ev: Dropped) -> None:
+    def _on_dropped(self, ev: Dropped) -> None:
         t = ev.t
         if ev.task in self.tasks:
             self.tasks[ev.task].end_t = t
 
-    def on_leg_start(self, ev: LegStart) -> None:
+    def _on_leg_start(self, ev: LegStart) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         r.purpose = ev.purpose
@@ -192,7 +192,7 @@ class TraceTimeline(TraceFold):
         r.set(t, moving, ev.task if ev.purpose == "task" else None)
         r.tail_rate_wh_s = -self._move_wh_per_m * ev.speed_mps  # nominal: the leg's own is unknown
 
-    def on_leg_end(self, ev: LegEnd) -> None:
+    def _on_leg_end(self, ev: LegEnd) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         if not r.legs:  # a leg already running when a resumed run's trace starts
@@ -209,7 +209,7 @@ class TraceTimeline(TraceFold):
         else:
             r.set(t, Status.QUEUED if r.purpose == "dock" else Status.IDLE)
 
-    def on_inspect_start(self, ev: InspectStart) -> None:
+    def _on_inspect_start(self, ev: InspectStart) -> None:
         t = ev.t
         self._task_state(ev.task, t, "in_service", ev.robot)
         r = self.robots[ev.robot]
@@ -217,7 +217,7 @@ class TraceTimeline(TraceFold):
         r.set(t, Status.INSPECTING)
         r.tail_rate_wh_s = -self._service_wh(ev) / ev.service_s if ev.service_s > 0 else 0.0
 
-    def on_inspect_end(self, ev: InspectEnd) -> None:
+    def _on_inspect_end(self, ev: InspectEnd) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         r.knot(t, r.battery - ev.energy_wh)
@@ -226,26 +226,26 @@ class TraceTimeline(TraceFold):
         if ev.completed and ev.task in self.tasks:
             self.tasks[ev.task].end_t = t
 
-    def on_idle_end(self, ev: IdleEnd) -> None:
+    def _on_idle_end(self, ev: IdleEnd) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         r.knot(t, r.battery - ev.energy_wh)
 
-    def on_charge_start(self, ev: ChargeStart) -> None:
+    def _on_charge_start(self, ev: ChargeStart) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         r.knot(t, ev.battery_wh)
         r.set(t, Status.CHARGING)
         r.tail_rate_wh_s = self._charge_wh_s
 
-    def on_charge_end(self, ev: ChargeEnd) -> None:
+    def _on_charge_end(self, ev: ChargeEnd) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         r.knot(t, ev.battery_wh)
         r.set(t, Status.IDLE)
         r.tail_rate_wh_s = -self._idle_wh_s
 
-    def on_fault(self, ev: Fault) -> None:
+    def _on_fault(self, ev: Fault) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         r.empty_fault = ev.cause == "battery_empty"
@@ -253,7 +253,7 @@ class TraceTimeline(TraceFold):
         r.set(t, Status.FAILED, None)
         r.tail_rate_wh_s = 0.0
 
-    def on_repaired(self, ev: Repaired) -> None:
+    def _on_repaired(self, ev: Repaired) -> None:
         t = ev.t
         r = self.robots[ev.robot]
         r.knot(t, r.battery, self.capacity_wh if r.empty_fault else r.battery)
@@ -261,7 +261,7 @@ class TraceTimeline(TraceFold):
         r.set(t, Status.IDLE)
         r.tail_rate_wh_s = -self._idle_wh_s
 
-    def on_run_end(self, ev: RunEnd) -> None:
+    def _on_run_end(self, ev: RunEnd) -> None:
         t = ev.t
         self.end_t = t
 

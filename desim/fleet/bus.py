@@ -23,7 +23,7 @@ from urllib.parse import urlparse
 
 import paho.mqtt.client as mqtt
 
-from desim.fleet.common import ALARM_TOPIC, INTERFACE, TWIN_TOPIC, Outgoing, SimClock, topic
+from desim.fleet.common import ALARM_TOPIC, INTERFACE, TWIN_TOPIC, Outgoing, topic
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
@@ -266,11 +266,3 @@ class EmulatorNode:
                 c.disconnect()
                 c.loop_stop()
         return dict(self.emu.counts, connects=self.connects)
-
-
-def json_line(summary: dict) -> str:
-    return json.dumps(summary, sort_keys=True)
-
-
-def clock_for(speed: float) -> SimClock:
-    return SimClock(speed)

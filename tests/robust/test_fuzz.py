@@ -40,16 +40,13 @@ def test_longer_round_is_handled_cleanly():
 
 
 def test_the_fuzz_round_repeats_exactly():
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import random
+    import random
 
-        import fuzz
-    finally:
-        sys.path.pop(0)
+    from desim.testing import mutate_tree
+
     data = {"a": [1, 2.5, {"b": "x"}], "c": {"d": True}}
-    a = fuzz.mutate_tree(data, random.Random("1:scenario:3"))
-    b = fuzz.mutate_tree(data, random.Random("1:scenario:3"))
+    a = mutate_tree(data, random.Random("1:scenario:3"))
+    b = mutate_tree(data, random.Random("1:scenario:3"))
     assert repr(a) == repr(b) and data == {"a": [1, 2.5, {"b": "x"}], "c": {"d": True}}
 
 
@@ -57,11 +54,8 @@ def test_the_timeout_counts_cpu_seconds_not_a_busy_machine_s_wall_time():
     import os
     import time
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import fuzz
-    finally:
-        sys.path.pop(0)
+    from tools import fuzz
+
     before = fuzz.cpu_seconds(os.getpid())
     if before is None:
         pytest.skip("no /proc: the fuzzer falls back to wall time")

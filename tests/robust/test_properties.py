@@ -1,11 +1,10 @@
 """Property tests of issue 15: scenarios, maps, traces, snapshots and checkpoints mutated from
-valid ones (the mutators of tools/fuzz.py, driven by Hypothesis so failures shrink) each give
+valid ones (the cases of tools/fuzz.py and the mutators of desim.testing, driven by Hypothesis so failures shrink) each give
 success or the one documented error of their kind, never another exception."""
 
 from __future__ import annotations
 
 import functools
-import sys
 import tempfile
 from pathlib import Path
 
@@ -13,11 +12,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-ROOT = Path(__file__).parents[2]
-sys.path.insert(0, str(ROOT / "tools"))
-import fuzz  # noqa: E402
+from tools import fuzz
 
-sys.path.pop(0)
+ROOT = Path(__file__).parents[2]
 
 FAST = settings(
     max_examples=15,

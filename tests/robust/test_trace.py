@@ -8,7 +8,6 @@ import functools
 import hashlib
 import json
 import random
-import sys
 from pathlib import Path
 
 import pytest
@@ -18,15 +17,11 @@ from hypothesis import strategies as st
 from desim.cli import main as scenario_main
 from desim.errors import ScenarioError, TraceError
 from desim.scenario import load_scenario, scenario_digest
+from desim.testing import mutate_lines
 from desim.trace import TRACE_FORMAT, RunEnd, RunStart, read_trace
 from desim.trace_check import TraceCheck
 from web_viewer.cli import load_timeline
 from web_viewer.cli import main as viewer_main
-
-sys.path.insert(0, str(Path(__file__).parents[2] / "tools"))
-import fuzz  # noqa: E402
-
-sys.path.pop(0)
 
 
 @functools.cache
@@ -184,8 +179,8 @@ def test_a_binary_file_is_refused(tmp_path, capsys):
 
 # ---------------------------------------------------------------------- properties
 def mutate_trace(lines: list[str], rng: random.Random) -> list[str]:
-    """Drop, duplicate, swap, cut or edit a few lines of a trace: tools/fuzz.py's mutation."""
-    return fuzz.mutate_lines(lines, rng)
+    """Drop, duplicate, swap, cut or edit a few lines of a trace (desim.testing's mutation)."""
+    return mutate_lines(lines, rng)
 
 
 def check_trace_outcome(path: Path) -> str:
