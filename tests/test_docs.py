@@ -50,3 +50,14 @@ def test_ci_lints_and_type_checks_before_the_tests():
     pyproject = (ROOT / "pyproject.toml").read_text()
     assert 'files = ["planning", "desim"]' in pyproject
     assert '"mypy==' in pyproject
+
+
+def test_the_architecture_lists_every_module():
+    index = (ROOT / "docs" / "ARCHITECTURE.md").read_text().split("\n## Module index\n", 1)[1]
+    missing = [
+        path.relative_to(ROOT).as_posix()
+        for package in ("planning", "desim", "agents", "web_viewer")
+        for path in sorted((ROOT / package).rglob("*.py"))
+        if path.name != "__main__.py" and f"`{path.relative_to(ROOT).as_posix()}`" not in index
+    ]
+    assert not missing, f"docs/ARCHITECTURE.md's module index lacks {missing}"

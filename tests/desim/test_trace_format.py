@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from desim import trace
+from desim import trace, trace_lines
 from desim.trace import EVENT_TYPES, canonical_line, read_trace
 
 GOLDEN = Path(__file__).parent / "golden"
@@ -46,16 +46,16 @@ def records(draw):
 @settings(max_examples=400, deadline=None)
 @given(records())
 def test_fast_writer_equals_json_dumps_of_the_rounded_record(ev):
-    assert canonical_line(ev) == trace._reference_line(ev)
+    assert canonical_line(ev) == trace_lines._reference_line(ev)
 
 
 def test_ints_in_float_fields_and_subclasses_are_written_as_json_writes_them():
     import numpy as np
 
     ev = trace.LegEnd(3, 1, None, np.float64(0.1234567), 2, 0.5, True, False)
-    assert canonical_line(ev) == trace._reference_line(ev)
+    assert canonical_line(ev) == trace_lines._reference_line(ev)
     ev = trace.Sync(1.0, 2, True, float("1e300"), -0.0)
-    assert canonical_line(ev) == trace._reference_line(ev)
+    assert canonical_line(ev) == trace_lines._reference_line(ev)
 
 
 @pytest.mark.parametrize("bad", [float("inf"), float("-inf"), float("nan")])
@@ -65,7 +65,7 @@ def test_non_finite_floats_are_refused_like_json_does(bad):
         trace.LegStart(1.0, 0, None, "dock", 1.0, 1.0, 2.0, ((0.5, 0.5), (bad, 1.5))),
     ):
         with pytest.raises(ValueError):
-            trace._reference_line(ev)
+            trace_lines._reference_line(ev)
         with pytest.raises(ValueError):
             canonical_line(ev)
 
@@ -88,11 +88,11 @@ def test_golden_records_are_written_back_to_their_lines(seed):
 def test_float_texts_are_repr_of_round(value, digits):
     """The fixed-point shortcut of the writers is repr(round(x, d)) over and around its range
     (ties such as n/1000 and n/1e6 + 5e-7 included), memo or no memo."""
-    trace._MEMOS[digits].clear()
+    trace_lines._MEMOS[digits].clear()
     want = repr(round(value, digits))
-    assert trace._float_text(value, digits) == want
-    assert trace._float_text(value, digits) == want  # now from the memo, where remembered
-    assert (trace._MEMOS[digits].get(value) or trace._float_text(value, digits)) == want
+    assert trace_lines._float_text(value, digits) == want
+    assert trace_lines._float_text(value, digits) == want  # now from the memo, where remembered
+    assert (trace_lines._MEMOS[digits].get(value) or trace_lines._float_text(value, digits)) == want
 
 
 def test_remembered_texts_keep_the_sign_of_zero():
@@ -104,7 +104,7 @@ def test_remembered_texts_keep_the_sign_of_zero():
             trace.Assigned(first, 0, 1, second),
             trace.Assigned(second, 0, 1, first),
         ):
-            assert canonical_line(ev) == trace._reference_line(ev)
+            assert canonical_line(ev) == trace_lines._reference_line(ev)
 
 
 @pytest.mark.slow
@@ -128,6 +128,6 @@ def test_float_texts_over_millions_of_values():
     for arr in samples:
         for x in arr.tolist():
             for d in (3, 6):
-                if trace._float_text(x, d) != repr(round(x, d)):
+                if trace_lines._float_text(x, d) != repr(round(x, d)):
                     bad.append((x, d))
     assert bad == []
