@@ -58,6 +58,7 @@ class Activities:
         return min(r.leg_speed_mps * (t - r.since_t), r.leg_stop_m)
 
     def position_now(self: Simulation, r: RobotRecord) -> tuple[float, float]:
+        """Where robot ``r`` is now (world x, y in m), along its leg if it travels."""
         if r.status in (Status.TRAVELLING, Status.TO_DOCK) and r.path is not None:
             return r.path.position_at(self.leg_progress_m(r))
         return (r.x, r.y)

@@ -419,6 +419,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m desim.scenario``: one run, its metrics table (or JSON); 2 on bad input."""
     args = _parser().parse_args(argv)
     if args.field_store is not None:  # every station this process (and its viewer) builds
         os.environ[ENV_STORE] = args.field_store

@@ -65,14 +65,17 @@ class Decision:
 
     @property
     def charge_action(self) -> int:
+        """The action index of "charge" (after the candidate slots)."""
         return self.n_slots
 
     @property
     def wait_action(self) -> int:
+        """The action index of "wait" (the last one)."""
         return self.n_slots + 1
 
     @property
     def n_actions(self) -> int:
+        """Candidate slots plus "charge" and "wait"."""
         return self.n_slots + 2
 
     def valid_actions(self, mask: np.ndarray | None = None) -> list[int]:

@@ -46,6 +46,7 @@ class PlantEnv(simpy.Environment):
     """
 
     def at(self, t: float, order: int) -> At:
+        """An event at exactly time ``t`` (s), tie-broken by ``order`` (the ``ORDER_*`` values)."""
         return At(self, t, order)
 
     def restore_clock(self, t: float) -> None:

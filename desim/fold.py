@@ -46,6 +46,7 @@ class BusyTime:
         self.total_s = 0.0
 
     def start(self, robot: int, t: float) -> None:
+        """Robot ``robot`` starts travel, service or charging at ``t`` (s)."""
         self._since[robot] = t
 
     def end(self, robot: int, t: float, run_start_t: float | None) -> float:

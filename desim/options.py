@@ -83,6 +83,7 @@ class CommandParser(argparse.ArgumentParser):
             add_logging_options(self)
 
     def error(self, message: str) -> NoReturn:
+        """One line ``error: ... (see --help)`` on stderr and exit status 2 (no usage text)."""
         print(f"error: {message} (see --help)", file=sys.stderr)
         raise SystemExit(2)
 

@@ -23,10 +23,12 @@ class TaskQueue:
         self.count = 0  # tasks waiting, all levels (read on the plant's hot path)
 
     def push(self, task: Task) -> None:
+        """Add a waiting task at the end of its priority level."""
         bisect.insort(self._fifo[task.priority - 1], (task.arrival_t, task.id, task))
         self.count += 1
 
     def remove(self, task: Task) -> None:
+        """Take a task out of Q (assigned or dropped)."""
         fifo = self._fifo[task.priority - 1]
         i = bisect.bisect_left(fifo, (task.arrival_t, task.id))
         if i == len(fifo) or fifo[i][2] is not task:
@@ -89,18 +91,22 @@ class EnergyDeficit:
             self.slot = slot
 
     def add(self, t: float, wh: float) -> None:
+        """Account ``wh`` of energy used at time ``t`` (s) into the deficit."""
         self._advance(t)
         self.pending_wh += wh
 
     def value(self, t: float) -> float:
+        """The deficit D (Wh) at time ``t`` (s); the slots that ended before ``t`` are closed."""
         self._advance(t)
         frac = (t - self.slot * self.slot_s) / self.slot_s
         return max(self.closed + self.pending_wh - self.budget * frac, 0.0)
 
     def state(self) -> tuple[float, int, float]:
+        """The deficit as plain data (for snapshots)."""
         return (self.closed, self.slot, self.pending_wh)
 
     def restore(self, state: tuple[float, int, float]) -> None:
+        """Set the deficit from :meth:`state`'s data."""
         self.closed, self.slot, self.pending_wh = float(state[0]), int(state[1]), float(state[2])
 
 
@@ -121,4 +127,5 @@ class QueueState:
 
     @property
     def waiting(self) -> int:
+        """Tasks waiting in Q, all levels."""
         return sum(self.q)

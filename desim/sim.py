@@ -84,9 +84,11 @@ class Estimates:
 
     @classmethod
     def nominal(cls, scenario: Scenario) -> Estimates:
+        """The scenario's own values: what a fleet manager believes before any calibration."""
         return cls(scenario.robots.speed_mps, scenario.robots.move_wh_per_m)
 
     def service_s(self, task: Task) -> float:
+        """Estimated service time (s) left of ``task``: its remaining service by its kind's factor."""
         return task.remaining_s * self.service_factor.get(task.kind, 1.0)
 
 
@@ -589,6 +591,7 @@ class Simulation(Activities, Epochs):
         )
 
     def account_energy(self, wh: float) -> None:
+        """Add ``wh`` to the plant's energy total and to the deficit D now."""
         self.energy_wh += wh
         self.deficit.add(self.env.now, wh)
 

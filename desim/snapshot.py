@@ -46,6 +46,7 @@ class RobotSnapshot:
     battery_now_wh: float
 
     def value(self, name: str) -> Any:
+        """One field of the saved robot record by name."""
         return dict(self.record)[name]
 
 
@@ -85,6 +86,7 @@ class Snapshot:
     preempt_requests: tuple[tuple[int, int], ...]
 
     def counter(self, name: str) -> Any:
+        """One of the plant's saved counters by name."""
         return dict(self.counters)[name]
 
 

@@ -149,6 +149,7 @@ class Recorder:
             self._listeners.remove(fn)
 
     def emit(self, event: TraceEvent) -> None:
+        """Record ``event``: keep it, write its line, update the digest, call the listeners."""
         kind = type(event)
         write = _WRITERS.get(kind)
         if write is not None and kind is not RunStart and kind is not RunEnd:
@@ -193,6 +194,7 @@ class Recorder:
         return self._hash.hexdigest()
 
     def close(self) -> None:
+        """Flush and close the trace file (the records stay kept)."""
         self.flush()
         if self._fh is not None:
             self._fh.close()

@@ -66,6 +66,7 @@ class Calibrator:
         return old + self.rate * (new - old)
 
     def feed(self, ev: TraceEvent) -> None:
+        """Learn from one plant record (legs and inspections as the robots report them)."""
         if isinstance(ev, LegStart):
             self._leg_start[ev.robot] = ev.t
         elif isinstance(ev, LegEnd):
@@ -85,6 +86,7 @@ class Calibrator:
             self._kind.pop(ev.task, None)
 
     def estimates(self) -> Estimates:
+        """The current estimates of speed, energy per metre and service factors."""
         return Estimates(self.speed_mps, self.move_wh_per_m, dict(self.service_factor))
 
 
@@ -99,6 +101,7 @@ class TwinReport:
     forecast: dict[int, float] = field(default_factory=dict)  # task -> predicted finish t
 
     def summary(self, physical: Simulation, calibrator: Calibrator) -> dict[str, Any]:
+        """The twin's tracking errors and sync counts as a flat dict of figures."""
         pos = [e[1] for e in self.errors]
         bat = [e[2] for e in self.errors]
         finished = {

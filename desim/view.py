@@ -54,6 +54,7 @@ class PlantView:
 
     @property
     def scenario(self) -> Scenario:
+        """The plant's scenario (frozen)."""
         return self._sim.scenario
 
     @property
@@ -68,14 +69,17 @@ class PlantView:
 
     @property
     def horizon_s(self) -> float:
+        """The run's horizon (s)."""
         return self._sim.horizon_s
 
     @property
     def finished(self) -> bool:
+        """Whether the plant has reached its horizon."""
         return self._sim.finished
 
     @property
     def seed(self) -> int:
+        """The run's seed."""
         return self._sim.seed
 
     @property
@@ -99,6 +103,7 @@ class PlantView:
         return self._sim.battery_now(r)
 
     def position_now(self, r: RobotRecord) -> tuple[float, float]:
+        """Where robot ``r`` is now (world x, y in m)."""
         return self._sim.position_now(r)
 
     def leg_progress_m(self, r: RobotRecord, t: float | None = None) -> float:
@@ -106,6 +111,7 @@ class PlantView:
         return self._sim.leg_progress_m(r, t)
 
     def position_cell(self, r: RobotRecord) -> Cell:
+        """The grid cell robot ``r`` stands in now."""
         return self._sim.position_cell(r)
 
     def robot_free_at(self, r: RobotRecord) -> RobotFree:
