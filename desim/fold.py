@@ -51,9 +51,12 @@ class BusyTime:
 
     def end(self, robot: int, t: float, run_start_t: float | None) -> float:
         """Close ``robot``'s activity at ``t``; returns its length (s)."""
-        since = self._since.pop(robot, run_start_t if run_start_t is not None else t)
+        since = self._since.pop(robot, None)
+        if since is None:  # running when the (resumed) run started: from the run's start
+            since = run_start_t if run_start_t is not None else t
         length = t - since
-        self.by_robot[robot] = self.by_robot.get(robot, 0.0) + length
+        by_robot = self.by_robot
+        by_robot[robot] = by_robot.get(robot, 0.0) + length
         self.total_s += length
         return length
 

@@ -173,7 +173,8 @@ class MetricsFold(TraceFold):
         self._deficit: EnergyDeficit | None = None
         self._deficit_sum = 0.0
         self._deficit_slots = 0
-        self.busy = BusyTime()
+        self.busy = BusyTime()  # robot busy time: the rule of the robot table too
+        self._start_t: float | None = None  # the run's start (None before run_start)
         self.charges: dict[int, int] = {}  # robot -> charging sessions started
 
     # queue time-averages: integrate the piecewise-constant counts between records
@@ -217,13 +218,6 @@ class MetricsFold(TraceFold):
         if self._deficit is not None:
             self._deficit.add(t, wh)
 
-    def _busy(self, robot: int, t: float, starting: bool) -> None:
-        """Robot busy time (:class:`desim.fold.BusyTime`, the rule of the robot table too)."""
-        if starting:
-            self.busy.start(robot, t)
-        else:
-            self.busy.end(robot, t, self.start.t if self.start is not None else None)
-
     def feed(self, ev: TraceEvent) -> None:
         """Fold one record in (one handler per record kind, found by its type)."""
         self.events += 1
@@ -231,17 +225,17 @@ class MetricsFold(TraceFold):
             # at or before the last record's time nothing accrues and no slot closes: every
             # _advance leaves the deficit in the slot of _last_t or a later one
             self._advance(ev.t)
-        handler = self._handlers.get(type(ev))
-        if handler is None and type(ev) not in self._handlers:  # a subclass of a record kind
+        handler = _HANDLERS.get(type(ev))
+        if handler is None and type(ev) not in _HANDLERS:  # a subclass of a record kind
             handler = self.handler_of(type(ev))
         if handler is not None:  # None: no metric reads it (sync)
             handler(self, ev)
 
     def _on_leg_start(self, ev: LegStart) -> None:
-        self._busy(ev.robot, ev.t, True)
+        self.busy.start(ev.robot, ev.t)
 
     def _on_inspect_start(self, ev: InspectStart) -> None:
-        self._busy(ev.robot, ev.t, True)
+        self.busy.start(ev.robot, ev.t)
         info = self.tasks[ev.task]
         if info.start_t is None:
             info.start_t = ev.t
@@ -249,16 +243,16 @@ class MetricsFold(TraceFold):
             self.wait_sum += ev.t - info.arrival_t
 
     def _on_charge_start(self, ev: ChargeStart) -> None:
-        self._busy(ev.robot, ev.t, True)
+        self.busy.start(ev.robot, ev.t)
         self.charges[ev.robot] = self.charges.get(ev.robot, 0) + 1
 
     def _on_leg_end(self, ev: LegEnd) -> None:
-        self._busy(ev.robot, ev.t, False)
+        self.busy.end(ev.robot, ev.t, self._start_t)
         self._energy(ev.t, ev.energy_wh)
         self.distance += ev.distance_m
 
     def _on_inspect_end(self, ev: InspectEnd) -> None:
-        self._busy(ev.robot, ev.t, False)
+        self.busy.end(ev.robot, ev.t, self._start_t)
         self._energy(ev.t, ev.energy_wh)
         if ev.completed:
             task = self.tasks.pop(ev.task)
@@ -272,7 +266,7 @@ class MetricsFold(TraceFold):
                 self.emergent_on_time += 1
 
     def _on_charge_end(self, ev: ChargeEnd) -> None:
-        self._busy(ev.robot, ev.t, False)
+        self.busy.end(ev.robot, ev.t, self._start_t)
         self.charged += ev.energy_in_wh
 
     def _on_task_arrived(self, ev: TaskArrived) -> None:
@@ -333,6 +327,7 @@ class MetricsFold(TraceFold):
 
     def _on_run_start(self, ev: RunStart) -> None:
         self.start = ev
+        self._start_t = ev.t
         self._q = [0] * ev.levels
         self._q_area = [0.0] * ev.levels
         self._deficit = EnergyDeficit(ev.budget_wh_per_slot, ev.slot_s)
@@ -416,6 +411,9 @@ class MetricsFold(TraceFold):
             preempted=self.preempted,
             events=self.events,
         )
+
+
+_HANDLERS = MetricsFold._handlers  # read once per record: a module global is the quickest
 
 
 def pct(part: int, whole: int) -> float:
