@@ -17,6 +17,7 @@ from desim.queues import EnergyDeficit, QueueState
 from desim.scenario import Scenario
 from desim.sim import Simulation
 from desim.trace import Recorder
+from desim.view import PlantView
 
 __all__ = ["LyapunovPolicy", "queue_state_running"]
 
@@ -79,7 +80,7 @@ class LyapunovPolicy:
     def reset(self, seed: int) -> None:
         self._seed = seed
 
-    def _base_for(self, sim: Simulation) -> Policy:
+    def _base_for(self, sim: Simulation | PlantView) -> Policy:
         if self._base is None:
             self._base = make_policy(self._base_name, sim.scenario)
         self._base.reset(self._seed)
