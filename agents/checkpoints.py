@@ -52,10 +52,11 @@ def load_checkpoint(
     path: str | FsPath,
     *,
     obs_dim: int | Callable[[dict[str, Any]], int | None] | None = None,
-    n_actions: int | None = None,
+    n_actions: int | Callable[[dict[str, Any]], int | None] | None = None,
 ) -> dict[str, Any]:
     """Load and validate a checkpoint; ``obs_dim`` / ``n_actions``: what the scenario needs
-    (``obs_dim`` may be a function of the checkpoint's fields: the size depends on its net).
+    (either may be a function of the checkpoint's fields: the size depends on its net, and a
+    ``general`` set net fits any number of robots and candidate slots).
 
     Everything is checked before any network is built: the fields' types and ranges (sizes
     capped), ``args`` (JSON of an object), the weights' names and shapes against the network
@@ -87,6 +88,8 @@ def load_checkpoint(
         raise CheckpointError(
             f"{path}: made for observations of size {data['obs_dim']}, the scenario has {obs_dim}"
         )
+    if callable(n_actions):
+        n_actions = n_actions(data)
     if n_actions is not None and data["n_actions"] != n_actions:
         raise CheckpointError(
             f"{path}: made for {data['n_actions']} actions, the scenario has {n_actions}"
@@ -114,6 +117,8 @@ def _check_fields(path: FsPath, data: dict[str, Any]) -> None:
         )
     if net == "set":
         _check_set_fields(path, data)
+    if data.get("general") is not None and (net != "set" or not isinstance(data["general"], bool)):
+        raise CheckpointError(f"{path}: field 'general' is only for a set net, true or false")
     if net == "slot":
         layout = data.get("layout")
         if (

@@ -8,6 +8,7 @@ shipped checkpoints.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path as FsPath
 
@@ -27,12 +28,13 @@ from desim.scenario import Scenario
 __all__ = ["LearnedPolicy"]
 
 
-def _scorer_from(data: dict, key: str, path: FsPath) -> nn.Module:
-    """Rebuild the scoring network of a checkpoint (slot scorer, or a plain MLP)."""
+def _scorer_from(data: dict, key: str, path: FsPath, layout: SetLayout | None = None) -> nn.Module:
+    """Rebuild the scoring network of a checkpoint (set net, slot scorer, or a plain MLP);
+    ``layout``: the rows of a general set net's observation (its weights fit any)."""
     try:
         if data.get("net") == "set":
             net: nn.Module = SetScorer(
-                SetLayout(*data["layout"]), int(data["d_model"]), int(data["layers"])
+                layout or SetLayout(*data["layout"]), int(data["d_model"]), int(data["layers"])
             )
         elif data.get("net") == "slot":
             net = SlotScorer(ObsLayout(*data["layout"]), int(data["hidden"]))
@@ -57,6 +59,22 @@ def _traced(net: nn.Module):
         return torch.jit.freeze(torch.jit.trace(net, example))
 
 
+def checkpoint_info(path: FsPath, data: dict) -> dict:
+    """What a checkpoint is, for the run's note and ``--json``: its file, algorithm, the
+    scenario it was made for, whether it is the generalist, and what it was trained on."""
+    info = {
+        "file": path.name,
+        "algo": str(data.get("algo")),
+        "trained_for": str(data.get("scenario") or "unknown"),
+        "general": bool(data.get("general")),
+    }
+    raw = data.get("trained_on")
+    if isinstance(raw, str):
+        with contextlib.suppress(ValueError):
+            info["trained_on"] = json.loads(raw)
+    return info
+
+
 class LearnedPolicy:
     """Acts greedily on a checkpoint's masked outputs, or samples its masked actor (seeded) for
     a PPO checkpoint trained without the work-conserving rule; ``deterministic`` overrides."""
@@ -70,8 +88,11 @@ class LearnedPolicy:
         data = load_checkpoint(
             self.path,
             obs_dim=lambda d: None if d.get("net") == "set" else slot_size,
-            n_actions=n_actions,
+            n_actions=lambda d: None if d.get("general") else n_actions,
         )
+        self.general = bool(data.get("general"))
+        self.checkpoint_info = checkpoint_info(self.path, data)
+        self._layout: SetLayout | None = None
         self._observe = self._observer(data, scenario)  # a set net: checks its layout
         key = "actor" if "actor" in data else "q"
         if key not in data:
@@ -92,7 +113,7 @@ class LearnedPolicy:
             deterministic = key == "q" or self.work_conserving
         self.deterministic = deterministic
         self._rng = np.random.default_rng(0)
-        self.net = _scorer_from(data, key, self.path)
+        self.net = _scorer_from(data, key, self.path, self._layout)
         self.net.eval()
         self._forward = self.net
         if isinstance(self.net, SetScorer):  # batch-1 inference: a frozen trace halves the
@@ -100,22 +121,33 @@ class LearnedPolicy:
 
     def _observer(self, data: dict, scenario: Scenario):
         """The observation function the network was trained on, checked against the scenario."""
+        made_for = f"made for scenario '{self.checkpoint_info['trained_for']}'"
         if data.get("net") == "set":
             try:
                 layout = SetLayout(*data["layout"])
             except (KeyError, TypeError) as err:
                 raise CheckpointError(f"{self.path}: bad set layout ({err})") from None
-            if layout.slots != scenario.tasks.candidates:
+            if self.general:  # any fleet, any candidate slots: the scenario's own rows
+                here = SetLayout(scenario.robots.count, scenario.tasks.candidates)
+                if (here.robot, here.task, here.glob) != (layout.robot, layout.task, layout.glob):
+                    raise CheckpointError(
+                        f"{self.path}: its rows have {layout.robot} robot, {layout.task} task "
+                        f"and {layout.glob} global features, this version observes "
+                        f"{here.robot}, {here.task} and {here.glob}"
+                    )
+                layout = here
+            elif layout.slots != scenario.tasks.candidates:
                 raise CheckpointError(
-                    f"{self.path}: made for {layout.slots} candidate tasks, the scenario has "
-                    f"{scenario.tasks.candidates}"
+                    f"{self.path}: {made_for} with {layout.slots} candidate tasks, "
+                    f"'{scenario.name}' has {scenario.tasks.candidates}"
                 )
-            if scenario.robots.count > layout.max_robots:
+            elif scenario.robots.count > layout.max_robots:
                 raise CheckpointError(
-                    f"{self.path}: made for at most {layout.max_robots} robots, the scenario "
-                    f"has {scenario.robots.count}"
+                    f"{self.path}: {made_for} with at most {layout.max_robots} robots, "
+                    f"'{scenario.name}' has {scenario.robots.count}"
                 )
-            observer = SetObserver(layout)
+            self._layout = layout
+            observer = SetObserver(layout, time_free=bool(data.get("time_free")))
             return lambda d, mask: observer(d, mask)
         return lambda d, _mask: observe(d)
 

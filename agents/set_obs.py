@@ -13,7 +13,8 @@ and :class:`SetLayout` says where each part is. Every entry is clipped to [-10, 
 Features (distances over the yard's diagonal, times over 10 min, energies over capacity):
 
 - global: Q_k / 10 per level (3 levels; more are summed into the last), B / 50, D / (10 E-bar),
-  free robots / M, time / horizon, mean battery fraction, M / 10, preemptive flag;
+  free robots / M, time / horizon (0 in a ``time_free`` observer: the generalist's, which
+  must not know how long the run has left), mean battery fraction, M / 10, preemptive flag;
 - robot: present, is the decider, x, y now; x, y, time from now and battery when it will be
   free (from :func:`agents.assignment.robot_starts`, the planners' estimate); battery now;
   status idle / working (travelling, inspecting) / charging (to a dock, queued, charging) /
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.assignment import StationTables, robot_starts, station_tables
+from agents.assignment import StationTables, station_tables
 from desim.decision import Decision
 from desim.records import Status
 
@@ -91,10 +92,14 @@ def _status_onehot(st: Status) -> tuple[float, float, float, float]:
 
 
 class SetObserver:
-    """Builds set observations for one layout (keeps the station's distance tables)."""
+    """Builds set observations for one layout (keeps the station's distance tables).
 
-    def __init__(self, layout: SetLayout):
+    ``time_free``: the time-remaining feature is 0, so a policy cannot learn habits tied to
+    the end of its training episodes (the generalist checkpoint, :mod:`agents.generalist`)."""
+
+    def __init__(self, layout: SetLayout, time_free: bool = False):
         self.layout = layout
+        self.time_free = time_free
         self._tables: StationTables | None = None
 
     def __call__(self, decision: Decision, mask: np.ndarray) -> np.ndarray:
@@ -132,21 +137,36 @@ class SetObserver:
             qs.backlog / 50.0,
             qs.energy_deficit / (10.0 * budget),
             sum(1 for r in sim.robots if r.status is Status.IDLE) / m,
-            sim.env.now / sim.horizon_s,
+            0.0 if self.time_free else sim.env.now / sim.horizon_s,
             sum(batteries) / (cap * m),
             m / 10.0,
             float(decision.preemptive),
         ]
 
-        # robots, with when and where each will be free
+        # robots, with when and where each will be free (robot_starts' figures, computed
+        # here in one pass so that robot_free_at runs once a robot: yard512 has 100)
         cands = decision.candidates
         points = np.array([c.point for c in cands], dtype=np.intp)
-        free_s, free_wh, _idle, start_m = robot_starts(decision, tables, points)
-        station_points = sim.station.points
+        free_s, free_wh, start_m = np.zeros(m), np.zeros(m), np.zeros((m, len(points)))
+        cells = [sim.station.points[int(p)].cell for p in points]
         for r in sim.robots:
             i = r.id
             x, y = sim.position_now(r)
-            fx, fy = _free_xy(sim, r, decision, (x, y))
+            fx, fy = x, y
+            if r.status is Status.IDLE or (i == decision.robot and decision.preemptive):
+                free_wh[i] = batteries[i]
+                start_m[i] = [sim.distance_to(r, c) for c in cells]
+            else:
+                at = sim.robot_free_at(r)
+                free_s[i], free_wh[i] = at.in_s, at.battery_wh
+                if at.point is not None:
+                    start_m[i] = tables.point_m[at.point, points]
+                elif at.dock is not None:
+                    start_m[i] = tables.dock_point_m[at.dock, points]
+                else:
+                    start_m[i] = [sim.distance_to(r, c) for c in cells]
+                if at.point is not None or at.dock is not None:
+                    fx, fy = grid.cell_center_xy(at.cell)
             robots[i, :] = [
                 1.0,
                 float(i == decision.robot),
@@ -170,7 +190,7 @@ class SetObserver:
             np.fill_diagonal(between, np.inf)
             nearest_task = between.min(axis=1) if len(cands) > 1 else np.full(1, np.inf)
         for j, c in enumerate(cands):
-            px, py = grid.cell_center_xy(station_points[c.point].cell)
+            px, py = grid.cell_center_xy(sim.station.points[c.point].cell)
             other_t = best_other[j] if best_other is not None else math.inf
             tasks[j, :] = [
                 1.0,
@@ -191,18 +211,6 @@ class SetObserver:
             ]
         np.clip(out, -10.0, 10.0, out=out)
         return out
-
-
-def _free_xy(sim, r, decision: Decision, here: tuple[float, float]) -> tuple[float, float]:
-    """Where robot ``r`` will be free: :meth:`~desim.sim.Simulation.robot_free_at`'s task point
-    or dock (cell centre); here for the decider of a preemptive decision, an idle or a failed
-    robot (as robot_starts counts them)."""
-    if r.status is Status.IDLE or (r.id == decision.robot and decision.preemptive):
-        return here
-    at = sim.robot_free_at(r)
-    if at.point is None and at.dock is None:
-        return here
-    return sim.station.grid.cell_center_xy(at.cell)
 
 
 def _finite(value: float, scale: float, default: float) -> float:

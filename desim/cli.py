@@ -197,6 +197,9 @@ def run_scenario(
     if twin:
         metrics["twin"] = model.report.summary(sim, model.calibrator)
     metrics["policy"] = policy_name
+    about = getattr(policy, "checkpoint_info", None)  # a learned allocator's file (agents)
+    if isinstance(about, dict):
+        metrics["checkpoint"] = about
     metrics["offered_load"] = offered_load(scenario, sim.station).rho
     return metrics, recorder.digest()
 

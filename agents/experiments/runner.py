@@ -508,25 +508,23 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
     return tqdm(total=total, desc=desc, unit="job", file=sys.stderr, disable=not enabled)
 
 
-_FITS: set[tuple[str, str]] = set()  # (checkpoint, scenario JSON) pairs known to fit
+_FITS: dict[tuple[str, str], Path] = {}  # (allocator, scenario JSON): the file that fits
 
 
 def _shipped(algo: str, scenario: Scenario) -> Path:
     """The shipped checkpoint a learned allocator loads on this scenario, checked to fit
     (raises PolicyError naming the allocator when it does not)."""
-    from agents.learned import shipped_checkpoint
-    from agents.learned_policy import LearnedPolicy
+    from agents.learned import load_shipped
     from desim.errors import PolicyError
 
+    key = (algo, scenario.model_dump_json())
     try:
-        path = shipped_checkpoint(algo, scenario.name)
-        key = (str(path), scenario.model_dump_json())
-        if key not in _FITS:  # loading builds the network: once per file and scenario
-            LearnedPolicy(path, scenario)  # the shapes it was made for, whatever its network
-            _FITS.add(key)
+        if key not in _FITS:  # loading builds the network: once per allocator and scenario
+            # the scenario's own file if it fits, else the generalist (agents.learned)
+            _FITS[key] = load_shipped(algo, scenario)[0].path
     except PolicyError as err:
         raise PolicyError(f"allocator '{algo}' on scenario '{scenario.name}': {err}") from None
-    return path
+    return _FITS[key]
 
 
 def check_allocators(names: Iterable[str]) -> None:

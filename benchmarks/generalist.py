@@ -1,0 +1,79 @@
+#!/usr/bin/env python3
+"""Decision latency of the generalist checkpoint (``--policy dtppo`` without a checkpoint of
+its own) at M = 16 (gas_station_heavy, chi scaled with M) and on yard512 (100 robots).
+
+    python benchmarks/generalist.py            # --decisions 2000 --checkpoint FILE
+
+Each figure is the wall time of one ``act`` (observation, network, argmax) over the first
+``decisions`` decisions of a run (seed 1), p50 and p95, beside ``nearest``'s act in the same
+run as the reference. One torch thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from agents.learned_policy import LearnedPolicy  # noqa: E402
+from desim.policy import make_policy  # noqa: E402
+from desim.scenario import load_scenario, with_overrides  # noqa: E402
+from desim.sim import Simulation  # noqa: E402
+
+
+def timed(sc, checkpoint: str, decisions: int) -> dict[str, float]:
+    policy = LearnedPolicy(checkpoint, sc)
+    nearest = make_policy("nearest", sc)
+    policy.reset(1)
+    sim = Simulation(sc, seed=1)
+    ours, ref = [], []
+    d = sim.run_until_decision()
+    while d is not None and len(ours) < decisions:
+        t = time.perf_counter()
+        nearest.act(d)
+        ref.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        a = policy.act(d)
+        ours.append(time.perf_counter() - t)
+        sim.answer(d, a)
+        d = sim.run_until_decision()
+    o, r = np.array(ours) * 1e3, np.array(ref) * 1e3
+    return {
+        "n": len(o),
+        "p50_ms": float(np.percentile(o, 50)),
+        "p95_ms": float(np.percentile(o, 95)),
+        "nearest_p50_ms": float(np.percentile(r, 50)),
+        "nearest_p95_ms": float(np.percentile(r, 95)),
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", default=str(REPO / "agents/checkpoints/dtppo-general.pt"))
+    p.add_argument("--decisions", type=int, default=2000)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    heavy = load_scenario("gas_station_heavy")
+    m16 = with_overrides(
+        heavy,
+        **{"robots.count": 16, "tasks.routine_rate_per_min": heavy.tasks.routine_rate_per_min * 4},
+    )
+    for label, sc in (("gas_station_heavy M=16", m16), ("yard512 M=100", load_scenario("yard512"))):
+        r = timed(sc, a.checkpoint, a.decisions)
+        print(
+            f"{label}: {r['n']} decisions, act p50 {r['p50_ms']:.2f} ms, p95 {r['p95_ms']:.2f} ms "
+            f"(nearest p50 {r['nearest_p50_ms']:.3f} ms, p95 {r['nearest_p95_ms']:.3f} ms)",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
