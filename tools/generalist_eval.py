@@ -78,6 +78,9 @@ def main() -> int:
     p.add_argument("--seeds", default="93001-93010")
     p.add_argument("--out", default="runs/generalist-eval")
     p.add_argument("--teacher", action="store_true", help="also run the teacher rule")
+    p.add_argument(
+        "--shipped", action="store_true", help="also run the scenario's own dtppo checkpoint"
+    )
     p.add_argument("--only", default="", help="comma-separated condition indices (default: all)")
     a = p.parse_args()
     torch.set_num_threads(1)
@@ -98,6 +101,9 @@ def main() -> int:
         }
         if a.teacher:
             policies["teacher"] = ClusterTeacher(sc)
+        own = REPO / "agents" / "checkpoints" / f"dtppo-{name}.pt"
+        if a.shipped and own.is_file() and robots == 4:  # its own fleet size
+            policies["own"] = LearnedPolicy(own, sc)
         runs: dict[str, list[dict]] = {k: [] for k in policies}
         for seed in seeds:
             for label, pol in policies.items():
@@ -129,13 +135,15 @@ def main() -> int:
 
 
 def _table(path: Path, rows: list[dict], a, seeds) -> None:
-    labels = [k for k in ("generalist", "teacher") if k in rows[0]]
+    labels = [k for k in ("generalist", "teacher", "own") if any(k in r for r in rows)]
     head = ["condition", "nearest"] + [x for k in labels for x in (k, f"{k} - nearest [95 % CI]")]
     head += ["charges / robot-day: nearest"] + [k for k in labels]
     lines = [
         f"Checkpoint `{Path(a.checkpoint).name}`, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}), "
         "completion_pct, paired differences with 95 % t intervals over the seeds. Made by "
-        f"`python tools/generalist_eval.py --seeds {a.seeds}{' --teacher' if a.teacher else ''}`.",
+        f"`python tools/generalist_eval.py --seeds {a.seeds}{' --teacher' if a.teacher else ''}"
+        f"{' --shipped' if a.shipped else ''}`. teacher: the cluster rule it imitates; own: "
+        "the scenario's own 8-robot dtppo checkpoint.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
@@ -143,10 +151,13 @@ def _table(path: Path, rows: list[dict], a, seeds) -> None:
     for r in rows:
         cells = [r["condition"], f"{r['nearest']:.2f}"]
         for k in labels:
+            if k not in r:
+                cells += ["", ""]
+                continue
             mean, half = r[f"{k}_vs_nearest"]
             cells += [f"{r[k]:.2f}", f"{mean:+.2f} [{mean - half:+.2f}, {mean + half:+.2f}]"]
         cells += [f"{r['nearest_charges_per_robot_day']:.2f}"]
-        cells += [f"{r[f'{k}_charges_per_robot_day']:.2f}" for k in labels]
+        cells += [f"{r[f'{k}_charges_per_robot_day']:.2f}" if k in r else "" for k in labels]
         lines.append("| " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
 

@@ -36,10 +36,11 @@ def main(argv: list[str]) -> int:
         left.axvline(x + 0.5, color="0.8", lw=0.8)
         left.text(
             x + 0.7,
-            max(losses),
+            0.97,
             f"round {r['round']}\n{int(r['samples']):,} samples",
             fontsize=8,
             va="top",
+            transform=left.get_xaxis_transform(),
         )
         x += len(losses)
     left.set_xlabel("fitting epoch (all rounds)")
