@@ -51,15 +51,25 @@ GENERAL_NOTE = (
 )
 
 
+#: shipped scenarios on which the generalist measured better than the scenario's own file on
+#: held-out seeds 93001-93010 at T = 300 and 1440 (docs/results/learned_generalist.md): the
+#: allocator runs the generalist there (the own file stays, for the tables made with it)
+GENERAL_PREFERRED: dict[str, tuple[str, ...]] = {"dtppo": ("gas_station_heavy",)}
+
+
 def _folder() -> FsPath:
     return FsPath(str(resources.files("agents") / "checkpoints"))
 
 
 def shipped_checkpoint(algo: str, scenario: str) -> FsPath:
     """Path of the shipped checkpoint of ``algo`` for ``scenario``: its own, else the
-    generalist (``<algo>-general.pt``) if there is one, else gas_station's."""
+    generalist (``<algo>-general.pt``) if there is one, else gas_station's; the generalist
+    first where :data:`GENERAL_PREFERRED` says it measured better."""
     folder = _folder()
-    for name in (scenario, GENERAL, "gas_station"):
+    order = (scenario, GENERAL, "gas_station")
+    if scenario in GENERAL_PREFERRED.get(algo, ()):
+        order = (GENERAL, scenario)
+    for name in order:
         path = folder / f"{algo}-{name}.pt"
         if path.is_file():
             return path
@@ -86,7 +96,9 @@ def _describe(algo: str, text: str) -> str:
     own = [n for n in names if n != GENERAL]
     tail = f"; checkpoints: {', '.join(own)}" if own else ""
     if GENERAL in names:
-        tail += f"; any other scenario: {algo}-{GENERAL}.pt, the {GENERAL_NOTE}"
+        preferred = GENERAL_PREFERRED.get(algo, ())
+        also = f" (and {', '.join(preferred)}, where it measured better)" if preferred else ""
+        tail += f"; any other scenario{also}: {algo}-{GENERAL}.pt, the {GENERAL_NOTE}"
     elif own:
         tail += f"; any other scenario: {algo}-gas_station.pt if its shapes fit"
     return text + tail
@@ -94,8 +106,9 @@ def _describe(algo: str, text: str) -> str:
 
 def load_shipped(algo: str, scenario: Scenario) -> tuple[Any, str]:
     """The learned policy of ``algo`` on ``scenario`` and why it is not the scenario's own
-    checkpoint ("" when it is): the scenario's own file if it fits, else the generalist
-    (``<algo>-general.pt``), else gas_station's if its shapes fit (CheckpointError if not)."""
+    checkpoint ("" when it is): the scenario's own file if it fits (the generalist first
+    where :data:`GENERAL_PREFERRED` says so), else the generalist (``<algo>-general.pt``),
+    else gas_station's if its shapes fit (CheckpointError if not)."""
     from agents.learned_policy import LearnedPolicy
 
     path = shipped_checkpoint(algo, scenario.name)
@@ -105,6 +118,11 @@ def load_shipped(algo: str, scenario: Scenario) -> tuple[Any, str]:
         if path.stem == f"{algo}-{scenario.name}"
         else f"'{scenario.name}' has no checkpoint of its own"
     )
+    if path == general and scenario.name in GENERAL_PREFERRED.get(algo, ()):
+        why = (
+            f"the generalist measured better than {algo}-{scenario.name}.pt on held-out seeds "
+            "(docs/results/learned_generalist.md)"
+        )
     try:
         policy = LearnedPolicy(path, scenario)
     except CheckpointError as err:

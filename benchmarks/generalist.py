@@ -6,7 +6,8 @@ its own) at M = 16 (gas_station_heavy, chi scaled with M) and on yard512 (100 ro
 
 Each figure is the wall time of one ``act`` (observation, network, argmax) over the first
 ``decisions`` decisions of a run (seed 1), p50 and p95, beside ``nearest``'s act in the same
-run as the reference. One torch thread.
+run as the reference, and the CPU time of the thread for the same act (on a shared machine
+the wall time's tail is mostly time spent waiting for a core). One torch thread.
 """
 
 from __future__ import annotations
@@ -33,20 +34,23 @@ def timed(sc, checkpoint: str, decisions: int) -> dict[str, float]:
     nearest = make_policy("nearest", sc)
     policy.reset(1)
     sim = Simulation(sc, seed=1)
-    ours, ref = [], []
+    ours, ref, cpu = [], [], []
     d = sim.run_until_decision()
     while d is not None and len(ours) < decisions:
         t = time.perf_counter()
         nearest.act(d)
         ref.append(time.perf_counter() - t)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         a = policy.act(d)
         ours.append(time.perf_counter() - t)
+        cpu.append(time.thread_time() - c)
         sim.answer(d, a)
         d = sim.run_until_decision()
-    o, r = np.array(ours) * 1e3, np.array(ref) * 1e3
+    o, r, u = np.array(ours) * 1e3, np.array(ref) * 1e3, np.array(cpu) * 1e3
     return {
         "n": len(o),
+        "cpu_p50_ms": float(np.percentile(u, 50)),
+        "cpu_p95_ms": float(np.percentile(u, 95)),
         "p50_ms": float(np.percentile(o, 50)),
         "p95_ms": float(np.percentile(o, 95)),
         "nearest_p50_ms": float(np.percentile(r, 50)),
@@ -69,6 +73,7 @@ def main() -> int:
         r = timed(sc, a.checkpoint, a.decisions)
         print(
             f"{label}: {r['n']} decisions, act p50 {r['p50_ms']:.2f} ms, p95 {r['p95_ms']:.2f} ms "
+            f"(CPU time of the thread: p50 {r['cpu_p50_ms']:.2f}, p95 {r['cpu_p95_ms']:.2f} ms) "
             f"(nearest p50 {r['nearest_p50_ms']:.3f} ms, p95 {r['nearest_p95_ms']:.3f} ms)",
             flush=True,
         )

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -72,6 +73,27 @@ DEFAULT_CONDITIONS = (
 )
 
 
+def summarise(label: str, runs: dict[str, list[dict]]) -> dict:
+    """The table row of one condition (``label`` "NAME T=.. M=..") from its runs."""
+    horizon = int(label.split(" T=")[1].split()[0])
+    robots = int(label.split(" M=")[1])
+    comp = {k: np.array([r["completion_pct"] for r in v]) for k, v in runs.items()}
+    days = robots * horizon / 1440.0
+    row: dict = {"condition": label}
+    for name in runs:
+        row[name] = float(comp[name].mean())
+        row[f"{name}_charges_per_robot_day"] = float(
+            np.mean([r["charges"] for r in runs[name]]) / days
+        )
+        if name != "nearest":
+            mean, half = mean_ci(list(comp[name] - comp["nearest"]))
+            row[f"{name}_vs_nearest"] = (float(mean), float(half))
+    if "own" in runs:
+        mean, half = mean_ci(list(comp["generalist"] - comp["own"]))
+        row["generalist_vs_own"] = (float(mean), float(half))
+    return row
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(REPO / "agents/checkpoints/dtppo-general.pt"))
@@ -82,11 +104,28 @@ def main() -> int:
         "--shipped", action="store_true", help="also run the scenario's own dtppo checkpoint"
     )
     p.add_argument("--only", default="", help="comma-separated condition indices (default: all)")
+    p.add_argument(
+        "--merge",
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="only rebuild the table of --out from these runs' runs.json, in the default order",
+    )
     a = p.parse_args()
     torch.set_num_threads(1)
     seeds = parse_seeds(a.seeds)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    if a.merge:
+        found = {}
+        for folder in a.merge:
+            for entry in json.loads((Path(folder) / "runs.json").read_text()):
+                found[entry["condition"]] = entry
+        order = [f"{n} T={t} M={condition(n, t, m).robots.count}" for n, t, m in DEFAULT_CONDITIONS]
+        raw = [found[c] for c in order if c in found]
+        (out / "runs.json").write_text(json.dumps(raw, indent=1))
+        _table(out / "table.md", [summarise(e["condition"], e["runs"]) for e in raw], a, seeds)
+        return 0
     conds = DEFAULT_CONDITIONS
     if a.only:
         conds = [conds[int(i)] for i in a.only.split(",")]
@@ -111,17 +150,7 @@ def main() -> int:
                 runs[label].append(
                     {"seed": seed, "completion_pct": m["completion_pct"], "charges": m["charges"]}
                 )
-        comp = {k: np.array([r["completion_pct"] for r in v]) for k, v in runs.items()}
-        days = sc.robots.count * horizon / 1440.0
-        row = {"condition": f"{name} T={horizon} M={sc.robots.count}"}
-        for label in policies:
-            row[label] = float(comp[label].mean())
-            row[f"{label}_charges_per_robot_day"] = float(
-                np.mean([r["charges"] for r in runs[label]]) / days
-            )
-            if label != "nearest":
-                mean, half = mean_ci(list(comp[label] - comp["nearest"]))
-                row[f"{label}_vs_nearest"] = (float(mean), float(half))
+        row = summarise(f"{name} T={horizon} M={sc.robots.count}", runs)
         rows.append(row)
         raw.append({"condition": row["condition"], "runs": runs})
         print(
@@ -138,6 +167,8 @@ def _table(path: Path, rows: list[dict], a, seeds) -> None:
     labels = [k for k in ("generalist", "teacher", "own") if any(k in r for r in rows)]
     head = ["condition", "nearest"] + [x for k in labels for x in (k, f"{k} - nearest [95 % CI]")]
     head += ["charges / robot-day: nearest"] + [k for k in labels]
+    if "own" in labels:
+        head += ["generalist - own [95 % CI]"]
     lines = [
         f"Checkpoint `{Path(a.checkpoint).name}`, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}), "
         "completion_pct, paired differences with 95 % t intervals over the seeds. Made by "
@@ -158,6 +189,9 @@ def _table(path: Path, rows: list[dict], a, seeds) -> None:
             cells += [f"{r[k]:.2f}", f"{mean:+.2f} [{mean - half:+.2f}, {mean + half:+.2f}]"]
         cells += [f"{r['nearest_charges_per_robot_day']:.2f}"]
         cells += [f"{r[f'{k}_charges_per_robot_day']:.2f}" if k in r else "" for k in labels]
+        if "own" in labels:
+            mean, half = r.get("generalist_vs_own", (math.nan, math.nan))
+            cells += [f"{mean:+.2f} [{mean - half:+.2f}, {mean + half:+.2f}]" if "own" in r else ""]
         lines.append("| " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
 

@@ -130,9 +130,15 @@ def test_dtppo_runs_the_generalist_where_the_scenario_has_none_or_it_does_not_fi
     assert "general" in shipped_checkpoints("dtppo")
     assert "general" not in shipped_checkpoints("dqn")
     assert shipped_checkpoint("dtppo", "yard512").name == "dtppo-general.pt"
-    own, why = load_shipped("dtppo", load_scenario("gas_station_heavy"))
-    assert own.path.name == "dtppo-gas_station_heavy.pt" and why == ""
-    m10 = with_overrides(load_scenario("gas_station_heavy"), **{"robots.count": 10})
+    own, why = load_shipped("dtppo", load_scenario("pathfinding_heavy"))
+    assert own.path.name == "dtppo-pathfinding_heavy.pt" and why == ""
+    # where it measured better on held-out seeds the generalist runs, and says why
+    heavy, why = load_shipped("dtppo", load_scenario("gas_station_heavy"))
+    assert heavy.path.name == "dtppo-general.pt" and "measured better" in why
+    assert load_shipped("drl", load_scenario("gas_station_heavy"))[0].path.name == (
+        "drl-gas_station_heavy.pt"
+    )
+    m10 = with_overrides(load_scenario("pathfinding_heavy"), **{"robots.count": 10})
     policy, why = load_shipped("dtppo", m10)
     assert policy.path.name == "dtppo-general.pt" and "at most 8 robots" in why
 
