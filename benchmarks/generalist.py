@@ -2,7 +2,9 @@
 """Decision latency of the generalist checkpoint (``--policy dtppo`` without a checkpoint of
 its own) at M = 16 (gas_station_heavy, chi scaled with M) and on yard512 (100 robots).
 
-    python benchmarks/generalist.py            # --decisions 2000 --checkpoint FILE
+    python benchmarks/generalist.py            # --decisions 2000 --checkpoint FILE, --quick
+
+The last line is ``ratio:`` the generalist's median act over nearest's at M = 16.
 
 Each figure is the wall time of one ``act`` (observation, network, argmax) over the first
 ``decisions`` decisions of a run (seed 1), p50 and p95, beside ``nearest``'s act in the same
@@ -62,21 +64,28 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(REPO / "agents/checkpoints/dtppo-general.pt"))
     p.add_argument("--decisions", type=int, default=2000)
+    p.add_argument("--quick", action="store_true", help="200 decisions a run (the smoke test)")
     a = p.parse_args()
+    if a.quick:
+        a.decisions = 200
     torch.set_num_threads(1)
     heavy = load_scenario("gas_station_heavy")
     m16 = with_overrides(
         heavy,
         **{"robots.count": 16, "tasks.routine_rate_per_min": heavy.tasks.routine_rate_per_min * 4},
     )
+    results = []
     for label, sc in (("gas_station_heavy M=16", m16), ("yard512 M=100", load_scenario("yard512"))):
         r = timed(sc, a.checkpoint, a.decisions)
+        results.append(r)
         print(
             f"{label}: {r['n']} decisions, act p50 {r['p50_ms']:.2f} ms, p95 {r['p95_ms']:.2f} ms "
             f"(CPU time of the thread: p50 {r['cpu_p50_ms']:.2f}, p95 {r['cpu_p95_ms']:.2f} ms) "
             f"(nearest p50 {r['nearest_p50_ms']:.3f} ms, p95 {r['nearest_p95_ms']:.3f} ms)",
             flush=True,
         )
+    # the reference: nearest's act on the same decisions (median wall times, M = 16)
+    print(f"ratio: {results[0]['p50_ms'] / results[0]['nearest_p50_ms']:.3f}")
     return 0
 
 
