@@ -220,7 +220,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         # one run has no interval: its half-width is null in JSON (NaN is not JSON)
         halves = {k: (m, h if math.isfinite(h) else None) for k, (m, h) in table.items()}
-        print(json.dumps({"seeds": seeds, "summary": halves, "runs": runs}, sort_keys=True))
+        out: dict[str, Any] = {"seeds": seeds, "summary": halves, "runs": runs}
+        about = getattr(policy, "checkpoint_info", None)  # a learned allocator's file
+        if isinstance(about, dict):
+            out["checkpoint"] = about
+        print(json.dumps(out, sort_keys=True))
         return 0
     name = args.checkpoint or args.policy
     print(

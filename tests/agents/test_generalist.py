@@ -162,3 +162,13 @@ def test_list_names_the_shipped_checkpoints_and_their_scenarios():
     text = available_policies()["dtppo"].description
     assert "gas_station_heavy" in text and "pathfinding" in text and "dtppo-general.pt" in text
     assert "gas_station.pt if its shapes fit" in available_policies()["dqn"].description
+
+
+def test_evaluate_json_names_the_checkpoint(capsys):
+    from agents.evaluate import main
+
+    argv = ["--policy", "dtppo", "--scenario", "tiny", "--seeds", "1", "--horizon-slots", "10"]
+    assert main([*argv, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["checkpoint"]["file"] == "dtppo-general.pt"
+    assert main(["--policy", "greedy", *argv[2:], "--json"]) == 0
+    assert "checkpoint" not in json.loads(capsys.readouterr().out)
