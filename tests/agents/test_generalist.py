@@ -17,6 +17,7 @@ from agents.generalist import (
     collect_episode,
     generalist_checkpoint,
     pad_sample,
+    sample_variant,
 )
 from agents.learned import load_shipped, shipped_checkpoint, shipped_checkpoints
 from agents.learned_policy import LearnedPolicy
@@ -104,10 +105,17 @@ def test_a_capped_set_checkpoint_names_its_scenario_and_fleet(tmp_path):
         LearnedPolicy(shipped_checkpoint("drl", "gas_station_heavy"), sc)
 
 
-def test_collection_records_only_after_the_warm_up_and_labels_fit_the_mask():
+def test_an_episode_is_a_warm_up_then_record_slots_and_its_labels_fit_the_mask():
     args = GeneralistArgs(warm_slots=40, record_slots=10, pad_robots=12)
+    warms = set()
+    for seed in range(12, 20):
+        sc, _station, about = sample_variant(seed, args)
+        assert sc.horizon.horizon_slots == about["warm_slots"] + 10 and about["warm_slots"] <= 40
+        assert 2 <= sc.robots.count <= 12
+        warms.add(about["warm_slots"])
+    assert len(warms) > 1  # random instants, not one
     ep = collect_episode(args, 12, 1.0, None)
-    assert ep["warm_slots"] <= 40 and len(ep["labels"]) > 0
+    assert len(ep["labels"]) > 0
     rows = np.arange(len(ep["labels"]))
     assert ep["masks"][rows, ep["labels"]].all()
     again = collect_episode(args, 12, 1.0, None)
