@@ -201,9 +201,9 @@ def train(args: Args) -> TrainResult:
         for i, env in enumerate(envs):
             valid = np.flatnonzero(masks[i])
             action = int(rng.choice(valid)) if rng.random() < eps else int(greedy[i])
-            before = env.sim.env.now
+            before = env.sim.now
             next_obs, reward, _, truncated, info = env.step(action)
-            discount = args.gamma ** ((env.sim.env.now - before) / slot_s)
+            discount = args.gamma ** ((env.sim.now - before) / slot_s)
             rewards.append(float(reward))
             buffer.add(
                 obs[i], action, reward, discount, float(truncated), next_obs, info["action_mask"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from agents.learned import describe, learned_factory
 from agents.params import (
     AntColonyParams,
     AuctionParams,
@@ -22,8 +23,7 @@ from agents.params import (
     RoutingParams,
     SwarmParams,
 )
-from desim.policy import Policy, register_lazy, register_policy
-from desim.scenario import Scenario
+from desim.policy import register_lazy, register_policy
 
 #: (name, description, "module:class", parameters with this name's defaults or None)
 ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
@@ -110,21 +110,10 @@ LEARNED: tuple[tuple[str, str], ...] = (
 )
 
 
-def _learned(algo: str):
-    """The factory of the shipped checkpoint of ``algo``: torch loads when it is called."""
-
-    def make(scenario: Scenario) -> Policy:
-        from agents.learned import LearnedPolicy, shipped_checkpoint
-
-        return LearnedPolicy(shipped_checkpoint(algo, scenario.name), scenario)
-
-    return make
-
-
 #: the install extra an allocator's libraries come with, where the core install lacks them
 EXTRAS = {"routing": "routing", "dtppo-lookahead": "learning"}
 
 for _name, _text, _target, _params in ALLOCATORS:
     register_lazy(_name, _text, _target, _params, EXTRAS.get(_name))
 for _algo, _text in LEARNED:
-    register_policy(_algo, _text)(_learned(_algo))
+    register_policy(_algo, describe(_algo, _text))(learned_factory(_algo))

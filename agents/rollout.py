@@ -172,9 +172,9 @@ class EnvStream:
             out.obs[t], out.dones[t], out.masks[t] = self.obs, self.done, self.mask
             action, out.logprobs[t] = self.act(logits_of, out.obs[t], out.masks[t])
             out.actions[t] = action
-            before = env.sim.env.now if env.sim is not None else 0.0
+            before = env.sim.now if env.sim is not None else 0.0
             self.obs, reward, _, truncated, info = env.step(action)
-            elapsed = (env.sim.env.now - before) if env.sim is not None else 0.0
+            elapsed = (env.sim.now - before) if env.sim is not None else 0.0
             self.mask = info["action_mask"]
             out.rewards[t] = reward
             if settings.time_discount:  # gamma per slot of simulated time spanned

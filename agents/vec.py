@@ -75,9 +75,9 @@ class Step(NamedTuple):
 
 
 def _step_one(env: StationEnv, action: int) -> Step:
-    before = env.sim.env.now if env.sim is not None else 0.0
+    before = env.sim.now if env.sim is not None else 0.0
     obs, reward, _, truncated, info = env.step(action)
-    elapsed = (env.sim.env.now - before) if env.sim is not None else 0.0
+    elapsed = (env.sim.now - before) if env.sim is not None else 0.0
     return Step(obs, reward, truncated, info.get("metrics"), elapsed, info["action_mask"])
 
 

@@ -178,15 +178,19 @@ class ScenarioRun:
     digest: str
     twin: dict[str, Any] | None = None
     policy_params: dict[str, Any] = field(default_factory=dict)  # the --policy-set changes
+    checkpoint: dict[str, Any] | None = None  # a learned allocator's file and what it was for
 
     def as_row(self) -> dict[str, Any]:
         """The ``--json`` object: the metrics' row with ``policy``, ``offered_load``,
-        ``digest``, with a twin ``twin`` and with ``--policy-set`` ``policy_params``."""
+        ``digest``, with a twin ``twin``, with ``--policy-set`` ``policy_params`` and with a
+        learned allocator ``checkpoint``."""
         row = self.metrics.as_row()
         if self.twin is not None:
             row["twin"] = self.twin
         if self.policy_params:
             row["policy_params"] = dict(self.policy_params)
+        if self.checkpoint is not None:
+            row["checkpoint"] = self.checkpoint
         row["policy"] = self.policy
         row["offered_load"] = self.offered_load
         row["digest"] = self.digest
@@ -239,6 +243,7 @@ def run_scenario(
     cache = sim.station.distances
     where = f"the store {cache.store.root}" if cache.store is not None else "no store"
     log.info("distance fields: %d computed, %d loaded (%s)", cache.computed, cache.loaded, where)
+    about = getattr(policy, "checkpoint_info", None)  # a learned allocator's file (agents)
     return ScenarioRun(
         metrics=metrics,
         policy=policy_name,
@@ -246,6 +251,7 @@ def run_scenario(
         digest=recorder.digest(),
         twin=model.report.summary(sim, model.calibrator) if twin else None,
         policy_params=changes,
+        checkpoint=about if isinstance(about, dict) else None,
     )
 
 

@@ -47,14 +47,20 @@ def _run_without_extras(*argv: str, block: bool = True) -> tuple[int, list[str],
 def test_a_greedy_run_imports_no_extra(block):
     """Without the extras' libraries, and with them installed: a greedy run imports none of
     them (but gymnasium where installed: importing agents registers its env id), nor any
-    allocator module of agents (the registry names them without importing them)."""
+    allocator module of agents (the registry names them without importing them; it reads the
+    shipped checkpoints' file names through agents.learned, which imports no torch)."""
     code, modules, stdout = _run_without_extras(
         "--scenario", "tiny", "--policy", "greedy", block=block
     )
     assert code == 0 and "completion rate" in stdout
     heavy = [e for e in EXTRAS if block or e != "gymnasium"]
     assert not [m for m in modules if m.split(".")[0] in heavy]
-    assert [m for m in modules if m.startswith("agents.")] == ["agents.params", "agents.registry"]
+    assert [m for m in modules if m.startswith("agents.")] == [
+        "agents.checkpoints",
+        "agents.learned",
+        "agents.params",
+        "agents.registry",
+    ]
 
 
 def test_the_registry_lists_learned_and_routing_allocators_without_their_libraries():
