@@ -22,7 +22,8 @@ from desim.station import StationMap
 from desim.trace import Recorder
 
 if TYPE_CHECKING:
-    from desim.fleet.master import AgvTwin, MasterCore
+    from desim.fleet.master import MasterCore
+    from desim.fleet.twin import AgvTwin
 
 __all__ = ["DecisionBoard"]
 

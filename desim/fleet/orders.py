@@ -26,7 +26,8 @@ from desim.records import Task, TaskState
 from planning import Path
 
 if TYPE_CHECKING:
-    from desim.fleet.master import AgvTwin, MasterCore
+    from desim.fleet.master import MasterCore
+    from desim.fleet.twin import AgvTwin
 
 __all__ = ["Orders"]
 

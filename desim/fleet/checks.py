@@ -1,0 +1,153 @@
+"""Message checks of the master: what comes off the bus is parsed, checked and deduplicated
+before the twin sees it.
+
+A mixin of :class:`desim.fleet.master.MasterCore`. :meth:`~Checks.receive` takes one message
+(topic, raw payload): the topic names a known AGV of this fleet (identity checks belong here),
+the payload parses and passes the model (``validate_incoming``: the official schema too), the
+values are plausible, and the header is fresh (per AGV and topic: duplicates and messages out of
+order are ignored, messages from the future rejected). What passes goes to the fleet's twin
+(:mod:`desim.fleet.twin`) or, for alarms, to dispatch (:mod:`desim.fleet.dispatch`); every
+message that does not is counted under ``rejected`` or ``ignored``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ValidationError
+
+from desim.fleet.common import ALARM_TOPIC, INTERFACE, Outgoing
+from desim.fleet.messages import Connection, State, parse_timestamp
+
+if TYPE_CHECKING:
+    from desim.fleet.master import MasterCore
+    from desim.fleet.twin import AgvTwin
+
+__all__ = ["Checks"]
+
+
+class Checks:
+    """Mixin of :class:`~desim.fleet.master.MasterCore`: the checks of incoming messages."""
+
+    def receive(
+        self: MasterCore, topic_: str, payload: bytes, wall: float | None = None
+    ) -> list[Outgoing]:
+        """Handle one message from the bus; never raises for bad input (it is counted)."""
+        self.counts["received"] += 1
+        if topic_ == ALARM_TOPIC:
+            try:
+                data = json.loads(payload)
+            except (ValueError, UnicodeDecodeError, RecursionError):
+                return self._reject("not_json")
+            return self._on_alarm(data)
+        parts = topic_.split("/")
+        if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE:
+            return self._reject("unknown_topic")
+        _, _, manufacturer, serial, sub = parts
+        agv = self._by_serial.get(serial)
+        if agv is None or manufacturer != self.manufacturer:
+            return self._reject("unknown_agv")
+        data = payload
+        if sub == "state":
+            msg = self._parse(State, data, sub)
+            if msg is None:
+                return []
+            if not self._plausible(msg):
+                return self._reject("implausible")
+            if not self._fresh(agv, sub, msg.headerId, msg.timestamp):
+                return []
+            return self._on_state(agv, msg, wall)
+        if sub == "connection":
+            msg = self._parse(Connection, data, sub)
+            if msg is None:
+                return []
+            if msg.connectionState == "CONNECTIONBROKEN":
+                # the last will was registered (header and all) before the ONLINE that
+                # followed it, so only an exact repeat of it is a duplicate
+                key = (agv.serial, msg.headerId, msg.timestamp)
+                if key in self._wills:
+                    self.ignored["duplicate"] += 1
+                    return []
+                self._wills.add(key)
+            elif not self._fresh(agv, sub, msg.headerId, msg.timestamp):
+                return []
+            return self._on_connection(agv, msg)
+        if sub in ("visualization", "factsheet", "order", "instantActions"):
+            self.ignored["not_for_master"] += 1
+            return []
+        return self._reject("unknown_topic")
+
+    def _reject(self: MasterCore, why: str) -> list[Outgoing]:
+        self.rejected[why] += 1
+        return []
+
+    def _parse(self: MasterCore, model: type[BaseModel], payload: bytes, sub: str) -> Any:
+        """The message of ``payload`` (pydantic parses the JSON itself, the fast path), or
+        None, counted as not JSON or failing the model (``validate_incoming``: the official
+        schema too)."""
+        try:
+            if self.validate_incoming:
+                from desim.fleet.schema import schema_errors
+
+                data = json.loads(payload)
+                if schema_errors(sub, data):
+                    self._reject("schema")
+                    return None
+                return model.model_validate(data)
+            return model.model_validate_json(payload)
+        except ValidationError as err:
+            kinds = {e["type"] for e in err.errors()}
+            self._reject("not_json" if "json_invalid" in kinds else "schema")
+            return None
+        except (UnicodeDecodeError, RecursionError):
+            self._reject("not_json")
+            return None
+        except (TypeError, ValueError, OverflowError):
+            self._reject("schema")
+            return None
+
+    def _plausible(self: MasterCore, msg: State) -> bool:
+        b = msg.batteryState.batteryCharge
+        if not (math.isfinite(b) and -1.0 <= b <= 101.0):
+            return False
+        p = msg.agvPosition
+        if p is None:
+            return True
+        grid = self.station.grid
+        h, w = grid.passable.shape
+        span = 10.0 * grid.cell_m * max(h, w)
+        return all(math.isfinite(v) and abs(v) < span for v in (p.x, p.y, p.theta))
+
+    def _fresh(self: MasterCore, agv: AgvTwin, sub: str, header_id: int, stamp: str) -> bool:
+        """Dedup and ordering per AGV and topic (counted when ignored): the last headerId
+        again is a duplicate; a timestamp before the last one, or the same timestamp with a
+        lower headerId, is out of order. Time decides otherwise, so that one bogus message
+        with a huge headerId cannot shadow the AGV's true reports."""
+        try:
+            t = self.clock.at(parse_timestamp(stamp))
+        except (ValueError, OverflowError, TypeError):
+            self._reject("bad_timestamp")
+            return False
+        if not math.isfinite(t):
+            self._reject("bad_timestamp")
+            return False
+        if t > self.now + max(self.stale_s, 10.0 * self.clock.speed):
+            # from the future: accepting it would make every true message after it look late
+            self._reject("future_timestamp")
+            return False
+        last = self._last_header.get((agv.serial, sub))
+        if last is not None:
+            if header_id == last[0] and t <= last[1]:
+                self.ignored["duplicate"] += 1
+                return False
+            if t < last[1] or (t == last[1] and header_id < last[0]):
+                self.ignored["out_of_order"] += 1
+                return False
+            if header_id <= last[0]:
+                # newer but numbered lower: the AGV counts again (a restart), or the higher
+                # number came from a bogus message; either way time decides
+                self.counts["header_resets"] += 1
+        self._last_header[(agv.serial, sub)] = (header_id, t)
+        return True

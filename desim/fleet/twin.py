@@ -1,0 +1,304 @@
+"""The fleet's twin in the master: one :class:`AgvTwin` per AGV, kept by its reports.
+
+A mixin of :class:`desim.fleet.master.MasterCore`. A checked state (:mod:`desim.fleet.checks`)
+updates the AGV's twin: position, battery, what it runs; action states complete or fail the
+tasks they name; order errors the AGV reports reject the order; a FATAL error, a broken
+connection or a stale state fault the AGV (its task goes back to the queue) and a fresh state
+recovers it. Between reports the twin predicts the AGV's position along its order's path at the
+calibrated speed (the error of that prediction at each report is the twin's tracking error);
+legs and inspections feed the :class:`desim.twin.Calibrator`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from desim.fleet.common import Outgoing
+from desim.fleet.messages import Connection, Order, State, parse_timestamp
+from desim.records import TaskState
+from desim.trace import InspectStart, LegEnd, LegStart, TaskArrived
+from planning import Path
+
+if TYPE_CHECKING:
+    from desim.fleet.master import MasterCore
+
+__all__ = ["AgvTwin", "FleetTwin"]
+
+
+@dataclass
+class AgvTwin:
+    """The master's twin of one AGV (times in simulated s, battery Wh, lengths m)."""
+
+    serial: str
+    index: int
+    x: float = math.nan
+    y: float = math.nan
+    theta: float = 0.0
+    battery_wh: float = math.nan
+    charging: bool = False
+    driving: bool = False
+    seen: bool = False
+    t_state: float = -math.inf
+    fault: str = ""
+    fatal: bool = False
+    reported_order: str = ""
+    pending_nodes: int = 0
+    action_status: dict[str, str] = field(default_factory=dict)
+    # what the master asked of it
+    order: Order | None = None
+    order_kind: str = ""  # "task" | "charge" | ""
+    task: int | None = None
+    dock: int | None = None
+    order_sent_t: float = -math.inf
+    path: Path | None = None
+    path_s: float = 0.0
+    path_xy: list | None = None  # the path's corners as floats (cache of _project)
+    path_cum: list = field(default_factory=list)
+    path_xy_of: Path | None = None
+    hold_until_t: float = -math.inf
+    # calibration bookkeeping
+    leg_start_t: float | None = None
+    leg_battery_wh: float = math.nan
+    inspect_start_t: float | None = None
+    free_wall: float | None = None  # when its state first showed it free (dispatch latency)
+
+
+class FleetTwin:
+    """Mixin of :class:`~desim.fleet.master.MasterCore`: the twin of each AGV."""
+
+    def _on_connection(self: MasterCore, agv: AgvTwin, msg: Connection) -> list[Outgoing]:
+        if msg.connectionState == "ONLINE":
+            self.counts["online"] += 1
+            # a restarted AGV counts its headerIds from 0 again
+            self._last_header.pop((agv.serial, "state"), None)
+            return []
+        self.counts[
+            "connection_broken" if msg.connectionState == "CONNECTIONBROKEN" else "offline"
+        ] += 1
+        self._fault(agv, msg.connectionState.lower())
+        return []
+
+    def _fault(self: MasterCore, agv: AgvTwin, cause: str) -> None:
+        if agv.fault:
+            return
+        agv.fault = cause
+        self.counts["faults"] += 1
+        self.counts[f"fault_{cause}"] += 1
+        if agv.task is not None:
+            task = self.tasks.get(agv.task)
+            if task is not None and task.state is not TaskState.DONE:
+                self._requeue(task)
+        agv.driving = False
+
+    # ------------------------------------------------------------------ state
+    def _on_state(self: MasterCore, agv: AgvTwin, msg: State, wall: float | None) -> list[Outgoing]:
+        t = self.clock.at(parse_timestamp(msg.timestamp))
+        self.counts["states"] += 1
+        if msg.agvPosition is not None:
+            if agv.seen and not agv.fault:
+                px, py = self.predict_xy(agv, t)
+                err = math.hypot(px - msg.agvPosition.x, py - msg.agvPosition.y)
+                self.position_errors.append(err)
+                if agv.driving or msg.driving:
+                    self.position_errors_moving.append(err)
+            agv.x, agv.y, agv.theta = msg.agvPosition.x, msg.agvPosition.y, msg.agvPosition.theta
+        cap = self.scenario.robots.battery_wh
+        battery = cap * min(max(msg.batteryState.batteryCharge, 0.0), 100.0) / 100.0
+        was_driving = agv.driving
+        agv.driving = msg.driving
+        agv.charging = msg.batteryState.charging
+        agv.reported_order = msg.orderId
+        agv.pending_nodes = len(msg.nodeStates)
+        agv.t_state = t
+        agv.seen = True
+        fatal = any(e.errorLevel == "FATAL" for e in msg.errors)
+        out: list[Outgoing] = []
+        self._track_leg(agv, was_driving, msg, t, battery)
+        agv.battery_wh = battery
+        self._project(agv)
+        statuses: dict[str, str] = {s.actionId: s.actionStatus for s in msg.actionStates}
+        for action_id, status in statuses.items():
+            if agv.action_status.get(action_id) != status:
+                self._on_action(agv, action_id, status, t)
+        agv.action_status = statuses
+        self._order_errors(agv, msg)
+        if fatal and not agv.fatal:
+            self._fault(agv, "error")
+        agv.fatal = fatal
+        if agv.fault and not fatal:
+            out += self._recover(agv)
+        if agv.order is not None and self._order_done(agv):
+            self._close_order(agv)
+        if (
+            wall is not None
+            and agv.free_wall is None
+            and self.queue
+            and agv.hold_until_t <= self.now
+            and self.is_free(agv)
+        ):
+            agv.free_wall = wall  # free with work waiting: the dispatch latency starts
+        return out
+
+    def _order_errors(self: MasterCore, agv: AgvTwin, msg: State) -> None:
+        """An order error the AGV reports (VDA 5050 errorTypes orderError, orderNoRouteError,
+        validationError, ...) for the order the master sent: counted once; if the AGV does not
+        run that order, it was rejected: its task goes back to the queue."""
+        for e in msg.errors:
+            if not (e.errorType.startswith("order") or e.errorType == "validationError"):
+                continue
+            key = (agv.serial, e.errorType, e.errorDescription or "", json.dumps(e.errorReferences))
+            if key in self._seen_errors:
+                continue
+            self._seen_errors.add(key)
+            self.counts["orders_rejected"] += 1
+            order = agv.order
+            if order is not None and agv.reported_order != order.orderId:
+                task = self.tasks.get(agv.task) if agv.task is not None else None
+                if task is not None and task.robot == agv.index:
+                    self._requeue(task)
+                self._close_order(agv)
+                agv.hold_until_t = self.now + self.scenario.tasks.wait_s
+
+    def _track_leg(
+        self: MasterCore, agv: AgvTwin, was_driving: bool, msg: State, t: float, battery: float
+    ) -> None:
+        """Feed the calibrator: a leg is the span an AGV drives one order's path."""
+        if msg.driving and not was_driving and agv.path is not None:
+            agv.leg_start_t, agv.leg_battery_wh = t, battery
+            self.calibrator.feed(
+                LegStart(t, agv.index, agv.task, "task", agv.path.length_m, 0.0, t, ())
+            )
+        elif (
+            not msg.driving and was_driving and agv.leg_start_t is not None and agv.path is not None
+        ):
+            if not msg.nodeStates and agv.reported_order == (
+                agv.order.orderId if agv.order else ""
+            ):
+                used = max(agv.leg_battery_wh - battery, 0.0)
+                self.calibrator.feed(
+                    LegEnd(t, agv.index, agv.task, agv.x, agv.y, agv.path.length_m, used, False)
+                )
+            agv.leg_start_t = None
+
+    def _on_action(self: MasterCore, agv: AgvTwin, action_id: str, status: str, t: float) -> None:
+        task_id = self._task_of_action.get(action_id)
+        if task_id is None:
+            return
+        task = self.tasks.get(task_id)
+        if status == "RUNNING" and agv.inspect_start_t is None:
+            agv.inspect_start_t = t
+            if task is not None and task.robot == agv.index:
+                task.state = TaskState.IN_SERVICE
+                if task.start_t is None:
+                    task.start_t = t
+        elif status == "FINISHED":
+            if task is not None and task.state is not TaskState.DONE:
+                if agv.inspect_start_t is not None and task.service_s > 0:
+                    self.calibrator.feed(
+                        TaskArrived(t, task.id, task.point, task.kind, 1, 0.0, None, False)
+                    )
+                    self.calibrator.feed(
+                        InspectStart(
+                            agv.inspect_start_t,
+                            agv.index,
+                            task.id,
+                            t - agv.inspect_start_t,
+                            task.remaining_s,
+                        )
+                    )
+                self._complete(task, agv)
+            agv.inspect_start_t = None
+        elif status == "FAILED":
+            agv.inspect_start_t = None
+            if task is not None and task.robot == agv.index and task.state is not TaskState.DONE:
+                self._requeue(task)
+                if agv.task == task.id:
+                    agv.task = None
+
+    def _recover(self: MasterCore, agv: AgvTwin) -> list[Outgoing]:
+        cause = agv.fault
+        agv.fault = ""
+        self.counts["recovered"] += 1
+        if cause in ("connectionbroken", "offline", "stale"):
+            self.counts["reconnects"] += 1
+        out: list[Outgoing] = []
+        if agv.order is None:
+            return out
+        running = agv.reported_order == agv.order.orderId and not self._order_done(agv)
+        task = self.tasks.get(agv.task) if agv.task is not None else None
+        if (
+            running
+            and agv.order_kind == "task"
+            and task is not None
+            and task.state is TaskState.WAITING
+        ):
+            self.queue.remove(task)  # nobody took it meanwhile: it carries on
+            task.state = TaskState.ASSIGNED
+            task.robot = agv.index
+            self.counts["reclaimed"] += 1
+        elif running and agv.order_kind == "task":
+            out.append(self._cancel(agv))
+        elif not running and cause == "error":
+            agv.order, agv.order_kind, agv.task, agv.path = None, "", None, None
+        return out
+
+    def _order_done(self: MasterCore, agv: AgvTwin) -> bool:
+        order = agv.order
+        if order is None or agv.reported_order != order.orderId or agv.pending_nodes:
+            return False
+        ids = [a.actionId for n in order.nodes for a in n.actions]
+        return all(agv.action_status.get(i) in ("FINISHED", "FAILED") for i in ids)
+
+    def _close_order(self: MasterCore, agv: AgvTwin) -> None:
+        agv.order, agv.order_kind, agv.path = None, "", None
+        agv.task = None
+
+    # ------------------------------------------------------------------ prediction
+    def _project(self: MasterCore, agv: AgvTwin) -> None:
+        """Arc length of the reported position on the order's path (nearest segment; plain
+        Python: a path has a handful of corners, where numpy's call overhead dominates)."""
+        path = agv.path
+        if path is None:
+            return
+        wp = agv.path_xy
+        if wp is None or agv.path_xy_of is not path:
+            wp = agv.path_xy = [(float(x), float(y)) for x, y in path.waypoints]
+            agv.path_cum = [float(c) for c in path.cumulative]
+            agv.path_xy_of = path
+        px, py = agv.x, agv.y
+        best, best_s = math.inf, 0.0
+        for i in range(len(wp) - 1):
+            (ax, ay), (bx, by) = wp[i], wp[i + 1]
+            dx, dy = bx - ax, by - ay
+            seg2 = dx * dx + dy * dy
+            u = (
+                0.0
+                if seg2 <= 1e-12
+                else min(max(((px - ax) * dx + (py - ay) * dy) / seg2, 0.0), 1.0)
+            )
+            ex, ey = ax + dx * u - px, ay + dy * u - py
+            d2 = ex * ex + ey * ey
+            if d2 < best:
+                best, best_s = d2, agv.path_cum[i] + u * math.sqrt(seg2)
+        agv.path_s = best_s
+
+    def predict_xy(self: MasterCore, agv: AgvTwin, t: float) -> tuple[float, float]:
+        """Where the twin believes the AGV is at simulated time ``t``."""
+        if not agv.driving or agv.path is None or t <= agv.t_state:
+            return (agv.x, agv.y)
+        s = agv.path_s + self.calibrator.speed_mps * (t - agv.t_state)
+        return agv.path.position_at(min(s, agv.path.length_m))
+
+    def predict_battery(self: MasterCore, agv: AgvTwin, t: float) -> float:
+        dt = max(t - agv.t_state, 0.0)
+        sc = self.scenario.robots
+        if agv.charging:
+            return min(agv.battery_wh + sc.charge_w * dt / 3600.0, sc.battery_wh)
+        if agv.driving:
+            return max(
+                agv.battery_wh - self.calibrator.move_wh_per_m * self.calibrator.speed_mps * dt, 0.0
+            )
+        return agv.battery_wh
