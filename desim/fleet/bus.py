@@ -13,7 +13,9 @@ instantActions and state, 1 for connection.
 from __future__ import annotations
 
 import json
+import logging
 import queue
+import socket
 import ssl
 import threading
 import time
@@ -29,6 +31,8 @@ from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
 
 __all__ = ["BrokerAddress", "EmulatorNode", "MasterNode", "make_client"]
+
+log = logging.getLogger("desim.fleet")
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,65 @@ def make_client(addr: BrokerAddress, client_id: str) -> mqtt.Client:
     return client
 
 
+class _Link:
+    """The first connection of a node's clients, waited for with a timeout: a node that
+    cannot reach its broker says why (:class:`ConnectionError`, the command line's
+    ``error:`` line) instead of running its horizon unconnected; later breaks are logged and
+    retried (paho reconnects by itself)."""
+
+    def __init__(self, addr: BrokerAddress, name: str, expected: int = 1):
+        self.addr, self.name, self.expected = addr, name, expected
+        self.up = threading.Event()
+        self.refused = threading.Event()
+        self.count = 0
+        self.reason = ""
+        self._lock = threading.Lock()
+
+    def connected(self, reason_code) -> bool:
+        if reason_code.is_failure:
+            self.reason = str(reason_code)
+            log.warning("%s: the broker refused the connection: %s", self.name, reason_code)
+            self.refused.set()  # credentials or identity: waiting would not help
+            return False
+        with self._lock:
+            self.count += 1
+            if self.count >= self.expected:
+                self.up.set()
+        if self.count > self.expected:
+            log.info("%s: connected to the broker again", self.name)
+        return True
+
+    def on_connect_fail(self, _client, _userdata) -> None:
+        self.reason = self.reason or "the connection failed"
+
+    def on_disconnect(self, _client, _userdata, _flags, reason_code, _props) -> None:
+        if self.up.is_set():
+            log.warning("%s: lost the broker (%s); reconnecting", self.name, reason_code)
+
+    def wait(self, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not self.refused.is_set() and time.monotonic() < end:
+            if self.up.wait(min(0.05, max(end - time.monotonic(), 0.0))):
+                return
+        if self.up.is_set():
+            return
+        reason = self.reason
+        if not reason:
+            try:
+                with socket.create_connection((self.addr.host, self.addr.port), timeout=2.0):
+                    reason = "no MQTT answer (TLS, CA or protocol?)"
+            except OSError as err:
+                reason = err.strerror or str(err)
+        if self.refused.is_set():
+            raise ConnectionError(
+                f"--broker: {self.addr.host}:{self.addr.port} refused the connection ({reason})"
+            )
+        raise ConnectionError(
+            f"--broker: could not connect to {self.addr.host}:{self.addr.port} within "
+            f"{timeout_s:g} s ({reason})"
+        )
+
+
 class _Inbox:
     """Messages from paho's threads to the core's loop."""
 
@@ -102,6 +165,7 @@ class MasterNode:
         tick_s: float = 0.02,
         on_publish: Callable[[Outgoing], None] | None = None,
         twin_every_s: float = 0.25,
+        connect_timeout_s: float = 10.0,
     ):
         self.core = core
         self.tick_s = tick_s
@@ -110,13 +174,17 @@ class MasterNode:
         self.on_publish = on_publish
         self.connects = 0
         self._stop = threading.Event()
+        self.connect_timeout_s = connect_timeout_s
+        self.link = _Link(addr, "master")
         self.client = make_client(addr, f"gastwin-master-{id(self):x}")
         self.client.on_message = self.inbox.on_message
         self.client.on_connect = self._on_connect
+        self.client.on_connect_fail = self.link.on_connect_fail
+        self.client.on_disconnect = self.link.on_disconnect
         self.client.connect_async(addr.host, addr.port, keepalive=5)
 
     def _on_connect(self, client, _userdata, _flags, reason_code, _props) -> None:
-        if reason_code.is_failure:
+        if not self.link.connected(reason_code):
             return
         self.connects += 1
         m = self.core.manufacturer
@@ -141,6 +209,7 @@ class MasterNode:
         self.client.loop_start()
         started = time.monotonic()
         try:
+            self.link.wait(self.connect_timeout_s)
             next_tick = next_view = time.monotonic()
             while not self._stop.is_set():
                 now_wall = time.monotonic()
@@ -179,8 +248,17 @@ class EmulatorNode:
     """The emulated fleet on a broker: one client per AGV (with its last will) and one for
     the station's alarm system."""
 
-    def __init__(self, emu: FleetEmulator, addr: BrokerAddress, *, tick_s: float = 0.02):
+    def __init__(
+        self,
+        emu: FleetEmulator,
+        addr: BrokerAddress,
+        *,
+        tick_s: float = 0.02,
+        connect_timeout_s: float = 10.0,
+    ):
         self.emu = emu
+        self.connect_timeout_s = connect_timeout_s
+        self.link = _Link(addr, "emulator", expected=len(emu.agvs))
         self.tick_s = tick_s
         self.inbox = _Inbox()
         self._stop = threading.Event()
@@ -196,6 +274,8 @@ class EmulatorNode:
             )
             c.on_message = self.inbox.on_message
             c.on_connect = self._connected(agv)
+            c.on_connect_fail = self.link.on_connect_fail
+            c.on_disconnect = self.link.on_disconnect
             c.connect_async(addr.host, addr.port, keepalive=5)
             self.clients[agv.serial] = c
         self.alarm_client = make_client(addr, f"gastwin-alarms-{tag}")
@@ -203,7 +283,7 @@ class EmulatorNode:
 
     def _connected(self, agv):
         def on_connect(client, _userdata, _flags, reason_code, _props) -> None:
-            if reason_code.is_failure:
+            if not self.link.connected(reason_code):
                 return
             with self._lock:
                 self.connects += 1
@@ -234,10 +314,20 @@ class EmulatorNode:
         if sock is not None:
             sock.close()
 
+    def restart_agv(self, serial: str) -> None:
+        """One AGV reboots where it stands (as after kill -9 and a start): its connection
+        breaks without DISCONNECT (the broker sends its will), it forgets its order and counts
+        its headers from 0; it reconnects by itself and says ONLINE."""
+        with self._lock:
+            self.emu._by_serial[serial].restart()
+            self.emu._headers.reset(serial)
+        self.disconnect_agv(serial)
+
     def run(self, until_s: float) -> dict:
         for c in [*self.clients.values(), self.alarm_client]:
             c.loop_start()
         try:
+            self.link.wait(self.connect_timeout_s)
             next_tick = time.monotonic()
             while not self._stop.is_set():
                 now_wall = time.monotonic()

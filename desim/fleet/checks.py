@@ -13,6 +13,7 @@ message that does not is counted under ``rejected`` or ``ignored``.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from typing import TYPE_CHECKING, Any
 
@@ -27,11 +28,13 @@ if TYPE_CHECKING:
 
 __all__ = ["Checks"]
 
+log = logging.getLogger("desim.fleet")
+
 
 class Checks:
     """Mixin of :class:`~desim.fleet.master.MasterCore`: the checks of incoming messages."""
 
-    def receive(
+    def _receive(
         self: MasterCore, topic_: str, payload: bytes, wall: float | None = None
     ) -> list[Outgoing]:
         """Handle one message from the bus; never raises for bad input (it is counted)."""
@@ -56,6 +59,9 @@ class Checks:
                 return []
             if not self._plausible(msg):
                 return self._reject("implausible")
+            refused = self._on_map(agv, msg)
+            if refused:
+                return self._reject(refused)
             if not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
             return self._on_state(agv, msg, wall)
@@ -119,6 +125,44 @@ class Checks:
         h, w = grid.passable.shape
         span = 10.0 * grid.cell_m * max(h, w)
         return all(math.isfinite(v) and abs(v) < span for v in (p.x, p.y, p.theta))
+
+    def _on_map(self: MasterCore, agv: AgvTwin, msg: State) -> str:
+        """Whether the reported position lies on the station's free cells: "" if it does (a
+        position within ``position_tol_m`` of a free cell is moved onto that cell, counted as
+        ``position_snapped``), else why not (``position_off_map``, ``position_blocked``): the
+        state is refused and the AGV is not dispatched until it reports a plausible one."""
+        p = msg.agvPosition
+        if p is None:
+            return ""
+        grid = self.station.grid
+        cm, h, w = grid.cell_m, grid.height, grid.width
+        r, c = grid.cell_at_xy(p.x, p.y)
+        if 0 <= r < h and 0 <= c < w and grid.passable[r, c]:
+            return ""
+        tol = self.position_tol_m
+        reach = int(math.ceil(tol / cm)) + 1
+        best: tuple[float, float, float] | None = None
+        for rr in range(max(r - reach, 0), min(r + reach + 1, h)):
+            for cc in range(max(c - reach, 0), min(c + reach + 1, w)):
+                if not grid.passable[rr, cc]:
+                    continue
+                eps = 1e-6 * cm  # inside the cell, not on its border
+                x = min(max(p.x, cc * cm + eps), (cc + 1) * cm - eps)
+                y = min(max(p.y, rr * cm + eps), (rr + 1) * cm - eps)
+                d = math.hypot(x - p.x, y - p.y)
+                if d <= tol and (best is None or d < best[0]):
+                    best = (d, x, y)
+        if best is not None:
+            self.counts["position_snapped"] += 1
+            p.x, p.y = best[1], best[2]
+            return ""
+        why = "position_off_map" if not (0 <= r < h and 0 <= c < w) else "position_blocked"
+        if agv.position_ok:
+            log.info(
+                "%s: %s at (%.2f, %.2f): not dispatched until plausible", agv.serial, why, p.x, p.y
+            )
+        agv.position_ok = False
+        return why
 
     def _fresh(self: MasterCore, agv: AgvTwin, sub: str, header_id: int, stamp: str) -> bool:
         """Dedup and ordering per AGV and topic (counted when ignored): the last headerId

@@ -47,6 +47,13 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument("--password", help="broker password (default: none)")
             sp.add_argument("--tls", action="store_true", help="TLS to the broker")
             sp.add_argument("--ca-file", help="CA certificates for --tls")
+            sp.add_argument(
+                "--connect-timeout-s",
+                type=float,
+                default=10.0,
+                help="wall seconds to wait for the first connection to the broker; then an "
+                "error and exit 2 (later breaks are retried and logged)",
+            )
         add_scenario_options(sp)
         sp.add_argument(
             "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
@@ -101,6 +108,8 @@ def _parser() -> argparse.ArgumentParser:
 def _check(args: argparse.Namespace) -> None:
     if not args.speed > 0:
         raise ValueError(f"--speed: must be > 0, got {args.speed}")
+    if not getattr(args, "connect_timeout_s", 1.0) > 0:
+        raise ValueError(f"--connect-timeout-s: must be > 0, got {args.connect_timeout_s}")
     for name in ("drop", "duplicate"):
         v = getattr(args, name, 0.0)
         if not 0.0 <= v < 1.0:
@@ -127,7 +136,7 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     policy = make_policy(args.policy or sc.policy, sc)
     policy.reset(seed)
     core = MasterCore(sc, policy, seed, _clock(args), station=station, stale_s=args.stale_s)
-    return MasterNode(core, addr)
+    return MasterNode(core, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
 
 
 def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
@@ -140,7 +149,7 @@ def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
         duplicate=args.duplicate,
         state_period_s=args.state_period_s,
     )
-    return EmulatorNode(emu, addr)
+    return EmulatorNode(emu, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
 
 
 def _print(summary: dict, as_json: bool) -> None:

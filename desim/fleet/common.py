@@ -64,6 +64,11 @@ class HeaderIds:
         self.manufacturer, self.clock = manufacturer, clock
         self._next: Counter[str] = Counter()
 
+    def reset(self, serial: str) -> None:
+        """Count from 0 again for ``serial`` (an AGV that restarts)."""
+        for key in [k for k in self._next if k.startswith(f"{serial}/")]:
+            del self._next[key]
+
     def header(self, serial: str, sub: str, t: float) -> dict:
         key = f"{serial}/{sub}"
         hid = self._next[key]

@@ -13,6 +13,8 @@ a routine task.
 
 from __future__ import annotations
 
+import logging
+import math
 from typing import TYPE_CHECKING, Any
 
 from desim.fleet.common import Outgoing
@@ -24,11 +26,15 @@ if TYPE_CHECKING:
 
 __all__ = ["Dispatch"]
 
+log = logging.getLogger("desim.fleet")
+
 
 class Dispatch:
     """Mixin of :class:`~desim.fleet.master.MasterCore`: tasks and decisions."""
 
     def _requeue(self: MasterCore, task: Task) -> None:
+        if task.state is TaskState.WAITING or task.id not in self.tasks:
+            return  # already waiting (or gone): never twice in the queue
         task.state = TaskState.WAITING
         task.robot = None
         self.queue.push(task)
@@ -46,7 +52,10 @@ class Dispatch:
         if other is not None and other != agv.index:
             # finished by an AGV that had lost it (fault) while another took it over
             self.counts["completed_by_recovered"] += 1
-            self._cancel_pending.append(self.agvs[other])
+            holder = self.agvs[other]
+            if holder.task == task.id:
+                holder.task = None  # it holds the task no more; its order is cancelled
+                self._cancel_pending.append(holder)
         if agv.task == task.id:
             agv.task = None
 
@@ -102,7 +111,7 @@ class Dispatch:
         return task
 
     # ------------------------------------------------------------------ time
-    def tick(self: MasterCore, now: float, wall: float | None = None) -> list[Outgoing]:
+    def _tick(self: MasterCore, now: float, wall: float | None = None) -> list[Outgoing]:
         """Bring the master to simulated time ``now``: new routine tasks, stale AGVs, late
         tasks, orders to resend, and decisions for free AGVs."""
         self.now = max(self.now, now)
@@ -118,11 +127,16 @@ class Dispatch:
                 ev.deadline_t,
                 False,
             )
-        out: list[Outgoing] = [self._cancel(a) for a in self._cancel_pending]
+        out: list[Outgoing] = [
+            self._cancel(a) for a in self._cancel_pending if a.order is not None and not a.cancel_id
+        ]
         self._cancel_pending.clear()
         for agv in self.agvs:
             if agv.seen and not agv.fault and self.now - agv.t_state > self.stale_s:
                 self._fault(agv, "stale")
+            if agv.cancel_id and self.now > agv.cancel_sent_t + self.cancel_timeout_s:
+                self.counts["cancels_unanswered"] += 1
+                self._cancel_refused(agv, "no answer")
         self._drop_late()
         out += self._resend()
         out += self._dispatch(wall)
@@ -139,77 +153,155 @@ class Dispatch:
                 self.dropped.append(task.id)
 
     def _resend(self: MasterCore) -> list[Outgoing]:
+        """An order the AGV's states do not show after ``resend_s`` goes again (the same
+        order, a new header), at most ``max_resends`` times and within the rate bound; then
+        the master gives it up as rejected. An order the AGV rejected never goes again."""
         out = []
         for agv in self.agvs:
             o = agv.order
-            if o is None or agv.fault or agv.reported_order == o.orderId:
+            if o is None or agv.fault or agv.accepted or agv.cancel_id:
+                continue
+            if agv.reported_order == o.orderId or o.orderId in agv.rejected:
                 continue
             if agv.t_state > agv.order_sent_t + self.resend_s:
+                if agv.resends >= self.max_resends:
+                    self.counts["orders_abandoned"] += 1
+                    self._order_rejected(agv, f"not taken after {agv.resends} resends")
+                    continue
+                if not self._rate_ok(agv):
+                    continue
+                agv.resends += 1
                 self.counts["resent"] += 1
                 out.append(self._send_order(agv, o, resend=True))
         return out
 
+    def _rate_ok(self: MasterCore, agv: AgvTwin) -> bool:
+        """At most ``max_orders_per_min`` orders (resends included) to one AGV in any minute
+        of simulated time."""
+        times = agv.order_times
+        while times and times[0] <= self.now - 60.0:
+            times.pop(0)
+        if len(times) < self.max_orders_per_min:
+            agv.rate_limited = False
+            return True
+        if not agv.rate_limited:
+            agv.rate_limited = True
+            self.counts["rate_limited"] += 1
+            log.info("%s: %d orders in the last minute, no more for now", agv.serial, len(times))
+        return False
+
     def is_free(self: MasterCore, agv: AgvTwin) -> bool:
-        """Connected, reporting, no FATAL error, no open order, not driving nor charging."""
+        """Connected, reporting from a plausible position, no FATAL error, no open order nor
+        pending cancel, not driving nor charging, no action running, no work left (nodes or
+        edges, released or not)."""
         return (
             agv.seen
             and not agv.fault
             and not agv.fatal
+            and agv.position_ok
             and agv.order is None
+            and not agv.cancel_id
             and not agv.driving
             and not agv.charging
             and agv.pending_nodes == 0
+            and agv.pending_edges == 0
+            and agv.running_actions == 0
+            and math.isfinite(agv.x)
+            and math.isfinite(agv.y)
         )
+
+    def _may_dispatch(self: MasterCore, agv: AgvTwin) -> bool:
+        return (
+            self.is_free(agv)
+            and agv.hold_until_t <= self.now
+            and agv.backoff_until_t <= self.now
+            and self._rate_ok(agv)
+        )
+
+    def holders(self: MasterCore) -> dict[int, list[str]]:
+        """The AGVs holding each task (the invariant: at most one): connected AGVs whose
+        twin carries the task, and the one the task names."""
+        held: dict[int, set[str]] = {}
+        for a in self.agvs:
+            if a.task is not None and not a.fault:
+                held.setdefault(a.task, set()).add(a.serial)
+        for t in self.tasks.values():
+            if t.robot is not None and not self.agvs[t.robot].fault:
+                held.setdefault(t.id, set()).add(self.agvs[t.robot].serial)
+        return {k: sorted(v) for k, v in held.items()}
 
     def _dispatch(self: MasterCore, wall: float | None) -> list[Outgoing]:
         out: list[Outgoing] = []
         sc = self.scenario.robots
         board = None
         while True:
-            free = [a for a in self.agvs if self.is_free(a) and a.hold_until_t <= self.now]
+            free = [a for a in self.agvs if self._may_dispatch(a)]
             if not free:
                 break
             if not self.queue:
                 for a in free:  # the plant's rule: an idle robot low on battery goes to charge
                     if a.battery_wh < sc.auto_charge_frac * sc.battery_wh:
-                        out.append(self._charge_order(a, wall))
+                        out += self._contained(a, self._charge_orders, a, wall)
                     a.free_wall = None  # from here on it waits for work, not for dispatch
                 break
             agv = free[0]
             if board is None:  # one plant per tick, kept in step with the answers below
                 board = self.board.plant(self)
-            robot = board.robots[agv.index]
-            decision = board.build_decision(robot)
-            action = int(self.policy.act(decision))
-            self.counts["decisions"] += 1
-            if not decision.mask[action] if 0 <= action < decision.n_actions else True:
-                self.counts["policy_masked"] += 1
-                action = decision.wait_action
-            if action == decision.wait_action:
-                agv.hold_until_t = self.now + self.scenario.tasks.wait_s
-                agv.free_wall = None  # the allocator chose to wait: not a dispatch delay
-                self.counts["waits"] += 1
-                robot.hold_until_t = agv.hold_until_t
-            elif action == decision.charge_action:
-                out.append(self._charge_order(agv, wall))
-                robot.status = Status.TO_DOCK
+            sent = self._contained(agv, self._decide, agv, board, wall)
+            if sent is None:
+                board = None  # the board may be half-updated: a fresh one
             else:
-                task = self.tasks[decision.candidates[action].task]
-                out.append(self._task_order(agv, task, wall))
-                copy = board.tasks[task.id]
-                board.queue.remove(copy)
-                copy.state, copy.robot = TaskState.ASSIGNED, agv.index
-                robot.status, robot.task = Status.TRAVELLING, task.id
+                out += sent
         out += self._preemptions(wall)
+        return out
+
+    def _charge_orders(self: MasterCore, agv: AgvTwin, wall: float | None) -> list[Outgoing]:
+        return [self._charge_order(agv, wall)]
+
+    def _contained(self: MasterCore, agv: AgvTwin, step, *args: Any) -> Any:
+        """``step(*args)``, or None if it raised: the error is logged with the AGV, counted, and
+        the AGV backs off, so that one bad decision never stops the others."""
+        try:
+            return step(*args)
+        except Exception:
+            self.counts["dispatch_errors"] += 1
+            log.exception("dispatch to %s at (%.2f, %.2f) failed", agv.serial, agv.x, agv.y)
+            self._back_off(agv, "dispatch error")
+            return None
+
+    def _decide(self: MasterCore, agv: AgvTwin, board: Any, wall: float | None) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        robot = board.robots[agv.index]
+        decision = board.build_decision(robot)
+        action = int(self.policy.act(decision))
+        self.counts["decisions"] += 1
+        if not decision.mask[action] if 0 <= action < decision.n_actions else True:
+            self.counts["policy_masked"] += 1
+            action = decision.wait_action
+        if action == decision.wait_action:
+            agv.hold_until_t = self.now + self.scenario.tasks.wait_s
+            agv.free_wall = None  # the allocator chose to wait: not a dispatch delay
+            self.counts["waits"] += 1
+            robot.hold_until_t = agv.hold_until_t
+        elif action == decision.charge_action:
+            out.append(self._charge_order(agv, wall))
+            robot.status = Status.TO_DOCK
+        else:
+            task = self.tasks[decision.candidates[action].task]
+            out.append(self._task_order(agv, task, wall))
+            copy = board.tasks[task.id]
+            board.queue.remove(copy)
+            copy.state, copy.robot = TaskState.ASSIGNED, agv.index
+            robot.status, robot.task = Status.TRAVELLING, task.id
         return out
 
     def _preemptions(self: MasterCore, wall: float | None) -> list[Outgoing]:
         """An alarm waiting with no AGV free: offer the nearest AGV on a routine task the
         choice (the plant's preemptive decision); if it takes the alarm: cancelOrder, then the
         new order."""
-        if not self.scenario.tasks.preempt or any(self.is_free(a) for a in self.agvs):
+        if not self.scenario.tasks.preempt or any(self._may_dispatch(a) for a in self.agvs):
             return []
-        out = []
+        out: list[Outgoing] = []
         for task in [
             t for t in self.queue.ordered() if t.emergent and t.id not in self._preempt_asked
         ]:
@@ -218,6 +310,8 @@ class Dispatch:
                 a
                 for a in self.agvs
                 if not a.fault
+                and not a.cancel_id
+                and a.accepted
                 and a.order_kind == "task"
                 and a.task is not None
                 and a.task in self.tasks
@@ -230,16 +324,19 @@ class Dispatch:
             agv = min(
                 busy, key=lambda a: (float(field_[self.station.grid.cell_at_xy(a.x, a.y)]), a.index)
             )
-            decision = self.board.decision(self, agv, preemptive=True)
-            action = int(self.policy.act(decision))
-            self.counts["decisions"] += 1
-            if 0 <= action < decision.n_slots and decision.mask[action]:
-                chosen = self.tasks[decision.candidates[action].task]
-                assert agv.task is not None  # a busy AGV: the one preempted
-                old = self.tasks[agv.task]
-                out.append(self._cancel(agv))
-                self._requeue(old)
-                self.counts["preempted"] += 1
-                agv.x, agv.y = self.predict_xy(agv, self.now)
-                out.append(self._task_order(agv, chosen, wall))
+            sent = self._contained(agv, self._preempt, agv)
+            out += sent or []
         return out
+
+    def _preempt(self: MasterCore, agv: AgvTwin) -> list[Outgoing]:
+        """The preemptive decision for ``agv``: if it takes an alarm, cancelOrder; the task
+        changes hands when the AGV confirms the cancel (:meth:`FleetTwin._cancel_confirmed`)."""
+        decision = self.board.decision(self, agv, preemptive=True)
+        action = int(self.policy.act(decision))
+        self.counts["decisions"] += 1
+        if 0 <= action < decision.n_slots and decision.mask[action]:
+            chosen = self.tasks[decision.candidates[action].task]
+            self.counts["preemptions_asked"] += 1
+            log.info("%s: cancel of task %s asked for alarm %s", agv.serial, agv.task, chosen.id)
+            return [self._cancel(agv, then=chosen.id)]
+        return []

@@ -6,7 +6,8 @@ leg), spends the plant's energy per metre, idle power when standing, the task's 
 energy over its service time, charges at ``robots.charge_w`` until full after ``startCharging``,
 and fails with the scenario's MTBF (a FATAL error for ``faults.repair_s``; an empty battery is
 swapped during that repair). It accepts an order whose first node lies within its allowed
-deviation of where it stands, rejects others with an ``orderError``, and obeys the instant
+deviation of where it stands, rejects others with a ``noRouteError`` (as vda-5050-lib does; other refusals are
+``orderError``s, both naming the order in their ``errorReferences``), and obeys the instant
 actions ``cancelOrder``, ``startCharging`` and ``stopCharging``.
 
 :class:`FleetEmulator` holds the fleet and the station's alarm system (the plant's emergent
@@ -59,6 +60,8 @@ from desim.station import StationMap, build_station
 
 __all__ = ["EmulatedAgv", "FleetEmulator"]
 
+ORDER_ERROR_TYPES = ("orderError", "noRouteError")
+
 
 @dataclass
 class _Running:
@@ -98,6 +101,7 @@ class EmulatedAgv:
     errors: list[Error] = field(default_factory=list)
     changed: bool = True
     distance_m: float = 0.0
+    refuse_instant: bool = False  # answer every instant action with a validationError
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -122,10 +126,11 @@ class EmulatedAgv:
         if pos is not None:
             dev = pos.allowedDeviationXy if pos.allowedDeviationXy is not None else 0.5
             if math.hypot(pos.x - self.x, pos.y - self.y) > dev + 1e-6:
-                return self._reject(order, "first node is not where the AGV stands")
+                # as vda-5050-lib reports it (VDA 5050 2.0: the route cannot be driven)
+                return self._reject(order, "first node is not where the AGV stands", "noRouteError")
         if any(n.nodePosition is None for n in order.nodes):
             return self._reject(order, "nodes without position")
-        self.errors = [e for e in self.errors if e.errorType != "orderError"]
+        self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
         self.order, self.order_update = order, order.orderUpdateId
         self.next_node = 0
         for n in order.nodes:
@@ -137,13 +142,18 @@ class EmulatedAgv:
         self._arrive(0)
         return True
 
-    def _reject(self, order: Order, why: str) -> bool:
-        self.errors = [e for e in self.errors if e.errorType != "orderError"]
+    def _reject(self, order: Order, why: str, kind: str = "orderError") -> bool:
+        self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
         self.errors.append(
             Error(
-                errorType="orderError",
+                errorType=kind,
                 errorLevel="WARNING",
                 errorDescription=f"order {order.orderId}: {why}",
+                errorReferences=[
+                    {"referenceKey": "topic", "referenceValue": "order"},
+                    {"referenceKey": "headerId", "referenceValue": str(order.headerId)},
+                    {"referenceKey": "orderId", "referenceValue": order.orderId},
+                ],
             )
         )
         self.changed = True
@@ -220,7 +230,30 @@ class EmulatedAgv:
         self.running = None
         self.changed = True
 
+    def restart(self) -> None:
+        """A reboot where it stands: the order, its actions and its errors are forgotten."""
+        self.order, self.order_update, self.next_node = None, 0, 0
+        self.action_status.clear()
+        self.action_type.clear()
+        self.running, self.driving, self.charging = None, False, False
+        self.errors = []
+        self.changed = True
+
     def instant(self, msg: InstantActions) -> None:
+        if self.refuse_instant:  # as vda-5050-lib 1.4 answers gastwin's 2.0 instantActions
+            self.errors.append(
+                Error(
+                    errorType="validationError",
+                    errorLevel="WARNING",
+                    errorDescription="instantActions refused",
+                    errorReferences=[
+                        {"referenceKey": "topic", "referenceValue": "instantActions"},
+                        {"referenceKey": "headerId", "referenceValue": str(msg.headerId)},
+                    ],
+                )
+            )
+            self.changed = True
+            return
         for a in msg.actions:
             self.action_type[a.actionId] = a.actionType
             if a.actionType == "cancelOrder":

@@ -18,12 +18,14 @@ This module holds the state they share (:meth:`MasterCore.__init__`).
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
 
 from desim.fleet.checks import Checks
 from desim.fleet.common import (
     MANUFACTURER,
     HeaderIds,
+    Outgoing,
     SimClock,
     TaskSchedule,
     agv_serials,
@@ -43,6 +45,8 @@ from desim.twin import Calibrator
 
 __all__ = ["AgvTwin", "MasterCore"]
 
+log = logging.getLogger("desim.fleet")
+
 
 class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
@@ -61,6 +65,12 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         stale_s: float = 60.0,
         resend_s: float = 15.0,
         validate_incoming: bool = False,
+        max_resends: int = 3,
+        backoff_s: float = 5.0,
+        backoff_max_s: float = 120.0,
+        max_orders_per_min: int = 6,
+        cancel_timeout_s: float | None = None,
+        position_tol_m: float | None = None,
     ):
         self.scenario = scenario
         self.policy = policy
@@ -80,6 +90,12 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self.stale_s = stale_s
         self.resend_s = resend_s
         self.validate_incoming = validate_incoming
+        self.max_resends = max_resends
+        self.backoff_s, self.backoff_max_s = backoff_s, backoff_max_s
+        self.max_orders_per_min = max_orders_per_min
+        self.cancel_timeout_s = 2.0 * resend_s if cancel_timeout_s is None else cancel_timeout_s
+        cell_m = self.station.grid.cell_m
+        self.position_tol_m = 0.5 * cell_m if position_tol_m is None else position_tol_m
         self.counts: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self.ignored: Counter[str] = Counter()
@@ -97,3 +113,25 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self._cancel_pending: list[AgvTwin] = []
         self._wills: set[tuple[str, int, str]] = set()
         self._seen_errors: set[tuple[str, str, str, str]] = set()
+
+    # ------------------------------------------------------------------ the service's edge
+    def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:
+        """Handle one message from the bus; never raises: bad input is counted
+        (:mod:`desim.fleet.checks`), and an error in handling it is contained: logged with the
+        message, counted as ``handler_errors``, and the master goes on."""
+        try:
+            return self._receive(topic_, payload, wall)
+        except Exception:
+            self.counts["handler_errors"] += 1
+            log.exception("handling a message on %s failed: %r", topic_, bytes(payload[:300]))
+            return []
+
+    def tick(self, now: float, wall: float | None = None) -> list[Outgoing]:
+        """Bring the master to simulated time ``now`` (:meth:`Dispatch._tick`); never raises:
+        an error is contained, logged, counted as ``tick_errors``."""
+        try:
+            return self._tick(now, wall)
+        except Exception:
+            self.counts["tick_errors"] += 1
+            log.exception("the master's step to t = %.3f s failed", now)
+            return []

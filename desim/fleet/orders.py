@@ -81,9 +81,6 @@ class Orders:
         return order, path
 
     def _task_order(self: MasterCore, agv: AgvTwin, task: Task, wall: float | None) -> Outgoing:
-        self.queue.remove(task)
-        task.state = TaskState.ASSIGNED
-        task.robot = agv.index
         order_id_next = f"{agv.serial}-{self._order_seq + 1}"
         action = Action(
             actionType="inspect",
@@ -97,8 +94,12 @@ class Orders:
                 ActionParameter(key="point", value=task.point),
             ],
         )
-        self._task_of_action[action.actionId] = task.id
+        # the order first (it may fail: no path), then the task changes hands
         order, path = self._order(agv, self.station.points[task.point].cell, action)
+        self._task_of_action[action.actionId] = task.id
+        self.queue.remove(task)
+        task.state = TaskState.ASSIGNED
+        task.robot = agv.index
         agv.task, agv.order_kind, agv.dock = task.id, "task", None
         return self._start(agv, order, path, wall)
 
@@ -137,6 +138,7 @@ class Orders:
         if wall is not None and agv.free_wall is not None:
             self.dispatch_latency_s.append(max(wall - agv.free_wall, 0.0))
         agv.free_wall = None
+        agv.accepted, agv.resends = False, 0
         self.counts["orders"] += 1
         return self._send_order(agv, order)
 
@@ -144,9 +146,12 @@ class Orders:
         if resend:  # a new headerId and timestamp, same order
             order = order.model_copy(update=self._header(agv, "order"))
         agv.order_sent_t = self.now
+        agv.order_times.append(self.now)
         return Outgoing(topic(self.manufacturer, agv.serial, "order"), dump(order), "order")
 
-    def _cancel(self: MasterCore, agv: AgvTwin) -> Outgoing:
+    def _cancel(self: MasterCore, agv: AgvTwin, then: int | None = None) -> Outgoing:
+        """cancelOrder to ``agv``: its order stays the twin's until the AGV confirms the
+        cancel (:meth:`FleetTwin._cancel_outcome`); ``then``: the task it takes after."""
         self.counts["cancels"] += 1
         msg = InstantActions(
             **self._header(agv, "instantActions"),
@@ -158,7 +163,10 @@ class Orders:
                 )
             ],
         )
-        agv.order, agv.order_kind, agv.path, agv.task = None, "", None, None
+        agv.cancel_id = msg.actions[0].actionId
+        agv.cancel_order = agv.order.orderId if agv.order is not None else ""
+        agv.cancel_sent_t = self.now
+        agv.preempt_for = then
         return Outgoing(
             topic(self.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
         )

@@ -12,9 +12,10 @@ legs and inspections feed the :class:`desim.twin.Calibrator`.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from desim.fleet.common import Outgoing
 from desim.fleet.messages import Connection, Order, State, parse_timestamp
@@ -25,7 +26,46 @@ from planning import Path
 if TYPE_CHECKING:
     from desim.fleet.master import MasterCore
 
-__all__ = ["AgvTwin", "FleetTwin"]
+__all__ = ["ORDER_ERRORS", "AgvTwin", "FleetTwin", "order_error"]
+
+log = logging.getLogger("desim.fleet")
+
+#: the error types an AGV reports against an order (VDA 5050 2.0 section 6.10.6 and what
+#: implementations send, e.g. vda-5050-lib's noRouteError)
+ORDER_ERRORS = frozenset(
+    {"orderError", "orderUpdateError", "noRouteError", "orderNoRouteError", "validationError"}
+)
+
+
+def _references(e: Any) -> dict[str, Any]:
+    refs: dict[str, Any] = {}
+    for r in e.errorReferences or ():
+        if isinstance(r, dict) and isinstance(r.get("referenceKey"), str):
+            refs[r["referenceKey"]] = r.get("referenceValue")
+    return refs
+
+
+def _error_key(e: Any) -> tuple[str, str, str, str]:
+    return (
+        e.errorType,
+        e.errorLevel,
+        e.errorDescription or "",
+        json.dumps(e.errorReferences, sort_keys=True, default=str),
+    )
+
+
+def order_error(error_type: str, refs: dict[str, Any]) -> bool:
+    """Whether an error is about an order: a known type, any type naming an order or a
+    route, or one whose references name an order."""
+    low = error_type.lower()
+    return (
+        error_type in ORDER_ERRORS
+        or "order" in low
+        or "route" in low
+        or refs.get("topic") == "order"
+        or "orderId" in refs
+        or "orderUpdateId" in refs
+    )
 
 
 @dataclass
@@ -64,6 +104,22 @@ class AgvTwin:
     leg_battery_wh: float = math.nan
     inspect_start_t: float | None = None
     free_wall: float | None = None  # when its state first showed it free (dispatch latency)
+    # dependability: what keeps the master from dispatching to an AGV that cannot take work
+    position_ok: bool = True  # False from a refused position until a plausible one
+    running_actions: int = 0  # actions RUNNING, INITIALIZING or PAUSED in its last state
+    pending_edges: int = 0
+    error_keys: frozenset = frozenset()  # its last state's errors (what is new in the next)
+    rejected: set[str] = field(default_factory=set)  # orderIds it rejected: never sent again
+    accepted: bool = False  # its state has shown the current order
+    resends: int = 0  # of the current order
+    backoff_s: float = 0.0  # the last back-off (grows after each rejection or fault, capped)
+    backoff_until_t: float = -math.inf
+    order_times: list[float] = field(default_factory=list)  # orders sent, last minute (sim s)
+    rate_limited: bool = False
+    cancel_id: str = ""  # the cancelOrder sent and not yet confirmed nor refused
+    cancel_order: str = ""  # the orderId it cancels
+    cancel_sent_t: float = -math.inf
+    preempt_for: int | None = None  # the alarm it takes once the cancel is confirmed
 
 
 class FleetTwin:
@@ -87,6 +143,7 @@ class FleetTwin:
         agv.fault = cause
         self.counts["faults"] += 1
         self.counts[f"fault_{cause}"] += 1
+        log.info("%s: fault %s (task %s back to the queue)", agv.serial, cause, agv.task)
         if agv.task is not None:
             task = self.tasks.get(agv.task)
             if task is not None and task.state is not TaskState.DONE:
@@ -112,6 +169,17 @@ class FleetTwin:
         agv.charging = msg.batteryState.charging
         agv.reported_order = msg.orderId
         agv.pending_nodes = len(msg.nodeStates)
+        agv.pending_edges = len(msg.edgeStates)
+        agv.running_actions = sum(
+            s.actionStatus in ("RUNNING", "INITIALIZING", "PAUSED") for s in msg.actionStates
+        )
+        if msg.agvPosition is not None and not agv.position_ok:
+            agv.position_ok = True
+            self.counts["position_recovered"] += 1
+            log.info("%s: plausible position again (%.2f, %.2f)", agv.serial, agv.x, agv.y)
+        if agv.order is not None and not agv.accepted and msg.orderId == agv.order.orderId:
+            agv.accepted = True
+            agv.backoff_s = 0.0  # an order taken: the back-off starts afresh
         agv.t_state = t
         agv.seen = True
         fatal = any(e.errorLevel == "FATAL" for e in msg.errors)
@@ -125,6 +193,8 @@ class FleetTwin:
                 self._on_action(agv, action_id, status, t)
         agv.action_status = statuses
         self._order_errors(agv, msg)
+        if agv.cancel_id:
+            out += self._cancel_outcome(agv, statuses)
         if fatal and not agv.fatal:
             self._fault(agv, "error")
         agv.fatal = fatal
@@ -143,24 +213,112 @@ class FleetTwin:
         return out
 
     def _order_errors(self: MasterCore, agv: AgvTwin, msg: State) -> None:
-        """An order error the AGV reports (VDA 5050 errorTypes orderError, orderNoRouteError,
-        validationError, ...) for the order the master sent: counted once; if the AGV does not
-        run that order, it was rejected: its task goes back to the queue."""
+        """The errors the AGV reports against the master's messages (VDA 5050 2.0 section
+        6.10.6: ``errorReferences`` name the ``topic``, ``headerId``, ``orderId``,
+        ``actionId``...). An error new in this state, or one that names the current order, that
+        is about an order (any :func:`order_error` type or reference) rejects the current order
+        if the AGV does not run it: the task goes back to the queue, the order is never sent
+        again, and the AGV backs off. An error naming ``instantActions`` or the pending
+        cancel's actionId refuses the cancel."""
+        keys = frozenset(_error_key(e) for e in msg.errors)
+        new = keys - agv.error_keys
+        agv.error_keys = keys
+        order = agv.order
         for e in msg.errors:
-            if not (e.errorType.startswith("order") or e.errorType == "validationError"):
+            refs = _references(e)
+            if agv.cancel_id and (
+                refs.get("topic") == "instantActions" or refs.get("actionId") == agv.cancel_id
+            ):
+                if _error_key(e) in new:
+                    self._cancel_refused(agv, f"{e.errorType}: {e.errorDescription or ''}")
                 continue
-            key = (agv.serial, e.errorType, e.errorDescription or "", json.dumps(e.errorReferences))
-            if key in self._seen_errors:
+            if not order_error(e.errorType, refs):
                 continue
-            self._seen_errors.add(key)
-            self.counts["orders_rejected"] += 1
-            order = agv.order
-            if order is not None and agv.reported_order != order.orderId:
-                task = self.tasks.get(agv.task) if agv.task is not None else None
-                if task is not None and task.robot == agv.index:
-                    self._requeue(task)
-                self._close_order(agv)
-                agv.hold_until_t = self.now + self.scenario.tasks.wait_s
+            named = refs.get("orderId")
+            if order is None or agv.reported_order == order.orderId:
+                if _error_key(e) in new:
+                    self.counts["order_errors_ignored"] += 1  # about an order it runs, or none
+                continue
+            if named is not None and named != order.orderId:
+                continue  # about an older order
+            if named is None and _error_key(e) not in new:
+                continue  # an old error still shown
+            self._order_rejected(agv, f"{e.errorType}: {e.errorDescription or ''}")
+            order = None
+
+    def _order_rejected(self: MasterCore, agv: AgvTwin, why: str) -> None:
+        order = agv.order
+        assert order is not None
+        self.counts["orders_rejected"] += 1
+        agv.rejected.add(order.orderId)
+        task = self.tasks.get(agv.task) if agv.task is not None else None
+        log.info(
+            "%s: order %s rejected (%s); task %s back to the queue",
+            agv.serial,
+            order.orderId,
+            why,
+            agv.task,
+        )
+        if task is not None and task.robot == agv.index:
+            self._requeue(task)
+        self._close_order(agv)
+        self._back_off(agv, "order rejected")
+
+    def _back_off(self: MasterCore, agv: AgvTwin, why: str) -> None:
+        """No order to ``agv`` for a while: ``backoff_s`` the first time, twice the last
+        back-off after each further rejection or fault, at most ``backoff_max_s``."""
+        agv.backoff_s = min(max(2.0 * agv.backoff_s, self.backoff_s), self.backoff_max_s)
+        agv.backoff_until_t = max(agv.backoff_until_t, self.now + agv.backoff_s)
+        self.counts["backoffs"] += 1
+        log.info("%s: backs off %.1f s (%s)", agv.serial, agv.backoff_s, why)
+
+    # ------------------------------------------------------------------ cancel
+    def _cancel_outcome(self: MasterCore, agv: AgvTwin, statuses: dict[str, str]) -> list[Outgoing]:
+        """A pending cancel is confirmed by its action FINISHED, by the AGV no longer running
+        the order it had taken, or by that order being over; refused by its action FAILED (or
+        an error naming it, :meth:`_order_errors`; unanswered: :meth:`Dispatch.tick`)."""
+        status = statuses.get(agv.cancel_id)
+        if status == "FAILED":
+            self._cancel_refused(agv, "cancelOrder FAILED")
+            return []
+        order = agv.order
+        if (
+            status == "FINISHED"
+            or order is None
+            or (agv.accepted and agv.reported_order != order.orderId)
+            or self._order_done(agv)
+        ):
+            return self._cancel_confirmed(agv)
+        return []
+
+    def _cancel_confirmed(self: MasterCore, agv: AgvTwin) -> list[Outgoing]:
+        self.counts["cancels_confirmed"] += 1
+        then = agv.preempt_for
+        agv.cancel_id, agv.cancel_order, agv.preempt_for = "", "", None
+        task = self.tasks.get(agv.task) if agv.task is not None else None
+        log.info("%s: cancel confirmed (task %s)", agv.serial, agv.task)
+        if task is not None and task.robot == agv.index and task.state is not TaskState.DONE:
+            self._requeue(task)
+        if then is not None:
+            self.counts["preempted"] += 1
+        self._close_order(agv)
+        alarm = self.tasks.get(then) if then is not None else None
+        if alarm is not None and alarm.state is TaskState.WAITING and self.is_free(agv):
+            return [self._task_order(agv, alarm, None)]
+        return []
+
+    def _cancel_refused(self: MasterCore, agv: AgvTwin, why: str) -> None:
+        """The AGV refused the cancel (or never answered): its order runs on, and the alarm
+        it was to take waits for another AGV."""
+        self.counts["cancels_refused"] += 1
+        log.info(
+            "%s: cancel of %s refused (%s); task %s runs on",
+            agv.serial,
+            agv.cancel_order,
+            why,
+            agv.task,
+        )
+        agv.cancel_id, agv.cancel_order, agv.preempt_for = "", "", None
 
     def _track_leg(
         self: MasterCore, agv: AgvTwin, was_driving: bool, msg: State, t: float, battery: float
@@ -215,8 +373,8 @@ class FleetTwin:
             agv.inspect_start_t = None
             if task is not None and task.robot == agv.index and task.state is not TaskState.DONE:
                 self._requeue(task)
-                if agv.task == task.id:
-                    agv.task = None
+            if task is not None and agv.task == task.id:
+                agv.task = None
 
     def _recover(self: MasterCore, agv: AgvTwin) -> list[Outgoing]:
         cause = agv.fault
@@ -224,8 +382,10 @@ class FleetTwin:
         self.counts["recovered"] += 1
         if cause in ("connectionbroken", "offline", "stale"):
             self.counts["reconnects"] += 1
+        log.info("%s: recovered from %s", agv.serial, cause)
+        self._back_off(agv, f"fault {cause}")
         out: list[Outgoing] = []
-        if agv.order is None:
+        if agv.order is None or agv.cancel_id:
             return out
         running = agv.reported_order == agv.order.orderId and not self._order_done(agv)
         task = self.tasks.get(agv.task) if agv.task is not None else None
@@ -240,9 +400,16 @@ class FleetTwin:
             task.robot = agv.index
             self.counts["reclaimed"] += 1
         elif running and agv.order_kind == "task":
+            # another AGV holds the task now: this one does not, and cancels its order
+            agv.task = None
             out.append(self._cancel(agv))
-        elif not running and cause == "error":
-            agv.order, agv.order_kind, agv.task, agv.path = None, "", None, None
+        elif not running:
+            # it does not run the order (a restart, a lost order): the order is over; its task
+            # went back to the queue with the fault
+            if task is not None and task.robot == agv.index:
+                self._requeue(task)
+            self.counts["orders_dropped_on_recovery"] += 1
+            self._close_order(agv)
         return out
 
     def _order_done(self: MasterCore, agv: AgvTwin) -> bool:
@@ -255,6 +422,7 @@ class FleetTwin:
     def _close_order(self: MasterCore, agv: AgvTwin) -> None:
         agv.order, agv.order_kind, agv.path = None, "", None
         agv.task = None
+        agv.accepted, agv.resends = False, 0
 
     # ------------------------------------------------------------------ prediction
     def _project(self: MasterCore, agv: AgvTwin) -> None:

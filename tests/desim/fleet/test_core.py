@@ -135,10 +135,15 @@ def test_alarm_preempts_a_routine_task_with_cancel_then_order():
     lb._to_master(
         type(out[0])(ALARM_TOPIC, json.dumps({"point": point, "kind": "alarm"}).encode(), "alarm")
     )
+    n = len(out)
     lb.step(1.0)
-    kinds = [o.kind for o in out[-3:]]
+    # the cancel goes out; the task changes hands only once the AGV's state confirms it
+    assert m.counts["preemptions_asked"] == 1 and m.counts["preempted"] == 0
+    assert m.agvs[0].task == old and m.tasks[old].state.value != "waiting"
+    lb.step(1.0)
+    kinds = [o.kind for o in out[n:]]
     assert "instantActions" in kinds and kinds.index("instantActions") < kinds.index("order")
-    assert m.counts["preempted"] == 1
+    assert m.counts["preempted"] == 1 and m.counts["cancels_confirmed"] == 1, m.counts
     assert m.tasks[m.agvs[0].task].emergent and m.tasks[old].state.value == "waiting"
     lb.run(sc.horizon.horizon_s)
     _accounted(m)
@@ -253,7 +258,7 @@ def test_emulated_agv_drives_node_by_node_at_plant_speed_and_energy():
 def test_emulated_agv_rejects_an_order_that_starts_elsewhere():
     agv = EmulatedAgv("agv0", 0, _scenario(), 0.0, 0.0, 400.0, seed=1)
     assert not agv.accept_order(_order(5.0, 5.0, [(6.0, 6.0)]))
-    assert agv.order is None and agv.errors[0].errorType == "orderError"
+    assert agv.order is None and agv.errors[0].errorType == "noRouteError"
 
 
 def test_cancel_order_stops_and_fails_the_actions():
