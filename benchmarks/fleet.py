@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/fleet.py [--quick] [--wall-s 20]
+    python benchmarks/fleet.py [--quick] [--wall-s 20] [--store on|off]
 
 For 4, 20 and 100 emulated AGVs (``gas_station`` with ``--robots N``, greedy, routine tasks
 at 20 times the default rate per robot and 20 s long, so that short runs dispatch), each reporting
@@ -28,6 +28,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -78,10 +79,11 @@ class BareSubscriber:
         self.client.loop_stop()
 
 
-def one_run(robots: int, speed: float, wall_s: float) -> dict:
+def one_run(robots: int, speed: float, wall_s: float, store: bool = True) -> dict:
     slots = max(1, math.ceil(wall_s * speed / 60.0))
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    with Broker("mosquitto") as broker:
+    with Broker("mosquitto") as broker, tempfile.TemporaryDirectory() as tmp:
+        where = str(Path(tmp) / "master.sqlite") if store else "off"
         bare = BareSubscriber(broker.url)
         common = [
             "--broker",
@@ -120,6 +122,8 @@ def one_run(robots: int, speed: float, wall_s: float) -> dict:
                 "--json",
                 "--stale-s",
                 "1e9",
+                "--store",
+                where,
             ],
             env=env,
             capture_output=True,
@@ -157,6 +161,12 @@ def main() -> int:
     ap.add_argument(
         "--wall-s", type=float, default=None, help="wall seconds per run (default 20; 6 quick)"
     )
+    ap.add_argument(
+        "--store",
+        choices=["on", "off"],
+        default="on",
+        help="the master's SQLite store (a fresh file per run) or memory only",
+    )
     args = ap.parse_args()
     if shutil.which("mosquitto") is None:
         print("error: mosquitto is not on the PATH (apt-get install mosquitto)", file=sys.stderr)
@@ -170,6 +180,7 @@ def main() -> int:
     import paho.mqtt
 
     print(machine_line(f"paho-mqtt {paho.mqtt.__version__}"))
+    print(f"master store: {args.store}")
     print(
         f"each run {wall_s:.0f} wall s; a state per AGV at 1 Hz of simulated time and on change, "
         "at most one per emulator tick (20 ms wall)"
@@ -181,7 +192,7 @@ def main() -> int:
     last = None
     for robots, speeds in plan.items():
         for speed in speeds:
-            r = one_run(robots, speed, wall_s)
+            r = one_run(robots, speed, wall_s, store=args.store == "on")
             fmt = lambda v: f"{v:11.1f}" if v is not None else f"{'-':>11}"  # noqa: E731
             print(
                 f"{robots:5d} {speed:6.0f} {r['master_msgs_s']:13.1f} {r['bare_msgs_s']:11.1f} {r['ratio']:6.3f} "

@@ -12,8 +12,10 @@ instantActions and state, 1 for connection.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import math
 import queue
 import socket
 import ssl
@@ -25,10 +27,19 @@ from urllib.parse import urlparse
 
 import paho.mqtt.client as mqtt
 
-from desim.fleet.common import ALARM_TOPIC, INTERFACE, TWIN_TOPIC, Outgoing, SimClock, topic
+from desim.fleet.common import (
+    ALARM_TOPIC,
+    INTERFACE,
+    SUMMARY_TOPIC,
+    TWIN_TOPIC,
+    Outgoing,
+    SimClock,
+    topic,
+)
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
+from desim.fleet.store import MasterStore
 
 __all__ = ["BrokerAddress", "EmulatorNode", "MasterNode", "make_client"]
 
@@ -166,8 +177,15 @@ class MasterNode:
         on_publish: Callable[[Outgoing], None] | None = None,
         twin_every_s: float = 0.25,
         connect_timeout_s: float = 10.0,
+        store: MasterStore | None = None,
+        commit_every_s: float = 0.5,
     ):
         self.core = core
+        self.store = store
+        self.commit_every_s = commit_every_s
+        self._last_commit = -math.inf
+        if store is not None:
+            core.durable = True
         self.tick_s = tick_s
         self.twin_every_s = twin_every_s  # the twin's view for the live view (0: not published)
         self.inbox = _Inbox()
@@ -201,6 +219,29 @@ class MasterNode:
         if self.on_publish is not None:
             self.on_publish(o)
 
+    def _commit(self, out: list[Outgoing], now_wall: float, force: bool = False) -> bool:
+        """Commit the core's state before ``out`` is published (and every ``commit_every_s``
+        anyway); False if the store failed (logged, counted: then ``out`` is not published,
+        and the resend logic sends the orders again later)."""
+        store = self.store
+        if store is None or not (
+            out or force or now_wall >= self._last_commit + self.commit_every_s
+        ):
+            return True
+        try:
+            store.commit(self.core)
+        except Exception:
+            self.core.counts["store_errors"] += 1
+            log.exception("the store failed to commit; %d messages not published", len(out))
+            return False
+        self._last_commit = now_wall
+        return True
+
+    def _send(self, out: list[Outgoing], now_wall: float) -> None:
+        if self._commit(out, now_wall):
+            for o in out:
+                self.publish(o)
+
     def stop(self) -> None:
         self._stop.set()
 
@@ -215,8 +256,7 @@ class MasterNode:
                 now_wall = time.monotonic()
                 if now_wall >= next_tick:
                     t = clock.now()
-                    for o in core.tick(min(t, until_s), now_wall):
-                        self.publish(o)
+                    self._send(core.tick(min(t, until_s), now_wall), now_wall)
                     if self.twin_every_s and now_wall >= next_view:
                         view = json.dumps(core.twin_view()).encode()
                         self.client.publish(TWIN_TOPIC, view, qos=0)
@@ -230,13 +270,17 @@ class MasterNode:
                     )
                 except queue.Empty:
                     continue
-                for o in core.receive(topic_, payload, wall):
-                    self.publish(o)
+                self._send(core.receive(topic_, payload, wall), time.monotonic())
         finally:
             core.counts["broker_connects"] = self.connects
+            self._commit([], time.monotonic(), force=True)
+            summary = core.summary()
+            if self.link.up.is_set():
+                info = self.client.publish(SUMMARY_TOPIC, json.dumps(summary), qos=1)
+                with contextlib.suppress(RuntimeError, ValueError):
+                    info.wait_for_publish(2.0)
             self.client.disconnect()
             self.client.loop_stop()
-        summary = core.summary()
         ended = time.monotonic()
         summary["wall_s"] = ended - started
         summary["wall_window"] = [started, ended]  # time.monotonic(): comparable across processes

@@ -13,21 +13,28 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import math
+import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 
 from desim.errors import PolicyError, ScenarioError
 from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
-from desim.fleet.common import SimClock
+from desim.fleet.common import SimClock, agv_serials
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
+from desim.fleet.store import MasterStore, StoreError, default_store_path, identity_of, restore
 from desim.options import CommandParser, add_scenario_options, scenario_from_args
 from desim.policy import make_policy
 from desim.station import build_station
 
 __all__ = ["main"]
+
+log = logging.getLogger("desim.fleet")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -75,6 +82,14 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--json", action="store_true", help="print the summary as JSON")
         sp.add_argument(
             "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
+        )
+        sp.add_argument(
+            "--store",
+            default=None,
+            metavar="PATH|off",
+            help="the master's durable state (SQLite): a restart with the same command resumes "
+            "from it; 'off': memory only (default: "
+            "$XDG_STATE_HOME/gastwin/master-SCENARIO-sSEED.sqlite for master, off for demo)",
         )
 
     def emu_opts(sp: argparse.ArgumentParser) -> None:
@@ -133,10 +148,44 @@ def _scenario(args):
 
 
 def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
-    policy = make_policy(args.policy or sc.policy, sc)
+    name = args.policy or sc.policy
+    policy = make_policy(name, sc)
     policy.reset(seed)
-    core = MasterCore(sc, policy, seed, _clock(args), station=station, stale_s=args.stale_s)
-    return MasterNode(core, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
+    store = None
+    where = args.store if args.store is not None else ("off" if args.command == "demo" else "")
+    clock = None
+    if where != "off":
+        path = Path(where) if where else default_store_path(sc, seed)
+        store = MasterStore(path, identity_of(sc, seed, name, agv_serials(sc.robots.count)))
+        stored = store.clock()
+        if stored is not None:
+            start = parse_timestamp(stored["epoch"])
+            if (
+                args.epoch is not None
+                and abs((parse_timestamp(args.epoch) - start).total_seconds()) > 1e-3
+            ):
+                raise StoreError(
+                    f"--epoch: {args.epoch} is not the epoch of the run in {path} "
+                    f"({stored['epoch']})"
+                )
+            if stored["speed"] != args.speed:
+                raise StoreError(
+                    f"--speed: {args.speed:g} is not the speed of the run in {path} "
+                    f"({stored['speed']:g})"
+                )
+            clock = SimClock(args.speed, start)
+        else:
+            clock = _clock(args)
+            store.set_clock(iso_timestamp(clock.start), args.speed)
+    core = MasterCore(
+        sc, policy, seed, clock or _clock(args), station=station, stale_s=args.stale_s
+    )
+    if store is not None and not store.fresh():
+        restore(core, store.load())
+        log.info("resumed from %s at t = %.1f s", store.path, core.now)
+    return MasterNode(
+        core, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0), store=store
+    )
 
 
 def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
@@ -202,14 +251,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.broker, args.username, args.password, args.tls, args.ca_file
         )
         if args.command == "master":
-            _print(_master(args, sc, seed, station, addr).run(sc.horizon.horizon_s), args.json)
+            node = _master(args, sc, seed, station, addr)
+            # a service without --horizon-slots: it runs until SIGTERM or SIGINT, then stops
+            # dispatching, commits, publishes its summary and exits 0
+            until = sc.horizon.horizon_s if args.horizon_slots is not None else math.inf
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda *_: node.stop())
+            try:
+                _print(node.run(until), args.json)
+            finally:
+                if node.store is not None:
+                    node.store.close()
         else:
             counts = _emulator(args, sc, seed, station, addr).run(
                 sc.horizon.horizon_s + 5 * args.speed
             )
             print(json.dumps(counts, sort_keys=True))
         return 0
-    except (ScenarioError, PolicyError, ValueError, OSError) as err:
+    except (ScenarioError, PolicyError, ValueError, OSError, StoreError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -23,6 +23,7 @@ __all__ = [
     "MAP_ID",
     "HeaderIds",
     "Outgoing",
+    "SUMMARY_TOPIC",
     "TWIN_TOPIC",
     "SimClock",
     "TaskSchedule",
@@ -38,6 +39,8 @@ MANUFACTURER = "gastwin"
 MAP_ID = "station"
 #: gastwin's own topic for alarms (JSON: point, kind, priority, deadline_s)
 ALARM_TOPIC = "gastwin/v1/alarm"
+#: where the master publishes its summary when it stops (JSON, see MasterCore.summary)
+SUMMARY_TOPIC = "gastwin/v1/summary"
 #: where the master publishes its twin of the fleet for the live view (JSON, see MasterCore.twin_view)
 TWIN_TOPIC = "gastwin/v1/twin"
 

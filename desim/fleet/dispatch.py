@@ -73,8 +73,17 @@ class Dispatch:
                 not isinstance(deadline, int | float) or not 0 < deadline < 1e9
             ):
                 raise ValueError
+            alarm_id = data.get("id")
+            if alarm_id is not None and not isinstance(alarm_id, str | int):
+                raise TypeError
         except (KeyError, TypeError, ValueError, AttributeError):
             return self._reject("bad_alarm")
+        if alarm_id is not None:
+            key = str(alarm_id)
+            if key in self._alarm_ids:  # a redelivered alarm (QoS 1) is not a second task
+                self.ignored["duplicate_alarm"] += 1
+                return []
+            self._alarm_ids.add(key)
         self.counts["alarms"] += 1
         self._add_task(
             point,
@@ -117,6 +126,7 @@ class Dispatch:
         self.now = max(self.now, now)
         kinds = self.scenario.tasks.kinds
         for ev in self.schedule.advance(self.now):
+            self._schedule_taken += 1
             spec = kinds[ev.task_kind]
             self._add_task(
                 ev.point,

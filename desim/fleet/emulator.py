@@ -465,6 +465,7 @@ class FleetEmulator:
         self.manufacturer = manufacturer
         self.state_period_s = state_period_s
         self.drop, self.duplicate = drop, duplicate
+        self.seed = seed
         self._bus_rng = _bus_stream(seed)
         grid = self.station.grid
         sc = scenario.robots
@@ -525,6 +526,7 @@ class FleetEmulator:
             for ev in self.schedule.advance(self.now):
                 payload = json.dumps(
                     {
+                        "id": f"{self.manufacturer}-{self.seed}-{ev.task}",
                         "point": ev.point,
                         "kind": "alarm",
                         "priority": ev.priority,

@@ -113,6 +113,13 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self._cancel_pending: list[AgvTwin] = []
         self._wills: set[tuple[str, int, str]] = set()
         self._seen_errors: set[tuple[str, str, str, str]] = set()
+        # what the store (desim.fleet.store) keeps: orders sent since its last commit, how
+        # many completed/dropped ids it has, the routine arrivals taken, the alarm ids seen
+        self.durable = False
+        self._orders_out: list[tuple[str, int, str, int | None, str]] = []
+        self._stored_done = self._stored_dropped = 0
+        self._schedule_taken = 0
+        self._alarm_ids: set[str] = set()
 
     # ------------------------------------------------------------------ the service's edge
     def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:

@@ -147,7 +147,12 @@ class Orders:
             order = order.model_copy(update=self._header(agv, "order"))
         agv.order_sent_t = self.now
         agv.order_times.append(self.now)
-        return Outgoing(topic(self.manufacturer, agv.serial, "order"), dump(order), "order")
+        payload = dump(order)
+        if self.durable:  # the store writes it before it is published
+            self._orders_out.append(
+                (order.orderId, order.orderUpdateId, agv.serial, agv.task, payload.decode())
+            )
+        return Outgoing(topic(self.manufacturer, agv.serial, "order"), payload, "order")
 
     def _cancel(self: MasterCore, agv: AgvTwin, then: int | None = None) -> Outgoing:
         """cancelOrder to ``agv``: its order stays the twin's until the AGV confirms the

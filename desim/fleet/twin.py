@@ -120,6 +120,7 @@ class AgvTwin:
     cancel_order: str = ""  # the orderId it cancels
     cancel_sent_t: float = -math.inf
     preempt_for: int | None = None  # the alarm it takes once the cancel is confirmed
+    readopt: bool = False  # restored from the store: its next state re-adopts it
 
 
 class FleetTwin:
@@ -195,6 +196,8 @@ class FleetTwin:
         self._order_errors(agv, msg)
         if agv.cancel_id:
             out += self._cancel_outcome(agv, statuses)
+        if agv.readopt:
+            self._readopt(agv)
         if fatal and not agv.fatal:
             self._fault(agv, "error")
         agv.fatal = fatal
@@ -245,6 +248,26 @@ class FleetTwin:
                 continue  # an old error still shown
             self._order_rejected(agv, f"{e.errorType}: {e.errorDescription or ''}")
             order = None
+
+    def _readopt(self: MasterCore, agv: AgvTwin) -> None:
+        """The first state after a restart of the master: the AGV runs the stored order (it
+        carries on), or it does not and had taken it (the order is over: the task, unless
+        its inspection FINISHED meanwhile, goes back to the queue), or it has not taken it yet
+        (it may still: the resend logic goes on)."""
+        agv.readopt = False
+        self.counts["readopted"] += 1
+        order = agv.order
+        if order is None or agv.cancel_id:
+            return
+        if agv.reported_order == order.orderId:
+            agv.accepted = True
+            return
+        if agv.accepted:
+            task = self.tasks.get(agv.task) if agv.task is not None else None
+            if task is not None and task.robot == agv.index:
+                self._requeue(task)
+            self.counts["orders_over_on_readopt"] += 1
+            self._close_order(agv)
 
     def _order_rejected(self: MasterCore, agv: AgvTwin, why: str) -> None:
         order = agv.order

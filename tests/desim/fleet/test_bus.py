@@ -173,7 +173,18 @@ def test_acceptance_four_agvs_sixty_minutes_speed_30(mosquitto):
         text=True,
     )
     master = subprocess.run(
-        [sys.executable, "-m", "desim.fleet", "master", *common, "--policy", "greedy", "--json"],
+        [
+            sys.executable,
+            "-m",
+            "desim.fleet",
+            "master",
+            *common,
+            "--policy",
+            "greedy",
+            "--json",
+            "--store",
+            "off",
+        ],
         env=_env(),
         capture_output=True,
         text=True,

@@ -341,6 +341,7 @@ def test_no_broker_is_one_error_line_and_exit_2(command):
         "2",
         "--speed",
         "60",
+        *(["--store", "off"] if command == "master" else []),
     )
     assert r.returncode == 2, (r.returncode, r.stderr[-500:])
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
@@ -388,6 +389,8 @@ def test_wrong_password_is_one_error_line_and_exit_2():
             "2",
             "--speed",
             "60",
+            "--store",
+            "off",
         )
     finally:
         proc.terminate()
