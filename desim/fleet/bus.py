@@ -81,11 +81,22 @@ class BrokerAddress:
         )
 
 
-def make_client(addr: BrokerAddress, client_id: str) -> mqtt.Client:
-    """A paho 2.x client for ``addr`` (MQTT 3.1.1, clean session, quick reconnects)."""
-    client = mqtt.Client(
-        mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv311
-    )
+def make_client(addr: BrokerAddress, client_id: str, *, persistent: str = "") -> mqtt.Client:
+    """A paho 2.x client for ``addr`` (MQTT 3.1.1, clean session, quick reconnects);
+    ``persistent``: a session the broker keeps while the client is away (and queues its QoS 1
+    messages for): ``"5"`` MQTT 5 with clean start off (the session expiry goes with
+    ``connect_async``), ``"3.1.1"`` MQTT 3.1.1 with clean session off."""
+    if persistent == "5":
+        client = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv5
+        )
+    else:
+        client = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2,
+            client_id=client_id,
+            protocol=mqtt.MQTTv311,
+            clean_session=not persistent,
+        )
     if addr.username:
         client.username_pw_set(addr.username, addr.password)
     if addr.tls:
@@ -179,6 +190,10 @@ class MasterNode:
         connect_timeout_s: float = 10.0,
         store: MasterStore | None = None,
         commit_every_s: float = 0.5,
+        client_id: str | None = None,
+        mqtt_version: str = "5",
+        session_expiry_s: int = 3600,
+        max_message_bytes: int | None = None,
     ):
         self.core = core
         self.store = store
@@ -194,12 +209,29 @@ class MasterNode:
         self._stop = threading.Event()
         self.connect_timeout_s = connect_timeout_s
         self.link = _Link(addr, "master")
-        self.client = make_client(addr, f"gastwin-master-{id(self):x}")
+        if max_message_bytes is not None:
+            core.max_message_bytes = max_message_bytes
+        # a fixed client id: a persistent session, whose QoS 1 messages (alarms, connection
+        # states) the broker keeps while the master is away (restart, reconnect)
+        persistent = mqtt_version if client_id is not None else ""
+        self.client = make_client(
+            addr, client_id or f"gastwin-master-{id(self):x}", persistent=persistent
+        )
         self.client.on_message = self.inbox.on_message
         self.client.on_connect = self._on_connect
         self.client.on_connect_fail = self.link.on_connect_fail
         self.client.on_disconnect = self.link.on_disconnect
-        self.client.connect_async(addr.host, addr.port, keepalive=5)
+        if persistent == "5":
+            from paho.mqtt.packettypes import PacketTypes
+            from paho.mqtt.properties import Properties
+
+            props = Properties(PacketTypes.CONNECT)
+            props.SessionExpiryInterval = int(session_expiry_s)
+            self.client.connect_async(
+                addr.host, addr.port, keepalive=5, clean_start=False, properties=props
+            )
+        else:
+            self.client.connect_async(addr.host, addr.port, keepalive=5)
 
     def _on_connect(self, client, _userdata, _flags, reason_code, _props) -> None:
         if not self.link.connected(reason_code):

@@ -39,6 +39,8 @@ class Checks:
     ) -> list[Outgoing]:
         """Handle one message from the bus; never raises for bad input (it is counted)."""
         self.counts["received"] += 1
+        if len(payload) > self.max_message_bytes:  # before any parsing
+            return self._reject("oversized")
         if topic_ == ALARM_TOPIC:
             try:
                 data = json.loads(payload)

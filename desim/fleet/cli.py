@@ -84,6 +84,32 @@ def _parser() -> argparse.ArgumentParser:
             "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
         )
         sp.add_argument(
+            "--client-id",
+            default=None,
+            help="the master's MQTT client id, for its persistent session (the broker keeps "
+            "its QoS 1 messages, alarms among them, while it is away) "
+            "(default: gastwin-master-MANUFACTURER)",
+        )
+        sp.add_argument(
+            "--mqtt-version",
+            choices=["5", "3.1.1"],
+            default=None,
+            help="the master's MQTT version: 5 (clean start off, --session-expiry-s) or 3.1.1 "
+            "(clean session off) (default: 5; 3.1.1 for demo's amqtt)",
+        )
+        sp.add_argument(
+            "--session-expiry-s",
+            type=int,
+            default=3600,
+            help="how long the broker keeps the master's session while it is away (MQTT 5)",
+        )
+        sp.add_argument(
+            "--max-message-bytes",
+            type=int,
+            default=256 * 1024,
+            help="a message larger than this is refused before it is parsed (counted oversized)",
+        )
+        sp.add_argument(
             "--store",
             default=None,
             metavar="PATH|off",
@@ -123,6 +149,8 @@ def _parser() -> argparse.ArgumentParser:
 def _check(args: argparse.Namespace) -> None:
     if not args.speed > 0:
         raise ValueError(f"--speed: must be > 0, got {args.speed}")
+    if getattr(args, "max_message_bytes", 1) < 1024:
+        raise ValueError(f"--max-message-bytes: must be >= 1024, got {args.max_message_bytes}")
     if not getattr(args, "connect_timeout_s", 1.0) > 0:
         raise ValueError(f"--connect-timeout-s: must be > 0, got {args.connect_timeout_s}")
     for name in ("drop", "duplicate"):
@@ -183,8 +211,16 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     if store is not None and not store.fresh():
         restore(core, store.load())
         log.info("resumed from %s at t = %.1f s", store.path, core.now)
+    version = args.mqtt_version or ("3.1.1" if getattr(args, "broker_kind", "") == "amqtt" else "5")
     return MasterNode(
-        core, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0), store=store
+        core,
+        addr,
+        connect_timeout_s=getattr(args, "connect_timeout_s", 10.0),
+        store=store,
+        client_id=args.client_id or f"gastwin-master-{core.manufacturer}",
+        mqtt_version=version,
+        session_expiry_s=args.session_expiry_s,
+        max_message_bytes=args.max_message_bytes,
     )
 
 
@@ -233,6 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from desim.fleet.brokers import Broker
 
             with Broker(args.broker_kind) as broker:
+                args.broker_kind = broker.kind
                 addr = BrokerAddress.parse(broker.url)
                 if args.epoch is None:  # one clock for both sides
                     args.epoch = iso_timestamp()

@@ -71,6 +71,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         max_orders_per_min: int = 6,
         cancel_timeout_s: float | None = None,
         position_tol_m: float | None = None,
+        max_message_bytes: int = 256 * 1024,
     ):
         self.scenario = scenario
         self.policy = policy
@@ -91,6 +92,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self.resend_s = resend_s
         self.validate_incoming = validate_incoming
         self.max_resends = max_resends
+        self.max_message_bytes = max_message_bytes
         self.backoff_s, self.backoff_max_s = backoff_s, backoff_max_s
         self.max_orders_per_min = max_orders_per_min
         self.cancel_timeout_s = 2.0 * resend_s if cancel_timeout_s is None else cancel_timeout_s

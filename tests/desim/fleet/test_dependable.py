@@ -428,3 +428,58 @@ def test_verbose_logs_rejections_and_faults_one_line_each(mosquitto, caplog):
     assert any(t.startswith("agv3: recovered") for t in text), text
     assert all("\n" not in t for t in text)
     assert not math.isnan(rig.core.agvs[2].x)
+
+
+# ---------------------------------------------------------------------- defect 5
+def test_a_five_megabyte_state_is_refused_unparsed_and_nothing_stalls(mosquitto):
+    """A 5.4 MB state (900k duplicate keys) is refused before parsing (``oversized``): the
+    master is not disconnected for missed keep-alives and no AGV goes stale. Today: 7.7 s of
+    parsing, a broker disconnect, every AGV stale-faulted."""
+    sc = with_run_options(load_scenario("gas_station"), horizon_slots=6)
+    rig = Rig(sc, 16, mosquitto.url, speed=30, stale_s=60.0)
+    body = _state("agv0", 1.0, 1.0, 10**6)
+    payload = b'{"a":0,' + b'"a":0,' * 900_000 + body[1:]
+    assert len(payload) > 5_000_000
+
+    def flood():
+        c = _rogue(mosquitto.url)
+        time.sleep(2.0)
+        c.publish(topic("gastwin", "agv0", "state"), payload, qos=1).wait_for_publish(30)
+        c.disconnect()
+        c.loop_stop()
+
+    s = rig.run(during=flood)
+    assert s["rejected"].get("oversized", 0) == 1, s["rejected"]
+    assert s["counts"]["broker_connects"] == 1, s["counts"]
+    assert s["counts"].get("fault_stale", 0) == 0 and s["counts"].get("faults", 0) == 0
+    assert s["accounted"] and rig.violations == []
+
+
+# ---------------------------------------------------------------------- defect 7
+def test_alarms_published_while_the_master_is_away_are_kept_and_not_doubled(mosquitto):
+    """The master's persistent session (fixed client id, clean start off, a session expiry):
+    alarms published at QoS 1 while it is away reach it when it is back; one delivered twice
+    (the same id) is one task. Today: a random client id and a clean session, alarms lost."""
+    sc = with_overrides(
+        with_run_options(load_scenario("gas_station"), horizon_slots=6),
+        **{"tasks.emergent.rate_per_min": 0.0},
+    )
+    station = build_station(sc)
+    pol = make_policy("greedy", sc)
+    pol.reset(1)
+    core = MasterCore(sc, pol, 1, SimClock(30.0), station=station)
+    addr = BrokerAddress.parse(mosquitto.url)
+    first = MasterNode(core, addr, client_id="gastwin-master-test")
+    first.run(30.0)  # connects, subscribes, leaves (its session stays on the broker)
+    c = _rogue(mosquitto.url)
+    for i, aid in enumerate(["a1", "a2", "a3", "a1"]):
+        alarm = {"id": aid, "point": 1 + i % 3, "kind": "alarm", "deadline_s": 600}
+        c.publish(ALARM_TOPIC, json.dumps(alarm), qos=1).wait_for_publish(5)
+    c.disconnect()
+    c.loop_stop()
+    second = MasterNode(core, addr, client_id="gastwin-master-test")
+    second.run(core.now + 60.0)
+    assert core.counts["alarms"] == 3 and core.ignored["duplicate_alarm"] == 1, (
+        core.counts,
+        core.ignored,
+    )
