@@ -116,6 +116,7 @@ class _Link:
         self.addr, self.name, self.expected = addr, name, expected
         self.up = threading.Event()
         self.refused = threading.Event()
+        self.closing = False  # our own goodbye: no warning
         self.count = 0
         self.reason = ""
         self._lock = threading.Lock()
@@ -138,7 +139,7 @@ class _Link:
         self.reason = self.reason or "the connection failed"
 
     def on_disconnect(self, _client, _userdata, _flags, reason_code, _props) -> None:
-        if self.up.is_set():
+        if self.up.is_set() and not self.closing:
             log.warning("%s: lost the broker (%s); reconnecting", self.name, reason_code)
 
     def wait(self, timeout_s: float) -> None:
@@ -311,6 +312,7 @@ class MasterNode:
                 info = self.client.publish(SUMMARY_TOPIC, json.dumps(summary), qos=1)
                 with contextlib.suppress(RuntimeError, ValueError):
                     info.wait_for_publish(2.0)
+            self.link.closing = True
             self.client.disconnect()
             self.client.loop_stop()
         ended = time.monotonic()
@@ -428,6 +430,7 @@ class EmulatorNode:
             for agv in self.emu.agvs:  # a coordinated goodbye: OFFLINE, then disconnect
                 off = self.emu.connection(agv, "OFFLINE")
                 self.clients[agv.serial].publish(off.topic, off.payload, qos=1, retain=True)
+            self.link.closing = True
             for c in [*self.clients.values(), self.alarm_client]:
                 c.disconnect()
                 c.loop_stop()

@@ -144,6 +144,44 @@ def test_demo_with_amqtt_broker():
 
 
 @pytest.mark.slow
+def test_demo_on_amqtt_completes_as_the_in_process_plant():
+    """The embedded broker users without Mosquitto get: the demo completes within 5 points of
+    the in-process run of the same seed (60 slots at speed 60; issue 25: it used to crash with
+    KeyError or complete nothing)."""
+    sc = with_run_options(load_scenario("gas_station"), horizon_slots=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "desim.fleet",
+            "demo",
+            "--broker-kind",
+            "amqtt",
+            "--scenario",
+            "gas_station",
+            "--policy",
+            "greedy",
+            "--horizon-slots",
+            "60",
+            "--speed",
+            "60",
+            "--seed",
+            "1",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads(r.stdout)
+    assert s["broker"] == "amqtt" and s["accounted"], s
+    assert s["counts"].get("handler_errors", 0) == 0 and s["counts"].get("tick_errors", 0) == 0
+    assert abs(s["completion_pct"] - _in_process(sc, 1)) <= 5.0, s
+
+
+@pytest.mark.slow
 def test_acceptance_four_agvs_sixty_minutes_speed_30(mosquitto):
     """The issue's acceptance run, through the command line: emulator and master as two
     processes on Mosquitto; every task accounted, completion within 5 points of the in-process
