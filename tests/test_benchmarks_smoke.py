@@ -27,6 +27,7 @@ BENCHMARKS = {
     "experiments.py": ["speed-up of 2 workers over 1", "same results.csv bytes: yes"],
     "scale.py": ["decision latency"] * 9 + ["of 2: yard512 (warm store)"] * 2,
     "fleet.py": ["master msg/s"],
+    "chaos.py": ["tasks double-held", "tasks lost", "master crashes"],
 }
 # how each script makes its short run
 QUICK = {"planning.py": ["--rows", "10", "--ompl-rows", "3"]}

@@ -444,7 +444,8 @@ class FleetEmulator:
 
     ``drop``: probability that an incoming order/instant action or an outgoing state is lost;
     ``duplicate``: probability that an outgoing message is sent twice (both from the ``bus``
-    RNG stream, so a run repeats)."""
+    RNG stream, so a run repeats); ``drop_in``: the probability for incoming messages alone
+    (default: ``drop``)."""
 
     def __init__(
         self,
@@ -458,6 +459,7 @@ class FleetEmulator:
         drop: float = 0.0,
         duplicate: float = 0.0,
         alarms: bool = True,
+        drop_in: float | None = None,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -465,6 +467,7 @@ class FleetEmulator:
         self.manufacturer = manufacturer
         self.state_period_s = state_period_s
         self.drop, self.duplicate = drop, duplicate
+        self.drop_in = drop if drop_in is None else drop_in  # of orders and instant actions
         self.seed = seed
         self._bus_rng = _bus_stream(seed)
         grid = self.station.grid
@@ -498,7 +501,7 @@ class FleetEmulator:
         if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE or parts[3] not in self._by_serial:
             self.counts["rejected"] += 1
             return
-        if self.drop and self._bus_rng.random() < self.drop:
+        if self.drop_in and self._bus_rng.random() < self.drop_in:
             self.counts["dropped_in"] += 1
             return
         agv = self._by_serial[parts[3]]
