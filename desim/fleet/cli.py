@@ -149,7 +149,7 @@ def _parser() -> argparse.ArgumentParser:
 def _check(args: argparse.Namespace) -> None:
     if not args.speed > 0:
         raise ValueError(f"--speed: must be > 0, got {args.speed}")
-    if getattr(args, "max_message_bytes", 1) < 1024:
+    if getattr(args, "max_message_bytes", 1024) < 1024:
         raise ValueError(f"--max-message-bytes: must be >= 1024, got {args.max_message_bytes}")
     if not getattr(args, "connect_timeout_s", 1.0) > 0:
         raise ValueError(f"--connect-timeout-s: must be > 0, got {args.connect_timeout_s}")

@@ -127,6 +127,9 @@ class Order(Header):
 
 class InstantActions(Header):
     actions: list[Action]
+    #: the same actions under their VDA 5050 1.x name, which vda-5050-lib 1.4 requires for 2.0
+    #: too (it refuses instantActions without it); the official 2.0 schema allows the extra key
+    instantActions: list[Action] | None = None
 
 
 class AgvPosition(_Msg):

@@ -158,15 +158,13 @@ class Orders:
         """cancelOrder to ``agv``: its order stays the twin's until the AGV confirms the
         cancel (:meth:`FleetTwin._cancel_outcome`); ``then``: the task it takes after."""
         self.counts["cancels"] += 1
+        cancel = Action(
+            actionType="cancelOrder",
+            actionId=f"{agv.serial}-cancel-{self.counts['cancels']}",
+            blockingType="HARD",
+        )
         msg = InstantActions(
-            **self._header(agv, "instantActions"),
-            actions=[
-                Action(
-                    actionType="cancelOrder",
-                    actionId=f"{agv.serial}-cancel-{self.counts['cancels']}",
-                    blockingType="HARD",
-                )
-            ],
+            **self._header(agv, "instantActions"), actions=[cancel], instantActions=[cancel]
         )
         agv.cancel_id = msg.actions[0].actionId
         agv.cancel_order = agv.order.orderId if agv.order is not None else ""

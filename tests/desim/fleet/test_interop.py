@@ -98,3 +98,147 @@ def _alarms(url: str) -> None:
     ).wait_for_publish(5)
     c.disconnect()
     c.loop_stop()
+
+
+def _lib_agv(node, url, serial, x, y, node_id, sc):
+    spec = {
+        "manufacturer": "gastwin",
+        "agvs": [{"serial": serial, "x": x, "y": y, "node": node_id}],
+        "mapId": MAP_ID,
+        "speed": sc.robots.speed_mps,
+    }
+    proc = subprocess.Popen(
+        [node, str(HERE / "agvs.js"), url, str(SPEED), json.dumps(spec)],
+        cwd=HERE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
+    return proc
+
+
+@pytest.mark.slow
+def test_vda_5050_lib_preemption_restart_and_rejected_order(mosquitto):
+    """One vda-5050-lib AGV through the issue 25 faults: an alarm preempts its routine task
+    (cancelOrder, confirmed by the library, then the alarm's order); it is killed (SIGKILL)
+    mid-order and started again where it stood (the master does not send it the stale order);
+    a forged state makes the master plan from the wrong place and the library rejects that
+    order (which is never sent again). A task is never held by two AGVs; the run ends with
+    its summary."""
+    import time
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
+    assert (HERE / "node_modules" / "vda-5050-lib").is_dir()
+    from desim.fleet.bus import make_client
+    from desim.fleet.common import ALARM_TOPIC, topic
+    from desim.scenario import with_overrides
+    from tests.desim.fleet.test_dependable import _double_held, _state, _wait_until
+
+    sc = with_overrides(
+        with_run_options(load_scenario("gas_station"), horizon_slots=30, robots=1),
+        **{"tasks.preempt": True, "tasks.emergent.rate_per_min": 0.0},
+    )
+    station = build_station(sc)
+    dock = station.docks[0]
+    x, y = station.grid.cell_center_xy(dock)
+    rec = Recorder(mosquitto.url)
+    procs = [_lib_agv(node, mosquitto.url, "agv0", x, y, f"c{dock[0]}-{dock[1]}", sc)]
+    pol = make_policy("greedy", sc)
+    pol.reset(1)
+    core = MasterCore(sc, pol, 1, SimClock(SPEED), station=station, stale_s=120.0)
+    master = MasterNode(core, BrokerAddress.parse(mosquitto.url))
+    violations = []
+    receive = core.receive
+
+    def checked(t, p, wall=None):
+        out = receive(t, p, wall)
+        if _double_held(core):
+            violations.append(t)
+        return out
+
+    core.receive = checked
+    agv = core.agvs[0]
+    marks: dict = {}
+    addr = BrokerAddress.parse(mosquitto.url)
+
+    def publish(t, payload):
+        c = make_client(addr, f"tester-{time.monotonic_ns()}")
+        c.connect("127.0.0.1", addr.port)
+        c.loop_start()
+        for tp, p in zip(t, payload, strict=True):
+            c.publish(tp, p, qos=1).wait_for_publish(5)
+        c.disconnect()
+        c.loop_stop()
+
+    def running_task():
+        return agv.task is not None and agv.accepted and not agv.cancel_id
+
+    def script():
+        # 1. preemption
+        assert _wait_until(running_task, 120)
+        point = next(p.id for p in station.points if p.id != core.tasks[agv.task].point)
+        publish([ALARM_TOPIC], [json.dumps({"id": "x1", "point": point, "kind": "alarm"})])
+        assert _wait_until(lambda: core.counts["preempted"] >= 1, 60)
+        # 2. a restart where it stood, mid-order
+        assert _wait_until(lambda: running_task() and agv.driving, 120)
+        marks["old_order"] = agv.order.orderId
+        procs[0].kill()
+        procs[0].wait(10)
+        assert _wait_until(lambda: agv.fault == "connectionbroken", 30)
+        last = [m for t, m in rec.decoded() if t.endswith("agv0/state")][-1]
+        p = last["agvPosition"]
+        procs.append(_lib_agv(node, mosquitto.url, "agv0", p["x"], p["y"], last["lastNodeId"], sc))
+        marks["restarted"] = len(rec.decoded())
+        assert _wait_until(lambda: not agv.fault, 60)
+        # 3. a rejected order: a forged state shows it idle far away, an alarm follows
+        assert _wait_until(lambda: core.is_free(agv) and agv.backoff_until_t <= core.now, 300)
+        far = station.grid.cell_center_xy(station.points[-1].cell)
+        publish(
+            [topic("gastwin", "agv0", "state"), ALARM_TOPIC],
+            [
+                _state("agv0", far[0], far[1], 10**6),
+                json.dumps({"id": "x2", "point": station.points[0].id, "kind": "alarm"}),
+            ],
+        )
+        marks["forged"] = True
+
+    th = threading.Thread(target=lambda: marks.setdefault("error", _try(script)), daemon=True)
+    th.start()
+    try:
+        s = master.run(sc.horizon.horizon_s)
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(20)
+        rec.close()
+    assert marks.get("error") is None, marks["error"]
+    assert s["accounted"] and violations == [], (s, violations[:3])
+    c = s["counts"]
+    assert c["preemptions_asked"] >= 1 and c["cancels_confirmed"] >= 1 and c["preempted"] >= 1, c
+    assert c.get("cancels_refused", 0) == 0, c  # the library took gastwin's cancelOrder
+    msgs = rec.decoded()
+    after = msgs[marks["restarted"] :]
+    stale = [m for t, m in after if t.endswith("/order") and m["orderId"] == marks["old_order"]]
+    assert stale == [], "the stale order went to the restarted AGV"
+    assert marks.get("forged") and c.get("orders_rejected", 0) >= 1, c
+    sent: dict[str, int] = {}
+    for t, m in msgs:
+        if t.endswith("/order"):
+            sent[m["orderId"]] = sent.get(m["orderId"], 0) + 1
+    assert max(sent.values()) <= 1 + core.max_resends, sent
+    assert s["completed"] >= 3, s
+    assert (
+        _schema_invalid([(t, m) for t, m in msgs if t.endswith(("/order", "/instantActions"))])
+        == []
+    )
+
+
+def _try(fn):
+    try:
+        fn()
+    except BaseException as err:  # reported by the test, not lost in the thread
+        return repr(err)
+    return None
