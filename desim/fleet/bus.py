@@ -257,17 +257,17 @@ class MasterNode:
         anyway); False if the store failed (logged, counted: then ``out`` is not published,
         and the resend logic sends the orders again later)."""
         store = self.store
-        if store is None or not (
-            out or force or now_wall >= self._last_commit + self.commit_every_s
-        ):
+        full = force or now_wall >= self._last_commit + self.commit_every_s
+        if store is None or not (out or full):
             return True
         try:
-            store.commit(self.core)
+            store.commit(self.core, full=full)
         except Exception:
             self.core.counts["store_errors"] += 1
             log.exception("the store failed to commit; %d messages not published", len(out))
             return False
-        self._last_commit = now_wall
+        if full:
+            self._last_commit = now_wall
         return True
 
     def _send(self, out: list[Outgoing], now_wall: float) -> None:
@@ -284,6 +284,9 @@ class MasterNode:
         started = time.monotonic()
         try:
             self.link.wait(self.connect_timeout_s)
+            for a in core.agvs:  # resumed from the store: not stale for the master's absence
+                if a.readopt:
+                    a.t_state = max(a.t_state, clock.now())
             next_tick = next_view = time.monotonic()
             while not self._stop.is_set():
                 now_wall = time.monotonic()

@@ -39,6 +39,7 @@ class Checks:
     ) -> list[Outgoing]:
         """Handle one message from the bus; never raises for bad input (it is counted)."""
         self.counts["received"] += 1
+        self._topic = topic_
         if len(payload) > self.max_message_bytes:  # before any parsing
             return self._reject("oversized")
         if topic_ == ALARM_TOPIC:
@@ -88,7 +89,12 @@ class Checks:
         return self._reject("unknown_topic")
 
     def _reject(self: MasterCore, why: str) -> list[Outgoing]:
+        """Count a refused message (``-v``: one line naming the topic's AGV and why)."""
         self.rejected[why] += 1
+        if log.isEnabledFor(logging.INFO):
+            parts = self._topic.split("/")
+            who = parts[3] if len(parts) == 5 else self._topic[:80]
+            log.info("%s: %s (message refused)", who, why)
         return []
 
     def _parse(self: MasterCore, model: type[BaseModel], payload: bytes, sub: str) -> Any:
@@ -160,9 +166,7 @@ class Checks:
             return ""
         why = "position_off_map" if not (0 <= r < h and 0 <= c < w) else "position_blocked"
         if agv.position_ok:
-            log.info(
-                "%s: %s at (%.2f, %.2f): not dispatched until plausible", agv.serial, why, p.x, p.y
-            )
+            log.info("%s: not dispatched until its position is plausible", agv.serial)
         agv.position_ok = False
         return why
 

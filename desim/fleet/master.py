@@ -118,6 +118,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         # what the store (desim.fleet.store) keeps: orders sent since its last commit, how
         # many completed/dropped ids it has, the routine arrivals taken, the alarm ids seen
         self.durable = False
+        self._topic = ""  # of the message being handled (for the log)
         self._orders_out: list[tuple[str, int, str, int | None, str]] = []
         self._stored_done = self._stored_dropped = 0
         self._schedule_taken = 0

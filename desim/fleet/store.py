@@ -214,6 +214,8 @@ class MasterStore:
                 self.db.execute("INSERT INTO meta VALUES ('identity', ?)", (json.dumps(identity),))
         self.meta = meta
         self._written: dict[tuple[str, Any], str] = {}
+        self._task_keys: dict[int, tuple] = {}
+        self._agv_keys: dict[str, tuple] = {}
         self.commits = 0
 
     # ------------------------------------------------------------------ meta
@@ -230,16 +232,41 @@ class MasterStore:
         return self.db.execute("SELECT count(*) FROM state").fetchone()[0] == 0
 
     # ------------------------------------------------------------------ writing
-    def commit(self, core: MasterCore) -> None:
-        """Write what changed in ``core`` since the last commit, in one transaction."""
+    def commit(self, core: MasterCore, full: bool = True) -> None:
+        """Write what changed in ``core`` since the last commit, in one transaction. ``full``
+        False (the commit before each batch of messages): only what those messages depend on
+        (tasks, orders, each AGV's order, task, back-off and cancel, the sequences and the
+        header ids it publishes with); the AGVs' last reports, the counters and the last
+        accepted headers go with the next full commit (the bus node makes one every
+        ``commit_every_s``; a restart rebuilds the reports from the AGVs' next states)."""
         rows: list[tuple[str, Any, str]] = []
         for t in core.tasks.values():
-            rows.append(("tasks", t.id, _task_row(t)))
+            tkey = (t.state, t.robot, t.start_t, t.remaining_s)
+            if self._task_keys.get(t.id) != tkey:
+                self._task_keys[t.id] = tkey
+                rows.append(("tasks", t.id, _task_row(t)))
         for tid in core.completed[core._stored_done :]:
             rows.append(("tasks", tid, "done"))
         for tid in core.dropped[core._stored_dropped :]:
             rows.append(("tasks", tid, "dropped"))
         for a in core.agvs:
+            akey = (
+                a.order.orderId if a.order is not None else None,
+                a.order_kind,
+                a.task,
+                a.dock,
+                a.fault,
+                a.cancel_id,
+                a.accepted,
+                a.resends,
+                a.backoff_until_t,
+                a.hold_until_t,
+                a.position_ok,
+                len(a.rejected),
+            )
+            if not full and self._agv_keys.get(a.serial) == akey:
+                continue
+            self._agv_keys[a.serial] = akey
             d = {f: getattr(a, f) for f in _AGV_FIELDS}
             for f in ("x", "y", "theta", "battery_wh"):
                 d[f] = _num(d[f])
@@ -250,23 +277,28 @@ class MasterStore:
             d["error_keys"] = sorted(list(k) for k in a.error_keys)
             d["t_state"] = _num(a.t_state)
             rows.append(("agvs", a.serial, json.dumps(d, sort_keys=True)))
-        state = {
+        state: dict[str, Any] = {
             "now": core.now,
             "next_task_id": core.next_task_id,
             "order_seq": core._order_seq,
             "schedule_taken": core._schedule_taken,
-            "counts": dict(core.counts),
-            "rejected": dict(core.rejected),
-            "ignored": dict(core.ignored),
             "headers": dict(core._headers._next),
-            "last_header": [[s, sub, h, _num(t)] for (s, sub), (h, t) in core._last_header.items()],
             "preempt_asked": sorted(core._preempt_asked),
-            "wills": sorted([list(w) for w in core._wills])[-4 * len(core.agvs) :],
             "alarm_ids": sorted(core._alarm_ids)[-10_000:],
             "cancel_pending": [a.serial for a in core._cancel_pending],
         }
-        for key, value in state.items():
-            rows.append(("state", key, json.dumps(value, sort_keys=True)))
+        if full or self.commits == 0:
+            state |= {
+                "counts": dict(core.counts),
+                "rejected": dict(core.rejected),
+                "ignored": dict(core.ignored),
+                "last_header": [
+                    [s, sub, h, _num(t)] for (s, sub), (h, t) in core._last_header.items()
+                ],
+                "wills": sorted([list(w) for w in core._wills])[-4 * len(core.agvs) :],
+            }
+        for name, value in state.items():
+            rows.append(("state", name, json.dumps(value, sort_keys=True)))
         changed = [r for r in rows if self._written.get((r[0], r[1])) != r[2]]
         new_orders = list(core._orders_out)
         if not changed and not new_orders:
