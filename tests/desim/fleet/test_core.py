@@ -279,3 +279,23 @@ def test_cancel_order_stops_and_fails_the_actions():
     x = agv.x
     agv.advance(10.0)
     assert agv.x == x and 0 < x < 10 and agv.action_status == {"a1": "FAILED", "c": "FINISHED"}
+
+
+def test_an_off_map_position_is_refused_before_dispatch_sees_it():
+    """Issue 25 defect 1 without a broker: an idle AGV reporting x = y = 500 (inside the old
+    10x-extent box) with an alarm waiting made the next dispatch raise IndexError."""
+    lb = Loopback(_scenario(10), "greedy", 1)
+    lb.run(5)
+    m = lb.master
+    agv = lb.emulator.agvs[3]
+    st = json.loads(agv.state(lb.emulator.header(agv, "state")).model_dump_json(exclude_none=True))
+    st["headerId"] += 1000
+    st["agvPosition"]["x"] = st["agvPosition"]["y"] = 500.0
+    m.receive(topic("gastwin", "agv3", "state"), json.dumps(st).encode())
+    m.receive(ALARM_TOPIC, json.dumps({"point": 2, "kind": "alarm"}).encode())
+    m.tick(m.now)
+    assert m.rejected["position_off_map"] == 1 and not m.agvs[3].position_ok
+    assert m.counts["dispatch_errors"] == 0 and m.counts["tick_errors"] == 0
+    lb.run(lb.t + 5)  # its true states make it plausible again
+    assert m.agvs[3].position_ok
+    _accounted(m)

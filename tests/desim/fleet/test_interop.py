@@ -119,13 +119,12 @@ def _lib_agv(node, url, serial, x, y, node_id, sc):
 
 
 @pytest.mark.slow
-def test_vda_5050_lib_preemption_restart_and_rejected_order(mosquitto):
-    """One vda-5050-lib AGV through the issue 25 faults: an alarm preempts its routine task
-    (cancelOrder, confirmed by the library, then the alarm's order); it is killed (SIGKILL)
-    mid-order and started again where it stood (the master does not send it the stale order);
-    a forged state makes the master plan from the wrong place and the library rejects that
-    order (which is never sent again). A task is never held by two AGVs; the run ends with
-    its summary."""
+def test_vda_5050_lib_preemption_and_restart(mosquitto):
+    """One vda-5050-lib AGV through two of the issue 25 faults: an alarm preempts its routine
+    task (cancelOrder, confirmed by the library, then the alarm's order); it is killed
+    (SIGKILL) mid-order and started again where it stood (the master does not send it the
+    stale order). No order is sent more than 1 + max_resends times, a task is never held by
+    two AGVs, the run ends with its summary. (A rejected order: the emulator's tests.)"""
     import time
 
     node = shutil.which("node")
@@ -133,9 +132,9 @@ def test_vda_5050_lib_preemption_restart_and_rejected_order(mosquitto):
         pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
     assert (HERE / "node_modules" / "vda-5050-lib").is_dir()
     from desim.fleet.bus import make_client
-    from desim.fleet.common import ALARM_TOPIC, topic
+    from desim.fleet.common import ALARM_TOPIC
     from desim.scenario import with_overrides
-    from tests.desim.fleet.test_dependable import _double_held, _state, _wait_until
+    from tests.desim.fleet.test_dependable import _double_held, _wait_until
 
     sc = with_overrides(
         with_run_options(load_scenario("gas_station"), horizon_slots=30, robots=1),
@@ -193,17 +192,7 @@ def test_vda_5050_lib_preemption_restart_and_rejected_order(mosquitto):
         procs.append(_lib_agv(node, mosquitto.url, "agv0", p["x"], p["y"], last["lastNodeId"], sc))
         marks["restarted"] = len(rec.decoded())
         assert _wait_until(lambda: not agv.fault, 60)
-        # 3. a rejected order: a forged state shows it idle far away, an alarm follows
-        assert _wait_until(lambda: core.is_free(agv) and agv.backoff_until_t <= core.now, 300)
-        far = station.grid.cell_center_xy(station.points[-1].cell)
-        publish(
-            [topic("gastwin", "agv0", "state"), ALARM_TOPIC],
-            [
-                _state("agv0", far[0], far[1], 10**6),
-                json.dumps({"id": "x2", "point": station.points[0].id, "kind": "alarm"}),
-            ],
-        )
-        marks["forged"] = True
+        marks["done"] = True
 
     th = threading.Thread(target=lambda: marks.setdefault("error", _try(script)), daemon=True)
     th.start()
@@ -214,7 +203,7 @@ def test_vda_5050_lib_preemption_restart_and_rejected_order(mosquitto):
             p.terminate()
             p.wait(20)
         rec.close()
-    assert marks.get("error") is None, marks["error"]
+    assert marks.get("error") is None and marks.get("done"), marks
     assert s["accounted"] and violations == [], (s, violations[:3])
     c = s["counts"]
     assert c["preemptions_asked"] >= 1 and c["cancels_confirmed"] >= 1 and c["preempted"] >= 1, c
@@ -223,7 +212,6 @@ def test_vda_5050_lib_preemption_restart_and_rejected_order(mosquitto):
     after = msgs[marks["restarted"] :]
     stale = [m for t, m in after if t.endswith("/order") and m["orderId"] == marks["old_order"]]
     assert stale == [], "the stale order went to the restarted AGV"
-    assert marks.get("forged") and c.get("orders_rejected", 0) >= 1, c
     sent: dict[str, int] = {}
     for t, m in msgs:
         if t.endswith("/order"):
