@@ -28,6 +28,7 @@ BENCHMARKS = {
     "scale.py": ["decision latency"] * 9 + ["of 2: yard512 (warm store)"] * 2,
     "fleet.py": ["master msg/s"],
     "generalist.py": ["CPU time of the thread"] * 2,
+    "chaos.py": ["tasks double-held", "tasks lost", "master crashes"],
 }
 # how each script makes its short run
 QUICK = {"planning.py": ["--rows", "10", "--ompl-rows", "3"]}

@@ -12,8 +12,12 @@ instantActions and state, 1 for connection.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
+import math
 import queue
+import socket
 import ssl
 import threading
 import time
@@ -23,12 +27,22 @@ from urllib.parse import urlparse
 
 import paho.mqtt.client as mqtt
 
-from desim.fleet.common import ALARM_TOPIC, INTERFACE, TWIN_TOPIC, Outgoing, topic
+from desim.fleet.common import (
+    ALARM_TOPIC,
+    INTERFACE,
+    SUMMARY_TOPIC,
+    TWIN_TOPIC,
+    Outgoing,
+    topic,
+)
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
+from desim.fleet.store import MasterStore
 
 __all__ = ["BrokerAddress", "EmulatorNode", "MasterNode", "make_client"]
+
+log = logging.getLogger("desim.fleet")
 
 
 @dataclass(frozen=True)
@@ -66,11 +80,22 @@ class BrokerAddress:
         )
 
 
-def make_client(addr: BrokerAddress, client_id: str) -> mqtt.Client:
-    """A paho 2.x client for ``addr`` (MQTT 3.1.1, clean session, quick reconnects)."""
-    client = mqtt.Client(
-        mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv311
-    )
+def make_client(addr: BrokerAddress, client_id: str, *, persistent: str = "") -> mqtt.Client:
+    """A paho 2.x client for ``addr`` (MQTT 3.1.1, clean session, quick reconnects);
+    ``persistent``: a session the broker keeps while the client is away (and queues its QoS 1
+    messages for): ``"5"`` MQTT 5 with clean start off (the session expiry goes with
+    ``connect_async``), ``"3.1.1"`` MQTT 3.1.1 with clean session off."""
+    if persistent == "5":
+        client = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2, client_id=client_id, protocol=mqtt.MQTTv5
+        )
+    else:
+        client = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2,
+            client_id=client_id,
+            protocol=mqtt.MQTTv311,
+            clean_session=not persistent,
+        )
     if addr.username:
         client.username_pw_set(addr.username, addr.password)
     if addr.tls:
@@ -78,6 +103,66 @@ def make_client(addr: BrokerAddress, client_id: str) -> mqtt.Client:
     client.reconnect_delay_set(min_delay=1, max_delay=2)
     client.max_queued_messages_set(0)
     return client
+
+
+class _Link:
+    """The first connection of a node's clients, waited for with a timeout: a node that
+    cannot reach its broker says why (:class:`ConnectionError`, the command line's
+    ``error:`` line) instead of running its horizon unconnected; later breaks are logged and
+    retried (paho reconnects by itself)."""
+
+    def __init__(self, addr: BrokerAddress, name: str, expected: int = 1):
+        self.addr, self.name, self.expected = addr, name, expected
+        self.up = threading.Event()
+        self.refused = threading.Event()
+        self.closing = False  # our own goodbye: no warning
+        self.count = 0
+        self.reason = ""
+        self._lock = threading.Lock()
+
+    def connected(self, reason_code) -> bool:
+        if reason_code.is_failure:
+            self.reason = str(reason_code)
+            log.warning("%s: the broker refused the connection: %s", self.name, reason_code)
+            self.refused.set()  # credentials or identity: waiting would not help
+            return False
+        with self._lock:
+            self.count += 1
+            if self.count >= self.expected:
+                self.up.set()
+        if self.count > self.expected:
+            log.info("%s: connected to the broker again", self.name)
+        return True
+
+    def on_connect_fail(self, _client, _userdata) -> None:
+        self.reason = self.reason or "the connection failed"
+
+    def on_disconnect(self, _client, _userdata, _flags, reason_code, _props) -> None:
+        if self.up.is_set() and not self.closing:
+            log.warning("%s: lost the broker (%s); reconnecting", self.name, reason_code)
+
+    def wait(self, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not self.refused.is_set() and time.monotonic() < end:
+            if self.up.wait(min(0.05, max(end - time.monotonic(), 0.0))):
+                return
+        if self.up.is_set():
+            return
+        reason = self.reason
+        if not reason:
+            try:
+                with socket.create_connection((self.addr.host, self.addr.port), timeout=2.0):
+                    reason = "no MQTT answer (TLS, CA or protocol?)"
+            except OSError as err:
+                reason = err.strerror or str(err)
+        if self.refused.is_set():
+            raise ConnectionError(
+                f"--broker: {self.addr.host}:{self.addr.port} refused the connection ({reason})"
+            )
+        raise ConnectionError(
+            f"--broker: could not connect to {self.addr.host}:{self.addr.port} within "
+            f"{timeout_s:g} s ({reason})"
+        )
 
 
 class _Inbox:
@@ -102,21 +187,54 @@ class MasterNode:
         tick_s: float = 0.02,
         on_publish: Callable[[Outgoing], None] | None = None,
         twin_every_s: float = 0.25,
+        connect_timeout_s: float = 10.0,
+        store: MasterStore | None = None,
+        commit_every_s: float = 0.5,
+        client_id: str | None = None,
+        mqtt_version: str = "5",
+        session_expiry_s: int = 3600,
+        max_message_bytes: int | None = None,
     ):
         self.core = core
+        self.store = store
+        self.commit_every_s = commit_every_s
+        self._last_commit = -math.inf
+        if store is not None:
+            core.durable = True
         self.tick_s = tick_s
         self.twin_every_s = twin_every_s  # the twin's view for the live view (0: not published)
         self.inbox = _Inbox()
         self.on_publish = on_publish
         self.connects = 0
         self._stop = threading.Event()
-        self.client = make_client(addr, f"gastwin-master-{id(self):x}")
+        self.connect_timeout_s = connect_timeout_s
+        self.link = _Link(addr, "master")
+        if max_message_bytes is not None:
+            core.max_message_bytes = max_message_bytes
+        # a fixed client id: a persistent session, whose QoS 1 messages (alarms, connection
+        # states) the broker keeps while the master is away (restart, reconnect)
+        persistent = mqtt_version if client_id is not None else ""
+        self.client = make_client(
+            addr, client_id or f"gastwin-master-{id(self):x}", persistent=persistent
+        )
         self.client.on_message = self.inbox.on_message
         self.client.on_connect = self._on_connect
-        self.client.connect_async(addr.host, addr.port, keepalive=5)
+        self.client.on_connect_fail = self.link.on_connect_fail
+        self.client.on_disconnect = self.link.on_disconnect
+        if persistent == "5":
+            from paho.mqtt.packettypes import PacketTypes
+            from paho.mqtt.properties import Properties
+
+            props = Properties(PacketTypes.CONNECT)
+            props.SessionExpiryInterval = int(session_expiry_s)
+            self.client.connect_async(
+                addr.host, addr.port, keepalive=5, clean_start=False, properties=props
+            )
+        else:
+            self.client.connect_async(addr.host, addr.port, keepalive=5)
 
     def _on_connect(self, client, _userdata, _flags, reason_code, _props) -> None:
-        if reason_code.is_failure:
+        if not self.link.connected(reason_code):
             return
         self.connects += 1
         m = self.core.manufacturer
@@ -133,6 +251,29 @@ class MasterNode:
         if self.on_publish is not None:
             self.on_publish(o)
 
+    def _commit(self, out: list[Outgoing], now_wall: float, force: bool = False) -> bool:
+        """Commit the core's state before ``out`` is published (and every ``commit_every_s``
+        anyway); False if the store failed (logged, counted: then ``out`` is not published,
+        and the resend logic sends the orders again later)."""
+        store = self.store
+        full = force or now_wall >= self._last_commit + self.commit_every_s
+        if store is None or not (out or full):
+            return True
+        try:
+            store.commit(self.core, full=full)
+        except Exception:
+            self.core.counts["store_errors"] += 1
+            log.exception("the store failed to commit; %d messages not published", len(out))
+            return False
+        if full:
+            self._last_commit = now_wall
+        return True
+
+    def _send(self, out: list[Outgoing], now_wall: float) -> None:
+        if self._commit(out, now_wall):
+            for o in out:
+                self.publish(o)
+
     def stop(self) -> None:
         self._stop.set()
 
@@ -141,13 +282,16 @@ class MasterNode:
         self.client.loop_start()
         started = time.monotonic()
         try:
+            self.link.wait(self.connect_timeout_s)
+            for a in core.agvs:  # resumed from the store: not stale for the master's absence
+                if a.readopt:
+                    a.t_state = max(a.t_state, clock.now())
             next_tick = next_view = time.monotonic()
             while not self._stop.is_set():
                 now_wall = time.monotonic()
                 if now_wall >= next_tick:
                     t = clock.now()
-                    for o in core.tick(min(t, until_s), now_wall):
-                        self.publish(o)
+                    self._send(core.tick(min(t, until_s), now_wall), now_wall)
                     if self.twin_every_s and now_wall >= next_view:
                         view = json.dumps(core.twin_view()).encode()
                         self.client.publish(TWIN_TOPIC, view, qos=0)
@@ -161,13 +305,18 @@ class MasterNode:
                     )
                 except queue.Empty:
                     continue
-                for o in core.receive(topic_, payload, wall):
-                    self.publish(o)
+                self._send(core.receive(topic_, payload, wall), time.monotonic())
         finally:
             core.counts["broker_connects"] = self.connects
+            self._commit([], time.monotonic(), force=True)
+            summary = core.summary()
+            if self.link.up.is_set():
+                info = self.client.publish(SUMMARY_TOPIC, json.dumps(summary), qos=1)
+                with contextlib.suppress(RuntimeError, ValueError):
+                    info.wait_for_publish(2.0)
+            self.link.closing = True
             self.client.disconnect()
             self.client.loop_stop()
-        summary = core.summary()
         ended = time.monotonic()
         summary["wall_s"] = ended - started
         summary["wall_window"] = [started, ended]  # time.monotonic(): comparable across processes
@@ -179,8 +328,17 @@ class EmulatorNode:
     """The emulated fleet on a broker: one client per AGV (with its last will) and one for
     the station's alarm system."""
 
-    def __init__(self, emu: FleetEmulator, addr: BrokerAddress, *, tick_s: float = 0.02):
+    def __init__(
+        self,
+        emu: FleetEmulator,
+        addr: BrokerAddress,
+        *,
+        tick_s: float = 0.02,
+        connect_timeout_s: float = 10.0,
+    ):
         self.emu = emu
+        self.connect_timeout_s = connect_timeout_s
+        self.link = _Link(addr, "emulator", expected=len(emu.agvs))
         self.tick_s = tick_s
         self.inbox = _Inbox()
         self._stop = threading.Event()
@@ -196,6 +354,8 @@ class EmulatorNode:
             )
             c.on_message = self.inbox.on_message
             c.on_connect = self._connected(agv)
+            c.on_connect_fail = self.link.on_connect_fail
+            c.on_disconnect = self.link.on_disconnect
             c.connect_async(addr.host, addr.port, keepalive=5)
             self.clients[agv.serial] = c
         self.alarm_client = make_client(addr, f"gastwin-alarms-{tag}")
@@ -203,7 +363,7 @@ class EmulatorNode:
 
     def _connected(self, agv):
         def on_connect(client, _userdata, _flags, reason_code, _props) -> None:
-            if reason_code.is_failure:
+            if not self.link.connected(reason_code):
                 return
             with self._lock:
                 self.connects += 1
@@ -234,10 +394,20 @@ class EmulatorNode:
         if sock is not None:
             sock.close()
 
+    def restart_agv(self, serial: str) -> None:
+        """One AGV reboots where it stands (as after kill -9 and a start): its connection
+        breaks without DISCONNECT (the broker sends its will), it forgets its order and counts
+        its headers from 0; it reconnects by itself and says ONLINE."""
+        with self._lock:
+            self.emu._by_serial[serial].restart()
+            self.emu._headers.reset(serial)
+        self.disconnect_agv(serial)
+
     def run(self, until_s: float) -> dict:
         for c in [*self.clients.values(), self.alarm_client]:
             c.loop_start()
         try:
+            self.link.wait(self.connect_timeout_s)
             next_tick = time.monotonic()
             while not self._stop.is_set():
                 now_wall = time.monotonic()
@@ -262,6 +432,7 @@ class EmulatorNode:
             for agv in self.emu.agvs:  # a coordinated goodbye: OFFLINE, then disconnect
                 off = self.emu.connection(agv, "OFFLINE")
                 self.clients[agv.serial].publish(off.topic, off.payload, qos=1, retain=True)
+            self.link.closing = True
             for c in [*self.clients.values(), self.alarm_client]:
                 c.disconnect()
                 c.loop_stop()

@@ -13,16 +13,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import math
+import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 
 from desim.errors import PolicyError, ScenarioError
 from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
-from desim.fleet.common import SimClock
+from desim.fleet.common import SimClock, agv_serials
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
+from desim.fleet.store import MasterStore, StoreError, default_store_path, identity_of, restore
 from desim.options import (
     CommandParser,
     add_policy_set_option,
@@ -34,6 +39,8 @@ from desim.policy import make_policy
 from desim.station import build_station
 
 __all__ = ["main"]
+
+log = logging.getLogger("desim.fleet")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -53,6 +60,13 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument("--password", help="broker password (default: none)")
             sp.add_argument("--tls", action="store_true", help="TLS to the broker")
             sp.add_argument("--ca-file", help="CA certificates for --tls")
+            sp.add_argument(
+                "--connect-timeout-s",
+                type=float,
+                default=10.0,
+                help="wall seconds to wait for the first connection to the broker; then an "
+                "error and exit 2 (later breaks are retried and logged)",
+            )
         add_scenario_options(sp)
         sp.add_argument(
             "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
@@ -75,6 +89,40 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--json", action="store_true", help="print the summary as JSON")
         sp.add_argument(
             "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
+        )
+        sp.add_argument(
+            "--client-id",
+            default=None,
+            help="the master's MQTT client id, for its persistent session (the broker keeps "
+            "its QoS 1 messages, alarms among them, while it is away) "
+            "(default: gastwin-master-MANUFACTURER)",
+        )
+        sp.add_argument(
+            "--mqtt-version",
+            choices=["5", "3.1.1"],
+            default=None,
+            help="the master's MQTT version: 5 (clean start off, --session-expiry-s) or 3.1.1 "
+            "(clean session off) (default: 5; 3.1.1 for demo's amqtt)",
+        )
+        sp.add_argument(
+            "--session-expiry-s",
+            type=int,
+            default=3600,
+            help="how long the broker keeps the master's session while it is away (MQTT 5)",
+        )
+        sp.add_argument(
+            "--max-message-bytes",
+            type=int,
+            default=256 * 1024,
+            help="a message larger than this is refused before it is parsed (counted oversized)",
+        )
+        sp.add_argument(
+            "--store",
+            default=None,
+            metavar="PATH|off",
+            help="the master's durable state (SQLite): a restart with the same command resumes "
+            "from it; 'off': memory only (default: "
+            "$XDG_STATE_HOME/gastwin/master-SCENARIO-sSEED.sqlite for master, off for demo)",
         )
 
     def emu_opts(sp: argparse.ArgumentParser) -> None:
@@ -108,6 +156,10 @@ def _parser() -> argparse.ArgumentParser:
 def _check(args: argparse.Namespace) -> None:
     if not args.speed > 0:
         raise ValueError(f"--speed: must be > 0, got {args.speed}")
+    if getattr(args, "max_message_bytes", 1024) < 1024:
+        raise ValueError(f"--max-message-bytes: must be >= 1024, got {args.max_message_bytes}")
+    if not getattr(args, "connect_timeout_s", 1.0) > 0:
+        raise ValueError(f"--connect-timeout-s: must be > 0, got {args.connect_timeout_s}")
     for name in ("drop", "duplicate"):
         v = getattr(args, name, 0.0)
         if not 0.0 <= v < 1.0:
@@ -131,10 +183,52 @@ def _scenario(args):
 
 
 def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
-    policy = make_policy(args.policy or sc.policy, sc, **policy_sets_from_args(args))
+    name = args.policy or sc.policy
+    policy = make_policy(name, sc, **policy_sets_from_args(args))
     policy.reset(seed)
-    core = MasterCore(sc, policy, seed, _clock(args), station=station, stale_s=args.stale_s)
-    return MasterNode(core, addr)
+    store = None
+    where = args.store if args.store is not None else ("off" if args.command == "demo" else "")
+    clock = None
+    if where != "off":
+        path = Path(where) if where else default_store_path(sc, seed)
+        store = MasterStore(path, identity_of(sc, seed, name, agv_serials(sc.robots.count)))
+        stored = store.clock()
+        if stored is not None:
+            start = parse_timestamp(stored["epoch"])
+            if (
+                args.epoch is not None
+                and abs((parse_timestamp(args.epoch) - start).total_seconds()) > 1e-3
+            ):
+                raise StoreError(
+                    f"--epoch: {args.epoch} is not the epoch of the run in {path} "
+                    f"({stored['epoch']})"
+                )
+            if stored["speed"] != args.speed:
+                raise StoreError(
+                    f"--speed: {args.speed:g} is not the speed of the run in {path} "
+                    f"({stored['speed']:g})"
+                )
+            clock = SimClock(args.speed, start)
+        else:
+            clock = _clock(args)
+            store.set_clock(iso_timestamp(clock.start), args.speed)
+    core = MasterCore(
+        sc, policy, seed, clock or _clock(args), station=station, stale_s=args.stale_s
+    )
+    if store is not None and not store.fresh():
+        restore(core, store.load())
+        log.info("resumed from %s at t = %.1f s", store.path, core.now)
+    version = args.mqtt_version or ("3.1.1" if getattr(args, "broker_kind", "") == "amqtt" else "5")
+    return MasterNode(
+        core,
+        addr,
+        connect_timeout_s=getattr(args, "connect_timeout_s", 10.0),
+        store=store,
+        client_id=args.client_id or f"gastwin-master-{core.manufacturer}",
+        mqtt_version=version,
+        session_expiry_s=args.session_expiry_s,
+        max_message_bytes=args.max_message_bytes,
+    )
 
 
 def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
@@ -147,7 +241,7 @@ def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
         duplicate=args.duplicate,
         state_period_s=args.state_period_s,
     )
-    return EmulatorNode(emu, addr)
+    return EmulatorNode(emu, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
 
 
 def _print(summary: dict, as_json: bool) -> None:
@@ -182,6 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from desim.fleet.brokers import Broker
 
             with Broker(args.broker_kind) as broker:
+                args.broker_kind = broker.kind
                 addr = BrokerAddress.parse(broker.url)
                 if args.epoch is None:  # one clock for both sides
                     args.epoch = iso_timestamp()
@@ -200,14 +295,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.broker, args.username, args.password, args.tls, args.ca_file
         )
         if args.command == "master":
-            _print(_master(args, sc, seed, station, addr).run(sc.horizon.horizon_s), args.json)
+            node = _master(args, sc, seed, station, addr)
+            # a service without --horizon-slots: it runs until SIGTERM or SIGINT, then stops
+            # dispatching, commits, publishes its summary and exits 0
+            until = sc.horizon.horizon_s if args.horizon_slots is not None else math.inf
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda *_: node.stop())
+            try:
+                _print(node.run(until), args.json)
+            finally:
+                if node.store is not None:
+                    node.store.close()
         else:
             counts = _emulator(args, sc, seed, station, addr).run(
                 sc.horizon.horizon_s + 5 * args.speed
             )
             print(json.dumps(counts, sort_keys=True))
         return 0
-    except (ScenarioError, PolicyError, ValueError, OSError) as err:
+    except (ScenarioError, PolicyError, ValueError, OSError, StoreError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -23,6 +23,7 @@ __all__ = [
     "MAP_ID",
     "HeaderIds",
     "Outgoing",
+    "SUMMARY_TOPIC",
     "TWIN_TOPIC",
     "SimClock",
     "TaskSchedule",
@@ -38,6 +39,8 @@ MANUFACTURER = "gastwin"
 MAP_ID = "station"
 #: gastwin's own topic for alarms (JSON: point, kind, priority, deadline_s)
 ALARM_TOPIC = "gastwin/v1/alarm"
+#: where the master publishes its summary when it stops (JSON, see MasterCore.summary)
+SUMMARY_TOPIC = "gastwin/v1/summary"
 #: where the master publishes its twin of the fleet for the live view (JSON, see MasterCore.twin_view)
 TWIN_TOPIC = "gastwin/v1/twin"
 
@@ -63,6 +66,11 @@ class HeaderIds:
     def __init__(self, manufacturer: str, clock: SimClock):
         self.manufacturer, self.clock = manufacturer, clock
         self._next: Counter[str] = Counter()
+
+    def reset(self, serial: str) -> None:
+        """Count from 0 again for ``serial`` (an AGV that restarts)."""
+        for key in [k for k in self._next if k.startswith(f"{serial}/")]:
+            del self._next[key]
 
     def header(self, serial: str, sub: str, t: float) -> dict:
         key = f"{serial}/{sub}"
@@ -142,7 +150,7 @@ class TaskSchedule:
     def advance(self, t: float) -> list[TaskArrived]:
         """Run the schedule to ``t`` (s, capped at the horizon); the arrivals since last call."""
         t = min(t, self.sim.horizon_s)
-        if t > self.sim.env.now:
+        if t > self.sim.now:
             self.sim.env.run(until=t)
         new, self._new = self._new, []
         return new

@@ -21,7 +21,8 @@ from desim.sim import Simulation
 from desim.station import StationMap
 
 if TYPE_CHECKING:
-    from desim.fleet.master import AgvTwin, MasterCore
+    from desim.fleet.master import MasterCore
+    from desim.fleet.twin import AgvTwin
 
 __all__ = ["DecisionBoard"]
 
