@@ -20,7 +20,6 @@ from typing import Any
 from desim.errors import PolicyError, ScenarioError
 from desim.export import ROBOT_FIELDS, TASK_FIELDS, RunTables, check_writable, write_csv
 from desim.load import offered_load
-from desim.metrics import METRIC_LABELS
 from desim.options import (
     DEFAULT_SCENARIO,
     CommandParser,
@@ -266,29 +265,21 @@ def _print_table(
     metrics: dict[str, Any], scenario: Scenario, digest: str, hint_lines: Sequence[str] = ()
 ) -> None:
     from rich.console import Console
-    from rich.table import Table
 
-    console = Console()
+    from desim.report import metric_rows, print_table, twin_rows
+
     title = (
         f"{scenario.name}: {metrics['policy']}, seed {metrics['seed']}, "
         f"{metrics['robots']} robots, {metrics['horizon_min']:.0f} min, rho {metrics['offered_load']:.2f}"
     )
-    table = Table(title=title)
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    for key, label in METRIC_LABELS.items():
-        value = metrics[key]
-        table.add_row(label, f"{value:.2f}" if isinstance(value, float) else str(value))
-    queues = " / ".join(f"{q:.2f}" for q in metrics["mean_queue"])
-    table.add_row("mean Q_1..Q_K", queues)
-    console.print(table)
+    print_table(metric_rows(metrics), title)
     if "twin" in metrics:
-        ttable = Table(title="digital twin (errors measured before each sync)")
-        ttable.add_column("twin metric")
-        ttable.add_column("value", justify="right")
-        for key, value in metrics["twin"].items():
-            ttable.add_row(key, f"{value:.3f}" if isinstance(value, float) else str(value))
-        console.print(ttable)
+        print_table(
+            twin_rows(metrics["twin"]),
+            "digital twin (errors measured before each sync)",
+            head=("twin metric", "value"),
+        )
+    console = Console()
     console.print(f"trace digest {digest[:16]}")
     for line in hint_lines:  # plain text: a path or a --set value is not markup
         console.print(line, markup=False, highlight=False, soft_wrap=True)

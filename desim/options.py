@@ -33,6 +33,7 @@ __all__ = [
     "parse_sets",
     "plain",
     "scenario_from_args",
+    "status",
 ]
 
 DEFAULT_SCENARIO = "gas_station"
@@ -122,13 +123,22 @@ class _StderrHandler(logging.StreamHandler):
 
 
 _HANDLER: logging.Handler | None = None
+_QUIET = False
+
+
+def status(text: str) -> None:
+    """Say on stderr what a command is doing before a wait that would otherwise be silent
+    (loading an allocator, starting a broker, a long run); ``--quiet`` hides it."""
+    if not _QUIET:
+        print(text, file=sys.stderr, flush=True)
 
 
 def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
     """Our packages log at WARNING by default, INFO with ``-v``, DEBUG with ``-vv``, ERROR
     with ``--quiet``; other libraries at WARNING (ERROR with ``--quiet``). One handler on the
     root logger, installed once, writes ``LEVEL: logger: message`` lines to stderr."""
-    global _HANDLER  # one handler per process, like the logging module's own configuration
+    global _HANDLER, _QUIET  # one handler per process, like the logging module's own
+    _QUIET = quiet
     if quiet:
         level = logging.ERROR
     else:

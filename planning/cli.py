@@ -17,6 +17,7 @@ import argparse
 import csv
 import logging
 import sys
+import time
 from collections.abc import Sequence
 from typing import NoReturn
 
@@ -101,10 +102,34 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Progress:
+    """Rows done so far on stderr, at most one line every ``every_s`` wall seconds (and the
+    last one), unless ``quiet``: a long check is never a silent wait."""
+
+    def __init__(self, quiet: bool, every_s: float = 5.0):
+        self.quiet, self.every_s = quiet, every_s
+        self.t0 = self.last = time.monotonic()
+        self.shown = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if self.quiet or done == self.shown or (now - self.last < self.every_s and done < total):
+            return
+        self.last, self.shown = now, done
+        print(f"  {done}/{total} rows checked ({now - self.t0:.0f} s)", file=sys.stderr, flush=True)
+
+
 def _check(args: argparse.Namespace) -> int:
     grid = read_map(args.map)
     rows = read_scen(args.scen, grid)
-    report = check_rows(grid, rows, method=args.method)
+    if not args.quiet:
+        print(
+            f"checking {len(rows)} rows of {args.scen} on a {grid.width} x {grid.height} map "
+            f"({args.method}) ...",
+            file=sys.stderr,
+            flush=True,
+        )
+    report = check_rows(grid, rows, method=args.method, progress=_Progress(args.quiet))
     bad = report.mismatches(args.tol)
     print(f"rows: {len(rows)}")
     print(f"mismatches: {len(bad)} (tolerance {args.tol:g} cells)")

@@ -1,7 +1,11 @@
-"""Check the heavy-regime scenarios against their calibration targets; write docs/heavy_regime.md.
+"""Check the heavy-regime scenarios against their calibration targets; write the calibration page.
 
     python tools/calibrate_heavy.py                       # greedy, seeds 100-109, T = 300
-    python tools/calibrate_heavy.py --also nearest,routing,random --out docs/heavy_regime.md
+    python tools/calibrate_heavy.py --also nearest,random --out docs/heavy_regime.md
+
+The page goes to ``--out`` (default ``runs/calibrate_heavy/heavy_regime.md``): the tracked
+``docs/heavy_regime.md`` is written only when asked for by name. One line on stderr per
+finished batch of runs says how far it is (``-q`` hides them).
 
 The targets (issue: allocation that matters), measured with greedy over the held-out seeds:
 completion 78-90 %, mean wait 8-30 min, fleet distance at least 10 km, every robot charges at
@@ -11,8 +15,8 @@ least once in every run, and emergent alarms preempt. Prints one line per scenar
 
 from __future__ import annotations
 
-import argparse
-from concurrent.futures import ProcessPoolExecutor
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from datetime import date
 from pathlib import Path as FsPath
 
@@ -20,6 +24,7 @@ import numpy as np
 
 from agents.evaluate import evaluate, parse_seeds
 from desim.load import offered_load
+from desim.options import CommandParser, status
 from desim.policy import make_policy
 from desim.scenario import Scenario, load_scenario
 from desim.station import build_station
@@ -73,24 +78,43 @@ def _parameters(sc: Scenario) -> list[str]:
     ]
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", default="100-109")
+#: Where the page goes unless ``--out`` names another file.
+DEFAULT_OUT = "runs/calibrate_heavy/heavy_regime.md"
+
+
+def parser() -> CommandParser:
+    p = CommandParser(prog="python tools/calibrate_heavy.py", description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", default="100-109", help="held-out seeds (a list or ranges)")
     p.add_argument("--also", default="", help="more allocators to tabulate, comma-separated")
-    p.add_argument("--out", default="docs/heavy_regime.md")
-    p.add_argument("--workers", type=int, default=2)
-    a = p.parse_args()
+    p.add_argument("--out", default=DEFAULT_OUT, help="the Markdown page to write")
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
     seeds = parse_seeds(a.seeds)
     policies = ["greedy", *[x for x in a.also.split(",") if x]]
     jobs = [(s, pol, seeds) for s in SCENARIOS for pol in policies]
+    status(
+        f"calibrate_heavy: {len(jobs)} batches of {len(seeds)} runs "
+        f"({', '.join(policies)} on {', '.join(SCENARIOS)}), {a.workers} workers"
+    )
+    t0 = time.monotonic()
+    results = {}
     with ProcessPoolExecutor(a.workers) as pool:
-        results = {(s, pol): runs for s, pol, runs in pool.map(_runs, jobs)}
+        futures = [pool.submit(_runs, job) for job in jobs]
+        for k, fut in enumerate(as_completed(futures), 1):
+            s, pol, runs = fut.result()
+            results[(s, pol)] = runs
+            status(f"  {k}/{len(jobs)}: {pol} on {s} done ({time.monotonic() - t0:.0f} s)")
     ok = True
     lines = [
         "# The heavy regime: calibration",
         "",
         "Made by `python tools/calibrate_heavy.py"
         + (f" --also {a.also}" if a.also else "")
+        + (f" --seeds {a.seeds}" if a.seeds != "100-109" else "")
         + f"` on {date.today()}: seeds {seeds[0]}-{seeds[-1]}, T = 300 slots of 60 s, "
         "mean ± 95 % CI over the seeds.",
         "",

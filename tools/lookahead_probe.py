@@ -11,7 +11,6 @@ processes.
 
 from __future__ import annotations
 
-import argparse
 from concurrent.futures import ProcessPoolExecutor
 from datetime import date
 from pathlib import Path as FsPath
@@ -19,6 +18,7 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from agents.evaluate import parse_seeds
+from desim.options import CommandParser
 from desim.scenario import load_scenario, with_overrides
 from desim.sim import Simulation
 
@@ -60,10 +60,14 @@ def run_one(job: tuple[int, int]) -> tuple[int, int, float, float]:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", default="100-101")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", default="docs/results/lookahead_probe.md")
+    p = CommandParser(prog="python tools/lookahead_probe.py", description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", default="100-101", help="seeds (a list or ranges)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument(
+        "--out",
+        default="runs/lookahead_probe/lookahead_probe.md",
+        help="the Markdown table to write (docs/results/lookahead_probe.md is the shipped one)",
+    )
     a = p.parse_args()
     seeds = parse_seeds(a.seeds)
     jobs = [(i, s) for i in range(len(CONFIGS)) for s in seeds]

@@ -166,6 +166,7 @@ class LiveViewer(_Viewer):
         labels = self.layout.point_labels
         if hasattr(runner, "listen"):  # a bus fleet has no trace
             runner.listen(lambda ev: self.panel.log.feed(ev, labels))
+            runner.listen(self.panel.tasks.feed)
         if hasattr(runner, "on_restart"):
             runner.on_restart(self._restarted)
         runner.subscribe(self._draw)
@@ -348,6 +349,8 @@ class ReplayViewer(_Viewer):
         self.scene.build()
         self._name_points_on_click()
         self.history = timeline.history()
+        for ev in timeline.events:  # kinds, ends and preemptions of every task
+            self.panel.tasks.feed(ev)
         self.log_lines = replay_log_lines(timeline.events, self.layout.point_labels)
         self._log_times = [t for t, _ in self.log_lines]
         self._summary_shown = False
@@ -369,8 +372,9 @@ class ReplayViewer(_Viewer):
         self.playing = not paused
 
     def _seek(self, t: float) -> None:
-        if t < self.t:
-            self.panel.alarms.clear()  # the alarms closed since then are open again
+        if t < self.t:  # the alarms and tasks closed since then are open again
+            self.panel.alarms.clear()
+            self.panel.tasks.clear()
         self.t = t
 
     def show(self, t: float) -> Frame:

@@ -12,6 +12,7 @@ allocator are not the viewer's to change (those panel commands report that).
 from __future__ import annotations
 
 import json
+import math
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -71,8 +72,9 @@ def frame_of_view(view: dict[str, Any], station: StationMap, levels: int) -> Fra
     queue = tuple(int(q) for q in view.get("queue", [0] * levels))
     metrics = MetricsView(
         t=t,
-        completion_pct=100.0 * completed / generated if generated else 0.0,
-        mean_wait_min=0.0,
+        # the bus view has no finished-task count: undefined until a task completes
+        completion_pct=100.0 * completed / generated if completed else math.nan,
+        mean_wait_min=math.nan,
         energy_wh=0.0,
         cost=0.0,
         queue=queue,
@@ -80,7 +82,7 @@ def frame_of_view(view: dict[str, Any], station: StationMap, levels: int) -> Fra
         deficit_wh=0.0,
         generated=generated,
         completed=completed,
-        emergent_on_time_pct=0.0,
+        emergent_on_time_pct=math.nan,
     )
     finished = t >= float(view.get("horizon_s", float("inf")))
     return Frame(t, robots, stack_slots(tasks), (), metrics, finished)

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 from desim.cli import DEFAULT_SCENARIO, CommandParser, default_policy
 from desim.errors import PolicyError, ScenarioError
-from desim.options import add_scenario_options, given_scenario_options, scenario_from_args
+from desim.options import add_scenario_options, given_scenario_options, scenario_from_args, status
 from desim.scenario import (
     Scenario,
     builtin_names,
@@ -175,6 +175,10 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     scenario = _live_scenario(args)
     policy = args.policy or default_policy(scenario)
     seed = scenario.seed if args.seed is None else args.seed
+    status(
+        f"starting the live view of {scenario.name} ({scenario.robots.count} robots, seed "
+        f"{seed}): building the station, the allocator '{policy}' and the twin ..."
+    )
     scenario = live_link(scenario, args.sync_s, args.sync_loss, args.sync_latency_s)
     runner = LiveRunner(
         scenario, policy, seed, speed=args.speed, ghost_threshold_m=args.ghost_threshold
@@ -238,6 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check(args)
         if args.trace is not None:
             notes: list[str] = []
+            status(f"reading and checking {args.trace} ...")
             timeline = load_timeline(args.trace, args.scenario, notes)
             for note in notes:
                 print(f"note: {note}", file=sys.stderr)

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from desim.metrics import METRIC_LABELS
 from desim.records import Status
+from desim.report import markdown_table, metric_rows, twin_rows
 from desim.trace import (
     Assigned,
     ChargeStart,
@@ -46,7 +46,7 @@ from desim.trace import (
     canonical_line,
 )
 
-from .frames import ALARM_COLOR, LATE_COLOR, ROBOT_COLORS, Frame, task_color
+from .frames import ALARM_COLOR, LATE_COLOR, ROBOT_COLORS, Frame, TaskFrame, task_color
 from .layout import BLOCK_STYLES
 
 __all__ = [
@@ -162,7 +162,7 @@ def legend_entries(levels: int) -> dict[str, list[tuple[tuple[int, int, int], st
     tasks += [
         (ALARM_COLOR, "alarm (pulses)"),
         (task(1, state="assigned"), "assigned (darker)"),
-        (task(1, state="in_service"), "in service (lighter)"),
+        (task(1, state="in_service"), "in service (darkest)"),
         (LATE_COLOR, "late"),
     ]
     equipment = [(style.color, style.label.replace("_", " ")) for style in BLOCK_STYLES.values()]
@@ -264,6 +264,186 @@ class EventLog:
         return "  \n".join(f"`{format_clock(t)}` {text}" for t, text in reversed(lines))
 
 
+# ---------------------------------------------------------------------- outcomes
+def outcome_text(outcome: str, end_t: float | None, deadline_t: float | None) -> str:
+    """How a finished task ended: ``completed``, ``met (0:02:10 to spare)`` or ``late by
+    0:01:05`` for a task with a deadline, ``dropped``; ``closed`` when the end is unknown."""
+    if outcome == "completed" and deadline_t is not None and end_t is not None:
+        if end_t <= deadline_t:
+            return f"met ({format_clock(deadline_t - end_t)} to spare)"
+        return f"late by {format_clock(end_t - deadline_t)}"
+    return outcome
+
+
+# ---------------------------------------------------------------------- tasks
+#: The orders of the task table: the oldest first, or the most urgent first.
+TASK_SORTS = ("age", "priority")
+
+
+@dataclass(frozen=True, slots=True)
+class TaskRow:
+    """One open task of the task table: its point, kind, priority (``alarm`` for an
+    emergent one), age (h:mm:ss since arrival), state (waiting, assigned, in service,
+    preempted: waiting again after a preemption) and robot."""
+
+    task: int
+    point: str
+    kind: str
+    priority: str
+    age: str
+    state: str
+    robot: str
+
+
+@dataclass(frozen=True, slots=True)
+class DoneRow:
+    """One finished task of the history: arrival, end and outcome (see :func:`outcome_text`)."""
+
+    task: int
+    point: str
+    kind: str
+    priority: str
+    arrived: str
+    ended: str
+    outcome: str
+
+
+class TaskBook:
+    """The open tasks seen in the frames and the finished ones, newest first, with their
+    outcome. :meth:`feed` takes trace records (kinds, ends, preemptions), :meth:`update`
+    frames: a task gone from a frame is finished, at the end its records name (else at the
+    frame's time, outcome ``closed``). Safe to use from several threads."""
+
+    def __init__(self, keep: int = 200):
+        self._kinds: dict[int, str] = {}
+        self._ends: dict[int, tuple[float, str]] = {}
+        self._preempted: dict[int, list[float]] = {}
+        self._open: dict[int, TaskFrame] = {}
+        self._history: deque[tuple[TaskFrame, float, str]] = deque(maxlen=keep)
+        self._lock = threading.Lock()
+
+    def feed(self, ev: TraceEvent) -> None:
+        with self._lock:
+            if isinstance(ev, TaskArrived):
+                self._kinds[ev.task] = "alarm" if ev.emergent else ev.task_kind.replace("_", " ")
+            elif isinstance(ev, InspectEnd) and ev.completed:
+                self._ends[ev.task] = (ev.t, "completed")
+            elif isinstance(ev, Dropped):
+                self._ends[ev.task] = (ev.t, "dropped")
+            elif isinstance(ev, Preempted):
+                self._preempted.setdefault(ev.task, []).append(ev.t)
+
+    def end_of(self, task: int) -> tuple[float, str] | None:
+        """When and how ``task`` ended, if its records said so."""
+        with self._lock:
+            return self._ends.get(task)
+
+    def update(self, frame: Frame) -> list[int]:
+        """Take the open tasks of ``frame``; the ids of the tasks finished since the last."""
+        now = {t.id: t for t in frame.tasks}
+        with self._lock:
+            closed = sorted(set(self._open) - set(now))
+            for tid in closed:
+                task = self._open.pop(tid)
+                end_t, outcome = self._ends.get(tid, (frame.t, "closed"))
+                self._history.append((task, end_t, outcome))
+            self._open.update(now)
+        return closed
+
+    def clear(self, records: bool = False) -> None:
+        """Forget the open and finished tasks (``records``: what :meth:`feed` learnt too)."""
+        with self._lock:
+            self._open.clear()
+            self._history.clear()
+            if records:
+                self._kinds.clear()
+                self._ends.clear()
+                self._preempted.clear()
+
+    def _state(self, task: TaskFrame, t: float) -> str:
+        if task.state == "waiting" and any(x <= t for x in self._preempted.get(task.id, ())):
+            return "preempted"
+        return task.state.replace("_", " ")
+
+    def _kind(self, task: TaskFrame) -> str:
+        return self._kinds.get(task.id, "alarm" if task.emergent else "routine")
+
+    def open_rows(self, t: float, point_labels: Sequence[str], sort: str = "age") -> list[TaskRow]:
+        """Every open task: the oldest first (``sort="age"``), or by priority, highest first,
+        then the oldest (``"priority"``)."""
+        with self._lock:
+            tasks = list(self._open.values())
+            if sort == "priority":
+                tasks.sort(key=lambda k: (-k.priority, not k.emergent, k.arrival_t, k.id))
+            else:
+                tasks.sort(key=lambda k: (k.arrival_t, k.id))
+            return [
+                TaskRow(
+                    k.id,
+                    _point(k.point, point_labels),
+                    self._kind(k),
+                    "alarm" if k.emergent else str(k.priority),
+                    format_clock(max(t - k.arrival_t, 0.0)),
+                    self._state(k, t),
+                    "–" if k.robot is None else f"r{k.robot}",
+                )
+                for k in tasks
+            ]
+
+    def done_rows(self, point_labels: Sequence[str], n: int = 50) -> list[DoneRow]:
+        """The latest ``n`` finished tasks, newest first."""
+        with self._lock:
+            items = list(self._history)[-n:] if n > 0 else []
+            return [
+                DoneRow(
+                    k.id,
+                    _point(k.point, point_labels),
+                    self._kind(k),
+                    "alarm" if k.emergent else str(k.priority),
+                    format_clock(k.arrival_t),
+                    format_clock(end_t),
+                    outcome_text(outcome, end_t, k.deadline_t),
+                )
+                for k, end_t, outcome in reversed(items)
+            ]
+
+    def counts(self) -> tuple[int, int]:
+        """Open tasks now, finished tasks kept."""
+        with self._lock:
+            return len(self._open), len(self._history)
+
+
+def _point(point: int, point_labels: Sequence[str]) -> str:
+    return point_labels[point] if 0 <= point < len(point_labels) else f"p{point}"
+
+
+def tasks_markdown(rows: Sequence[TaskRow], limit: int = 30) -> str:
+    """The open-task table (its first ``limit`` rows, and how many more there are)."""
+    if not rows:
+        return "*no open tasks*"
+    head = (
+        "| task | point | kind | priority | age | state | robot |\n|---|---|---|---|---|---|---|\n"
+    )
+    body = "\n".join(
+        f"| t{r.task} | {r.point} | {r.kind} | {r.priority} | {r.age} | {r.state} | {r.robot} |"
+        for r in rows[:limit]
+    )
+    more = f"\n\n*{len(rows) - limit} more*" if len(rows) > limit else ""
+    return head + body + more
+
+
+def history_markdown(rows: Sequence[DoneRow]) -> str:
+    """The finished tasks, newest first, with their outcome."""
+    if not rows:
+        return "*no finished tasks yet*"
+    head = "| task | point | kind | priority | arrived | ended | outcome |\n|---|---|---|---|---|---|---|\n"
+    return head + "\n".join(
+        f"| t{r.task} | {r.point} | {r.kind} | {r.priority} | {r.arrived} | {r.ended} | "
+        f"{r.outcome} |"
+        for r in rows
+    )
+
+
 # ---------------------------------------------------------------------- alarms
 @dataclass(frozen=True, slots=True)
 class AlarmRow:
@@ -276,24 +456,41 @@ class AlarmRow:
     acknowledged: bool
 
 
+@dataclass(frozen=True, slots=True)
+class ClosedAlarmRow:
+    """A closed alarm: its point, when it ended, its outcome (met by / late by / dropped),
+    the robot that served it and whether it was acknowledged."""
+
+    task: int
+    point: str
+    ended: str
+    outcome: str
+    robot: str
+    acknowledged: bool
+
+
 class AlarmBook:
-    """Alarms seen in the frames, open ones first; an acknowledged alarm stays acknowledged;
-    a closed one (done or dropped) is kept for ``keep_closed`` more rows."""
+    """Alarms seen in the frames: the open ones, and the latest ``keep_closed`` closed ones
+    (done or dropped) apart with their outcome; an acknowledged alarm stays acknowledged."""
 
     def __init__(self, keep_closed: int = 3):
         self.keep_closed = keep_closed
         self._open: dict[int, Any] = {}  # task id -> last TaskFrame
-        self._closed: deque[Any] = deque(maxlen=keep_closed)
+        self._closed: deque[tuple[Any, float, str]] = deque(maxlen=keep_closed)
         self._acked: set[int] = set()
         self._lock = threading.Lock()
 
-    def update(self, frame: Frame) -> list[int]:
-        """Take the alarms of ``frame``; the ids of the alarms that closed since the last."""
+    def update(self, frame: Frame, ends: Any = None) -> list[int]:
+        """Take the alarms of ``frame``; the ids of the alarms that closed since the last.
+        ``ends(task)``: when and how a task ended, ``(t, outcome)`` or None (e.g.
+        :meth:`TaskBook.end_of`); else it closed at the frame's time, outcome unknown."""
         now = {t.id: t for t in frame.tasks if t.emergent}
         with self._lock:
             closed = sorted(set(self._open) - set(now))
             for tid in closed:
-                self._closed.append(self._open.pop(tid))
+                end = ends(tid) if ends is not None else None
+                end_t, outcome = end if end is not None else (frame.t, "closed")
+                self._closed.append((self._open.pop(tid), end_t, outcome))
             self._open.update(now)
         return closed
 
@@ -320,44 +517,72 @@ class AlarmBook:
             self._acked.clear()
 
     def rows(self, t: float, point_labels: Sequence[str]) -> list[AlarmRow]:
-        """Open alarms (oldest first), then the recently closed ones."""
+        """The open alarms, oldest first."""
         with self._lock:
-            items = [(k, True) for k in sorted(self._open.values(), key=lambda k: k.id)]
-            items += [(k, False) for k in reversed(self._closed)]
+            items = sorted(self._open.values(), key=lambda k: k.id)
             acked = set(self._acked)
         rows = []
-        for k, is_open in items:
-            point = point_labels[k.point] if 0 <= k.point < len(point_labels) else f"p{k.point}"
+        for k in items:
             if k.deadline_t is None:
                 deadline = "–"
-            elif is_open and t > k.deadline_t:
+            elif t > k.deadline_t:
                 deadline = f"{format_clock(k.deadline_t)} (late {format_clock(t - k.deadline_t)})"
             else:
                 deadline = format_clock(k.deadline_t)
-            state = k.state.replace("_", " ") if is_open else "closed"
             rows.append(
                 AlarmRow(
                     k.id,
-                    point,
-                    format_clock(max(t - k.arrival_t, 0.0)) if is_open else "closed",
+                    _point(k.point, point_labels),
+                    format_clock(max(t - k.arrival_t, 0.0)),
                     deadline,
                     "–" if k.robot is None else f"r{k.robot}",
-                    state,
+                    k.state.replace("_", " "),
                     k.id in acked,
                 )
             )
         return rows
 
+    def closed_rows(self, point_labels: Sequence[str]) -> list[ClosedAlarmRow]:
+        """The latest closed alarms, newest first, with their outcome."""
+        with self._lock:
+            items = list(reversed(self._closed))
+            acked = set(self._acked)
+        return [
+            ClosedAlarmRow(
+                k.id,
+                _point(k.point, point_labels),
+                format_clock(end_t),
+                outcome_text(outcome, end_t, k.deadline_t),
+                "–" if k.robot is None else f"r{k.robot}",
+                k.id in acked,
+            )
+            for k, end_t, outcome in items
+        ]
 
-def alarms_markdown(rows: Sequence[AlarmRow]) -> str:
+
+def alarms_markdown(rows: Sequence[AlarmRow], closed: Sequence[ClosedAlarmRow] = ()) -> str:
+    """The open alarms' table, then the latest closed ones with their outcome."""
     if not rows:
-        return "*no alarms*"
-    head = "| alarm | point | age | deadline | robot | ack |\n|---|---|---|---|---|---|\n"
-    return head + "\n".join(
-        f"| t{r.task} | {r.point} | {r.age} | {r.deadline} | {r.robot} | "
-        f"{'✓' if r.acknowledged else ('**no**' if r.state != 'closed' else '–')} |"
-        for r in rows
-    )
+        text = "*no open alarms*"
+    else:
+        head = "| alarm | point | age | deadline | robot | ack |\n|---|---|---|---|---|---|\n"
+        text = head + "\n".join(
+            f"| t{r.task} | {r.point} | {r.age} | {r.deadline} | {r.robot} | "
+            f"{'✓' if r.acknowledged else '**no**'} |"
+            for r in rows
+        )
+    if closed:
+        head = "| closed | point | ended | outcome | robot | ack |\n|---|---|---|---|---|---|\n"
+        text += (
+            "\n\n"
+            + head
+            + "\n".join(
+                f"| t{r.task} | {r.point} | {r.ended} | {r.outcome} | {r.robot} | "
+                f"{'✓' if r.acknowledged else '–'} |"
+                for r in closed
+            )
+        )
+    return text
 
 
 # ---------------------------------------------------------------------- speed
@@ -425,19 +650,30 @@ def twin_markdown(twin: Any, frame: Frame, threshold_m: float) -> str:
 
 # ---------------------------------------------------------------------- end of run
 def summary_markdown(metrics: dict[str, Any], twin: dict[str, Any] | None = None) -> str:
-    """The metrics table of a finished run (the rows ``python -m desim.scenario`` prints),
-    and the twin's link figures when given."""
-    rows = []
-    for key, label in METRIC_LABELS.items():
-        if key not in metrics:
-            continue
-        value = metrics[key]
-        rows.append((label, f"{value:.2f}" if isinstance(value, float) else str(value)))
-    if "mean_queue" in metrics:
-        rows.append(("mean Q_1..Q_K", " / ".join(f"{q:.2f}" for q in metrics["mean_queue"])))
-    for key, value in (twin or {}).items():
-        rows.append((f"twin: {key}", f"{value:.3f}" if isinstance(value, float) else str(value)))
-    return "| metric | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
+    """The metrics table of a finished run (the rows ``python -m desim.scenario`` prints,
+    :mod:`desim.report`), and the twin's figures with their labels when given."""
+    rows = metric_rows(metrics)
+    rows += [(f"twin: {label}", value) for label, value in twin_rows(twin or {})]
+    return markdown_table(rows)
+
+
+def _pct(x: float, digits: int = 1) -> str:
+    return f"{x:.{digits}f} %" if math.isfinite(x) else "n/a"
+
+
+def headline_markdown(m: Any) -> str:
+    """The headline figures of a run so far, one row (``m``: a
+    :class:`web_viewer.frames.MetricsView`): completion rate over the tasks generated (n/a
+    until a task has finished), alarms on time, mean wait, Q per level, B and D."""
+    wait = f"{m.mean_wait_min:.1f} min" if math.isfinite(m.mean_wait_min) else "n/a"
+    queues = " / ".join(str(q) for q in m.queue)
+    return (
+        "| completion | alarms on time | mean wait | Q (per level) | B | D |\n"
+        "|---|---|---|---|---|---|\n"
+        f"| **{_pct(m.completion_pct)}** ({m.completed}/{m.generated}) | "
+        f"{_pct(m.emergent_on_time_pct)} | {wait} | {queues} | {m.backlog} | "
+        f"{m.deficit_wh:.1f} Wh |"
+    )
 
 
 def trace_file_name(scenario: str, seed: int, policy: str) -> str:

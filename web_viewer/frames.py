@@ -27,6 +27,7 @@ from desim.sim import Simulation
 from planning import Path
 
 __all__ = [
+    "OKABE_ITO",
     "ROBOT_COLORS",
     "alarm_pulse",
     "Frame",
@@ -49,19 +50,35 @@ __all__ = [
 
 RGB = tuple[int, int, int]
 
-ROBOT_COLORS: dict[str, RGB] = {
-    Status.IDLE.value: (70, 72, 88),
-    Status.TRAVELLING.value: (40, 110, 245),
-    Status.INSPECTING.value: (35, 175, 75),
-    Status.TO_DOCK.value: (240, 170, 30),
-    Status.QUEUED.value: (190, 120, 45),
-    Status.CHARGING.value: (0, 195, 215),
-    Status.FAILED.value: (215, 35, 35),
+#: Okabe and Ito's colour-blind-safe palette ("Color Universal Design", 2008): eight colours
+#: that stay apart under protanopia, deuteranopia and tritanopia
+#: (tests/web_viewer/test_palette.py checks them on simulated colour-vision deficiency).
+OKABE_ITO: dict[str, RGB] = {
+    "black": (0, 0, 0),
+    "orange": (230, 159, 0),
+    "sky blue": (86, 180, 233),
+    "bluish green": (0, 158, 115),
+    "yellow": (240, 228, 66),
+    "blue": (0, 114, 178),
+    "vermillion": (213, 94, 0),
+    "reddish purple": (204, 121, 167),
 }
-ALARM_COLOR: RGB = (235, 30, 30)
-LATE_COLOR: RGB = (190, 0, 200)
-_ROUTINE_LOW: RGB = (70, 150, 255)  # lowest routine priority
-_ROUTINE_HIGH: RGB = (255, 175, 20)  # highest routine priority below the alarms
+#: A robot's status colour: one Okabe-Ito colour each (reddish purple is left to the tasks).
+ROBOT_COLORS: dict[str, RGB] = {
+    Status.IDLE.value: OKABE_ITO["black"],
+    Status.TRAVELLING.value: OKABE_ITO["blue"],
+    Status.INSPECTING.value: OKABE_ITO["bluish green"],
+    Status.TO_DOCK.value: OKABE_ITO["yellow"],
+    Status.QUEUED.value: OKABE_ITO["orange"],
+    Status.CHARGING.value: OKABE_ITO["sky blue"],
+    Status.FAILED.value: OKABE_ITO["vermillion"],
+}
+# Task markers, apart from every robot colour: routine priorities from white (lowest) to
+# reddish purple (highest below the alarms), alarms a bright crimson, late tasks deep violet.
+ALARM_COLOR: RGB = (255, 20, 60)
+LATE_COLOR: RGB = (110, 0, 150)
+_ROUTINE_LOW: RGB = (255, 255, 255)  # lowest routine priority
+_ROUTINE_HIGH: RGB = OKABE_ITO["reddish purple"]  # highest routine priority below the alarms
 _MOVING = (Status.TRAVELLING, Status.TO_DOCK)
 _STATE_VALUE = {s: s.value for s in TaskState}  # Enum.value is a slow descriptor
 
@@ -150,8 +167,9 @@ def _mix(a: RGB, b: RGB, w: float) -> RGB:
 
 
 def task_color(task: TaskFrame, levels: int) -> RGB:
-    """A task marker's colour: hue by priority (routine levels from blue to amber, alarms red),
-    darker once assigned, lighter in service; late tasks are violet whatever their state."""
+    """A task marker's colour: by priority (routine levels from white to reddish purple, alarms
+    crimson),
+    darker once assigned, darker still in service; late tasks are violet whatever their state."""
     return _task_color(task.priority, task.emergent, task.state, task.late, levels)
 
 
@@ -166,9 +184,9 @@ def _task_color(priority: int, emergent: bool, state: str, late: bool, levels: i
         w = (priority - 1) / (routine_levels - 1) if routine_levels > 1 else 0.0
         base = _mix(_ROUTINE_LOW, _ROUTINE_HIGH, min(max(w, 0.0), 1.0))
     if state == TaskState.ASSIGNED.value:
-        return _mix(base, (0, 0, 0), 0.3)
+        return _mix(base, (0, 0, 0), 0.25)
     if state == TaskState.IN_SERVICE.value:
-        return _mix(base, (255, 255, 255), 0.45)
+        return _mix(base, (0, 0, 0), 0.5)
     return base
 
 
@@ -348,10 +366,15 @@ def metrics_view(
 ) -> MetricsView:
     """The panel's figures at ``t`` from a metrics dictionary (:mod:`desim.metrics`) and
     theta(t) = (Q, B, D)."""
+    # a rate over no finished task, a mean over no started one is undefined (NaN: a gap in
+    # the plots, "n/a" in the tables), not the 100 % or 0 the metrics give for an empty base
+    finished = int(metrics["completed"]) + int(metrics.get("dropped", 0))
+    started = int(metrics["generated"]) - int(metrics.get("never_started", 0))
+    nan = math.nan
     return MetricsView(
         t=float(t),
-        completion_pct=float(metrics["completion_pct"]),
-        mean_wait_min=float(metrics["mean_wait_min"]),
+        completion_pct=float(metrics["completion_pct"]) if finished else nan,
+        mean_wait_min=float(metrics["mean_wait_min"]) if started else nan,
         energy_wh=float(metrics["energy_wh"]),
         cost=float(metrics["cost"]),
         queue=tuple(int(q) for q in queue),
@@ -359,7 +382,9 @@ def metrics_view(
         deficit_wh=float(deficit_wh),
         generated=int(metrics["generated"]),
         completed=int(metrics["completed"]),
-        emergent_on_time_pct=float(metrics["emergent_on_time_pct"]),
+        emergent_on_time_pct=float(metrics["emergent_on_time_pct"])
+        if metrics.get("emergent", 1)
+        else nan,
     )
 
 

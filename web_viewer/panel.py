@@ -17,15 +17,20 @@ import numpy as np
 import viser
 
 from .console import (
+    TASK_SORTS,
     AlarmBook,
     EventLog,
+    TaskBook,
     alarms_markdown,
     fleet_markdown,
     fleet_rows,
     format_clock,
+    headline_markdown,
+    history_markdown,
     legend_html,
     parse_clock,
     speed_line,
+    tasks_markdown,
 )
 from .frames import Frame, MetricsView
 from .scene import LAYERS, SceneView
@@ -35,6 +40,14 @@ __all__ = ["Panel", "format_clock", "metrics_markdown"]
 _SERIES_COLORS = ("#1f6fe5", "#e58a1f", "#d62728", "#2ca02c", "#9467bd", "#8c564b")
 #: At most this many acknowledge buttons at once (the oldest alarms first).
 MAX_ACK_BUTTONS = 6
+#: The docked panel's width: at 1600 px the yard keeps about 1000 px beside it.
+PANEL_WIDTH_PX = 600
+#: Compact tables, so that the fleet, the alarms and the open tasks fit on one screen.
+CONSOLE_CSS = """<style>
+.viser-gui table, [class*="Markdown"] table { font-size: 0.82em; border-collapse: collapse; }
+.viser-gui td, .viser-gui th, [class*="Markdown"] td, [class*="Markdown"] th {
+  padding: 0.5px 5px !important; line-height: 1.25; white-space: nowrap; }
+</style>"""
 
 
 class Panel:
@@ -75,39 +88,61 @@ class Panel:
         self._last_metrics = 0.0
         self._last_plot = 0.0
         self._log_seen = -1
+        self._last_t = 0.0
+        self.tasks = TaskBook()
+        self.task_sort = "age"
         gui = server.gui
         gui.configure_theme(control_width="large", show_share_button=False)
+        # docked, not floating: the 3D view gets the rest of the window, so the yard framed
+        # by the scene's camera is never under the panel
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(PANEL_WIDTH_PX)
+        gui.add_html(CONSOLE_CSS)
         gui.add_markdown(f"**gastwin** · {title}")
-        self.clock = gui.add_markdown("t = 0:00:00")
-        with gui.add_folder("Clock"):
-            top = max(600.0, float(speed))
-            self.speed = gui.add_slider(
-                "speed (sim s / s)", min=1.0, max=top, step=1.0, initial_value=float(speed)
-            )
-            self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
-            if mode == "replay":
-                self._build_time_slider(span)
+        self.clock = gui.add_markdown("t = 0:00:00 · starting")
+        top = max(600.0, float(speed))
+        self.speed = gui.add_slider(
+            "speed (sim s / s)", min=1.0, max=top, step=1.0, initial_value=float(speed)
+        )
+        self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+        if mode == "replay":
+            self._build_time_slider(span)
         self.speed.on_update(lambda _e: self.on_speed(float(self.speed.value)))
         self.pause.on_click(lambda _e: self._toggle_pause())
         self._build_summary()
+        # what an operator needs at a glance, all on the first screen: the headline figures,
+        # the fleet, the open alarms and the open tasks; the rest behind tabs
+        self.headline = gui.add_markdown("*no figures yet*")
         with gui.add_folder("Fleet"):
             self.fleet = gui.add_markdown("")
         self.alarm_folder = gui.add_folder("Alarms")
         with self.alarm_folder:
-            self.alarm_list = gui.add_markdown("*no alarms*")
-        if mode == "live":
-            self._build_live_controls(policies, policy, ghost_threshold_m)
-        with gui.add_folder("Event log"):
+            self.alarm_list = gui.add_markdown("*no open alarms*")
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Tasks", viser.Icon.LIST_CHECK):
+            self.sort = gui.add_button_group("sort by", TASK_SORTS)
+            self.task_list = gui.add_markdown("*no open tasks*")
+        self.sort.on_click(lambda e: self._sort_by(str(e.target.value)))
+        with tabs.add_tab("History", viser.Icon.HISTORY):
+            self.history_list = gui.add_markdown("*no finished tasks yet*")
+        with tabs.add_tab("Log", viser.Icon.NOTES):
             self.log_view = gui.add_markdown("*no events yet*")
-        with gui.add_folder("Metrics"):
+        if mode == "live":
+            with tabs.add_tab("Operate", viser.Icon.ADJUSTMENTS):
+                self._build_live_controls(policies, policy, ghost_threshold_m)
+        with tabs.add_tab("Metrics", viser.Icon.CHART_LINE):
             self.metrics = gui.add_markdown("")
             self.plots = self._build_plots()
-        with gui.add_folder("Legend"):
+        with tabs.add_tab("Legend", viser.Icon.PALETTE):
             self.legend = gui.add_html(legend_html(levels))
-        with gui.add_folder("Layers", expand_by_default=False):
             for name, label in LAYERS.items():
                 box = gui.add_checkbox(label, initial_value=self.scene.layers[name])
                 box.on_update(lambda _e, n=name, b=box: self.scene.set_layer(n, bool(b.value)))
+
+    def _sort_by(self, how: str) -> None:
+        if how in TASK_SORTS:
+            self.task_sort = how
+            self._show_tasks(self._last_t)
 
     # ------------------------------------------------------------------ end of a run
     def _build_summary(self) -> None:
@@ -138,7 +173,9 @@ class Panel:
         self.summary_folder.visible = False
         self.summary_note.content = ""
         self.alarms.clear()
+        self.tasks.clear(records=True)
         self.log.clear()
+        self.pause.disabled = False
         self._last_metrics = 0.0
         self._last_plot = 0.0
         for button in self._ack_buttons.values():
@@ -320,7 +357,11 @@ class Panel:
         )
         if self.clock.content != content:
             self.clock.content = content
-        closed = self.alarms.update(frame)
+        if self.pause.disabled != frame.finished:  # nothing to pause once the run ended
+            self.pause.disabled = frame.finished
+        closed = self.tasks.update(frame)
+        closed += self.alarms.update(frame, self.tasks.end_of)
+        self._last_t = frame.t
         now = time.monotonic()
         if now - self._last_metrics > 0.25 or closed:
             self._last_metrics = now
@@ -332,14 +373,24 @@ class Panel:
     def _show_tables(self, frame: Frame) -> None:
         labels = self.scene.layout.point_labels
         _set(self.fleet, fleet_markdown(fleet_rows(frame, labels)))
-        _set(self.alarm_list, alarms_markdown(self.alarms.rows(frame.t, labels)))
+        _set(
+            self.alarm_list,
+            alarms_markdown(self.alarms.rows(frame.t, labels), self.alarms.closed_rows(labels)),
+        )
+        self._show_tasks(frame.t)
         if self.mode == "live":
             self._sync_ack_buttons()
         if self.log.added != self._log_seen:
             self._log_seen = self.log.added
-            _set(self.log_view, self.log.markdown())
+            _set(self.log_view, self.log.markdown(40))  # the Log tab has room
         if frame.metrics is not None:
+            _set(self.headline, headline_markdown(frame.metrics))
             _set(self.metrics, metrics_markdown(frame.metrics))
+
+    def _show_tasks(self, t: float) -> None:
+        labels = self.scene.layout.point_labels
+        _set(self.task_list, tasks_markdown(self.tasks.open_rows(t, labels, self.task_sort)))
+        _set(self.history_list, history_markdown(self.tasks.done_rows(labels)))
 
     def refresh(self, frame: Frame) -> None:
         """Redraw the tables now (after an operator's action)."""
@@ -358,12 +409,17 @@ def _set(handle: viser.GuiMarkdownHandle, content: str) -> None:
 
 
 def metrics_markdown(m: MetricsView) -> str:
-    """The figures table of the panel."""
+    """The figures table of the panel ("n/a" for a rate or mean over nothing)."""
     queues = " / ".join(str(q) for q in m.queue)
+
+    def pct(x: float) -> str:
+        return f"{x:.1f} %" if np.isfinite(x) else "n/a"
+
+    wait = f"{m.mean_wait_min:.2f} min" if np.isfinite(m.mean_wait_min) else "n/a"
     rows = [
-        ("completion rate", f"{m.completion_pct:.1f} % ({m.completed}/{m.generated})"),
-        ("emergent on time", f"{m.emergent_on_time_pct:.1f} %"),
-        ("mean wait", f"{m.mean_wait_min:.2f} min"),
+        ("completion rate", f"{pct(m.completion_pct)} ({m.completed}/{m.generated})"),
+        ("emergent on time", pct(m.emergent_on_time_pct)),
+        ("mean wait", wait),
         ("energy", f"{m.energy_wh:.1f} Wh"),
         ("cost C", f"{m.cost:.1f}"),
         ("Q per level", queues),

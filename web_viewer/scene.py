@@ -46,10 +46,11 @@ LAYERS_OFF = ("names",)
 
 # Robots and markers are drawn about twice life size so that a 1 m robot still shows on a
 # 100 m yard seen whole.
-BODY = (2.2, 1.5, 1.0)  # robot body length, width, height (m)
-BODY_Z = 0.55  # centre of a robot's body above the ground (m)
-BAR_LEN = 2.2  # battery bar length (m)
-BAR_Z = 2.3  # battery bar height (m)
+BODY = (2.8, 1.9, 1.2)  # robot body length, width, height (m)
+BODY_Z = 0.65  # centre of a robot's body above the ground (m)
+HALO_RADIUS = 2.3  # a disc in the robot's status colour on the ground under it (m)
+BAR_LEN = 3.0  # battery bar length (m)
+BAR_Z = 2.6  # battery bar height (m)
 TASK_Z = 3.6  # lowest task marker (m); each further open task at a point stacks higher
 TASK_STEP_Z = 1.9
 TASK_RADIUS = 0.9
@@ -58,6 +59,20 @@ PATH_Z = 0.12
 CAMERA_BACK, CAMERA_UP = 0.7, 1.0
 GHOST_COLOR = (120, 205, 255)
 _PARK = np.array([0.0, 0.0, -50.0])  # where unused instances wait (scale 0, far below)
+
+
+# viser's browser side takes per-instance and per-vertex colours as linear RGB and encodes
+# them to sRGB for the screen, which would show (0, 114, 178) as (0, 179, 218): the colours
+# the panel's legend names are sent through this table (sRGB byte -> linear byte) first
+_C = np.arange(256) / 255.0
+_TO_LINEAR = np.round(
+    255.0 * np.where(_C <= 0.04045, _C / 12.92, ((_C + 0.055) / 1.055) ** 2.4)
+).astype(np.uint8)
+
+
+def linear_rgb(colors) -> np.ndarray:
+    """sRGB colours (uint8, any shape ending in 3) as the linear ones to send to viser."""
+    return _TO_LINEAR[np.asarray(colors, np.uint8)]
 
 
 def _unit_box(dx: float, dy: float, dz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +207,7 @@ class SceneView:
                 disc_f,
                 batched_wxyzs=up,
                 batched_positions=pts,
-                batched_colors=(20, 160, 170),
+                batched_colors=linear_rgb((20, 160, 170)),
                 lod="off",
             )
         )
@@ -205,25 +220,28 @@ class SceneView:
                 pad_f,
                 batched_wxyzs=np.tile([1.0, 0, 0, 0], (len(docks), 1)),
                 batched_positions=docks,
-                batched_colors=(250, 210, 40),
+                batched_colors=linear_rgb((250, 210, 40)),
                 lod="off",
             )
         )
-        # seen from the south, high up, the yard a little left of centre (the panel is right)
-        span = max(w, h * 1.3)
+        # seen from the south, high up, the yard centred in the view (the panel is docked
+        # beside the view, not over it)
+        span = 1.1 * max(w, h * 1.3)  # the whole yard in a square view beside the panel
         cam = self.server.initial_camera
         cam.fov = math.radians(50.0)
-        cam.look_at = (w * 0.62, h * 0.47, 0.0)
-        cam.position = (w * 0.62, h * 0.47 - CAMERA_BACK * span, CAMERA_UP * span)
+        cam.look_at = (w * 0.5, h * 0.47, 0.0)
+        cam.position = (w * 0.5, h * 0.47 - CAMERA_BACK * span, CAMERA_UP * span)
         cam.up = (0.0, 0.0, 1.0)
         # saturated colours: no environment map (it washes them out), the default lights
         # without shadows (software WebGL renders far faster without) and a sky/ground fill
         sc.configure_environment_map(None)
         sc.configure_default_lights(True, cast_shadow=False)
-        sc.add_light_hemisphere("/lights/sky", intensity=1.5)
+        sc.add_light_hemisphere("/lights/sky", intensity=0.8)
 
     # ------------------------------------------------------------------ dynamic nodes
-    def _batch(self, name: str, mesh, n: int, color, opacity: float | None = None):
+    def _batch(
+        self, name: str, mesh, n: int, color, opacity: float | None = None, material="standard"
+    ):
         vertices, faces = mesh
         return self.server.scene.add_batched_meshes_simple(
             name,
@@ -232,28 +250,33 @@ class SceneView:
             batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
             batched_positions=np.tile(_PARK, (n, 1)),
             batched_scales=np.zeros(n, np.float32),
-            batched_colors=np.tile(np.array(color, np.uint8), (n, 1)),
+            batched_colors=linear_rgb(np.tile(np.array(color, np.uint8), (n, 1))),
             opacity=opacity,
             lod="off",
+            material=material,
         )
 
     def _build_robots(self) -> None:
         n = self.n_robots
-        self._body = self._batch("/robots/bodies", _unit_box(*BODY), n, (150, 150, 150))
-        self._head = self._batch("/robots/heads", _sphere(0.45), n, (235, 235, 240))
+        self._body = self._batch(
+            "/robots/bodies", _unit_box(*BODY), n, (150, 150, 150), material="toon3"
+        )
+        # toon shading: the status colours as they are, not washed out by the lights
+        self._halo = self._batch(
+            "/robots/halos", _disc(HALO_RADIUS, 0.08), n, (150, 150, 150), material="toon3"
+        )
+        self._head = self._batch("/robots/heads", _sphere(0.5), n, (255, 255, 255))
         self._bar_back = self._batch(
-            "/batteries/back", _unit_box(BAR_LEN + 0.1, 0.3, 0.3), n, (40, 40, 40)
+            "/batteries/back", _unit_box(BAR_LEN + 0.2, 0.7, 0.5), n, (15, 15, 15)
         )
-        self._bar = self._batch(
-            "/batteries/level", _unit_box(BAR_LEN, 0.38, 0.38), n, (40, 190, 70)
-        )
+        self._bar = self._batch("/batteries/level", _unit_box(BAR_LEN, 0.8, 0.6), n, (40, 190, 70))
         self._ghost = self._batch("/ghosts/bodies", _unit_box(*BODY), n, GHOST_COLOR, opacity=0.35)
         self._layer_nodes["batteries"] += [self._bar_back, self._bar]
         self._layer_nodes["ghosts"].append(self._ghost)
         self._ghost_links = self.server.scene.add_line_segments(
             "/ghosts/links",
             np.tile(_PARK, (n, 2, 1)).astype(np.float32),
-            np.tile(np.array(GHOST_COLOR, np.uint8), (n, 2, 1)),
+            linear_rgb(np.tile(np.array(GHOST_COLOR, np.uint8), (n, 2, 1))),
             thickness=0.08,
         )
         self._layer_nodes["ghosts"].append(self._ghost_links)
@@ -359,22 +382,26 @@ class SceneView:
         paths = self._path_arrays(frame)
         ghosts = self._ghost_arrays(frame)
         with self.server.atomic():
-            body_pos, wxyz, colors, bar_pos, bar_scale, bar_colors, head_pos = robots
+            body_pos, wxyz, colors, bar_pos, bar_scale, bar_colors, head_pos = robots[:7]
             self._body.batched_positions = body_pos
             self._body.batched_wxyzs = wxyz
+            colors = linear_rgb(colors)
             self._body.batched_colors = colors
             self._body.batched_scales = np.ones(self.n_robots, np.float32)
+            self._halo.batched_positions = robots[7]
+            self._halo.batched_colors = colors
+            self._halo.batched_scales = np.ones(self.n_robots, np.float32)
             self._head.batched_positions = head_pos
             self._head.batched_scales = np.ones(self.n_robots, np.float32)
             self._bar_back.batched_positions = bar_pos[0]
             self._bar_back.batched_scales = np.ones(self.n_robots, np.float32)
             self._bar.batched_positions = bar_pos[1]
             self._bar.batched_scales = bar_scale
-            self._bar.batched_colors = bar_colors
+            self._bar.batched_colors = linear_rgb(bar_colors)
             if tasks is not None:
                 self._tasks.batched_positions, self._tasks.batched_scales = tasks[0], tasks[1]
-                self._tasks.batched_colors = tasks[2]
-            self._paths.points, self._paths.colors = paths
+                self._tasks.batched_colors = linear_rgb(tasks[2])
+            self._paths.points, self._paths.colors = paths[0], linear_rgb(paths[1])
             self._ghost.batched_positions, self._ghost.batched_wxyzs = ghosts[0], ghosts[1]
             self._ghost.batched_scales = ghosts[2]
             self._ghost_links.points = ghosts[3]
@@ -392,6 +419,7 @@ class SceneView:
         level = np.tile(_PARK, (n, 1))
         scale = np.zeros((n, 3), np.float32)
         bar_colors = np.zeros((n, 3), np.uint8)
+        halo = np.tile(_PARK, (n, 1))
         for r in frame.robots[:n]:
             wx, wy, _ = lay.to_world(r.x, r.y)
             if r.heading is not None:
@@ -399,15 +427,16 @@ class SceneView:
             q = heading_wxyz(self._headings[r.id])
             wxyz[r.id] = q
             body[r.id] = (wx, wy, BODY_Z)
+            halo[r.id] = (wx, wy, 0.09)
             a = -self._headings[r.id]
-            head[r.id] = (wx + 0.55 * math.cos(a), wy + 0.55 * math.sin(a), BODY_Z + 0.7)
+            head[r.id] = (wx + 0.7 * math.cos(a), wy + 0.7 * math.sin(a), BODY_Z + 0.8)
             colors[r.id] = ROBOT_COLORS.get(r.status, (150, 150, 150))
             frac = min(max(r.battery_frac, 0.0), 1.0)
             back[r.id] = (wx, wy, BAR_Z)
             level[r.id] = (wx - BAR_LEN * (1 - frac) / 2, wy, BAR_Z)
             scale[r.id] = (max(frac, 1e-3), 1.0, 1.0)
             bar_colors[r.id] = battery_color(frac)
-        return body, wxyz, colors, (back, level), scale, bar_colors, head
+        return body, wxyz, colors, (back, level), scale, bar_colors, head, halo
 
     def _task_arrays(self, frame: Frame):
         n = len(frame.tasks)

@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 import threading
+import time
 from collections.abc import Sequence
 
 from desim.errors import PolicyError, ScenarioError
@@ -23,7 +24,7 @@ from desim.fleet.common import SimClock
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
-from desim.options import CommandParser, add_scenario_options, scenario_from_args
+from desim.options import CommandParser, add_scenario_options, scenario_from_args, status
 from desim.policy import make_policy
 from desim.station import build_station
 
@@ -165,6 +166,20 @@ def _print(summary: dict, as_json: bool) -> None:
         print(f"{group:26s} " + (", ".join(f"{k}={v}" for k, v in summary[group].items()) or "-"))
 
 
+def format_hms(t: float) -> str:
+    s = int(max(t, 0.0))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def _tick(done: threading.Event, horizon_s: float, speed: float, every_s: float = 15.0) -> None:
+    """Where the demo is, every ``every_s`` wall seconds, until ``done`` (it runs in scaled
+    real time, so wall time tells simulated time)."""
+    t0 = time.monotonic()
+    while not done.wait(every_s):
+        sim = min((time.monotonic() - t0) * speed, horizon_s)
+        status(f"demo: about {format_hms(sim)} of {format_hms(horizon_s)} simulated")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -181,9 +196,22 @@ def main(argv: Sequence[str] | None = None) -> int:
                 emu = _emulator(args, sc, seed, station, addr)
                 master = _master(args, sc, seed, station, addr)
                 horizon = sc.horizon.horizon_s
+                status(
+                    f"demo: {broker.kind} broker at {broker.url}, {sc.robots.count} AGVs; "
+                    f"{format_hms(horizon)} simulated at {args.speed:g}x takes about "
+                    f"{horizon / args.speed:.0f} s"
+                )
                 t = threading.Thread(target=emu.run, args=(horizon + 5 * args.speed,), daemon=True)
                 t.start()
-                summary = master.run(horizon)
+                done = threading.Event()
+                ticker = threading.Thread(
+                    target=_tick, args=(done, horizon, args.speed), daemon=True
+                )
+                ticker.start()
+                try:
+                    summary = master.run(horizon)
+                finally:
+                    done.set()
                 emu.stop()
                 t.join(10)
                 summary["broker"] = broker.kind

@@ -47,6 +47,34 @@ def test_check_ok(method):
     assert "max error:" in out and "time per query:" in out
 
 
+def test_check_says_what_it_checks_and_how_far_it_is_unless_quiet():
+    """Issue 26: a long check is not a silent wait (a line on stderr first, then rows done)."""
+    args = ("check", DATA / "maze-32-32-2.map", DATA / "maze-32-32-2-even-1.scen")
+    proc = run(*args)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert lines[0].startswith("checking 230 rows of ") and "(field)" in lines[0]
+    assert lines[-1].startswith("  230/230 rows checked")
+    quiet = run(*args, "-q")
+    assert quiet.returncode == 0 and quiet.stderr == ""
+    assert quiet.stdout.splitlines()[:3] == proc.stdout.splitlines()[:3]  # then the timing
+    assert sum("230/230" in line for line in lines) == 1
+
+
+@pytest.mark.parametrize("method", ["field", "astar"])
+def test_check_rows_reports_progress_up_to_every_row(method):
+    from planning.movingai import read_map, read_scen
+    from planning.verify import check_rows
+
+    grid = read_map(DATA / "maze-32-32-2.map")
+    rows = read_scen(DATA / "maze-32-32-2-even-1.scen", grid)
+    seen: list[tuple[int, int]] = []
+    check_rows(grid, rows, method=method, batch=8, progress=lambda d, t: seen.append((d, t)))
+    done = [d for d, _ in seen]
+    assert len(seen) > 2 and done == sorted(done) and seen[-1] == (len(rows), len(rows))
+    assert {t for _, t in seen} == {len(rows)}
+
+
 def test_check_mismatch_exits_1(tmp_path):
     lines = (DATA / "empty-16-16-random-1.scen").read_text().splitlines()
     fields = lines[3].split("\t")

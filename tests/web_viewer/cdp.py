@@ -93,6 +93,33 @@ class Page:
             time.sleep(poll)
         raise TimeoutError(f"still false after {timeout} s: {expression}")
 
+    def click_at(self, x: float, y: float) -> None:
+        """A left click at page pixel ``(x, y)``, as a user's mouse makes it (press, release)."""
+        self.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
+        for kind in ("mousePressed", "mouseReleased"):
+            self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+
+    def open_tab(self, title: str) -> bool:
+        """Click the panel's tab ``title`` (viser's tabs answer pointer events, not
+        ``element.click()``); False if there is no such tab."""
+        centre = self.evaluate(
+            "((title) => { const t = [...document.querySelectorAll('[role=tab]')].find("
+            "(e) => e.getAttribute('title') === title); if (!t) return null; "
+            "const r = t.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2];"
+            f" }})({json.dumps(title)})"
+        )
+        if centre is None:
+            return False
+        self.click_at(*centre)
+        return True
+
+    def set_viewport(self, width: int, height: int) -> None:
+        """Make the page's viewport exactly ``width`` x ``height`` CSS pixels."""
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=width, height=height, deviceScaleFactor=1, mobile=False,
+        )  # fmt: skip
+
     def screenshot_png(self) -> bytes:
         return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
 

@@ -27,9 +27,10 @@ from tests.web_viewer.cdp import Chromium, Page, find_chromium
 from tests.web_viewer.cdp import wait_for as _wait
 from web_viewer.app import LiveViewer
 from web_viewer.live import LiveRunner
+from web_viewer.panel import PANEL_WIDTH_PX
 from web_viewer.scene import BODY_Z
 
-GUI_READY = "document.body && document.body.innerText.includes('Raise alarm')"
+GUI_READY = "document.body && document.body.innerText.includes('Fleet')"
 DISMISS_NOTICE = """(() => {
   const found = [...document.querySelectorAll('div')].filter(
     (d) => d.innerText && d.innerText.startsWith('Software WebGL') && d.querySelector('button'));
@@ -50,8 +51,8 @@ pytestmark = pytest.mark.slow
 
 
 def _canvas(img: np.ndarray) -> np.ndarray:
-    """The 3D canvas left of the control panel (which floats over its right quarter)."""
-    return img[:, : int(img.shape[1] * 0.74)]
+    """The 3D canvas left of the control panel (docked at the right, PANEL_WIDTH_PX wide)."""
+    return img[:, : img.shape[1] - PANEL_WIDTH_PX - 20]
 
 
 def _not_blank(img: np.ndarray) -> bool:
@@ -98,7 +99,9 @@ def _robots_moved_on_screen(viewer: LiveViewer, a, b, pos_a, pos_b) -> list[int]
     """Robots that went at least 4 m and whose pixels changed both where they were (unless
     another robot stands there in b) and where they went (unless another stood there in a)."""
     camera = next(iter(viewer.server.get_clients().values())).camera
-    scale = (a.shape[1] / camera.image_width, a.shape[0] / camera.image_height)
+    # the 3D view sits at the page's top left (the panel is docked beside it), one screenshot
+    # pixel a CSS pixel: a camera pixel is a screenshot pixel
+    scale = (1.0, 1.0)
     limit = _canvas(a).shape[1]
 
     def changed_at(x: float, y: float) -> bool | None:
@@ -183,6 +186,8 @@ def test_live_view_renders_moves_takes_alarms_and_serves_late_browsers(tmp_path)
         point = 17
         viewer.panel.point.value = viewer.layout.point_labels[point]
         before = len(alarms)
+        assert page.open_tab("Operate"), "no 'Operate' tab"
+        page.wait_for("document.body.innerText.includes('Raise alarm')", timeout=30)
         assert page.evaluate(CLICK_RAISE), "no 'Raise alarm' button on the page"
         _wait(lambda: any(ev.point == point for ev in alarms[before:]), 20, "the alarm task")
         task = next(ev for ev in alarms[before:] if ev.point == point)

@@ -86,6 +86,12 @@ def test_the_live_command_prints_its_url_and_serves_the_page():
             assert resp.status == 200 and b"<html" in resp.read().lower()
     finally:
         assert _stop(proc) == 0
+    # issue 26: the wait before the URL is not silent (a line on stderr, hidden by -q)
+    err = proc.stderr.read()
+    assert err.startswith("starting the live view of tiny (2 robots, seed 2)"), err
+    quiet, _ = _serve("--scenario", "tiny", "--seed", "2", "-q")
+    assert _stop(quiet) == 0
+    assert "starting the live view" not in quiet.stderr.read()
 
 
 def test_the_replay_command_serves_a_trace_written_by_desim(tmp_path):

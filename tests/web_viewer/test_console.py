@@ -4,30 +4,46 @@ the live runner's restart and real speed (issue 16)."""
 
 from __future__ import annotations
 
-import dataclasses
+import math
 import re
 
 import pytest
 
 from desim.scenario import load_scenario, with_overrides
-from desim.trace import Assigned, Fault, LegStart, RunEnd, Sync, TaskArrived, read_trace
+from desim.trace import (
+    Assigned,
+    Dropped,
+    Fault,
+    InspectEnd,
+    LegStart,
+    Preempted,
+    RunEnd,
+    Sync,
+    TaskArrived,
+    read_trace,
+)
 from web_viewer.cli import LIVE_SYNC_LOSS, LIVE_SYNC_S, live_link, load_timeline
 from web_viewer.console import (
     AlarmBook,
     EventLog,
     SpeedGauge,
+    TaskBook,
     alarms_markdown,
     event_line,
     fleet_markdown,
     fleet_rows,
     format_clock,
+    headline_markdown,
+    history_markdown,
     legend_entries,
     legend_html,
+    outcome_text,
     parse_clock,
     replay_log_lines,
     save_trace,
     speed_line,
     summary_markdown,
+    tasks_markdown,
     trace_file_name,
 )
 from web_viewer.frames import ROBOT_COLORS, Frame, RobotFrame, TaskFrame
@@ -175,17 +191,104 @@ def test_the_alarm_book_lists_open_alarms_with_point_age_deadline_robot_and_ack(
     assert closed == [6]
     rows = book.rows(800.0, LABELS)
     assert (rows[0].robot, rows[0].deadline) == ("r3", "0:11:40 (late 0:01:40)")
-    assert (rows[1].task, rows[1].age, rows[1].acknowledged) == (6, "closed", True)
+    assert [r.task for r in rows] == [4]  # a closed alarm leaves the open list
+    (done,) = book.closed_rows(LABELS)
+    assert (done.task, done.ended, done.outcome, done.acknowledged) == (
+        6,
+        "0:13:20",
+        "closed",
+        True,
+    )
     assert not book.acknowledge(6)  # closed: nothing to acknowledge
-    text = alarms_markdown(rows)
+    text = alarms_markdown(rows, book.closed_rows(LABELS))
     assert text.splitlines()[0] == "| alarm | point | age | deadline | robot | ack |"
     assert "| t4 | p1 meter | 0:11:40 | 0:11:40 (late 0:01:40) | r3 | **no** |" in text
-    assert "| t6 | p2 tank | closed | 0:11:40 | – | ✓ |" in text
-    never = dataclasses.replace(rows[1], acknowledged=False)  # closed, never acknowledged
-    assert alarms_markdown([never]).endswith("| – | – |")
-    book.update(Frame(900.0, (), ()))
-    assert [r.task for r in book.rows(900.0, LABELS)] == [4]  # keep_closed = 1
-    assert alarms_markdown([]) == "*no alarms*"
+    assert "| t6 | p2 tank | 0:13:20 | closed | – | ✓ |" in text
+    assert "| t6 |" not in alarms_markdown(rows)
+    # alarm 4 ends, served late: its outcome says by how much (from its records' end)
+    ends = {4: (760.0, "completed")}
+    book.update(Frame(900.0, (), ()), ends.get)
+    assert book.rows(900.0, LABELS) == []
+    closed = book.closed_rows(LABELS)
+    assert [(r.task, r.outcome, r.robot) for r in closed] == [(4, "late by 0:01:00", "r3")]
+    assert alarms_markdown([], closed).startswith("*no open alarms*")
+    assert alarms_markdown([]) == "*no open alarms*"
+
+
+def test_an_alarms_outcome_says_met_or_late_by_how_much_or_dropped():
+    assert outcome_text("completed", 500.0, 700.0) == "met (0:03:20 to spare)"
+    assert outcome_text("completed", 700.0, 700.0) == "met (0:00:00 to spare)"
+    assert outcome_text("completed", 765.0, 700.0) == "late by 0:01:05"
+    assert outcome_text("completed", 765.0, None) == "completed"
+    assert outcome_text("dropped", 765.0, 700.0) == "dropped"
+
+
+def _task(tid, point=0, priority=1, state="waiting", robot=None, arrival=0.0, emergent=False):
+    deadline = arrival + 600.0 if emergent else None
+    return TaskFrame(tid, point, 0.0, 0.0, priority, emergent, state, False, robot, 0, arrival,
+                     deadline)  # fmt: skip
+
+
+def test_the_task_book_lists_open_tasks_sortable_and_finished_ones_with_their_outcome():
+    book = TaskBook()
+    for ev in (
+        TaskArrived(10.0, task=1, point=0, task_kind="gauge_reading", priority=1, service_s=60.0,
+                    deadline_t=None, emergent=False),
+        TaskArrived(20.0, task=2, point=1, task_kind="leak_sniffing", priority=2, service_s=60.0,
+                    deadline_t=None, emergent=False),
+        TaskArrived(30.0, task=3, point=2, task_kind="alarm", priority=3, service_s=60.0,
+                    deadline_t=630.0, emergent=True),
+    ):  # fmt: skip
+        book.feed(ev)
+    book.feed(Preempted(40.0, robot=0, task=1, by_task=3, remaining_s=20.0))
+    frame = Frame(100.0, (), (
+        _task(1, 0, 1, "waiting", None, 10.0),
+        _task(2, 1, 2, "assigned", 1, 20.0),
+        _task(3, 2, 3, "in_service", 0, 30.0, emergent=True),
+    ))  # fmt: skip
+    book.update(frame)
+    rows = book.open_rows(100.0, LABELS)
+    assert [(r.task, r.point, r.kind, r.priority, r.age, r.state, r.robot) for r in rows] == [
+        (1, "p0 valve", "gauge reading", "1", "0:01:30", "preempted", "–"),
+        (2, "p1 meter", "leak sniffing", "2", "0:01:20", "assigned", "r1"),
+        (3, "p2 tank", "alarm", "alarm", "0:01:10", "in service", "r0"),
+    ]
+    assert [r.task for r in book.open_rows(100.0, LABELS, sort="priority")] == [3, 2, 1]
+    text = tasks_markdown(rows)
+    assert text.splitlines()[0] == "| task | point | kind | priority | age | state | robot |"
+    assert "| t1 | p0 valve | gauge reading | 1 | 0:01:30 | preempted | – |" in text
+    assert tasks_markdown(rows, limit=2).endswith("*1 more*")
+    # the alarm completes within its deadline, task 2 is dropped; both leave the open list
+    book.feed(InspectEnd(120.0, robot=0, task=3, energy_wh=1.0, completed=True))
+    book.feed(Dropped(130.0, task=2))
+    assert book.update(Frame(140.0, (), (_task(1, 0, 1, "assigned", 2, 10.0),))) == [2, 3]
+    assert [r.state for r in book.open_rows(140.0, LABELS)] == ["assigned"]
+    done = book.done_rows(LABELS)
+    assert [(r.task, r.ended, r.outcome) for r in done] == [
+        (3, "0:02:00", "met (0:08:30 to spare)"),
+        (2, "0:02:10", "dropped"),
+    ]
+    assert "| t3 | p2 tank | alarm | alarm | 0:00:30 | 0:02:00 | met (0:08:30 to spare) |" in (
+        history_markdown(done)
+    )
+    assert book.counts() == (1, 2)
+    book.clear()
+    assert book.counts() == (0, 0) and tasks_markdown([]) == "*no open tasks*"
+
+
+def test_headline_figures_are_na_over_no_finished_task():
+    from web_viewer.frames import metrics_view
+
+    fresh = {"completion_pct": 100.0, "mean_wait_min": 0.0, "energy_wh": 0.0, "cost": 0.0,
+             "generated": 0, "completed": 0, "dropped": 0, "never_started": 0, "emergent": 0,
+             "emergent_on_time_pct": 100.0}  # fmt: skip
+    view = metrics_view(fresh, 0.0, (0, 0, 0), 0, 0.0)
+    assert math.isnan(view.completion_pct) and math.isnan(view.mean_wait_min)
+    assert "**n/a** (0/0)" in headline_markdown(view)
+    waiting = dict(fresh, generated=3, completion_pct=0.0, never_started=3)
+    assert math.isnan(metrics_view(waiting, 60.0, (3, 0, 0), 3, 0.0).completion_pct)
+    one = dict(waiting, completed=1, completion_pct=100.0 / 3, never_started=1)
+    assert "**33.3 %** (1/3)" in headline_markdown(metrics_view(one, 90.0, (1, 0, 0), 2, 0.0))
 
 
 # ---------------------------------------------------------------------- speed
@@ -239,7 +342,14 @@ def test_the_summary_has_the_command_lines_metrics_and_the_twins_figures():
     assert text.splitlines()[0] == "| metric | value |"
     assert f"| completion rate (%) | {metrics['completion_pct']:.2f} |" in text
     assert "| tasks generated |" in text and "| mean Q_1..Q_K |" in text
-    assert "| twin: syncs | 3 |" in text and "| twin: position_err_m_mean | 0.250 |" in text
+    assert "| twin: syncs received | 3 |" in text
+    assert "| twin: position error, mean (m) | 0.250 |" in text
+    assert "syncs_lost" not in summary_markdown(metrics, {"syncs": 0, "syncs_lost": 0})
+    assert "| twin: position error, mean (m) | n/a |" in summary_markdown(
+        metrics, {"syncs": 0, "position_err_m_mean": 0.0}
+    )
+    empty = dict(metrics, generated=0, completed=0, completion_pct=100.0)
+    assert "| completion rate (%) | n/a |" in summary_markdown(empty)
 
 
 def test_a_saved_trace_is_whole_replayable_and_never_overwrites(tmp_path):

@@ -19,6 +19,7 @@ from tests.desim.helpers import corridor_scenario
 from web_viewer.frames import (
     ALARM_COLOR,
     LATE_COLOR,
+    OKABE_ITO,
     ROBOT_COLORS,
     RobotFrame,
     TaskFrame,
@@ -103,7 +104,8 @@ def test_task_colours_tell_state_priority_alarms_and_lateness_apart():
     )
     assert len({waiting, assigned, serving}) == 3
     low, high = task_color(_task(priority=1), 3), task_color(_task(priority=2), 3)
-    assert low[2] > low[0] and high[0] > high[2]  # routine: blue for low, amber for high
+    # routine: white for the lowest priority, reddish purple for the highest
+    assert low == (255, 255, 255) and high == OKABE_ITO["reddish purple"]
     assert task_color(_task(priority=3, emergent=True), 3) == ALARM_COLOR
     for state in ("waiting", "assigned", "in_service"):
         assert task_color(_task(state, late=True), 3) == LATE_COLOR
@@ -222,6 +224,7 @@ def test_replay_at_t_equals_the_live_run_stopped_at_t(
             mb.completed,
         ), t
         for key in ("completion_pct", "mean_wait_min", "energy_wh", "cost", "deficit_wh"):
-            assert getattr(ma, key) == pytest.approx(getattr(mb, key), abs=1e-3), (t, key)
+            expected = pytest.approx(getattr(mb, key), abs=1e-3, nan_ok=True)
+            assert getattr(ma, key) == expected, (t, key)
         compared += 1
     assert compared > 50 and moving > 5
