@@ -18,7 +18,7 @@ from typing import Any
 from desim.atomic import replacing
 from desim.errors import PolicyError
 
-__all__ = ["FORMAT", "CheckpointError", "load_checkpoint", "save_checkpoint"]
+__all__ = ["FORMAT", "CheckpointError", "load_checkpoint", "save_checkpoint", "trained_for"]
 
 FORMAT = "gastwin-checkpoint-1"
 _REQUIRED = ("format", "algo", "obs_dim", "n_actions", "hidden")
@@ -71,8 +71,9 @@ def load_checkpoint(
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - torch raises anything from a corrupt archive
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint ({first[:160]})") from None
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({_why_unreadable(err)})"
+        ) from None
     if not isinstance(data, dict):
         raise CheckpointError(f"{path}: not a checkpoint dictionary")
     missing = [k for k in _REQUIRED if k not in data]
@@ -85,14 +86,56 @@ def load_checkpoint(
         obs_dim = obs_dim(data)
     if obs_dim is not None and data["obs_dim"] != obs_dim:
         raise CheckpointError(
-            f"{path}: made for observations of size {data['obs_dim']}, the scenario has {obs_dim}"
+            f"{path}: {trained_for(data)}: made for observations of size {data['obs_dim']}, "
+            f"the scenario has {obs_dim}"
         )
     if n_actions is not None and data["n_actions"] != n_actions:
         raise CheckpointError(
-            f"{path}: made for {data['n_actions']} actions, the scenario has {n_actions}"
+            f"{path}: {trained_for(data)}: made for {data['n_actions']} actions, the scenario "
+            f"has {n_actions}"
         )
     _check_weights(path, data)
     return data
+
+
+def _why_unreadable(err: Exception) -> str:
+    """One complete clause for what torch said about a file it could not load (its messages
+    run to paragraphs; the first sentence, or only the kind of error when that is long)."""
+    import re
+
+    text = re.sub(
+        r"^\[[^\]]*\]\s*\.?\s*", "", " ".join(str(err).split())
+    )  # "[enforce fail at ...]"
+    first = text.split(". ")[0].rstrip(".")
+    if len(first) < 12 or len(first) > 100 or not re.search("[a-z]{3}", first):
+        return f"torch.load cannot read it: {type(err).__name__}"
+    return f"torch.load cannot read it: {first}"
+
+
+def trained_for(data: dict[str, Any]) -> str:
+    """What a checkpoint was trained on, from its fields: ``trained on scenario
+    'gas_station' with 4 robots (dtppo)`` (the fleet size from its training options, else the
+    scenario's own when it is a built-in one)."""
+    import json
+
+    try:
+        args = json.loads(data["args"]) if isinstance(data.get("args"), str) else {}
+    except ValueError:
+        args = {}
+    args = args if isinstance(args, dict) else {}
+    name = data.get("scenario") if isinstance(data.get("scenario"), str) else args.get("scenario")
+    if not isinstance(name, str) or not name:
+        return f"a {data.get('algo', 'learned')} checkpoint of unknown training scenario"
+    robots = args.get("robots")
+    if not isinstance(robots, int) or isinstance(robots, bool):
+        try:
+            from desim.scenario import builtin_names, load_scenario
+
+            robots = load_scenario(name).robots.count if name in builtin_names() else None
+        except Exception:  # noqa: BLE001 - a description must not fail
+            robots = None
+    fleet = f" with {robots} robots" if robots is not None else ""
+    return f"trained on scenario '{name[:60]}'{fleet} ({str(data.get('algo'))[:40]})"
 
 
 def _int_field(path: FsPath, data: dict[str, Any], name: str, lo: int, hi: int) -> None:

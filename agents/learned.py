@@ -59,7 +59,11 @@ for _algo, _text in (
         "dtppo-noly",
         "DTPPO without Lyapunov shaping: twin-assisted PPO on the cost reward (ablation)",
     ),
-    ("drl", "DRL: PPO on the physical plant only, cost reward (ablation)"),
+    (
+        "drl",
+        "PPO on the physical plant only, cost reward: our ablation without the twin, not the "
+        "paper's DRL baseline (that is --policy dqn)",
+    ),
     (
         "dqn",
         "DQN: value-based deep RL baseline (the paper's DRL), masked greedy (shipped checkpoint)",

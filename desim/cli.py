@@ -27,6 +27,7 @@ from desim.options import (
     given_scenario_options,
     parse_sets,
     scenario_from_args,
+    status,
 )
 from desim.policy import available_policies, make_policy
 from desim.scenario import Scenario, builtin_names, load_scenario, with_overrides, with_run_options
@@ -239,16 +240,47 @@ def _list(width: int | None = None) -> None:
     console.print(ptable)
 
 
+def list_data() -> dict[str, Any]:
+    """What ``--list`` shows, as data (``--list --json``): the scenarios with their fleet,
+    rate, offered load and default allocator, and the allocators with their description."""
+    scenarios = []
+    for name in builtin_names():
+        sc = load_scenario(name)
+        station = build_station(sc)
+        heavy = with_overrides(sc, **{"tasks.routine_rate_per_min": 0.5})
+        scenarios.append(
+            {
+                "name": name,
+                "robots": sc.robots.count,
+                "chi_per_min": sc.tasks.routine_rate_per_min,
+                "rho": offered_load(sc, station).rho,
+                "rho_at_chi_0_5": offered_load(heavy, station).rho,
+                "policy": sc.policy,
+                "description": sc.description,
+            }
+        )
+    default = default_policy(load_scenario(DEFAULT_SCENARIO))
+    allocators = [
+        {"name": info.name, "description": info.description, "default": info.name == default}
+        for info in available_policies().values()
+    ]
+    return {"scenarios": scenarios, "allocators": allocators}
+
+
 def _command(args: argparse.Namespace, **changes: Any) -> str:
     """This run's command line with ``changes`` (option -> value; None drops it): the hints
     after a run repeat the scenario as it was given (a path stays a path)."""
     argv = ["python", "-m", "desim.scenario", "--scenario", args.scenario]
     argv += given_scenario_options(args)
     options = {"policy": args.policy, "seed": args.seed}
+    # what changes the run or where it looks: a hint without them is another run
+    options["field_store"] = getattr(args, "field_store", None)
     options.update(changes)
     for key, value in options.items():
         if value is not None:
             argv += [f"--{key.replace('_', '-')}", str(value)]
+    if getattr(args, "twin", False):
+        argv.append("--twin")
     return shlex.join(argv)
 
 
@@ -319,7 +351,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     tables = RunTables() if args.tasks_csv or args.robots_csv else None
     try:
         if args.list:
-            _list()
+            status("listing the scenarios (each station built for its offered load) ...")
+            if args.json:
+                print(json.dumps(finite_json(list_data()), sort_keys=True))
+            else:
+                _list()
             return 0
         _check_outputs(args)
         scenario = scenario_from_args(args)

@@ -332,6 +332,19 @@ def test_claim_checker_robustness_and_welch(tmp_path):
 
 
 # ----------------------------------------------------------------------------- errors
+def test_workers_0_runs_the_jobs_in_this_process_with_the_pools_bytes(tmp_path):
+    """Issue 26, one --workers rule: 0 is "in this process", as in agents.train/evaluate."""
+    runs = {}
+    for workers in ("0", "2"):
+        out = tmp_path / f"w{workers}"
+        argv = _quick_tiny(out)
+        argv[0] = "table5"
+        argv[argv.index("--workers") + 1] = workers
+        assert main(argv) == 0
+        runs[workers] = (out / "results.csv").read_bytes()
+    assert runs["0"] == runs["2"]
+
+
 @pytest.mark.parametrize(
     ("args", "names"),
     [
@@ -339,7 +352,8 @@ def test_claim_checker_robustness_and_welch(tmp_path):
         (["table5", "--seeds", "abc"], "--seeds"),
         (["table5", "--seeds", "0"], "--seeds"),
         (["table5", "--allocators", "greedy,nosuch"], "--allocators: allocator 'nosuch'"),
-        (["table5", "--workers", "0"], "--workers"),
+        (["table5", "--workers", "-1"], "--workers"),
+        (["table5", "--executor", "ray", "--workers", "0"], "--workers"),
         (["table5", "--scenario", "nosuch"], "--scenario"),
         (["table5", "--executor", "dask"], "--executor"),
         (["table5", "--ray-address", "x:1"], "--ray-address"),

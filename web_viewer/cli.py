@@ -13,6 +13,7 @@ scenario or policy, port in use, unreadable trace) prints one line ``error: ...`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
@@ -186,6 +187,20 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     return LiveViewer(runner, args.host, args.port, token=_token(args), save_dir=args.save_dir)
 
 
+def _digests(scenario, start: RunStart) -> set[str]:
+    """The digests a trace of ``scenario`` may carry: its own, and with the trace's horizon
+    (a run with another ``--horizon-slots`` is the same scenario, its horizon in the trace)."""
+    digests = {scenario_digest(scenario)}
+    if start.slot_s > 0:
+        slots = round(start.horizon_s / start.slot_s)
+        if slots >= 1 and slots != scenario.horizon.horizon_slots:
+            with contextlib.suppress(ScenarioError):
+                digests.add(
+                    scenario_digest(with_overrides(scenario, **{"horizon.horizon_slots": slots}))
+                )
+    return digests
+
+
 def load_timeline(
     trace: str, scenario_name: str | None, notes: list[str] | None = None
 ) -> TraceTimeline:
@@ -220,7 +235,7 @@ def load_timeline(
             f"has {len(station.points)}; pass the --scenario it ran on"
         )
     found = list(check.notes)
-    if start.scenario_digest and start.scenario_digest != scenario_digest(scenario):
+    if start.scenario_digest and start.scenario_digest not in _digests(scenario, start):
         found.append(
             f"the trace ran on a variant of scenario '{scenario.name}' (its digest differs): "
             "drawn on that scenario's station"

@@ -347,7 +347,12 @@ class Panel:
             self._show_paused(paused)
         paused = self.paused
         state = "finished" if frame.finished else ("paused" if paused else "running")
-        requested = float(self.speed.value) if requested is None else float(requested)
+        if requested is None:
+            requested = float(self.speed.value)
+        else:  # the plant's speed set elsewhere (another browser, the code): the slider follows
+            requested = float(requested)
+            if abs(float(self.speed.value) - requested) > 0.5 and requested <= self.speed.max:
+                self.speed.value = requested
         speed_text, self.behind = speed_line(requested, real_speed, state)
         if failed:
             state = f"stopped: {failed}"

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import math
-import os
 import shlex
 import sys
 import time
@@ -78,7 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--ray-address", default=None, help="a running Ray cluster (with --executor ray)"
     )
-    p.add_argument("--workers", type=int, default=None, help="parallel workers (default: CPUs)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="worker processes (0: in this process; the same results for any number)",
+    )
     p.add_argument("--out", default="runs/experiments", help="output folder (cache in OUT/cache)")
     p.add_argument(
         "--regime",
@@ -148,8 +152,10 @@ def options_from(args: argparse.Namespace) -> Options:
         raise UsageError(f"--total-steps: {args.total_steps}: must be positive")
     if not (math.isfinite(args.margin) and args.margin <= 0):
         raise UsageError(f"--margin: {args.margin}: must be a finite number of points <= 0")
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers: {args.workers}: need at least one")
+    if args.workers < 0:
+        raise UsageError(f"--workers: {args.workers} is negative")
+    if args.executor == "ray" and args.workers < 1:
+        raise UsageError("--workers: the ray executor needs at least one worker")
     if args.ray_address and args.executor != "ray":
         raise UsageError("--ray-address: only with --executor ray")
     if args.retrain and args.regime == "heavy" and args.scenario is None:
@@ -220,7 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    workers = args.workers or os.cpu_count() or 1
+    workers = args.workers
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()

@@ -41,6 +41,7 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
 import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -233,7 +234,14 @@ def flatten_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- worker side
 def _init_worker() -> None:
-    """Pool initializer: one BLAS / OpenMP thread per worker (before torch is imported)."""
+    """Pool initializer: one BLAS / OpenMP thread per worker (before torch is imported), and
+    Ctrl+C left to the parent (a worker that took it would print its own traceback; the
+    parent stops the workers and says once that the sweep resumes)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_threads()
+
+
+def _init_threads() -> None:
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(var, "1")
 
@@ -340,24 +348,39 @@ class InlineExecutor:
 
 class LocalExecutor:
     """A process pool of ``workers`` spawned processes, started on first use and kept for the
-    executor's ``with`` block (training and evaluation share it)."""
+    executor's ``with`` block (training and evaluation share it); ``workers=0`` runs the jobs
+    one after the other in this process (the same bytes: every job is seeded)."""
 
     name = "local"
 
     def __init__(self, workers: int | None = None):
-        self.workers = max(1, workers or os.cpu_count() or 1)
+        self.workers = (os.cpu_count() or 1) if workers is None else max(0, workers)
         self._pool: ProcessPoolExecutor | None = None
 
     def __enter__(self) -> LocalExecutor:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+    def __exit__(self, kind: object, *exc: object) -> None:
+        if self._pool is None:
+            return
+        pool, self._pool = self._pool, None
+        if kind is KeyboardInterrupt:  # stop now: running jobs are lost, finished ones cached
+            workers = list(getattr(pool, "_processes", {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for worker in workers:
+                worker.terminate()
+            for worker in workers:
+                worker.join(10)
+            return
+        pool.shutdown(wait=True, cancel_futures=True)
 
     def run(self, payloads: Sequence[Payload]) -> Iterator[tuple[Payload, str]]:
         if not payloads:
+            return
+        if self.workers == 0:
+            _init_threads()
+            for payload in sorted(payloads, key=lambda p: p["key"]):
+                yield payload, run_job(payload)
             return
         if self._pool is None:
             self._pool = ProcessPoolExecutor(

@@ -68,7 +68,11 @@ def _parser() -> argparse.ArgumentParser:
         )
         sp.add_argument("--json", action="store_true", help="print the summary as JSON")
         sp.add_argument(
-            "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
+            "--stale-s",
+            type=float,
+            default=60.0,
+            help="a robot whose last state is older than this many SIMULATED seconds is "
+            "faulted (at --speed X that is STALE_S / X wall seconds: 1 s at 60)",
         )
 
     def emu_opts(sp: argparse.ArgumentParser) -> None:

@@ -192,6 +192,36 @@ def test_hints_after_a_run_repeat_the_scenario_as_given(tmp_path, capsys):
     assert (tmp_path / "run.jsonl").is_file()
 
 
+def test_hints_keep_the_twin_and_the_field_store(tmp_path, capsys):
+    """Issue 26: a hint that drops --twin or --field-store is another run."""
+    store = tmp_path / "fields"
+    argv = ["--scenario", "tiny", "--horizon-slots", "5", "--twin", "--field-store", str(store)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    hints = [line for line in out.splitlines() if line.startswith(("compare:", "record:"))]
+    assert len(hints) == 2, out
+    for hint in hints:
+        assert "--twin" in hint and f"--field-store {store}" in hint, hint
+
+
+def test_list_json_is_the_listing_as_data(capsys):
+    assert main(["--list", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    names = [s["name"] for s in data["scenarios"]]
+    assert "gas_station" in names and "tiny" in names
+    gas = next(s for s in data["scenarios"] if s["name"] == "gas_station")
+    assert gas["robots"] == 4 and 0 < gas["rho"] < gas["rho_at_chi_0_5"]
+    allocators = {a["name"]: a for a in data["allocators"]}
+    assert "greedy" in allocators and sum(a["default"] for a in allocators.values()) == 1
+
+
+def test_empty_runs_print_na_not_a_rate_over_nothing(capsys):
+    assert main(["--scenario", "tiny", "--horizon-slots", "1"]) == 0
+    out = capsys.readouterr().out
+    line = next(row for row in out.splitlines() if "completion rate (%)" in row)
+    assert "n/a" in line and "100.00" not in line and "0.00" not in line, line
+
+
 def test_set_changes_a_scenario_field_and_names_the_option(capsys):
     assert main(["--scenario", "tiny", "--set", "robots.count=1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["robots"] == 1

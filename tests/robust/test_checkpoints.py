@@ -4,6 +4,7 @@ building a network, and every failure is one CheckpointError (weights_only=True 
 from __future__ import annotations
 
 import io
+import re
 import zipfile
 from pathlib import Path
 
@@ -52,6 +53,33 @@ def test_a_zip_of_junk_is_a_checkpoint_error(tmp_path):
     path.write_bytes(b"PK\x03\x04" + b"\x00" * 100)
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_checkpoint(path)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"hello\n", bytes(range(256)) * 12, b"PK\x03\x04" + b"\x00" * 100],
+    ids=["text", "noise", "broken-zip"],
+)
+def test_a_file_that_is_no_checkpoint_gets_one_complete_line(tmp_path, content):
+    """Issue 26: not torch's paragraph cut off mid-sentence."""
+    path = tmp_path / "x.pt"
+    path.write_bytes(content)
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(path)
+    text = str(err.value)
+    assert "\n" not in text and len(text) < len(str(path)) + 140, text
+    assert re.fullmatch(
+        r".*x\.pt: not a readable checkpoint \(torch\.load cannot read it: [^()]+\)", text
+    )
+    assert "Re-running" not in text and "weights_only` argument" not in text
+
+
+def test_a_checkpoint_for_another_scenario_names_what_it_was_trained_on():
+    with pytest.raises(CheckpointError) as err:
+        LearnedPolicy(str(SHIPPED), load_scenario("tiny"))
+    text = str(err.value)
+    assert "trained on scenario 'gas_station' with 4 robots (dtppo)" in text, text
+    assert "observations of size" in text
 
 
 def test_non_finite_weights_are_refused(tmp_path):

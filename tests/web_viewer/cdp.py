@@ -99,19 +99,25 @@ class Page:
         for kind in ("mousePressed", "mouseReleased"):
             self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
 
-    def open_tab(self, title: str) -> bool:
-        """Click the panel's tab ``title`` (viser's tabs answer pointer events, not
-        ``element.click()``); False if there is no such tab."""
-        centre = self.evaluate(
+    def open_tab(self, title: str, tries: int = 20) -> bool:
+        """Click the panel's tab ``title`` until it is the selected one (viser's tabs answer
+        pointer events, not ``element.click()``, and the tables above them may move them
+        between finding and clicking); False if there is no such tab."""
+        find = (
             "((title) => { const t = [...document.querySelectorAll('[role=tab]')].find("
             "(e) => e.getAttribute('title') === title); if (!t) return null; "
-            "const r = t.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2];"
-            f" }})({json.dumps(title)})"
+            "const r = t.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2,"
+            f" t.getAttribute('aria-selected') === 'true']; }})({json.dumps(title)})"
         )
-        if centre is None:
-            return False
-        self.click_at(*centre)
-        return True
+        for _ in range(tries):
+            found = self.evaluate(find)
+            if found is None:
+                return False
+            if found[2]:
+                return True
+            self.click_at(found[0], found[1])
+            time.sleep(0.3)
+        return bool((self.evaluate(find) or [0, 0, False])[2])
 
     def set_viewport(self, width: int, height: int) -> None:
         """Make the page's viewport exactly ``width`` x ``height`` CSS pixels."""
@@ -121,6 +127,9 @@ class Page:
         )  # fmt: skip
 
     def screenshot_png(self) -> bytes:
+        # a tab behind another one is not painted (headless Chromium waits for a frame that
+        # never comes): bring it to the front first
+        self.call("Page.bringToFront")
         return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
 
     def screenshot(self) -> np.ndarray:

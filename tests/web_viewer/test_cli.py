@@ -242,3 +242,21 @@ def test_viewer_builds_the_variant_the_options_ask_for():
     args = _parser().parse_args(["--scenario", "tiny", "--robots", "3", "--set", "lyapunov.v=7"])
     scenario = _live_scenario(args)
     assert scenario.robots.count == 3 and scenario.lyapunov.v == 7
+
+
+def test_a_replay_of_a_shorter_run_is_no_variant_but_other_robots_are(tmp_path, capsys):
+    """Issue 26: --horizon-slots changes only the run's length, which the trace carries."""
+    from web_viewer.cli import load_timeline
+
+    short = tmp_path / "short.jsonl"
+    assert (
+        desim_cli.main(["--scenario", "tiny", "--horizon-slots", "7", "--trace", str(short)]) == 0
+    )
+    other = tmp_path / "other.jsonl"
+    assert desim_cli.main(["--scenario", "tiny", "--robots", "1", "--trace", str(other)]) == 0
+    capsys.readouterr()
+    notes: list[str] = []
+    load_timeline(str(short), None, notes)
+    assert not [n for n in notes if "variant" in n], notes
+    load_timeline(str(other), None, notes)
+    assert [n for n in notes if "variant" in n], notes

@@ -373,6 +373,7 @@ def test_replay_console_slider_in_clock_format_log_and_summary(tmp_path, capsys,
         boxes = page.evaluate(NUMBER_BOXES)
         assert boxes == 1, f"{boxes} number boxes shown"
         _wait(lambda: re.fullmatch(CLOCK, page.evaluate(TIME_BOX) or ""), 30, "h:mm:ss in the box")
+        assert page.open_tab("Log")
         _wait(lambda: re.search(rf"{CLOCK} r\d+ takes t\d+", _text(page)), 60, "the event log")
         _shot(page, tmp_path, "09-replay-slider", scroll_to="gastwin")
         viewer._seek(timeline.t_end)
