@@ -353,7 +353,6 @@ def test_workers_0_runs_the_jobs_in_this_process_with_the_pools_bytes(tmp_path):
         (["table5", "--seeds", "0"], "--seeds"),
         (["table5", "--allocators", "greedy,nosuch"], "--allocators: allocator 'nosuch'"),
         (["table5", "--workers", "-1"], "--workers"),
-        (["table5", "--executor", "ray", "--workers", "0"], "--workers"),
         (["table5", "--scenario", "nosuch"], "--scenario"),
         (["table5", "--executor", "dask"], "--executor"),
         (["table5", "--ray-address", "x:1"], "--ray-address"),

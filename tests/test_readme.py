@@ -6,6 +6,8 @@ import hashlib
 import re
 from pathlib import Path
 
+import pytest
+
 from desim.metrics import compute_metrics
 from desim.trace import read_trace
 
@@ -38,3 +40,16 @@ def test_python_example_prints_what_the_readme_says(capsys):
     assert (
         printed == f"{round(completion, 1)} {hashlib.sha256(golden.read_bytes()).hexdigest()[:12]}"
     )
+
+
+@pytest.mark.slow
+def test_the_stable_baselines3_example_runs_and_prints_what_the_readme_says(capsys):
+    """Issue 26: the MaskablePPO example on gastwin/Station-v0, run as the README shows it."""
+    code = next(b for b in re.findall(r"```python\n(.*?)```", README, re.S) if "MaskablePPO" in b)
+    import torch
+
+    torch.set_num_threads(1)
+    exec(compile(code, "README.md", "exec"), {})
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    said = re.search(r"MaskablePPO.*?It prints `([^`]+)`", README, re.S)
+    assert said and printed == said.group(1)

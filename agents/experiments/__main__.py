@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=0,
-        help="worker processes (0: in this process; the same results for any number)",
+        help="worker processes (0: in this process, or with --executor ray one task per CPU; "
+        "the same results for any number)",
     )
     p.add_argument("--out", default="runs/experiments", help="output folder (cache in OUT/cache)")
     p.add_argument(
@@ -154,8 +155,6 @@ def options_from(args: argparse.Namespace) -> Options:
         raise UsageError(f"--margin: {args.margin}: must be a finite number of points <= 0")
     if args.workers < 0:
         raise UsageError(f"--workers: {args.workers} is negative")
-    if args.executor == "ray" and args.workers < 1:
-        raise UsageError("--workers: the ray executor needs at least one worker")
     if args.ray_address and args.executor != "ray":
         raise UsageError("--ray-address: only with --executor ray")
     if args.retrain and args.regime == "heavy" and args.scenario is None:

@@ -169,7 +169,9 @@ def figure_markdown(rows: Sequence[ResultRow], experiment: str, command: str) ->
 
 
 def figure_png(rows: Sequence[ResultRow], experiment: str, path: Path) -> bool:
-    """Completion rate vs the figure's x, one line per allocator with its 95% band (PNG)."""
+    """Completion rate vs the figure's x as small multiples: one panel per allocator with its
+    95% band, the reference allocator (``nearest``, the strongest baseline, else the best
+    mean) dashed in every other panel, one shared y axis over the range the data use (PNG)."""
     fig_spec = FIGURES[experiment]
     ours = of_experiment(rows, experiment)
     if not ours:
@@ -179,7 +181,7 @@ def figure_png(rows: Sequence[ResultRow], experiment: str, path: Path) -> bool:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    series: dict[str, tuple[list[float], np.ndarray, np.ndarray, np.ndarray]] = {}
     for group in by_allocator(ours).values():
         xs = sorted(unique(float(r.x(fig_spec.x)) for r in group))
         means, halves = [], []
@@ -187,21 +189,50 @@ def figure_png(rows: Sequence[ResultRow], experiment: str, path: Path) -> bool:
             at_x = [r for r in group if r.x(fig_spec.x) == x]
             m, h = mean_ci(list(per_seed(at_x, "completion_pct").values()))
             means.append(m)
-            halves.append(h)
+            halves.append(h if math.isfinite(h) else 0.0)
         mean_arr, half_arr = np.array(means), np.array(halves)
-        (line,) = ax.plot(xs, mean_arr, marker="o", label=group[0].name)
         low = np.clip(mean_arr - half_arr, 0.0, 100.0)  # a rate stays within 0-100 %
         high = np.clip(mean_arr + half_arr, 0.0, 100.0)
-        ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.15)
-    setting = ours[0].setting
-    ax.set(
-        xlabel=fig_spec.x_label,
-        ylabel="completion rate (%)",
-        title=f"{fig_spec.title}: {setting.scenario}, T = {setting.horizon_slots}, "
-        f"seeds {_seed_text(ours)} (95% bands, clipped to 0-100)",
+        series[group[0].name] = (xs, mean_arr, low, high)
+    reference = (
+        "nearest"
+        if "nearest" in series
+        else max(series, key=lambda k: float(np.nanmean(series[k][1])))
     )
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
+    bottom = float(np.nanmin([v[2].min() for v in series.values()]))
+    top = float(np.nanmax([v[3].max() for v in series.values()]))
+    bottom, top = max(0.0, math.floor(bottom - 2.0)), min(100.0, math.ceil(top + 1.0))
+    if top - bottom < 5.0:
+        bottom = max(0.0, top - 5.0)
+    ncols = min(4 if len(series) > 9 else 3, len(series))
+    nrows = math.ceil(len(series) / ncols)
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(3.3 * ncols, 2.3 * nrows + 1.0), sharex=True, sharey=True,
+        squeeze=False,
+    )  # fmt: skip
+    ref_xs, ref_mean = series[reference][0], series[reference][1]
+    for ax, (name, (xs, mean_arr, low, high)) in zip(axes.flat, series.items(), strict=False):
+        if name != reference:
+            ax.plot(ref_xs, ref_mean, color="0.55", lw=1.2, ls="--")
+        ax.fill_between(xs, low, high, color="C0", alpha=0.2, lw=0)
+        ax.plot(xs, mean_arr, marker="o", ms=3.5, color="C0")
+        ax.set_title(name, fontsize=9, pad=3)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=8)
+        ax.set_ylim(bottom, top)
+    flat = list(axes.flat)
+    for k in range(len(series), len(flat)):
+        flat[k].set_visible(False)
+        if k - ncols >= 0:  # the panel above a missing one shows the x ticks
+            flat[k - ncols].xaxis.set_tick_params(labelbottom=True)
+    setting = ours[0].setting
+    fig.suptitle(
+        f"{fig_spec.title}: {setting.scenario}, T = {setting.horizon_slots}, seeds "
+        f"{_seed_text(ours)}\ncompletion rate (%), 95% band; dashed: {reference}",
+        fontsize=10,
+    )
+    fig.supxlabel(fig_spec.x_label, fontsize=9)
+    fig.supylabel("completion rate (%)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110, metadata={"Software": None})
     plt.close(fig)

@@ -102,21 +102,21 @@ class Page:
     def open_tab(self, title: str, tries: int = 20) -> bool:
         """Click the panel's tab ``title`` until it is the selected one (viser's tabs answer
         pointer events, not ``element.click()``, and the tables above them may move them
-        between finding and clicking); False if there is no such tab."""
+        between finding and clicking); False if it is not selected after ``tries`` clicks."""
         find = (
             "((title) => { const t = [...document.querySelectorAll('[role=tab]')].find("
             "(e) => e.getAttribute('title') === title); if (!t) return null; "
+            "t.scrollIntoView({block: 'nearest'}); "
             "const r = t.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2,"
             f" t.getAttribute('aria-selected') === 'true']; }})({json.dumps(title)})"
         )
         for _ in range(tries):
             found = self.evaluate(find)
-            if found is None:
-                return False
-            if found[2]:
+            if found is not None and found[2]:
                 return True
-            self.click_at(found[0], found[1])
-            time.sleep(0.3)
+            if found is not None:
+                self.click_at(found[0], found[1])
+            time.sleep(1.0)  # a busy page may take a while to draw the tab (or the panel)
         return bool((self.evaluate(find) or [0, 0, False])[2])
 
     def set_viewport(self, width: int, height: int) -> None:
