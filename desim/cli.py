@@ -81,6 +81,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument(
+        "--plot",
+        default=None,
+        metavar="FILE.png",
+        help="draw the run over time: Q per level, B and D, each robot's battery and status, "
+        "cumulative completion",
+    )
+    p.add_argument(
         "--list", action="store_true", help="list the scenarios (with their load) and allocators"
     )
     p.add_argument(
@@ -159,10 +166,12 @@ def run_scenario(
     trace_path: str | None = None,
     twin: bool = False,
     tables: RunTables | None = None,
+    plot: str | None = None,
 ) -> tuple[dict[str, Any], str]:
     """Run one scenario to its horizon; returns (metrics, trace digest). With ``twin``, the
     plant runs with a synced digital twin and ``metrics["twin"]`` holds its errors; ``tables``
-    is fed every record of the run (the per-task and per-robot CSVs)."""
+    is fed every record of the run (the per-task and per-robot CSVs); ``plot``: a PNG of the
+    run over time (:mod:`desim.plot`), written after it."""
     policy = make_policy(policy_name, scenario)
     try:
         recorder = Recorder(keep=True, path=trace_path, allocator=policy_name)
@@ -187,8 +196,16 @@ def run_scenario(
         sim, model = run_with_twin(scenario, policy, twin_policy, seed, recorder=recorder)
     else:
         sim = Simulation(scenario, seed=seed, recorder=recorder)
-        sim.run(policy)
+        if plot is not None:
+            from desim.plot import plot_run, sample_run
+
+            samples = sample_run(sim, policy)
+        else:
+            sim.run(policy)
     recorder.close()
+    if plot is not None and not twin:
+        title = f"{scenario.name}: {policy_name}, seed {seed}, {scenario.robots.count} robots"
+        log.info("plot written to %s", plot_run(samples, plot, title))
     metrics = sim.metrics()
     log.info("%d records, %d decisions", recorder.count, metrics["decisions"])
     cache = sim.station.distances
@@ -334,7 +351,15 @@ def _check_outputs(args: argparse.Namespace) -> None:
         raise ScenarioError(f"--seed: {args.seed} is negative, expected 0 or more")
     if args.port is not None:
         raise ScenarioError("--port: only with --view (the live view's port)")
-    for option, path in (("--tasks-csv", args.tasks_csv), ("--robots-csv", args.robots_csv)):
+    if args.plot is not None and args.twin:
+        raise ScenarioError("--plot: draws a run without --twin (the plant alone)")
+    if args.plot is not None and not args.plot.lower().endswith(".png"):
+        raise ScenarioError(f"--plot: '{args.plot}' is not a .png file name")
+    for option, path in (
+        ("--tasks-csv", args.tasks_csv),
+        ("--robots-csv", args.robots_csv),
+        ("--plot", args.plot),
+    ):
         if path is not None:
             try:
                 check_writable(path, option)
@@ -362,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         policy_name = args.policy or default_policy(scenario)
         seed = scenario.seed if args.seed is None else args.seed
         metrics, digest = run_scenario(
-            scenario, policy_name, seed, args.trace, twin=args.twin, tables=tables
+            scenario, policy_name, seed, args.trace, twin=args.twin, tables=tables, plot=args.plot
         )
         if tables is not None:
             for path, rows, fields in (

@@ -669,3 +669,9 @@ class Recorder:
         if self._fh is not None:
             self._fh.close()
             self._fh = None
+
+
+if __name__ == "__main__":  # python -m desim.trace plot TRACE
+    from desim.plot import trace_main
+
+    raise SystemExit(trace_main())
