@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import logging
 import sys
 import time
@@ -84,6 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--tol", type=float, default=1e-6, help="allowed error in cells")
     c.add_argument("--show", type=int, default=10, help="mismatching rows to print")
+    c.add_argument("--json", action="store_true", help="print one JSON object of the results")
     q = sub.add_parser("path", help="plan one path on a map", formatter_class=_Help)
     _logging_options(q)
     q.add_argument("map", help="MovingAI .map file")
@@ -131,6 +133,22 @@ def _check(args: argparse.Namespace) -> int:
         )
     report = check_rows(grid, rows, method=args.method, progress=_Progress(args.quiet))
     bad = report.mismatches(args.tol)
+    if args.json:
+        shown = [
+            {"line": c.row.line, "expected": c.row.optimal_length, "got": c.got}
+            for c in bad[: args.show]
+        ]
+        result = {
+            "rows": len(rows),
+            "mismatches": len(bad),
+            "tolerance_cells": args.tol,
+            "max_error": report.max_error,
+            "seconds_per_query": report.seconds_per_query,
+            "method": args.method,
+            "shown": shown,
+        }
+        print(json.dumps(result, sort_keys=True))
+        return 1 if bad else 0
     print(f"rows: {len(rows)}")
     print(f"mismatches: {len(bad)} (tolerance {args.tol:g} cells)")
     for c in bad[: args.show]:

@@ -61,6 +61,16 @@ def test_check_says_what_it_checks_and_how_far_it_is_unless_quiet():
     assert sum("230/230" in line for line in lines) == 1
 
 
+def test_check_json_is_one_object():
+    import json
+
+    proc = run("check", DATA / "maze-32-32-2.map", DATA / "maze-32-32-2-even-1.scen", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert (data["rows"], data["mismatches"], data["method"]) == (230, 0, "field")
+    assert data["max_error"] < 1e-6 and data["shown"] == []
+
+
 @pytest.mark.parametrize("method", ["field", "astar"])
 def test_check_rows_reports_progress_up_to_every_row(method):
     from planning.movingai import read_map, read_scen
