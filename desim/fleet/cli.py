@@ -152,22 +152,29 @@ def _print(summary: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(summary, sort_keys=True))
         return
-    keys = (
-        "generated",
-        "completed",
-        "dropped",
-        "open",
-        "accounted",
-        "completion_pct",
-        "position_err_m_p95",
-        "dispatch_latency_ms_p50",
-        "dispatch_latency_ms_p95",
-    )
-    for k in keys:
+    from desim.report import NA, print_table
+
+    labels = {
+        "generated": "tasks generated",
+        "completed": "tasks completed",
+        "dropped": "tasks dropped",
+        "open": "tasks open at the end",
+        "accounted": "tasks accounted for",
+        "completion_pct": "completion rate (%)",
+        "position_err_m_p95": "twin position error, p95 (m)",
+        "dispatch_latency_ms_p50": "dispatch latency, median (ms)",
+        "dispatch_latency_ms_p95": "dispatch latency, p95 (ms)",
+    }
+    rows = []
+    for k, label in labels.items():
         v = summary[k]
-        print(f"{k:26s} {v:.2f}" if isinstance(v, float) else f"{k:26s} {v}")
+        undefined = k == "completion_pct" and not summary.get("generated")
+        rows.append((label, NA if undefined else (f"{v:.2f}" if isinstance(v, float) else str(v))))
     for group in ("counts", "rejected", "ignored"):
-        print(f"{group:26s} " + (", ".join(f"{k}={v}" for k, v in summary[group].items()) or "-"))
+        rows.append(
+            (f"messages {group}", ", ".join(f"{k}={v}" for k, v in summary[group].items()) or "-")
+        )
+    print_table(rows, "fleet bus run (VDA 5050)")
 
 
 def format_hms(t: float) -> str:
