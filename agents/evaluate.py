@@ -222,12 +222,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         halves = {k: (m, h if math.isfinite(h) else None) for k, (m, h) in table.items()}
         print(json.dumps({"seeds": seeds, "summary": halves, "runs": runs}, sort_keys=True))
         return 0
+    from desim.report import print_table
+
     name = args.checkpoint or args.policy
-    print(
-        f"{name} on {scenario.name}, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs), mean +- 95% CI"
-    )
-    for key, (mean, half) in table.items():
-        print(f"  {METRIC_LABELS.get(key, key):28s} {ci_text(mean, half, digits=3, pm='+-')}")
+    rows = [
+        (METRIC_LABELS.get(key, key), ci_text(mean, half, digits=3, pm="+-"))
+        for key, (mean, half) in table.items()
+    ]
+    title = f"{name} on {scenario.name}, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs)"
+    print_table(rows, title, head=("metric", "mean +- 95% CI"))
     return 0
 
 
