@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from desim.cli import DEFAULT_SCENARIO, CommandParser, default_policy
 from desim.errors import PolicyError, ScenarioError
 from desim.options import add_scenario_options, given_scenario_options, scenario_from_args, status
+from desim.policy import available_policies
 from desim.scenario import (
     Scenario,
     builtin_names,
@@ -36,7 +37,7 @@ from desim.trace import RunStart, TaskArrived, read_trace
 from desim.trace_check import TraceCheck
 from planning import MapFormatError
 
-from .app import DEFAULT_SAVE_DIR, LiveViewer, PortInUse, ReplayViewer
+from .app import DEFAULT_SAVE_DIR, LiveViewer, PortInUse, ReplayViewer, check_port
 from .auth import is_loopback, new_token
 from .live import LiveRunner
 from .timeline import TraceTimeline
@@ -176,6 +177,11 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     scenario = _live_scenario(args)
     policy = args.policy or default_policy(scenario)
     seed = scenario.seed if args.seed is None else args.seed
+    # bad input is one error line: what can be checked at once is, before the status line
+    known = available_policies()
+    if policy not in known:
+        raise PolicyError(f"policy '{policy}': unknown (have: {', '.join(sorted(known))})")
+    check_port(args.host, args.port)
     status(
         f"starting the live view of {scenario.name} ({scenario.robots.count} robots, seed "
         f"{seed}): building the station, the allocator '{policy}' and the twin ..."
@@ -257,7 +263,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check(args)
         if args.trace is not None:
             notes: list[str] = []
-            status(f"reading and checking {args.trace} ...")
             timeline = load_timeline(args.trace, args.scenario, notes)
             for note in notes:
                 print(f"note: {note}", file=sys.stderr)
