@@ -245,12 +245,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             out["checkpoint"] = about
         print(json.dumps(out, sort_keys=True))
         return 0
+    from desim.report import print_table
+
     name = args.checkpoint or args.policy
-    print(
-        f"{name} on {scenario.name}, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs), mean +- 95% CI"
-    )
-    for key, (mean, half) in table.items():
-        print(f"  {METRIC_LABELS.get(key, key):28s} {ci_text(mean, half, digits=3, pm='+-')}")
+    rows = [
+        (METRIC_LABELS.get(key, key), ci_text(mean, half, digits=3, pm="+-"))
+        for key, (mean, half) in table.items()
+    ]
+    title = f"{name} on {scenario.name}, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs)"
+    print_table(rows, title, head=("metric", "mean +- 95% CI"))
     return 0
 
 

@@ -101,7 +101,11 @@ LEARNED: tuple[tuple[str, str], ...] = (
         "dtppo-noly",
         "DTPPO without Lyapunov shaping: twin-assisted PPO on the cost reward (ablation)",
     ),
-    ("drl", "DRL: PPO on the physical plant only, cost reward (ablation)"),
+    (
+        "drl",
+        "PPO on the physical plant only, cost reward: our ablation without the twin, not the "
+        "paper's DRL baseline (that is --policy dqn)",
+    ),
     (
         "dqn",
         "DQN: value-based deep RL baseline (the paper's DRL), masked greedy (shipped checkpoint)",

@@ -22,7 +22,7 @@ from typing import Any
 from desim.errors import PolicyError, ScenarioError
 from desim.export import ROBOT_FIELDS, TASK_FIELDS, RunTables, check_writable, write_csv
 from desim.load import offered_load
-from desim.metrics import METRIC_LABELS, RunMetrics
+from desim.metrics import RunMetrics
 from desim.options import (
     DEFAULT_SCENARIO,
     CommandParser,
@@ -32,6 +32,7 @@ from desim.options import (
     parse_sets,
     policy_sets_from_args,
     scenario_from_args,
+    status,
 )
 from desim.policy import available_policies, make_policy, policy_changes, policy_label
 from desim.scenario import Scenario, builtin_names, load_scenario, with_overrides, with_run_options
@@ -84,6 +85,13 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar="FILE",
         help="write one CSV row per robot (distance, energy, charges, faults, utilisation)",
+    )
+    p.add_argument(
+        "--plot",
+        default=None,
+        metavar="FILE.png",
+        help="draw the run over time: Q per level, B and D, each robot's battery and status, "
+        "cumulative completion",
     )
     p.add_argument(
         "--json",
@@ -205,11 +213,13 @@ def run_scenario(
     twin: bool = False,
     tables: RunTables | None = None,
     policy_params: Mapping[str, Any] | None = None,
+    plot: str | None = None,
 ) -> ScenarioRun:
     """Run one scenario to its horizon. With ``twin``, the plant runs with a synced digital
     twin and the result's ``twin`` holds its errors; ``tables`` is fed every record of the run
     (the per-task and per-robot CSVs); ``policy_params`` change the allocator's parameters
-    (its trace's ``run_start`` names them beside the allocator)."""
+    (its trace's ``run_start`` names them beside the allocator); ``plot``: a PNG of the run
+    over time (:mod:`desim.plot`), written after it."""
     changes = policy_changes(policy_name, policy_params or {})
     policy = make_policy(policy_name, scenario, **changes)
     label = policy_label(policy_name, changes)
@@ -236,8 +246,16 @@ def run_scenario(
         sim, model = run_with_twin(scenario, policy, twin_policy, seed, recorder=recorder)
     else:
         sim = Simulation(scenario, seed=seed, recorder=recorder)
-        sim.run(policy)
+        if plot is not None:
+            from desim.plot import plot_run, sample_run
+
+            samples = sample_run(sim, policy)
+        else:
+            sim.run(policy)
     recorder.close()
+    if plot is not None and not twin:
+        title = f"{scenario.name}: {policy_name}, seed {seed}, {scenario.robots.count} robots"
+        log.info("plot written to %s", plot_run(samples, plot, title))
     metrics = sim.metrics()
     log.info("%d records, %d decisions", recorder.count, metrics.decisions)
     cache = sim.station.distances
@@ -351,10 +369,14 @@ def _command(args: argparse.Namespace, **changes: Any) -> str:
     argv = ["python", "-m", "desim.scenario", "--scenario", args.scenario]
     argv += given_scenario_options(args)
     options = {"policy": args.policy, "seed": args.seed}
+    # what changes the run or where it looks: a hint without them is another run
+    options["field_store"] = getattr(args, "field_store", None)
     options.update(changes)
     for key, value in options.items():
         if value is not None:
             argv += [f"--{key.replace('_', '-')}", str(value)]
+    if getattr(args, "twin", False):
+        argv.append("--twin")
     return shlex.join(argv)
 
 
@@ -369,31 +391,22 @@ def hints(args: argparse.Namespace, policy_name: str) -> list[str]:
 
 def _print_table(run: ScenarioRun, scenario: Scenario, hint_lines: Sequence[str] = ()) -> None:
     from rich.console import Console
-    from rich.table import Table
 
-    console = Console()
+    from desim.report import metric_rows, print_table, twin_rows
+
     m = run.metrics
     title = (
         f"{scenario.name}: {run.policy}, seed {m.seed}, "
         f"{m.robots} robots, {m.horizon_min:.0f} min, rho {run.offered_load:.2f}"
     )
-    table = Table(title=title)
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    row = m.as_row()
-    for key, label in METRIC_LABELS.items():
-        value = row[key]
-        table.add_row(label, f"{value:.2f}" if isinstance(value, float) else str(value))
-    queues = " / ".join(f"{q:.2f}" for q in m.mean_queue)
-    table.add_row("mean Q_1..Q_K", queues)
-    console.print(table)
+    print_table(metric_rows(m.as_row()), title)
     if run.twin is not None:
-        ttable = Table(title="digital twin (errors measured before each sync)")
-        ttable.add_column("twin metric")
-        ttable.add_column("value", justify="right")
-        for key, value in run.twin.items():
-            ttable.add_row(key, f"{value:.3f}" if isinstance(value, float) else str(value))
-        console.print(ttable)
+        print_table(
+            twin_rows(run.twin),
+            "digital twin (errors measured before each sync)",
+            head=("twin metric", "value"),
+        )
+    console = Console()
     console.print(f"trace digest {run.digest[:16]}")
     for line in hint_lines:  # plain text: a path or a --set value is not markup
         console.print(line, markup=False, highlight=False, soft_wrap=True)
@@ -416,7 +429,15 @@ def _check_outputs(args: argparse.Namespace) -> None:
         raise ScenarioError(f"--seed: {args.seed} is negative, expected 0 or more")
     if args.port is not None:
         raise ScenarioError("--port: only with --view (the live view's port)")
-    for option, path in (("--tasks-csv", args.tasks_csv), ("--robots-csv", args.robots_csv)):
+    if args.plot is not None and args.twin:
+        raise ScenarioError("--plot: draws a run without --twin (the plant alone)")
+    if args.plot is not None and not args.plot.lower().endswith(".png"):
+        raise ScenarioError(f"--plot: '{args.plot}' is not a .png file name")
+    for option, path in (
+        ("--tasks-csv", args.tasks_csv),
+        ("--robots-csv", args.robots_csv),
+        ("--plot", args.plot),
+    ):
         if path is not None:
             try:
                 check_writable(path, option)
@@ -434,6 +455,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tables = RunTables() if args.tasks_csv or args.robots_csv else None
     try:
         if args.list:
+            status("listing the scenarios (each station built for its offered load) ...")
             _list(as_json=args.json)
             return 0
         _check_outputs(args)
@@ -448,6 +470,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             twin=args.twin,
             tables=tables,
             policy_params=policy_sets_from_args(args),
+            plot=args.plot,
         )
         if tables is not None:
             for path, rows, fields in (

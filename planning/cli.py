@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import logging
 import sys
+import time
 from collections.abc import Sequence
 from typing import NoReturn
 
@@ -83,6 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--tol", type=float, default=1e-6, help="allowed error in cells")
     c.add_argument("--show", type=int, default=10, help="mismatching rows to print")
+    c.add_argument("--json", action="store_true", help="print one JSON object of the results")
     q = sub.add_parser("path", help="plan one path on a map", formatter_class=_Help)
     _logging_options(q)
     q.add_argument("map", help="MovingAI .map file")
@@ -101,11 +104,51 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Progress:
+    """Rows done so far on stderr, at most one line every ``every_s`` wall seconds (and the
+    last one), unless ``quiet``: a long check is never a silent wait."""
+
+    def __init__(self, quiet: bool, every_s: float = 5.0):
+        self.quiet, self.every_s = quiet, every_s
+        self.t0 = self.last = time.monotonic()
+        self.shown = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if self.quiet or done == self.shown or (now - self.last < self.every_s and done < total):
+            return
+        self.last, self.shown = now, done
+        print(f"  {done}/{total} rows checked ({now - self.t0:.0f} s)", file=sys.stderr, flush=True)
+
+
 def _check(args: argparse.Namespace) -> int:
     grid = read_map(args.map)
     rows = read_scen(args.scen, grid)
-    report = check_rows(grid, rows, method=args.method)
+    if not args.quiet:
+        print(
+            f"checking {len(rows)} rows of {args.scen} on a {grid.width} x {grid.height} map "
+            f"({args.method}) ...",
+            file=sys.stderr,
+            flush=True,
+        )
+    report = check_rows(grid, rows, method=args.method, progress=_Progress(args.quiet))
     bad = report.mismatches(args.tol)
+    if args.json:
+        shown = [
+            {"line": c.row.line, "expected": c.row.optimal_length, "got": c.got}
+            for c in bad[: args.show]
+        ]
+        result = {
+            "rows": len(rows),
+            "mismatches": len(bad),
+            "tolerance_cells": args.tol,
+            "max_error": report.max_error,
+            "seconds_per_query": report.seconds_per_query,
+            "method": args.method,
+            "shown": shown,
+        }
+        print(json.dumps(result, sort_keys=True))
+        return 1 if bad else 0
     print(f"rows: {len(rows)}")
     print(f"mismatches: {len(bad)} (tolerance {args.tol:g} cells)")
     for c in bad[: args.show]:

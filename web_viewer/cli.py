@@ -13,6 +13,7 @@ scenario or policy, port in use, unreadable trace) prints one line ``error: ...`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
@@ -27,7 +28,9 @@ from desim.options import (
     given_scenario_options,
     policy_sets_from_args,
     scenario_from_args,
+    status,
 )
+from desim.policy import available_policies
 from desim.scenario import (
     Scenario,
     builtin_names,
@@ -41,7 +44,7 @@ from desim.trace import RunStart, TaskArrived, read_trace
 from desim.trace_check import TraceCheck
 from planning import MapFormatError
 
-from .app import DEFAULT_SAVE_DIR, LiveViewer, PortInUse, ReplayViewer
+from .app import DEFAULT_SAVE_DIR, LiveViewer, PortInUse, ReplayViewer, check_port
 from .auth import is_loopback, new_token
 from .live import LiveRunner
 from .timeline import TraceTimeline
@@ -182,6 +185,15 @@ def _live(args: argparse.Namespace) -> LiveViewer:
     scenario = _live_scenario(args)
     policy = args.policy or default_policy(scenario)
     seed = scenario.seed if args.seed is None else args.seed
+    # bad input is one error line: what can be checked at once is, before the status line
+    known = available_policies()
+    if policy not in known:
+        raise PolicyError(f"policy '{policy}': unknown (have: {', '.join(sorted(known))})")
+    check_port(args.host, args.port)
+    status(
+        f"starting the live view of {scenario.name} ({scenario.robots.count} robots, seed "
+        f"{seed}): building the station, the allocator '{policy}' and the twin ..."
+    )
     scenario = live_link(scenario, args.sync_s, args.sync_loss, args.sync_latency_s)
     runner = LiveRunner(
         scenario,
@@ -192,6 +204,20 @@ def _live(args: argparse.Namespace) -> LiveViewer:
         policy_params=policy_sets_from_args(args),
     )
     return LiveViewer(runner, args.host, args.port, token=_token(args), save_dir=args.save_dir)
+
+
+def _digests(scenario, start: RunStart) -> set[str]:
+    """The digests a trace of ``scenario`` may carry: its own, and with the trace's horizon
+    (a run with another ``--horizon-slots`` is the same scenario, its horizon in the trace)."""
+    digests = {scenario_digest(scenario)}
+    if start.slot_s > 0:
+        slots = round(start.horizon_s / start.slot_s)
+        if slots >= 1 and slots != scenario.horizon.horizon_slots:
+            with contextlib.suppress(ScenarioError):
+                digests.add(
+                    scenario_digest(with_overrides(scenario, **{"horizon.horizon_slots": slots}))
+                )
+    return digests
 
 
 def load_timeline(
@@ -228,7 +254,7 @@ def load_timeline(
             f"has {len(station.points)}; pass the --scenario it ran on"
         )
     found = list(check.notes)
-    if start.scenario_digest and start.scenario_digest != scenario_digest(scenario):
+    if start.scenario_digest and start.scenario_digest not in _digests(scenario, start):
         found.append(
             f"the trace ran on a variant of scenario '{scenario.name}' (its digest differs): "
             "drawn on that scenario's station"

@@ -18,6 +18,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from desim.options import (
     add_scenario_options,
     policy_sets_from_args,
     scenario_from_args,
+    status,
 )
 from desim.policy import make_policy
 from desim.station import build_station
@@ -88,7 +90,11 @@ def _parser() -> argparse.ArgumentParser:
         add_policy_set_option(sp)
         sp.add_argument("--json", action="store_true", help="print the summary as JSON")
         sp.add_argument(
-            "--stale-s", type=float, default=60.0, help="state older than this (sim s): fault"
+            "--stale-s",
+            type=float,
+            default=60.0,
+            help="a robot whose last state is older than this many SIMULATED seconds is "
+            "faulted (at --speed X that is STALE_S / X wall seconds: 1 s at 60)",
         )
         sp.add_argument(
             "--client-id",
@@ -248,22 +254,43 @@ def _print(summary: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(summary, sort_keys=True))
         return
-    keys = (
-        "generated",
-        "completed",
-        "dropped",
-        "open",
-        "accounted",
-        "completion_pct",
-        "position_err_m_p95",
-        "dispatch_latency_ms_p50",
-        "dispatch_latency_ms_p95",
-    )
-    for k in keys:
+    from desim.report import NA, print_table
+
+    labels = {
+        "generated": "tasks generated",
+        "completed": "tasks completed",
+        "dropped": "tasks dropped",
+        "open": "tasks open at the end",
+        "accounted": "tasks accounted for",
+        "completion_pct": "completion rate (%)",
+        "position_err_m_p95": "twin position error, p95 (m)",
+        "dispatch_latency_ms_p50": "dispatch latency, median (ms)",
+        "dispatch_latency_ms_p95": "dispatch latency, p95 (ms)",
+    }
+    rows = []
+    for k, label in labels.items():
         v = summary[k]
-        print(f"{k:26s} {v:.2f}" if isinstance(v, float) else f"{k:26s} {v}")
+        undefined = k == "completion_pct" and not summary.get("generated")
+        rows.append((label, NA if undefined else (f"{v:.2f}" if isinstance(v, float) else str(v))))
     for group in ("counts", "rejected", "ignored"):
-        print(f"{group:26s} " + (", ".join(f"{k}={v}" for k, v in summary[group].items()) or "-"))
+        rows.append(
+            (f"messages {group}", ", ".join(f"{k}={v}" for k, v in summary[group].items()) or "-")
+        )
+    print_table(rows, "fleet bus run (VDA 5050)")
+
+
+def format_hms(t: float) -> str:
+    s = int(max(t, 0.0))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def _tick(done: threading.Event, horizon_s: float, speed: float, every_s: float = 15.0) -> None:
+    """Where the demo is, every ``every_s`` wall seconds, until ``done`` (it runs in scaled
+    real time, so wall time tells simulated time)."""
+    t0 = time.monotonic()
+    while not done.wait(every_s):
+        sim = min((time.monotonic() - t0) * speed, horizon_s)
+        status(f"demo: about {format_hms(sim)} of {format_hms(horizon_s)} simulated")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -283,9 +310,22 @@ def main(argv: Sequence[str] | None = None) -> int:
                 emu = _emulator(args, sc, seed, station, addr)
                 master = _master(args, sc, seed, station, addr)
                 horizon = sc.horizon.horizon_s
+                status(
+                    f"demo: {broker.kind} broker at {broker.url}, {sc.robots.count} AGVs; "
+                    f"{format_hms(horizon)} simulated at {args.speed:g}x takes about "
+                    f"{horizon / args.speed:.0f} s"
+                )
                 t = threading.Thread(target=emu.run, args=(horizon + 5 * args.speed,), daemon=True)
                 t.start()
-                summary = master.run(horizon)
+                done = threading.Event()
+                ticker = threading.Thread(
+                    target=_tick, args=(done, horizon, args.speed), daemon=True
+                )
+                ticker.start()
+                try:
+                    summary = master.run(horizon)
+                finally:
+                    done.set()
                 emu.stop()
                 t.join(10)
                 summary["broker"] = broker.kind

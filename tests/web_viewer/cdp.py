@@ -93,7 +93,43 @@ class Page:
             time.sleep(poll)
         raise TimeoutError(f"still false after {timeout} s: {expression}")
 
+    def click_at(self, x: float, y: float) -> None:
+        """A left click at page pixel ``(x, y)``, as a user's mouse makes it (press, release)."""
+        self.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
+        for kind in ("mousePressed", "mouseReleased"):
+            self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+
+    def open_tab(self, title: str, tries: int = 20) -> bool:
+        """Click the panel's tab ``title`` until it is the selected one (viser's tabs answer
+        pointer events, not ``element.click()``, and the tables above them may move them
+        between finding and clicking); False if it is not selected after ``tries`` clicks."""
+        find = (
+            "((title) => { const t = [...document.querySelectorAll('[role=tab]')].find("
+            "(e) => e.getAttribute('title') === title); if (!t) return null; "
+            "t.scrollIntoView({block: 'nearest'}); "
+            "const r = t.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2,"
+            f" t.getAttribute('aria-selected') === 'true']; }})({json.dumps(title)})"
+        )
+        for _ in range(tries):
+            found = self.evaluate(find)
+            if found is not None and found[2]:
+                return True
+            if found is not None:
+                self.click_at(found[0], found[1])
+            time.sleep(1.0)  # a busy page may take a while to draw the tab (or the panel)
+        return bool((self.evaluate(find) or [0, 0, False])[2])
+
+    def set_viewport(self, width: int, height: int) -> None:
+        """Make the page's viewport exactly ``width`` x ``height`` CSS pixels."""
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=width, height=height, deviceScaleFactor=1, mobile=False,
+        )  # fmt: skip
+
     def screenshot_png(self) -> bytes:
+        # a tab behind another one is not painted (headless Chromium waits for a frame that
+        # never comes): bring it to the front first
+        self.call("Page.bringToFront")
         return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
 
     def screenshot(self) -> np.ndarray:
