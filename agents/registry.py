@@ -18,6 +18,7 @@ MODULES: tuple[str, ...] = (
     "agents.patrol",
     "agents.routing",
     "agents.lookahead",
+    "agents.oracle",
 )
 
 

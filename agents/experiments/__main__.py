@@ -214,6 +214,11 @@ def command_of(options: Options, args: argparse.Namespace) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the sweep the arguments ask for, write its outputs, print a summary."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["generalisation"]:
+        from agents.experiments.generalisation import main as generalisation
+
+        return generalisation(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         options = options_from(args)

@@ -100,6 +100,7 @@ _RESULT_PACKAGES = ("planning", "desim", "agents")
 _NOT_RESULTS = (
     "agents/experiments/__main__.py",
     "agents/experiments/claims.py",
+    "agents/experiments/generalisation.py",
     "agents/experiments/render.py",
     "agents/experiments/results.py",
     "agents/experiments/stats.py",
@@ -164,6 +165,7 @@ def scenario_identity(scenario: Scenario) -> dict[str, Any]:
     sha256 (see the module docstring)."""
     data = scenario.model_dump(mode="json")
     data["base_dir"] = ""
+    data["policy"] = ""  # the default allocator: every job names its own
     for name in ("layout", "map"):  # named by content below, not by name or path
         if data["station"][name] is not None:
             data["station"][name] = "(file)"

@@ -1,0 +1,618 @@
+"""``python -m agents.experiments generalisation``: the allocators in the conditions of use.
+
+    python -m agents.experiments generalisation                       # the full table, 1 worker
+    python -m agents.experiments generalisation --quick               # 2 seeds, T <= 300
+    python -m agents.experiments generalisation --checkpoint gen=/tmp/generalist.pt
+    python -m agents.experiments generalisation --groups horizon --oracle-seeds 3 --stop-after-min 50
+
+The conditions of issue 24's acceptance (:data:`CONDITIONS`): gas_station_heavy and
+pathfinding_heavy at T = 100, 300, 600 and 1440 slots; fleets of M = 2, 4, 8, 12 and 16 robots on
+gas_station_heavy with the rate scaled with M (chi = 0.45 M per minute, the heavy regime's 1.8
+at M = 4, so the load stays overloaded); three stations no allocator was trained on
+(``heldout_yard``, ``heldout_city``, ``heldout_warehouse``, the heavy settings of
+pathfinding_heavy; desim/data/scenarios). The evaluation seeds (default 94001-94010) are held
+out: no training or tuning run used them.
+
+Allocators: nearest, greedy, routing, dtppo (what ``--policy dtppo`` resolves to on the
+scenario) and the clairvoyant ``oracle`` (:mod:`agents.oracle`, not an online method), plus
+``--allocators`` and ``--checkpoint LABEL=PATH`` (a learned policy from a file). Per
+condition the report gives: completion (mean over seeds), the paired 95 % interval of each
+allocator against nearest, the share of the oracle's gain over greedy that each captures,
+``(x - greedy) / (oracle - greedy)`` on the seeds where the oracle ran ("n/a" when the
+oracle's mean gain over greedy is below :data:`MIN_HEADROOM` points), charges per robot-day
+(with the ratio to nearest's), and the p95 CPU milliseconds of a decision.
+
+Every run is one job, cached as ``<out>/cache/<key>.json`` (the key: the resolved scenario,
+the allocator, its checkpoint's sha256, the seed and the code digest of the runner), so a
+stopped run resumes where it stopped and the report can be rewritten from the cache alone
+(``--report-only``). Progress goes to stderr. ``--stop-after-min`` stops starting jobs after
+that many minutes and writes the report from what is done (each cell says on how many seeds).
+The oracle costs far more than the others (see the report's cost table): ``--oracle-seeds N``
+runs it on the first N seeds only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agents.evaluate import parse_seeds
+from agents.experiments.runner import (
+    Cache,
+    _init_worker,
+    canonical_json,
+    code_digest,
+    file_sha256,
+    scenario_identity,
+    sha256_text,
+    software_version,
+)
+from desim.atomic import replacing
+from desim.scenario import Scenario, load_scenario, with_run_options
+from desim.stats import mean_ci
+
+__all__ = ["CONDITIONS", "Condition", "build_parser", "main", "plan", "render"]
+
+DEFAULT_SEEDS = "94001-94010"
+QUICK_SEEDS = "94001-94002"
+#: the oracle runs on the first 3 evaluation seeds by default (it costs minutes a run)
+DEFAULT_ORACLE_SEEDS = 3
+DEFAULT_ALLOCATORS: tuple[str, ...] = ("nearest", "greedy", "routing", "dtppo", "oracle")
+#: the oracle's mean gain over greedy below which a share is "n/a" (points)
+MIN_HEADROOM = 0.5
+#: allocators whose decision latency is reported (the planners' and the oracle's are not the
+#: point: the oracle is not online)
+GROUPS = ("horizon", "fleet", "station")
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One condition: a scenario with the overrides that make it."""
+
+    group: str
+    label: str
+    scenario: str
+    horizon_slots: int | None = None
+    robots: int | None = None
+    rate: float | None = None
+
+    def resolve(self) -> Scenario:
+        return with_run_options(
+            load_scenario(self.scenario),
+            horizon_slots=self.horizon_slots,
+            robots=self.robots,
+            rate=self.rate,
+        )
+
+
+def _conditions() -> tuple[Condition, ...]:
+    out: list[Condition] = []
+    for scenario in ("gas_station_heavy", "pathfinding_heavy"):
+        for t in (100, 300, 600, 1440):
+            out.append(Condition("horizon", f"{scenario} T={t}", scenario, horizon_slots=t))
+    for m in (2, 4, 8, 12, 16):
+        out.append(
+            Condition(
+                "fleet",
+                f"gas_station_heavy M={m} chi={0.45 * m:g}",
+                "gas_station_heavy",
+                horizon_slots=300,
+                robots=m,
+                rate=round(0.45 * m, 6),
+            )
+        )
+    for name in ("heldout_yard", "heldout_city", "heldout_warehouse"):
+        out.append(Condition("station", f"{name} T=300", name, horizon_slots=300))
+    return tuple(out)
+
+
+CONDITIONS: tuple[Condition, ...] = _conditions()
+
+
+class UsageError(ValueError):
+    """Bad command-line input (exit status 2)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from desim.options import CommandParser
+
+    p = CommandParser(
+        prog="python -m agents.experiments generalisation", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("--seeds", default=None, help=f"evaluation seeds (default {DEFAULT_SEEDS})")
+    p.add_argument("--quick", action="store_true", help=f"seeds {QUICK_SEEDS}, T <= 300, M <= 8")
+    p.add_argument("--groups", default=",".join(GROUPS), help="comma-separated condition groups")
+    p.add_argument(
+        "--conditions", default=None, help="comma-separated condition labels (default: all)"
+    )
+    p.add_argument(
+        "--allocators",
+        default=",".join(DEFAULT_ALLOCATORS),
+        help="comma-separated registered allocators",
+    )
+    p.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="LABEL=PATH",
+        help="a learned policy from a checkpoint file, shown as LABEL (repeatable)",
+    )
+    p.add_argument(
+        "--oracle-seeds",
+        type=int,
+        default=DEFAULT_ORACLE_SEEDS,
+        help=f"run the oracle on the first N seeds only (default {DEFAULT_ORACLE_SEEDS}: its cost)",
+    )
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--out", default="runs/generalisation", help="cache folder parent")
+    p.add_argument(
+        "--report", default="docs/results/generalisation.md", help="the Markdown report to write"
+    )
+    p.add_argument("--report-only", action="store_true", help="run nothing: report the cache")
+    p.add_argument(
+        "--stop-after-min", type=float, default=None, help="start no job after this many minutes"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+@dataclass(frozen=True)
+class Job:
+    condition: Condition
+    allocator: str  # the column label
+    seed: int
+    key: str
+    payload: dict[str, Any]
+
+
+def _checkpoints(items: Sequence[str]) -> dict[str, Path]:
+    out: dict[str, Path] = {}
+    for item in items:
+        label, sep, path = item.partition("=")
+        if not sep or not label or not path:
+            raise UsageError(f"--checkpoint: '{item}' is not LABEL=PATH")
+        if not Path(path).is_file():
+            raise UsageError(f"--checkpoint: {path}: no such file")
+        out[label] = Path(path)
+    return out
+
+
+def _resolved_checkpoint(allocator: str, scenario: Scenario) -> tuple[str | None, str]:
+    """A learned registered allocator's checkpoint (path, or None) and the text that names it
+    in the key ('' for a rule)."""
+    from agents.experiments.spec import LEARNED
+
+    if allocator not in LEARNED and not allocator.endswith("-lookahead"):
+        return None, ""
+    from agents.learned import shipped_checkpoint
+
+    algo = allocator.removesuffix("-lookahead")
+    try:
+        path = shipped_checkpoint(algo, scenario.name)
+    except Exception as err:  # noqa: BLE001 - reported as the cell's failure
+        return None, f"(none: {err})"
+    return None, file_sha256(path)
+
+
+def plan(
+    conditions: Sequence[Condition],
+    allocators: Sequence[str],
+    checkpoints: dict[str, Path],
+    seeds: Sequence[int],
+    oracle_seeds: int | None,
+) -> list[Job]:
+    """Every job, in the order they are run: the cheap allocators first, then the oracle."""
+    software = software_version()
+    jobs: list[Job] = []
+    oracle_jobs: list[Job] = []
+    columns: list[tuple[str, str | None, str]] = [(a, None, "") for a in allocators]
+    columns += [(label, str(path), file_sha256(path)) for label, path in checkpoints.items()]
+    for cond in conditions:
+        scenario = cond.resolve()
+        identity = scenario_identity(scenario)
+        scenario_json = canonical_json(scenario.model_dump(mode="json"))
+        for label, path, sha in columns:
+            if path is None:
+                _, sha = _resolved_checkpoint(label, scenario)
+            chosen = seeds if label != "oracle" or oracle_seeds is None else seeds[:oracle_seeds]
+            for seed in chosen:
+                key = sha256_text(
+                    canonical_json(
+                        {
+                            "job": "eval-timed",
+                            **identity,
+                            "allocator": label if path is None else "(checkpoint)",
+                            "checkpoint_sha256": sha,
+                            "seed": seed,
+                            "gastwin": software,
+                        }
+                    )
+                )
+                payload = {
+                    "key": key,
+                    "scenario": scenario_json,
+                    "allocator": label,
+                    "checkpoint": path,
+                    "seed": seed,
+                }
+                job = Job(cond, label, seed, key, payload)
+                (oracle_jobs if label == "oracle" else jobs).append(job)
+    return jobs + oracle_jobs
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, desc="generalisation", unit="run", file=sys.stderr, disable=not enabled
+    )
+
+
+def run(
+    jobs: Sequence[Job],
+    cache: Cache,
+    workers: int,
+    *,
+    stop_after_s: float | None = None,
+    progress: bool = True,
+) -> tuple[int, int]:
+    """Run the jobs not in the cache (at most ``workers`` at a time); (computed, cached)."""
+    from agents.experiments.timed import run_timed
+
+    todo: list[Job] = []
+    seen: set[str] = set()
+    for j in jobs:  # a condition may repeat another (M = 4 is T = 300): one run per key
+        if j.key not in seen and cache.get(j.key) is None:
+            todo.append(j)
+        seen.add(j.key)
+    cached = len(seen) - len(todo)
+    start = time.monotonic()
+    bar = _progress(len(todo), progress)
+    computed = 0
+    with ProcessPoolExecutor(
+        max_workers=max(1, workers),
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker,
+    ) as pool:
+        pending: dict[Future[str], Job] = {}
+        queue = list(todo)
+        while queue or pending:
+            while queue and len(pending) < max(1, workers):
+                if stop_after_s is not None and time.monotonic() - start > stop_after_s:
+                    queue.clear()
+                    break
+                job = queue.pop(0)
+                pending[pool.submit(run_timed, job.payload)] = job
+                bar.set_postfix_str(f"{job.condition.label} {job.allocator} {job.seed}")
+            if not pending:
+                break
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                job = pending.pop(future)
+                cache.put(job.key, json.loads(future.result()))
+                computed += 1
+                bar.update(1)
+    bar.close()
+    return computed, cached
+
+
+# ----------------------------------------------------------------------------- the report
+def _records(jobs: Sequence[Job], cache: Cache) -> dict[tuple[str, str], dict[int, dict]]:
+    """(condition label, allocator) -> seed -> cached record (missing jobs left out)."""
+    out: dict[tuple[str, str], dict[int, dict]] = {}
+    for job in jobs:
+        record = cache.get(job.key)
+        if record is not None:
+            out.setdefault((job.condition.label, job.allocator), {})[job.seed] = record
+    return out
+
+
+def _metric(records: dict[int, dict], name: str) -> dict[int, float]:
+    return {s: float(r["metrics"][name]) for s, r in records.items() if "error" not in r}
+
+
+def _failure(records: dict[int, dict]) -> str | None:
+    for r in records.values():
+        if "error" in r:
+            return str(r["error"])
+    return None
+
+
+def _fmt(value: float, digits: int = 2) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _gap(a: dict[int, float], b: dict[int, float]) -> str:
+    common = sorted(set(a) & set(b))
+    if not common:
+        return "—"
+    diffs = [a[s] - b[s] for s in common]
+    mean, half = mean_ci(diffs)
+    if len(common) < 2 or not math.isfinite(half):
+        return f"{mean:+.2f} (n = {len(common)})"
+    return f"{mean:+.2f} [{mean - half:+.2f}, {mean + half:+.2f}]" + (
+        "" if len(common) >= 10 else f" (n = {len(common)})"
+    )
+
+
+def share(x: float, greedy: float, oracle: float) -> float:
+    """The share of the oracle's gain over greedy that ``x`` captures; nan when the gain is
+    below :data:`MIN_HEADROOM` points."""
+    if not (math.isfinite(oracle) and math.isfinite(greedy)) or oracle - greedy < MIN_HEADROOM:
+        return math.nan
+    return (x - greedy) / (oracle - greedy)
+
+
+def _mean_on(values: dict[int, float], seeds: Sequence[int]) -> float:
+    chosen = [values[s] for s in seeds if s in values]
+    return sum(chosen) / len(chosen) if chosen and len(chosen) == len(seeds) else math.nan
+
+
+def render(
+    jobs: Sequence[Job],
+    cache: Cache,
+    columns: Sequence[str],
+    command: str,
+    seeds: Sequence[int],
+) -> str:
+    """The Markdown report of whatever of ``jobs`` is in the cache."""
+    recs = _records(jobs, cache)
+    conditions: list[Condition] = []
+    for job in jobs:
+        if job.condition not in conditions:
+            conditions.append(job.condition)
+    head = "| condition | " + " | ".join(columns) + " |"
+    rule = "|---|" + "---|" * len(columns)
+    lines = [
+        "# Generalisation: the allocators in the conditions of use, against a clairvoyant bound",
+        "",
+        "Made by one command (resumable: finished runs are cached; `--report-only` rewrites",
+        "this file from the cache):",
+        "",
+        f"    {command}",
+        "",
+        f"Evaluation seeds {_seed_text(seeds)}, **held out**: no training or tuning run used",
+        "them. `oracle` is the clairvoyant reference of `agents/oracle.py`: it forks the true",
+        "plant (its real future arrivals, faults and noise streams) and is **not an online",
+        "method**; it bounds from below what an allocator could still gain in each condition.",
+        "Intervals are paired by seed (95 % t). Cells are over the seeds that were run; a",
+        "cell with fewer seeds says so (n). Software: "
+        f"`{software_version()}` (code digest `{code_digest()}`). The machine was shared by",
+        "other jobs: the CPU times are indicative.",
+        "",
+        "## Completion (%), mean over seeds",
+        "",
+        head,
+        rule,
+    ]
+
+    def comp(cond: Condition, col: str) -> dict[int, float]:
+        return _metric(recs.get((cond.label, col), {}), "completion_pct")
+
+    for cond in conditions:
+        cells = []
+        for col in columns:
+            r = recs.get((cond.label, col), {})
+            fail = _failure(r)
+            vals = comp(cond, col)
+            if fail:
+                cells.append(f"fails: {fail[:60]}")
+            elif not vals:
+                cells.append("—")
+            else:
+                n = len(vals)
+                cells.append(
+                    f"{sum(vals.values()) / n:.2f}" + ("" if n == len(seeds) else f" (n = {n})")
+                )
+        lines.append(f"| {cond.label} | " + " | ".join(cells) + " |")
+
+    others = [c for c in columns if c != "nearest"]
+    lines += [
+        "",
+        "## Against nearest: paired difference of completion, points [95 % CI]",
+        "",
+        "| condition | " + " | ".join(others) + " |",
+        "|---|" + "---|" * len(others),
+    ]
+    for cond in conditions:
+        near = comp(cond, "nearest")
+        lines.append(
+            f"| {cond.label} | " + " | ".join(_gap(comp(cond, c), near) for c in others) + " |"
+        )
+
+    lines += [
+        "",
+        "## Share of the oracle's gain over greedy, (x - greedy) / (oracle - greedy)",
+        "",
+        f"On the seeds where the oracle ran; n/a where its mean gain over greedy is below "
+        f"{MIN_HEADROOM} points.",
+        "",
+        "| condition | oracle - greedy | " + " | ".join(columns) + " |",
+        "|---|---|" + "---|" * len(columns),
+    ]
+    for cond in conditions:
+        oracle = comp(cond, "oracle")
+        on = sorted(oracle)
+        g = _mean_on(comp(cond, "greedy"), on)
+        o = _mean_on(oracle, on)
+        cells = []
+        for col in columns:
+            x = _mean_on(comp(cond, col), on)
+            s = share(x, g, o) if on else math.nan
+            cells.append("n/a" if not math.isfinite(s) else f"{s:.2f}")
+        head_txt = f"{o - g:+.2f} (n = {len(on)})" if on and math.isfinite(o - g) else "—"
+        lines.append(f"| {cond.label} | {head_txt} | " + " | ".join(cells) + " |")
+
+    lines += [
+        "",
+        "## Charges per robot-day (ratio to nearest's)",
+        "",
+        head,
+        rule,
+    ]
+    for cond in conditions:
+        scenario = cond.resolve()
+        days = scenario.robots.count * scenario.horizon.horizon_s / 86400.0
+        near = _metric(recs.get((cond.label, "nearest"), {}), "charges")
+        near_mean = sum(near.values()) / len(near) / days if near else math.nan
+        cells = []
+        for col in columns:
+            vals = _metric(recs.get((cond.label, col), {}), "charges")
+            if not vals:
+                cells.append("—")
+                continue
+            v = sum(vals.values()) / len(vals) / days
+            ratio = v / near_mean if near_mean and math.isfinite(near_mean) else math.nan
+            cells.append(f"{v:.1f}" + ("" if col == "nearest" else f" ({_fmt(ratio)})"))
+        lines.append(f"| {cond.label} | " + " | ".join(cells) + " |")
+
+    lines += [
+        "",
+        "## CPU per decision, p95 (ms; the seeds' median), and the oracle's CPU seconds a run",
+        "",
+        "| condition | " + " | ".join(columns) + " | oracle s/run |",
+        "|---|" + "---|" * (len(columns) + 1),
+    ]
+    for cond in conditions:
+        cells = []
+        for col in columns:
+            p95 = [
+                x["timing"]["p95_ms"]
+                for x in recs.get((cond.label, col), {}).values()
+                if "timing" in x
+            ]
+            cells.append(f"{sorted(p95)[len(p95) // 2]:.3f}" if p95 else "—")
+        cpu = [
+            x["timing"]["run_cpu_s"]
+            for x in recs.get((cond.label, "oracle"), {}).values()
+            if "timing" in x
+        ]
+        cells.append(f"{sum(cpu) / len(cpu):.0f}" if cpu else "—")
+        lines.append(f"| {cond.label} | " + " | ".join(cells) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _seed_text(seeds: Sequence[int]) -> str:
+    s = sorted(seeds)
+    if s == list(range(s[0], s[-1] + 1)):
+        return f"{s[0]}-{s[-1]}" if len(s) > 1 else str(s[0])
+    return ",".join(map(str, s))
+
+
+def options_from(args: argparse.Namespace) -> tuple[list[Condition], list[str], dict, list[int]]:
+    seeds_text = args.seeds or (QUICK_SEEDS if args.quick else DEFAULT_SEEDS)
+    try:
+        seeds = parse_seeds(seeds_text)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    groups = [g.strip() for g in args.groups.split(",") if g.strip()]
+    for g in groups:
+        if g not in GROUPS:
+            raise UsageError(f"--groups: '{g}' unknown (have: {', '.join(GROUPS)})")
+    conditions = [c for c in CONDITIONS if c.group in groups]
+    if args.conditions:
+        wanted = [c.strip() for c in args.conditions.split(",") if c.strip()]
+        labels = {c.label for c in CONDITIONS}
+        for w in wanted:
+            if w not in labels:
+                raise UsageError(f"--conditions: '{w}' unknown (have: {', '.join(sorted(labels))})")
+        conditions = [c for c in conditions if c.label in wanted]
+    if args.quick:
+        conditions = [
+            c
+            for c in conditions
+            if (c.horizon_slots or 300) <= 300 and (c.robots is None or c.robots <= 8)
+        ]
+    allocators = [a.strip() for a in args.allocators.split(",") if a.strip()]
+    from agents.experiments.runner import check_allocators
+    from desim.errors import PolicyError
+
+    try:
+        check_allocators(allocators)
+    except PolicyError as err:
+        raise UsageError(f"--allocators: {err}") from None
+    if args.workers < 1:
+        raise UsageError(f"--workers: {args.workers}: need at least one")
+    if args.oracle_seeds is not None and args.oracle_seeds < 1:
+        raise UsageError(f"--oracle-seeds: {args.oracle_seeds}: need at least one")
+    if args.stop_after_min is not None and not args.stop_after_min > 0:
+        raise UsageError(f"--stop-after-min: {args.stop_after_min}: must be positive")
+    checkpoints = _checkpoints(args.checkpoint)
+    clash = set(checkpoints) & set(allocators)
+    if clash:
+        raise UsageError(f"--checkpoint: label '{sorted(clash)[0]}' is also an allocator")
+    return conditions, allocators, checkpoints, seeds
+
+
+def command_of(args: argparse.Namespace) -> str:
+    parts = ["python -m agents.experiments generalisation"]
+    for flag, value in (
+        ("--seeds", args.seeds),
+        ("--groups", None if args.groups == ",".join(GROUPS) else args.groups),
+        ("--conditions", args.conditions),
+        (
+            "--allocators",
+            None if args.allocators == ",".join(DEFAULT_ALLOCATORS) else args.allocators,
+        ),
+        (
+            "--oracle-seeds",
+            None if args.oracle_seeds == DEFAULT_ORACLE_SEEDS else args.oracle_seeds,
+        ),
+    ):
+        if value is not None:
+            parts += [flag, str(value)]
+    for item in args.checkpoint:
+        parts += ["--checkpoint", item]
+    if args.quick:
+        parts.append("--quick")
+    return " ".join(shlex.quote(p) if i else p for i, p in enumerate(parts))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        conditions, allocators, checkpoints, seeds = options_from(args)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from desim.errors import PolicyError, ScenarioError
+
+    try:
+        jobs = plan(conditions, allocators, checkpoints, seeds, args.oracle_seeds)
+    except (ScenarioError, PolicyError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    cache = Cache(Path(args.out) / "cache", ("metrics",))
+    computed = 0
+    if not args.report_only:
+        computed, cached = run(
+            jobs,
+            cache,
+            args.workers,
+            stop_after_s=None if args.stop_after_min is None else args.stop_after_min * 60,
+            progress=not args.no_progress,
+        )
+        print(f"jobs: {len(jobs)} planned, {computed} computed, {cached} from the cache")
+    text = render(jobs, cache, [*allocators, *checkpoints], command_of(args), seeds)
+    report = Path(args.report)
+    report.parent.mkdir(parents=True, exist_ok=True)
+    with replacing(report) as fh:
+        fh.write(text)
+    done = sum(1 for j in jobs if cache.get(j.key) is not None)
+    print(f"written: {report} ({done} of {len(jobs)} runs in the cache)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,75 @@
+"""One evaluation run with its decisions timed: the job of ``generalisation`` (spawn-safe).
+
+A separate module from :mod:`agents.experiments.generalisation` on purpose: this code decides a
+cached record, so it enters the runner's code digest; the planning and the report do not.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Timed", "run_timed"]
+
+
+class Timed:
+    """A policy whose ``act`` calls are timed in CPU seconds of this process."""
+
+    def __init__(self, policy: Any):
+        self.policy = policy
+        self.cpu_s: list[float] = []
+
+    def reset(self, seed: int) -> None:
+        self.policy.reset(seed)
+
+    def act(self, decision: Any) -> int:
+        t0 = time.process_time()
+        action = self.policy.act(decision)
+        self.cpu_s.append(time.process_time() - t0)
+        return action
+
+
+def run_timed(payload: dict[str, Any]) -> str:
+    """One seeded run of ``payload``'s allocator (or checkpoint) on its scenario: the
+    flattened metrics and the CPU milliseconds per decision (p50, p95), as JSON text; an
+    allocator that cannot run on the scenario gives ``error`` (its first line) and no
+    metrics."""
+    from agents.checkpoints import CheckpointError
+    from agents.evaluate import run_seed
+    from agents.experiments.runner import _resolved, flatten_metrics, one_torch_thread
+    from desim.errors import PolicyError
+
+    scenario, station = _resolved(payload["scenario"])
+    try:
+        if payload["checkpoint"]:
+            from agents.learned_policy import LearnedPolicy
+
+            policy: Any = LearnedPolicy(payload["checkpoint"], scenario)
+        else:
+            import agents.registry  # noqa: F401 - registers every allocator of agents
+            from desim.policy import make_policy
+
+            policy = make_policy(payload["allocator"], scenario)
+        one_torch_thread()
+        timed = Timed(policy)
+        start = time.process_time()
+        sim = run_seed(scenario, timed, int(payload["seed"]), station=station)
+    except (PolicyError, CheckpointError, ValueError) as err:
+        # the allocator cannot run here (a network made for other shapes): a result too
+        text = str(err).splitlines()[0] if str(err) else type(err).__name__
+        # file names, not this machine's paths
+        message = re.sub(r"(?:[A-Za-z]:)?[\\/][^\s:'\"]*[\\/]", "", text)[:200]
+        return json.dumps({"key": payload["key"], "metrics": {}, "error": message})
+    ms = np.asarray(timed.cpu_s, dtype=float) * 1000.0
+    timing = {
+        "decisions": int(ms.size),
+        "p50_ms": float(np.percentile(ms, 50)) if ms.size else 0.0,
+        "p95_ms": float(np.percentile(ms, 95)) if ms.size else 0.0,
+        "run_cpu_s": time.process_time() - start,
+    }
+    record = {"key": payload["key"], "metrics": flatten_metrics(sim.metrics()), "timing": timing}
+    return json.dumps(record, sort_keys=True)
