@@ -476,3 +476,48 @@ def test_robustness_verdict_against_the_margin(tmp_path, offsets, margin, verdic
     assert claim.verdict == verdict
     assert not claim.indicative and claim.seeds == 6
     assert f"{margin:+g} point" in claim.statement
+
+
+def test_robustness_is_judged_against_every_allocator_and_names_the_strongest(tmp_path):
+    # issue 24: nearest above dtppo by 3 points at rate 0.5, the paper's baseline below it:
+    # judged against the paper's baselines only this was "supported"
+    base = [90.0, 91.0, 89.5, 92.0, 90.5, 91.5]
+    noise = [0.1, -0.1, 0.2, -0.2, 0.0, 0.1]
+    rows = []
+    for rate, lead in ((0.1, 0.0), (0.5, 3.0)):
+        rows += _rows("fig8", "dtppo", base, rate=rate)
+        rows += _rows(
+            "fig8", "pso", [b - 2.0 + n for b, n in zip(base, noise, strict=True)], rate=rate
+        )
+        rows += _rows(
+            "fig8", "nearest", [b + lead + n for b, n in zip(base, noise, strict=True)], rate=rate
+        )
+    claim = check_claims(_through_csv(rows, tmp_path / "r.csv"), load_paper())[3]
+    assert claim.verdict == "not supported"
+    assert "nearest" in claim.statement and "pso" in claim.statement
+    assert claim.gap is not None and claim.gap.mean == pytest.approx(-3.0, abs=0.05)
+    assert any(d.strip().startswith("rate = 0.5: nearest (") for d in claim.details)
+    assert any("paper's baselines only (pso)" in d and "2 of 2" in d for d in claim.details)
+
+
+def test_a_claim_over_training_seeds_carries_their_spread(tmp_path):
+    # issue 24's claim 2: per training seed the gaps are +1.0, +2.1 and -0.2 points; an
+    # interval over evaluation seeds of seed-averaged runs is well above 0, one that carries
+    # the training seeds' spread is not
+    evals = [89.0, 91.0, 90.5, 92.0, 88.5, 90.0, 91.5, 89.5, 90.0, 92.5]
+    wiggle = [0.1, -0.1, 0.05, -0.05, 0.0, 0.1, -0.1, 0.0, 0.05, -0.05]
+    rows = []
+    for train, lift in ((1, 1.0), (2, 2.1), (3, -0.2)):
+        noly = _rows("table5", "dtppo-noly", evals)
+        ly = _rows("table5", "dtppo", [e + lift + w for e, w in zip(evals, wiggle, strict=True)])
+        rows += [dict(r, train_seed=train) for r in noly + ly]
+    claim = check_claims(_through_csv(rows, tmp_path / "r.csv"), load_paper())[2]
+    assert claim.gap is not None and claim.gap.method.startswith("hierarchical bootstrap")
+    assert claim.gap.mean == pytest.approx(0.9667, abs=0.01)
+    assert claim.gap.low < 0 < claim.gap.high
+    assert claim.verdict == "inconclusive"
+    only_evals = [d for d in claim.details if d.startswith("over evaluation seeds only")]
+    assert only_evals and "paired by seed" in only_evals[0]
+    # the same call again: the bootstrap is seeded
+    again = check_claims(_through_csv(rows, tmp_path / "r2.csv"), load_paper())[2]
+    assert again.gap == claim.gap

@@ -6,13 +6,19 @@ Two kinds of claim:
 - *above* ("A above B in completion", claims 1a, 1b, 2): a superiority claim. *Supported* when
   the whole 95% CI of our gap A - B is above 0; *not supported* when it is at or below 0 (a CI
   of [0, 0], no difference at all, counts here); *inconclusive* when it straddles 0 or cannot
-  be computed (fewer than two seeds).
+  be computed (fewer than two seeds). When a side was retrained on two or more training
+  seeds, the interval is a hierarchical bootstrap over training and evaluation seeds
+  (:func:`agents.experiments.stats.hierarchical_gap`), so the training seeds' spread is in it;
+  the interval over evaluation seeds of seed-averaged runs is kept as a detail.
 - *robust* (claims 3 and 4: DTPPO robust across task quantity, robot count): a
-  non-inferiority claim against every paper baseline at every point of the figure, with a
-  stated margin (``margin``, default -1 point of completion). *Supported* only when the lower
-  end of the CI of every gap DTPPO - baseline is above the margin; *not supported* when some
-  gap's whole CI is below the margin (DTPPO worse by more than the margin somewhere);
-  *inconclusive* otherwise: an interval too wide to show anything never supports the claim.
+  non-inferiority claim against *every allocator the sweep runs* at every point of the figure
+  (the paper's baselines and ours, nearest included: a claim is judged against the strongest
+  baseline, issue 24), with a stated margin (``margin``, default -1 point of completion).
+  *Supported* only when the lower end of the CI of every gap DTPPO - baseline is above the
+  margin; *not supported* when some gap's whole CI is below the margin (DTPPO worse by more
+  than the margin somewhere); *inconclusive* otherwise: an interval too wide to show anything
+  never supports the claim. The details name the strongest other allocator at each point
+  with DTPPO's gap to it, and the count the paper's comparison (its baselines only) gives.
 
 *Not run* when the sweep has no rows for the claim. A verdict resting on fewer than
 ``min_seeds`` (5) evaluation seeds says that it is indicative only. The paper's numbers come
@@ -35,6 +41,7 @@ from agents.experiments.stats import (
     by_allocator,
     finite,
     gap_between,
+    hierarchical_gap,
     of_experiment,
     per_seed,
     settings_of,
@@ -217,6 +224,18 @@ def _above_claim(spec: ClaimSpec, rows: Sequence[ResultRow], paper: Sequence[Pap
     spread = _train_seed_spread(a_rows, b_rows)
     if spread:
         details.append(spread)
+    hier = hierarchical_gap(a_rows, b_rows, "completion_pct")
+    if hier is not None and gap is not None:
+        # retrained on several training seeds: the verdict rests on an interval that carries
+        # their spread, not on one over evaluation seeds of seed-averaged runs
+        details.append(f"over evaluation seeds only (training seeds averaged): {gap.text()}")
+        trained = max(len({r.train_seed for r in a_rows}), len({r.train_seed for r in b_rows}))
+        if trained < MIN_SEEDS:
+            details.append(
+                f"{trained} training seeds: a bootstrap over so few networks can understate "
+                "their spread"
+            )
+        gap = hier
     if gap is not None and paper_gap is not None and math.isfinite(gap.half):
         inside = gap.low <= paper_gap <= gap.high
         details.append(f"the paper's gap {'is' if inside else 'is not'} inside our 95% CI")
@@ -256,29 +275,32 @@ def _train_seed_spread(a_rows: Sequence[ResultRow], b_rows: Sequence[ResultRow])
 
 
 def _robustness_claim(spec: ClaimSpec, rows: Sequence[ResultRow], margin: float) -> Claim:
-    """Claims 3 and 4: at every point x of the figure and against every paper baseline b, the
+    """Claims 3 and 4: at every point x of the figure and against every other allocator b, the
     paired gap a - b of completion must clear the non-inferiority margin (module docstring).
     The claim's gap is the worst (lowest mean) one; the details count the points where DTPPO
     is non-inferior and where it is significantly above or below, and give the drops from the
     easiest to the hardest point."""
     fig = FIGURES[spec.experiment]
+    ours = of_experiment(rows, spec.experiment)
+    run = [a for a in unique(r.allocator for r in ours) if a != spec.a]
     statement = (
-        f"robust across {fig.x_label}: DTPPO's completion is non-inferior to every paper "
-        f"baseline ({', '.join(PAPER_BASELINES)}) at every point (the lower end of the 95% CI "
-        f"of each gap above the margin of {margin:+g} point)"
+        f"robust across {fig.x_label}: DTPPO's completion is non-inferior to every allocator "
+        f"the sweep runs ({', '.join(run) if run else 'none'}) at every point (the lower end "
+        f"of the 95% CI of each gap above the margin of {margin:+g} point)"
     )
     paper_text = f"robustness claimed in the text ({fig.title}); no numbers in the public material"
-    ours = of_experiment(rows, spec.experiment)
     points = sorted(unique(r.x(fig.x) for r in ours))
     groups_at = {x: by_allocator([r for r in ours if r.x(fig.x) == x]) for x in points}
     listed = ", ".join(str(x) for x in points)
     where = f"{spec.experiment}, {fig.x} = {listed}" if points else f"{spec.experiment}: not run"
     have_a = any(spec.a in g for g in groups_at.values())
-    baselines = [b for b in PAPER_BASELINES if any(b in g for g in groups_at.values())]
+    # judged against the strongest baseline: every allocator the sweep ran here, not only the
+    # paper's (issue 24: nearest is above dtppo where the paper's baselines are not)
+    baselines = [b for b in run if any(b in g for g in groups_at.values())]
     if not points or not have_a or not baselines:
-        missing = spec.a if points and not have_a else "the paper's baselines"
-        details = (f"no rows for {missing}",) if points else ()
-        return Claim(spec.number, statement, where, paper_text, None, None, "not run", details)
+        missing = spec.a if points and not have_a else "other allocators"
+        empty = (f"no rows for {missing}",) if points else ()
+        return Claim(spec.number, statement, where, paper_text, None, None, "not run", empty)
     worst: tuple[Gap, int | float, str] | None = None
     above = tied = below = noninferior = inferior = 0
     undecided = False
@@ -305,13 +327,17 @@ def _robustness_claim(spec: ClaimSpec, rows: Sequence[ResultRow], margin: float)
                 worst = (gap, x, b)
     pairs = len(points) * len(baselines)
     details = [
-        f"DTPPO against {len(baselines)} baselines at {len(points)} points: non-inferior "
+        f"DTPPO against {len(baselines)} allocators at {len(points)} points: non-inferior "
         f"(CI above {margin:+g}) in {noninferior} of {pairs}, worse by more than the margin in "
         f"{inferior}; significantly above in {above}, within the CI in {tied}, significantly "
         f"below in {below}"
     ]
     if worst is not None:
         details.append(f"worst point: {fig.x} = {worst[1]} against {worst[2]}: {worst[0].text()}")
+    details.extend(_strongest(groups_at, points, spec.a, baselines, fig.x))
+    paper_only = [b for b in baselines if b in PAPER_BASELINES]
+    if paper_only and len(paper_only) < len(baselines):
+        details.append(_paper_only(groups_at, points, spec.a, paper_only, margin))
     details.extend(_drops(groups_at, points, fig.easiest, [spec.a, *baselines], fig.x))
     if inferior:
         verdict = "not supported"
@@ -329,6 +355,55 @@ def _robustness_claim(spec: ClaimSpec, rows: Sequence[ResultRow], margin: float)
         verdict,
         tuple(details),
         seeds=0 if not math.isfinite(fewest) else int(fewest),
+    )
+
+
+def _strongest(
+    groups_at: Mapping[int | float, Mapping[str, Sequence[ResultRow]]],
+    points: Sequence[int | float],
+    a: str,
+    baselines: Sequence[str],
+    x: str,
+) -> list[str]:
+    """At each point, the strongest other allocator (highest mean completion) and DTPPO's
+    paired gap to it."""
+    out = ["the strongest other allocator at each point, and DTPPO's gap to it:"]
+    for p in points:
+        groups = groups_at[p]
+        means = {
+            b: float(np.mean(finite(groups[b], "completion_pct")))
+            for b in baselines
+            if finite(groups.get(b, []), "completion_pct")
+        }
+        if not means:
+            continue
+        best = max(means, key=lambda b: (means[b], b))
+        gap = gap_between(groups.get(a, []), groups[best], "completion_pct")
+        out.append(
+            f"  {x} = {p}: {best} ({means[best]:.2f} %); DTPPO - {best}: "
+            + (gap.text() if gap is not None else "n/a")
+        )
+    return out
+
+
+def _paper_only(
+    groups_at: Mapping[int | float, Mapping[str, Sequence[ResultRow]]],
+    points: Sequence[int | float],
+    a: str,
+    baselines: Sequence[str],
+    margin: float,
+) -> str:
+    """The count the paper's comparison would give (its baselines only), for the record."""
+    ok = total = 0
+    for p in points:
+        for b in baselines:
+            gap = gap_between(groups_at[p].get(a, []), groups_at[p].get(b, []), "completion_pct")
+            if gap is not None and gap.has_ci:
+                total += 1
+                ok += gap.low > margin
+    return (
+        f"against the paper's baselines only ({', '.join(baselines)}), as the paper compares: "
+        f"non-inferior in {ok} of {total}"
     )
 
 

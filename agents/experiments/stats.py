@@ -28,6 +28,7 @@ __all__ = [
     "by_allocator",
     "finite",
     "gap_between",
+    "hierarchical_gap",
     "of_experiment",
     "per_seed",
     "seed_count",
@@ -94,17 +95,19 @@ class Gap:
     mean: float
     half: float
     n: int
-    method: str  # "paired by seed" or "Welch"
+    method: str  # "paired by seed", "Welch" or "hierarchical bootstrap ..."
+    #: an asymmetric interval (a bootstrap's percentiles); ``half`` is then half its width
+    bounds: tuple[float, float] | None = None
 
     @property
     def low(self) -> float:
         """Lower end of the 95% CI."""
-        return self.mean - self.half
+        return self.bounds[0] if self.bounds is not None else self.mean - self.half
 
     @property
     def high(self) -> float:
         """Upper end of the 95% CI."""
-        return self.mean + self.half
+        return self.bounds[1] if self.bounds is not None else self.mean + self.half
 
     @property
     def has_ci(self) -> bool:
@@ -145,3 +148,57 @@ def gap_between(
         mean, half = mean_ci([a[s] - b[s] for s in common])
         return Gap(mean, half, len(common), "paired by seed")
     return _welch(list(a.values()), list(b.values()))
+
+
+def _by_train_seed(rows: Sequence[ResultRow], metric: str) -> dict[int | None, dict[int, float]]:
+    out: dict[int | None, dict[int, float]] = {}
+    for r in rows:
+        v = r.value(metric)
+        if math.isfinite(v):
+            out.setdefault(r.train_seed, {})[r.seed] = v
+    return out
+
+
+def hierarchical_gap(
+    a_rows: Sequence[ResultRow],
+    b_rows: Sequence[ResultRow],
+    metric: str,
+    *,
+    reps: int = 10_000,
+    seed: int = 0,
+) -> Gap | None:
+    """``mean(a) - mean(b)`` with a 95% interval that carries the spread of the *training*
+    seeds as well as the evaluation seeds' (issue 24): a two-level bootstrap that resamples
+    the training seeds (with replacement) and, independently, the evaluation seeds (the design
+    is crossed: every network runs on the same evaluation seeds), and takes the 2.5 and 97.5
+    percentiles of the resampled mean gaps. When both sides were trained on the same training
+    seeds, a's k-th network is paired with b's k-th (the gap per training seed and evaluation
+    seed); a side with one network (or a rule) is the same on every draw of training seeds.
+    None unless some side has two or more training seeds and two or more evaluation seeds are
+    common (then :func:`gap_between` is the interval). Deterministic (``seed``)."""
+    ta, tb = _by_train_seed(a_rows, metric), _by_train_seed(b_rows, metric)
+    if not ta or not tb or (len(ta) < 2 and len(tb) < 2):
+        return None
+    evals = sorted(set.intersection(*(set(v) for v in (*ta.values(), *tb.values()))))
+    if len(evals) < 2:
+        return None
+    paired = len(ta) >= 2 and set(ta) == set(tb)
+    ka, kb = (
+        sorted(ta, key=lambda t: -1 if t is None else t),
+        sorted(tb, key=lambda t: -1 if t is None else t),
+    )
+    a = np.array([[ta[t][s] for s in evals] for t in ka])  # (training seeds, evaluation seeds)
+    b = np.array([[tb[t][s] for s in evals] for t in kb])
+    rng = np.random.default_rng(seed)
+    n = len(evals)
+    cols = rng.integers(0, n, size=(reps, n))
+    ia = rng.integers(0, len(ka), size=(reps, len(ka)))
+    ib = ia if paired else rng.integers(0, len(kb), size=(reps, len(kb)))
+    # mean over the drawn networks of each drawn evaluation seed, then over the seeds
+    a_mean = a[ia[:, :, None], cols[:, None, :]].mean(axis=(1, 2))
+    b_mean = b[ib[:, :, None], cols[:, None, :]].mean(axis=(1, 2))
+    draws = a_mean - b_mean
+    low, high = (float(v) for v in np.percentile(draws, [2.5, 97.5]))
+    mean = float(a.mean() - b.mean())
+    method = f"hierarchical bootstrap over {max(len(ka), len(kb))} training x {n} evaluation seeds"
+    return Gap(mean, (high - low) / 2, n, method, bounds=(low, high))
