@@ -97,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/generalisation")
     p.add_argument("--report", default="docs/results/default_allocator.md")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--conditions", default=None, help="run only these condition labels")
     args = p.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
@@ -113,7 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     jobs = plan(CONDITIONS, allocators, {}, seeds, None)
     cache = Cache(Path(args.out) / "cache", ("metrics",))
     if not args.report_only:
-        computed, cached = run(jobs, cache, args.workers)
+        wanted = None if args.conditions is None else set(args.conditions.split(","))
+        if wanted is not None and not wanted <= {c.label for c in CONDITIONS}:
+            print(f"error: --conditions: unknown in '{args.conditions}'", file=sys.stderr)
+            return 2
+        chosen = [j for j in jobs if wanted is None or j.condition.label in wanted]
+        computed, cached = run(chosen, cache, args.workers)
         print(f"jobs: {len(jobs)} planned, {computed} computed, {cached} from the cache")
     command = "python benchmarks/default_allocator.py" + (
         f" --seeds {args.seeds}" if args.seeds != "94001-94005" else ""

@@ -9,7 +9,7 @@ The conditions of issue 24's acceptance (:data:`CONDITIONS`): gas_station_heavy 
 pathfinding_heavy at T = 100, 300, 600 and 1440 slots; fleets of M = 2, 4, 8, 12 and 16 robots on
 gas_station_heavy with the rate scaled with M (chi = 0.45 M per minute, the heavy regime's 1.8
 at M = 4, so the load stays overloaded); three stations no allocator was trained on
-(``heldout_yard``, ``heldout_city``, ``heldout_warehouse``, the heavy settings of
+(``heldout_yard``, ``heldout_city``, ``heldout_rooms``, the heavy settings of
 pathfinding_heavy; desim/data/scenarios). The evaluation seeds (default 94001-94010) are held
 out: no training or tuning run used them.
 
@@ -111,7 +111,7 @@ def _conditions() -> tuple[Condition, ...]:
                 rate=round(0.45 * m, 6),
             )
         )
-    for name in ("heldout_yard", "heldout_city", "heldout_warehouse"):
+    for name in ("heldout_yard", "heldout_city", "heldout_rooms"):
         out.append(Condition("station", f"{name} T=300", name, horizon_slots=300))
     return tuple(out)
 
@@ -399,6 +399,7 @@ def render(
     def comp(cond: Condition, col: str) -> dict[int, float]:
         return _metric(recs.get((cond.label, col), {}), "completion_pct")
 
+    failures: list[str] = []
     for cond in conditions:
         cells = []
         for col in columns:
@@ -406,7 +407,9 @@ def render(
             fail = _failure(r)
             vals = comp(cond, col)
             if fail:
-                cells.append(f"fails: {fail[:60]}")
+                if fail not in failures:
+                    failures.append(fail)
+                cells.append(f"fails ({failures.index(fail) + 1})")
             elif not vals:
                 cells.append("—")
             else:
@@ -416,6 +419,9 @@ def render(
                 )
         lines.append(f"| {cond.label} | " + " | ".join(cells) + " |")
 
+    if failures:
+        lines.append("")
+        lines += [f"({i}) {text}" for i, text in enumerate(failures, 1)]
     others = [c for c in columns if c != "nearest"]
     lines += [
         "",

@@ -20,7 +20,7 @@ def test_the_conditions_are_the_issues_acceptance():
     # the rate scales with the fleet: the heavy regime's load per robot at every size
     assert all(rate == pytest.approx(1.8 * m / 4) for m, rate in fleets.items())
     stations = [c.resolve() for c in CONDITIONS if c.group == "station"]
-    assert {s.name for s in stations} == {"heldout_yard", "heldout_city", "heldout_warehouse"}
+    assert {s.name for s in stations} == {"heldout_yard", "heldout_city", "heldout_rooms"}
     assert len({s.station.map for s in stations}) == 3
 
 
