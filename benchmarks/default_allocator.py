@@ -105,9 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     allocators = [a.strip() for a in args.allocators.split(",") if a.strip()]
-    if "nearest" not in allocators:
-        print("error: --allocators: must include nearest (the reference)", file=sys.stderr)
-        return 2
+    if "nearest" not in allocators:  # the reference of every difference (cheap, cached)
+        allocators.insert(0, "nearest")
     if args.workers < 1:
         print(f"error: --workers: {args.workers}: need at least one", file=sys.stderr)
         return 2
