@@ -19,6 +19,7 @@ __all__ = [
     "LookaheadParams",
     "LyapunovParams",
     "MatchingParams",
+    "OracleParams",
     "RoutingParams",
     "SwarmParams",
 ]
@@ -189,4 +190,29 @@ class LookaheadParams:
         _at_least("samples", self.samples, 0)
         if self.horizon_s <= 0:
             raise ValueError(f"horizon_s: {self.horizon_s} must be positive")
+        _fraction("charge_below_frac", self.charge_below_frac, optional=True)
+
+
+@dataclass(frozen=True)
+class OracleParams:
+    """The clairvoyant reference (``oracle``, not an online method): each base's top ``k``
+    actions scored by a ``horizon_s`` rollout of the bases in forks of the true plant.
+    ``bases``: allocator names, comma-separated; ``tau_s``: completions discounted by
+    ``exp(-dt / tau_s)`` (None: counted as 1)."""
+
+    bases: str = "nearest"
+    k: int = 2
+    horizon_s: float = 10800.0
+    tau_s: float | None = None
+    work_conserving: bool = True
+    charge_below_frac: float | None = CHARGE_BELOW_FRAC
+
+    def __post_init__(self) -> None:
+        if not [b for b in self.bases.split(",") if b.strip()]:
+            raise ValueError("bases: need at least one base allocator")
+        _at_least("k", self.k, 1)
+        if not self.horizon_s > 0:
+            raise ValueError(f"horizon_s: {self.horizon_s} must be positive")
+        if self.tau_s is not None and not self.tau_s > 0:
+            raise ValueError(f"tau_s: {self.tau_s} must be positive (or None: no discount)")
         _fraction("charge_below_frac", self.charge_below_frac, optional=True)

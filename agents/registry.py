@@ -20,6 +20,7 @@ from agents.params import (
     LookaheadParams,
     LyapunovParams,
     MatchingParams,
+    OracleParams,
     RoutingParams,
     SwarmParams,
 )
@@ -88,6 +89,13 @@ ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
         "futures",
         "agents.lookahead:LookaheadPolicy",
         LookaheadParams(base="dtppo"),
+    ),
+    (
+        "oracle",
+        "clairvoyant reference (not online): nearest's top 2 actions scored by 3-hour rollouts "
+        "of nearest in forks of the true plant (its real future)",
+        "agents.oracle:OraclePolicy",
+        OracleParams(),
     ),
 )
 
