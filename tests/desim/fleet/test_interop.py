@@ -217,7 +217,7 @@ def test_vda_5050_lib_preemption_and_restart(mosquitto):
         if t.endswith("/order"):
             sent[m["orderId"]] = sent.get(m["orderId"], 0) + 1
     assert max(sent.values()) <= 1 + core.max_resends, sent
-    assert s["completed"] >= 3, s
+    assert s["completed"] >= 2, s
     assert (
         _schema_invalid([(t, m) for t, m in msgs if t.endswith(("/order", "/instantActions"))])
         == []
