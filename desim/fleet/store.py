@@ -358,6 +358,9 @@ def restore(core: MasterCore, data: dict[str, Any]) -> None:
         core.next_task_id = int(st["next_task_id"])
         core._order_seq = int(st["order_seq"])
         core.counts.update(st["counts"])
+        # the other counters may be up to one full commit stale after a crash; the tasks
+        # generated are the ids given out, committed with the tasks themselves
+        core.counts["generated"] = core.next_task_id
         core.rejected.update(st["rejected"])
         core.ignored.update(st["ignored"])
         core._headers._next.update(st["headers"])

@@ -21,6 +21,7 @@ from desim.fleet.bus import BrokerAddress, EmulatorNode
 from desim.fleet.common import SimClock
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.messages import iso_timestamp, parse_timestamp
+from desim.policy import make_policy
 from desim.scenario import load_scenario, with_run_options
 from desim.station import build_station
 from tests.desim.fleet.conftest import Recorder
@@ -247,3 +248,29 @@ def test_without_horizon_it_runs_until_sigterm_then_commits_and_prints_its_summa
         now = json.loads(db.execute("SELECT data FROM state WHERE key = 'now'").fetchone()[0])
     assert now == pytest.approx(s["t_s"], abs=1e-3)
     assert parse_timestamp(epoch)  # the same epoch resumes
+
+
+def test_a_restore_after_commits_that_were_not_full_accounts_for_every_task(tmp_path):
+    """Counters are written only by a full commit; the tasks and the id counter by every one.
+    A crash after commits that were not full must still account for every task: the count of
+    tasks generated is the ids given out (it was a stale counter, and the summary then said
+    the tasks were not accounted for)."""
+    from desim.fleet.common import agv_serials
+    from desim.fleet.loopback import Loopback
+    from desim.fleet.master import MasterCore
+    from desim.fleet.store import MasterStore, identity_of, restore
+
+    sc = with_run_options(load_scenario("gas_station"), horizon_slots=30)
+    loop = Loopback(sc, "greedy", 3)
+    store = MasterStore(tmp_path / "m.sqlite", identity_of(sc, 3, "greedy", agv_serials(4)))
+    loop.step(30.0)
+    store.commit(loop.master, full=True)
+    for _ in range(40):  # tasks arrive and are served; only the small commits are written
+        loop.step(30.0)
+        store.commit(loop.master, full=False)
+    assert loop.master.next_task_id > 0
+    fresh = MasterCore(sc, make_policy("greedy", sc), 3, loop.clock, station=build_station(sc))
+    restore(fresh, store.load())
+    store.close()
+    s = fresh.summary()
+    assert s["generated"] == loop.master.next_task_id and s["accounted"], s
