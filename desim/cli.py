@@ -1,8 +1,9 @@
 """``python -m desim.scenario``: run a scenario with an allocator and print its metrics.
 
 With no argument it runs the built-in ``gas_station`` scenario with its default allocator
-(the scenario's ``policy`` field; the shipped scenarios name the best measured one). Bad input (unknown scenario, field or policy, out-of-range value, unreadable map,
-unreachable point) prints one line ``error: ...`` naming the field or file and exits 2.
+(the scenario's ``policy`` field; the shipped scenarios name the best measured one,
+``nearest``, docs/results/default_allocator.md). Bad input (unknown scenario, field or
+policy, out-of-range value, unreadable map, unreachable point) prints one line ``error: ...`` naming the field or file and exits 2.
 """
 
 from __future__ import annotations
@@ -171,7 +172,7 @@ def _hand_over_to_viewer(args: argparse.Namespace) -> int:
 
 def default_policy(scenario: Scenario) -> str:
     """The allocator a run uses when none is asked for: the scenario's own ``policy`` field
-    (the shipped scenarios name the best measured one, benchmarks/allocators.md)."""
+    (the shipped scenarios name the best measured one, docs/results/default_allocator.md)."""
     return scenario.policy
 
 

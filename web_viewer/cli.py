@@ -64,7 +64,11 @@ def _parser() -> argparse.ArgumentParser:
         scenario_help=f"built-in name or TOML path (default: {DEFAULT_SCENARIO}; "
         "with --trace: the trace's)",
     )
-    p.add_argument("--policy", default=None, help="allocator name (default: best shipped)")
+    p.add_argument(
+        "--policy",
+        default=None,
+        help="allocator name (default: the scenario's own, nearest on the shipped ones)",
+    )
     add_policy_set_option(p)
     p.add_argument("--seed", type=int, default=None, help="run seed (default: the scenario's)")
     p.add_argument("--speed", type=float, default=60.0, help="simulated seconds per wall second")
