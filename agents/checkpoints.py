@@ -236,7 +236,7 @@ def _expected_shapes(data: dict[str, Any]) -> dict[str, dict[str, tuple[int, ...
         }
     with torch.device("meta"):
         if data.get("net") == "slot":
-            scorer = SlotScorer(ObsLayout(*data["layout"]), hidden)
+            scorer: torch.nn.Module = SlotScorer(ObsLayout(*data["layout"]), hidden)
         else:
             scorer = mlp(obs, n, hidden)
         critic = mlp(obs, 1, hidden)

@@ -187,6 +187,7 @@ def train(args: Args) -> TrainResult:
     seeds = [args.seed * 1000 + i for i in range(args.num_envs)]
     obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
     episodes: list[dict] = []
+    assert args.out is not None  # resolved above
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.csv"
@@ -201,9 +202,9 @@ def train(args: Args) -> TrainResult:
         for i, env in enumerate(envs):
             valid = np.flatnonzero(masks[i])
             action = int(rng.choice(valid)) if rng.random() < eps else int(greedy[i])
-            before = env.sim.now
+            before = env.now
             next_obs, reward, _, truncated, info = env.step(action)
-            discount = args.gamma ** ((env.sim.now - before) / slot_s)
+            discount = args.gamma ** ((env.now - before) / slot_s)
             rewards.append(float(reward))
             buffer.add(
                 obs[i], action, reward, discount, float(truncated), next_obs, info["action_mask"]

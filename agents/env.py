@@ -197,7 +197,7 @@ class StationEnv(gym.Env):
         self.charge_below_frac = charge_below_frac
         self.station = station if station is not None else build_station(sc)
         n = sc.tasks.candidates + 2
-        self.action_space = gym.spaces.Discrete(n)
+        self.action_space: gym.spaces.Discrete = gym.spaces.Discrete(n)
         if obs == "set":
             self.set_layout: SetLayout | None = SetLayout(max_robots, sc.tasks.candidates)
             self._set_observer = SetObserver(self.set_layout)
@@ -257,7 +257,7 @@ class StationEnv(gym.Env):
         if self.sim is None:
             raise RuntimeError("step() before reset()")
         if self.decision is None:  # reset landed on a plant with no decision left
-            info = {
+            info: dict[str, Any] = {
                 "metrics": self.metrics().as_row(),
                 "action_mask": self._dead_mask(),
                 "masked_action": False,
@@ -276,7 +276,7 @@ class StationEnv(gym.Env):
         terms = reward_terms(before, after, self.scenario.lyapunov)
         reward = terms.reward_lyapunov if self.reward_kind == "lyapunov" else terms.reward_cost
         truncated = self.decision is None
-        info: dict[str, Any] = {"reward_terms": terms.as_info(), "masked_action": masked}
+        info = {"reward_terms": terms.as_info(), "masked_action": masked}
         if truncated:
             info["metrics"] = self.metrics().as_row()
             info["action_mask"] = self._dead_mask()
@@ -329,7 +329,15 @@ class StationEnv(gym.Env):
         )
         return env
 
+    @property
+    def now(self) -> float:
+        """The running plant's clock (s)."""
+        if self.sim is None:
+            raise RuntimeError("no running plant: call reset() first")
+        return self.sim.now
+
     def snapshot(self) -> Snapshot:
+        """The running plant's state (:meth:`desim.sim.Simulation.snapshot`)."""
         if self.sim is None:
             raise RuntimeError("no running plant: call reset() first")
         return self.sim.snapshot()

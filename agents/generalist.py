@@ -47,7 +47,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -65,6 +65,9 @@ from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
 from desim.station import StationMap, build_station
 from desim.trace import Recorder
+
+if TYPE_CHECKING:
+    from agents.assignment import StationTables
 
 __all__ = [
     "FAMILIES",
@@ -142,7 +145,7 @@ def _yard_map(seed: int) -> FsPath:
         return path
     sys.path.insert(0, str(REPO / "tools"))
     try:
-        from make_scale import Yard, draw_yard  # type: ignore[import-not-found]
+        from make_scale import Yard, draw_yard
     finally:
         sys.path.pop(0)
     from planning import OccupancyGrid, largest_component
@@ -261,7 +264,7 @@ class ClusterTeacher:
 
     def __init__(self, scenario: Scenario | None = None, beta: float = 0.3):
         self.beta = beta
-        self._tables = None
+        self._tables: StationTables | None = None
 
     def reset(self, seed: int) -> None:
         pass
@@ -333,15 +336,13 @@ def collect_episode(
     while decision is not None:
         mask = effective_mask(decision, args.work_conserving, args.charge_below_frac)
         student_acts = student is not None and (decision.t < warm_s or coin.random() >= beta)
-        obs = None
-        if student_acts or decision.t >= warm_s:
-            obs = observer(decision, mask)
         if decision.t < warm_s:
             if student_acts:
-                action = _student_action(student, obs, mask)
+                action = _student_action(student, observer(decision, mask), mask)
             else:
                 action = int(warm_policy.act(decision))
         else:
+            obs = observer(decision, mask)
             label = int(teacher.act(decision))
             action = label
             if student_acts:

@@ -149,6 +149,7 @@ def collect_episode(
     skipped = agreed = 0
     truncated = env.decision is None
     while not truncated:
+        assert env.decision is not None  # a running episode has a pending decision
         mask = info["action_mask"]
         label = int(teacher.act(env.decision))
         action = label

@@ -67,7 +67,7 @@ def shipped_checkpoint(algo: str, scenario: str) -> FsPath:
     generalist (``<algo>-general.pt``) if there is one, else gas_station's; the generalist
     first where :data:`GENERAL_PREFERRED` says it measured better."""
     folder = _folder()
-    order = (scenario, GENERAL, "gas_station")
+    order: tuple[str, ...] = (scenario, GENERAL, "gas_station")
     if scenario in GENERAL_PREFERRED.get(algo, ()):
         order = (GENERAL, scenario)
     for name in order:

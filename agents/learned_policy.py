@@ -48,7 +48,7 @@ def _scorer_from(data: dict, key: str, path: FsPath, layout: SetLayout | None = 
     return net
 
 
-def _traced(net: nn.Module):
+def _traced(net: SetScorer):
     """``net`` traced and frozen for one observation at a time (same outputs; a test checks
     it on real observations)."""
     import warnings

@@ -64,9 +64,10 @@ class SlotScorer(nn.Module):
     ):
         super().__init__()
         self.layout = layout
-        self.context = nn.Sequential(nn.Linear(layout.robot + layout.system, hidden), nn.Tanh())
-        nn.init.orthogonal_(self.context[0].weight, np.sqrt(2))
-        nn.init.zeros_(self.context[0].bias)
+        first = nn.Linear(layout.robot + layout.system, hidden)
+        self.context = nn.Sequential(first, nn.Tanh())
+        nn.init.orthogonal_(first.weight, np.sqrt(2))
+        nn.init.zeros_(first.bias)
         self.slot = mlp(layout.per_slot + hidden, 1, hidden, out_gain)
         self.fixed = nn.Linear(hidden, 2)
         nn.init.orthogonal_(self.fixed.weight, out_gain)

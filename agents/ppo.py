@@ -44,7 +44,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import torch
@@ -65,7 +65,15 @@ if TYPE_CHECKING:
 
 __all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
 
-ALGOS = {
+
+class Variant(TypedDict):
+    """A PPO variant: its reward and whether it trains on the twin."""
+
+    reward: str
+    twin: bool
+
+
+ALGOS: dict[str, Variant] = {
     "dtppo": {"reward": "lyapunov", "twin": True},
     "dtppo-noly": {"reward": "cost", "twin": True},
     "drl": {"reward": "cost", "twin": False},
@@ -331,6 +339,8 @@ class Rollout:
     returns: np.ndarray | None = None
 
     def flat(self) -> dict[str, np.ndarray]:
+        if self.advantages is None or self.returns is None:
+            raise RuntimeError("flat() before the advantages and returns are computed")
         n = self.obs.shape[0] * self.obs.shape[1]
         return {
             "obs": self.obs.reshape(n, -1),
@@ -433,6 +443,7 @@ class Collector:
                 self.done[i] = float(st.truncated)
                 self.obs[i] = st.obs
                 if st.truncated:
+                    assert st.metrics is not None  # an ended episode carries its metrics
                     self.episodes.append(st.metrics)
                     ended.append(i)
                     final_obs.append(st.obs)
@@ -676,6 +687,7 @@ def _train(
         torch.optim.Adam(model.actor.parameters(), lr=args.lr_actor, eps=1e-5, foreach=True),
         torch.optim.Adam(model.critic.parameters(), lr=args.lr_critic, eps=1e-5, foreach=True),
     )
+    assert args.out is not None  # train() resolved it
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
     global_step, start_iter = 0, 0

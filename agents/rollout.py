@@ -223,7 +223,9 @@ class EnvGroup:
                 streams.append(EnvStream(env, seeds[kind][i], sampler, source))
             self.streams[kind] = streams
 
-    def collect(self, kind: str, steps: int, weights: Any) -> list[EnvRollout]:
+    def collect(
+        self, kind: str, steps: int, weights: ActorCritic | dict[str, torch.Tensor]
+    ) -> list[EnvRollout]:
         """``steps`` decisions of each env of ``kind`` with ``weights`` (the first time the
         actor-critic itself, then its state dict)."""
         if isinstance(weights, torch.nn.Module):
@@ -299,7 +301,7 @@ class RolloutPool:
         ctx = mp.get_context(start_method or _start_method())
         for members in self._members:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(
+            proc = ctx.Process(  # type: ignore[attr-defined]  # typeshed's BaseContext lacks Process
                 target=_worker,
                 args=(child, (specs, seeds, members, args.seed, settings)),
                 daemon=True,

@@ -86,13 +86,11 @@ class SetScorer(nn.Module):
             nn.Tanh(),
             _init(nn.Linear(d_model, 1), 0.01),
         )
-        self.fixed = nn.Sequential(
-            _init(nn.Linear(2 * d_model, d_model), np.sqrt(2)),
-            nn.Tanh(),
-            _init(nn.Linear(d_model, 2), 0.01),
-        )
+        fixed_in = _init(nn.Linear(2 * d_model, d_model), np.sqrt(2))
+        fixed_out = _init(nn.Linear(d_model, 2), 0.01)
+        self.fixed = nn.Sequential(fixed_in, nn.Tanh(), fixed_out)
         with torch.no_grad():  # a prior: an untrained actor serves a task rather than idle
-            self.fixed[-1].bias.copy_(torch.tensor(fixed_bias))
+            fixed_out.bias.copy_(torch.tensor(fixed_bias))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         lay = self.layout

@@ -190,7 +190,8 @@ class ProcessEnvs(EnvBatch):
         for w in range(workers):
             parent, child = ctx.Pipe()
             mine = [s for i, s in enumerate(specs) if i % workers == w]
-            proc = ctx.Process(target=_worker, args=(child, mine), daemon=True)
+            # typeshed's BaseContext lacks Process (every concrete context has it)
+            proc = ctx.Process(target=_worker, args=(child, mine), daemon=True)  # type: ignore[attr-defined]
             proc.start()
             child.close()
             self._conns.append(parent)
@@ -230,7 +231,7 @@ class ProcessEnvs(EnvBatch):
             for i, st in zip(members, self._conns[w].recv(), strict=True):
                 out[i] = st
                 self._masks[i] = st.mask
-        return out  # type: ignore[return-value]
+        return out
 
     def masks(self):
         return self._masks.copy()

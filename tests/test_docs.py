@@ -48,7 +48,7 @@ def test_ci_lints_and_type_checks_before_the_tests():
     tests = next(i for i, line in enumerate(lines) if "python -m pytest" in line)
     assert where == sorted(where) and where[-1] < tests
     pyproject = (ROOT / "pyproject.toml").read_text()
-    assert 'files = ["planning", "desim"]' in pyproject
+    assert 'files = ["planning", "desim", "agents", "web_viewer"]' in pyproject
     assert '"mypy==' in pyproject
 
 

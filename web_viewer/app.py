@@ -17,6 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import viser
 
@@ -32,7 +33,7 @@ from .console import (
     twin_markdown,
 )
 from .frames import Frame, nearest_point, ray_to_ground
-from .layout import build_layout
+from .layout import StationLayout, build_layout
 from .live import LiveRunner
 from .panel import Panel
 from .scene import SceneView
@@ -42,6 +43,17 @@ __all__ = ["DEFAULT_SAVE_DIR", "LiveViewer", "PortInUse", "ReplayViewer", "check
 
 #: Where "save trace" writes, under the working directory.
 DEFAULT_SAVE_DIR = Path("runs") / "live"
+
+T = TypeVar("T")
+
+
+def _no_wait(call: Callable[[T], object]) -> Callable[[T], None]:
+    """``call`` with its result (a future the runner completes later) dropped."""
+
+    def dropped(value: T) -> None:
+        call(value)
+
+    return dropped
 
 
 class PortInUse(OSError):
@@ -75,6 +87,8 @@ def _start_server(host: str, port: int, token: str | None = None) -> viser.Viser
 
 class _Viewer:
     server: viser.ViserServer
+    layout: StationLayout
+    scene: SceneView
     token: str | None = None
 
     @property
@@ -150,9 +164,9 @@ class LiveViewer(_Viewer):
             ghost_threshold_m=runner.ghost_threshold_m,
         )
         self.scene.build()
-        self.panel.on_speed = lambda x: runner.set_speed(x)
-        self.panel.on_paused = lambda p: runner.set_paused(p)
-        self.panel.on_threshold = lambda m: runner.set_ghost_threshold(m)
+        self.panel.on_speed = _no_wait(runner.set_speed)  # the panel does not wait for them
+        self.panel.on_paused = _no_wait(runner.set_paused)
+        self.panel.on_threshold = _no_wait(runner.set_ghost_threshold)
         self.panel.on_policy = self._switch_policy
         self.panel.on_alarm = self._raise_alarm
         self.panel.on_ack = self._acknowledge

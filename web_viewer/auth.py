@@ -67,7 +67,7 @@ def _guard(token: str, inner: Callable | None) -> Callable:
             return connection.respond(
                 HTTPStatus.FORBIDDEN, "gastwin: open the URL with the token printed at start\n"
             )
-        response = inner(connection, request) if inner is not None else None
+        response: Any = inner(connection, request) if inner is not None else None
         if hasattr(response, "__await__"):
             response = await response
         if response is not None and in_query:

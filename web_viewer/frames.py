@@ -298,7 +298,8 @@ def robot_frames(
     out = []
     for r in sim.robots:
         x, y = sim.position_now(r)
-        heading, rest = None, ()
+        heading: float | None = None
+        rest: tuple[tuple[float, float], ...] = ()
         if r.status in _MOVING and r.path is not None:
             s = sim.leg_progress_m(r)
             path = paths.simplified(r.id, r.path) if paths is not None else r.path.simplified()

@@ -10,6 +10,7 @@ frames and forwards clicks. Every text it shows comes from :mod:`web_viewer.cons
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 
@@ -137,7 +138,10 @@ class Panel:
             self.legend = gui.add_html(legend_html(levels))
             for name, label in LAYERS.items():
                 box = gui.add_checkbox(label, initial_value=self.scene.layers[name])
-                box.on_update(lambda _e, n=name, b=box: self.scene.set_layer(n, bool(b.value)))
+                box.on_update(functools.partial(self._toggle_layer, name, box))
+
+    def _toggle_layer(self, name: str, box: viser.GuiCheckboxHandle, _event: object) -> None:
+        self.scene.set_layer(name, bool(box.value))
 
     def _sort_by(self, how: str) -> None:
         if how in TASK_SORTS:
@@ -213,7 +217,7 @@ class Panel:
 
     def pick_point(self, point: int) -> None:
         """Select ``point`` in the dropdown (a click on the map)."""
-        self.point.value = self.scene.layout.point_labels[point]
+        self.point.value = self.scene.layout.point_labels[point]  # type: ignore[misc]  # viser: setter apart from getter
         self.scene.select_point(point)
 
     def note_alarm(self, text: str) -> None:
@@ -241,8 +245,11 @@ class Panel:
                 button = self.server.gui.add_button(
                     f"Acknowledge t{task} ({where})", icon=viser.Icon.CHECK, color="orange"
                 )
-            button.on_click(lambda _e, k=task: self.on_ack(k))
+            button.on_click(functools.partial(self._acknowledge, task))
             self._ack_buttons[task] = button
+
+    def _acknowledge(self, task: int, _event: object) -> None:
+        self.on_ack(task)
 
     # ------------------------------------------------------------------ replay controls
     def _build_time_slider(self, span: tuple[float, float]) -> None:
@@ -284,10 +291,10 @@ class Panel:
     def show_time(self, t: float) -> None:
         """Move the replay slider and its h:mm:ss box to ``t`` (whole seconds) without
         seeking."""
-        self.time.value = float(round(t))
+        self.time.value = float(round(t))  # type: ignore[misc]  # viser: setter apart from getter
         text = format_clock(t)
         if self.goto.value != text:
-            self.goto.value = text
+            self.goto.value = text  # type: ignore[misc]  # viser: setter apart from getter
 
     def _toggle_pause(self) -> None:
         self._show_paused(not self.paused)
@@ -352,7 +359,7 @@ class Panel:
         else:  # the plant's speed set elsewhere (another browser, the code): the slider follows
             requested = float(requested)
             if abs(float(self.speed.value) - requested) > 0.5 and requested <= self.speed.max:
-                self.speed.value = requested
+                self.speed.value = requested  # type: ignore[misc]  # viser: setter apart from getter
         speed_text, self.behind = speed_line(requested, real_speed, state)
         if failed:
             state = f"stopped: {failed}"

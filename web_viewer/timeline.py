@@ -331,7 +331,8 @@ class TraceTimeline(TraceFold):
     def _robot_at(self, i: int, r: _RobotLog, t: float) -> RobotFrame:
         k = bisect.bisect_left(r.status_t, t) - 1
         status, task = r.status_v[k] if k >= 0 else (Status.IDLE, None)
-        heading, rest = None, ()
+        heading: float | None = None
+        rest: tuple[tuple[float, float], ...] = ()
         j = bisect.bisect_left(r.leg_t, t) - 1
         if j < 0:
             dock = self.station.docks[i % len(self.station.docks)]

@@ -684,7 +684,7 @@ def run_sweep(
     checkpoints: dict[tuple[Setting, str, int | None], tuple[str, str, str]] = {}
     if options.retrain:
         todo: dict[str, Payload] = {}
-        wanted: dict[tuple[Setting, str, int | None], str] = {}
+        wanted: dict[tuple[Setting, str, int], str] = {}  # trained entries only
         for entry in entries:
             if entry.train_seed is None:
                 continue
