@@ -77,7 +77,6 @@ class Args:
     hidden: int = option(64, "slot net: hidden width", low=1)
     max_grad_norm: float = option(10.0, "gradient-norm clip", low=0.0)
     out: str | None = shared("out")
-    device: str = shared("device")
     progress: bool = option(True, "a progress bar of the steps")
 
     def __post_init__(self) -> None:

@@ -55,7 +55,8 @@ import numpy as np
 from agents import ENV_ID
 from agents.lyapunov import reward_terms
 from agents.networks import ObsLayout
-from agents.set_obs import SetLayout, SetObserver
+from agents.params import CHARGE_BELOW_FRAC
+from agents.set_obs import MAX_ROBOTS, SetLayout, SetObserver
 from agents.variants import ScenarioRange
 from desim.decision import Decision
 from desim.metrics import MetricsFold, RunMetrics
@@ -167,9 +168,9 @@ class StationEnv(gym.Env):
         horizon_slots: int | None = None,
         station: StationMap | None = None,
         work_conserving: bool = True,
-        charge_below_frac: float | None = 0.8,
+        charge_below_frac: float | None = CHARGE_BELOW_FRAC,
         obs: str = "slot",
-        max_robots: int = 8,
+        max_robots: int = MAX_ROBOTS,
         randomise: ScenarioRange | None = None,
         render_mode: str | None = None,
     ):

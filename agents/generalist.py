@@ -56,6 +56,7 @@ from agents.checkpoints import save_checkpoint
 from agents.env import effective_mask
 from agents.imitation import fit
 from agents.options import UsageError, add_flags, check_fields, option, parse_into
+from agents.params import CHARGE_BELOW_FRAC
 from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
 from agents.set_obs import SetLayout, SetObserver
 from desim.errors import PolicyError, ScenarioError
@@ -120,7 +121,9 @@ class GeneralistArgs:
     pad_slots: int = option(24, "task rows of a training batch", low=1)
     work_conserving: bool = option(True, "the action rule (agents.env): no wait beside work")
     charge_below_frac: float = option(
-        0.8, "the action rule: no charge beside work at this battery fraction or more", low=0.0
+        CHARGE_BELOW_FRAC,
+        "the action rule: no charge beside work at this battery fraction or more",
+        low=0.0,
     )
     init: str = option("", "start from this generalist checkpoint's actor", metavar="CHECKPOINT")
     algo: str = option("dtppo", "recorded: the policy name the checkpoint is for")

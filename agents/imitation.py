@@ -40,7 +40,7 @@ from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import StationEnv
 from agents.options import UsageError, add_flags, check_fields, option, parse_into
 from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
-from agents.set_obs import SetLayout
+from agents.set_obs import MAX_ROBOTS, SetLayout
 from agents.variants import HEAVY_RANGE
 from desim.errors import PolicyError, ScenarioError
 from desim.policy import Policy, make_policy
@@ -71,7 +71,7 @@ class ImitationArgs:
     )
     randomise: bool = option(True, "per-episode variants (agents.variants.HEAVY_RANGE)")
     seed: int = option(1, "seed of the episodes and the fit", low=0)
-    max_robots: int = option(8, "set net: robot rows of the observation", low=1)
+    max_robots: int = option(MAX_ROBOTS, "set net: robot rows of the observation", low=1)
     d_model: int = option(32, "set net: token width", low=4, multiple_of=4)
     layers: int = option(2, "set net: encoder layers", low=1, high=16)
     hidden: int = option(64, "kept in the checkpoint for the PPO critic's record", low=1)

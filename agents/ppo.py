@@ -54,8 +54,9 @@ from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
 from agents.options import check_fields, option
+from agents.params import CHARGE_BELOW_FRAC
 from agents.set_net import SetCritic, SetScorer
-from agents.set_obs import SetLayout
+from agents.set_obs import MAX_ROBOTS, SetLayout
 from agents.variants import HEAVY_RANGE
 from agents.vec import EnvBatch, EnvSpec, make_batch
 from desim.scenario import Scenario, load_scenario, with_overrides, with_run_options
@@ -95,13 +96,12 @@ SHARED_FIELDS: dict[str, dict[str, Any]] = {
     },
     "work_conserving": {"default": True, "help": 'no "wait" while a task is valid (agents.env)'},
     "charge_below_frac": {
-        "default": 0.8,
+        "default": CHARGE_BELOW_FRAC,
         "help": 'no "charge" at this battery fraction or more (none: no such rule)',
         "low": 0.0,
         "high": 1.0,
     },
     "out": {"help": "output folder", "none": "runs/<algo>-<scenario>-s<seed>", "metavar": "DIR"},
-    "device": {"default": "cpu", "help": "torch device recorded with the run (trains on the CPU)"},
 }
 
 
@@ -173,7 +173,7 @@ class Args:
         "slot", "network: slot (agents.networks) or set (agents.set_net)", choices=("slot", "set")
     )
     max_robots: int = option(
-        8, "set net: robot rows of the observation (most robots served)", low=1
+        MAX_ROBOTS, "set net: robot rows of the observation (most robots served)", low=1
     )
     d_model: int = option(32, "set net: token width", low=4, multiple_of=4)
     layers: int = option(2, "set net: encoder layers", low=1, high=16)
@@ -194,7 +194,6 @@ class Args:
         "phys", "the critic's data (drl: phys)", choices=("twin", "phys", "both")
     )
     out: str | None = shared("out")
-    device: str = shared("device")
     checkpoint_every: int = option(10, "iterations between checkpoints", low=1)
     resume: str | None = option(None, "checkpoint to resume from", metavar="CHECKPOINT")
     progress: bool = option(True, "a progress bar of the iterations")
@@ -565,7 +564,7 @@ def env_specs(args: Any, plant: str, reward: str, count: int) -> list[EnvSpec]:
         args.work_conserving,
         args.charge_below_frac,
         obs=getattr(args, "net", "slot"),
-        max_robots=getattr(args, "max_robots", 8),
+        max_robots=getattr(args, "max_robots", MAX_ROBOTS),
         randomise=HEAVY_RANGE if getattr(args, "randomise", False) and plant != "twin" else None,
     )
     return [spec] * count

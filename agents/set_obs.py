@@ -47,6 +47,10 @@ __all__ = [
 GLOBAL_FEATURES = 10
 ROBOT_FEATURES = 13
 TASK_FEATURES = 15
+#: robot rows of a set observation unless a run says otherwise: the most robots the set
+#: network serves (the default of every ``max_robots``)
+MAX_ROBOTS = 8
+
 _LEVELS = 3
 _TEN_MIN = 600.0
 

@@ -27,6 +27,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from agents.env import StationEnv
+from agents.params import CHARGE_BELOW_FRAC
+from agents.set_obs import MAX_ROBOTS
 from agents.variants import ScenarioRange
 from desim.scenario import Scenario
 from desim.snapshot import Snapshot
@@ -42,9 +44,9 @@ class EnvSpec:
     plant: str
     reward: str
     work_conserving: bool
-    charge_below_frac: float | None = 0.8
+    charge_below_frac: float | None = CHARGE_BELOW_FRAC
     obs: str = "slot"
-    max_robots: int = 8
+    max_robots: int = MAX_ROBOTS
     randomise: ScenarioRange | None = None
 
     def build(self, station=None) -> StationEnv:

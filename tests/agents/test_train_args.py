@@ -247,3 +247,25 @@ def test_the_checkpoint_script_still_parses(algo):
 def test_usage_error_is_a_value_error():
     with pytest.raises(UsageError, match="--seed: -1: must be at least 0"):
         parse_args(["--seed", "-1"])
+
+
+def test_device_is_no_option_and_checkpoints_that_record_it_still_load(tmp_path, capsys):
+    """--device was recorded but never used (training runs on the CPU): the flag is gone,
+    and a checkpoint whose recorded args carry it (every shipped one) still loads."""
+    import json
+
+    from agents.checkpoints import load_checkpoint
+    from agents.learned import shipped_checkpoint
+    from agents.learned_policy import LearnedPolicy
+    from desim.scenario import load_scenario
+
+    with pytest.raises(SystemExit) as stop:  # argparse: an unknown flag
+        main([*TINY, "--device", "cpu", "--out", str(tmp_path)])
+    assert stop.value.code == 2
+    assert "--device" in capsys.readouterr().err
+    assert not any(
+        f.name == "device" for cls in (ppo.Args, dqn.Args) for f in dataclasses.fields(cls)
+    )
+    path = shipped_checkpoint("ddqn", "gas_station")
+    assert json.loads(load_checkpoint(path)["args"])["device"] == "cpu"
+    LearnedPolicy(path, load_scenario("gas_station"))
