@@ -132,10 +132,12 @@ class FleetProblem:
 
     @property
     def n_tasks(self) -> int:
+        """Tasks in the problem."""
         return int(self.task_ids.size)
 
     @property
     def n_robots(self) -> int:
+        """Robots in the problem."""
         return int(self.free_s.size)
 
 
@@ -237,6 +239,7 @@ class PlanBatch:
 
     @property
     def size(self) -> int:
+        """Plans in the batch."""
         return int(self.cost.size)
 
 
@@ -256,6 +259,7 @@ class FleetEvaluator:
         self._age_cost = self._time_w * p.age_s
 
     def new_batch(self, size: int) -> PlanBatch:
+        """``size`` empty plans: every robot free where and when the problem starts it."""
         p = self.p
         m = p.n_robots
         return PlanBatch(

@@ -63,9 +63,11 @@ class AuctionPolicy:
         self._tables: StationTables | None = None
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         pass  # deterministic: ties break by robot id
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         self._tables = station_tables(decision.sim.station, self._tables)
         limit = self.max_tasks if self.max_tasks is not None else decision.n_slots
         problem = build_problem(decision, self._tables, limit)

@@ -142,6 +142,7 @@ class ReplayBuffer:
         self.next_masks = np.zeros((size, n_actions), bool)
 
     def add(self, obs, action, reward, discount, done, next_obs, next_mask) -> None:
+        """Store one transition, overwriting the oldest once the buffer is full."""
         j = self.i
         self.obs[j], self.actions[j], self.rewards[j] = obs, action, reward
         self.discounts[j], self.dones[j] = discount, done
@@ -150,6 +151,7 @@ class ReplayBuffer:
         self.n = min(self.n + 1, self.size)
 
     def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """``batch`` stored transitions drawn uniformly with ``rng``, as tensors."""
         idx = rng.integers(0, self.n, size=batch)
         return {
             "obs": torch.as_tensor(self.obs[idx]),

@@ -89,6 +89,7 @@ def observation_layout(scenario: Scenario) -> ObsLayout:
 
 
 def observation_size(scenario: Scenario) -> int:
+    """Length of the flat slot observation of ``scenario``."""
     return observation_layout(scenario).size
 
 
@@ -213,6 +214,7 @@ class StationEnv(gym.Env):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode (Gymnasium API): the first decision's observation and info."""
         super().reset(seed=seed)
         options = options or {}
         if seed is None:
@@ -255,6 +257,7 @@ class StationEnv(gym.Env):
         return self._obs(), {"action_mask": self.action_masks()}
 
     def step(self, action: int):
+        """Answer the pending decision with ``action`` and run to the next (Gymnasium API)."""
         if self.sim is None:
             raise RuntimeError("step() before reset()")
         if self.decision is None:  # reset landed on a plant with no decision left

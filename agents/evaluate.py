@@ -121,6 +121,7 @@ class PolicySpec:
     policy_params: tuple[tuple[str, Any], ...] = ()  # (name, value) changed from the defaults
 
     def build(self) -> tuple[Scenario, Policy]:
+        """The scenario and the allocator this spec names (a checkpoint or a registered name)."""
         scenario = Scenario.model_validate_json(self.scenario_json)
         if self.checkpoint is not None:
             from agents.learned import LearnedPolicy
@@ -178,6 +179,7 @@ def summary(runs: Sequence[RunMetrics]) -> dict[str, tuple[float, float]]:
 
 
 def build_parser() -> CommandParser:
+    """The command-line parser of this command."""
     p = CommandParser(prog="python -m agents.evaluate", description=__doc__.splitlines()[0])
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", metavar="FILE", help="a checkpoint file (PPO or DQN)")
@@ -202,6 +204,7 @@ def build_parser() -> CommandParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command on ``argv`` (default: the process's); the exit status."""
     args = build_parser().parse_args(argv)
     progress = not (args.no_progress or args.quiet or args.json) and sys.stderr.isatty()
     try:

@@ -270,9 +270,11 @@ class ClusterTeacher:
         self._tables: StationTables | None = None
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         pass
 
     def act(self, decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         from agents.assignment import station_tables
         from desim.policy import task_or_idle
 
@@ -495,6 +497,7 @@ def _append_csv(path: FsPath, row: dict[str, Any]) -> None:
 
 
 def parse_args(argv: Sequence[str]) -> GeneralistArgs:
+    """The run's arguments from ``argv`` (:class:`UsageError` on a bad flag)."""
     from desim.cli import CommandParser
 
     p = CommandParser(
@@ -507,6 +510,7 @@ def parse_args(argv: Sequence[str]) -> GeneralistArgs:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command on ``argv`` (default: the process's); the exit status."""
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
         result = train_generalist(args)

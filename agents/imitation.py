@@ -313,6 +313,7 @@ def parse_args(argv: Sequence[str]) -> ImitationArgs:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command on ``argv`` (default: the process's); the exit status."""
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
         result = train_imitation(args)

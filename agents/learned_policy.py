@@ -152,6 +152,7 @@ class LearnedPolicy:
         return lambda d, _mask: observe(d)
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         self._rng = stream(seed, "policy", 1)
 
     def action_scores(self, decision: Decision) -> np.ndarray:
@@ -164,6 +165,7 @@ class LearnedPolicy:
         return np.where(mask, out, -np.inf)
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         out = self.action_scores(decision)
         if self.deterministic:
             return int(np.argmax(out))

@@ -121,6 +121,7 @@ class LookaheadPolicy:
         self._base, self._rollout = made
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         self._seed = int(seed)
         for p in (self._base, self._rollout):
             if p is not None:
@@ -145,6 +146,7 @@ class LookaheadPolicy:
         return chosen
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         chosen = self.candidates(decision)
         if len(chosen) == 1:
             return chosen[0]

@@ -78,6 +78,7 @@ class LyapunovPolicy:
         self._seed = 0
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         self._seed = seed
 
     def _base_for(self, sim: Simulation | PlantView) -> Policy:
@@ -87,6 +88,7 @@ class LyapunovPolicy:
         return self._base
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         mask = decision.conserving_mask(self.charge_below_frac) if self.work_conserving else None
         valid = decision.valid_actions(mask)
         if len(valid) == 1:

@@ -54,6 +54,7 @@ class RewardTerms:
     reward_cost: float
 
     def as_info(self) -> dict[str, float]:
+        """The terms as a plain dict for the step's ``info``."""
         # the fields are floats, so a shallow dict is asdict's result; asdict's recursive
         # deep copy cost 48 us an env step (8 % of a training step in one process)
         return {name: getattr(self, name) for name in _TERM_NAMES}

@@ -52,9 +52,11 @@ class MatchingPolicy:
         self._tables: StationTables | None = None
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         pass  # deterministic
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         self._tables = station_tables(decision.sim.station, self._tables)
         limit = self.max_tasks if self.max_tasks is not None else 3 * decision.n_slots
         p = build_problem(decision, self._tables, limit)

@@ -106,6 +106,7 @@ class SwarmPolicy(_FleetSearch):
         )
 
     def search(self, problem: FleetProblem, evaluator: FleetEvaluator) -> np.ndarray:
+        """The task order particle swarm optimisation finds for ``problem``."""
         rng, n, s = self._rng, problem.n_tasks, self.particles
         x = rng.random((s, n))
         x[0] = np.linspace(0.0, 1.0, n)
@@ -195,6 +196,7 @@ class GeneticPolicy(_FleetSearch):
         return np.where(cost[a] <= cost[b], a, b)
 
     def search(self, problem: FleetProblem, evaluator: FleetEvaluator) -> np.ndarray:
+        """The task order the genetic algorithm finds for ``problem``."""
         rng, n, size = self._rng, problem.n_tasks, self.population
         pop = _random_perms(rng, size, n)
         cost, _ = evaluator.evaluate(pop)
@@ -268,6 +270,7 @@ class AntColonyPolicy(_FleetSearch):
         return perms, batch.cost
 
     def search(self, problem: FleetProblem, evaluator: FleetEvaluator) -> np.ndarray:
+        """The task order the ant colony finds for ``problem``."""
         n = problem.n_tasks
         best = np.arange(n, dtype=np.intp)
         best_cost = float(evaluator.evaluate(best[None, :])[0][0])

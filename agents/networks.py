@@ -29,9 +29,11 @@ class ObsLayout:
 
     @property
     def size(self) -> int:
+        """Length of the flat observation."""
         return self.robot + self.slots * self.per_slot + self.system
 
     def as_list(self) -> list[int]:
+        """The sizes as a list (how a checkpoint records them)."""
         return [self.robot, self.slots, self.per_slot, self.system]
 
 
@@ -75,6 +77,7 @@ class SlotScorer(nn.Module):
             self.fixed.bias.copy_(torch.tensor(fixed_bias))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Logits of every action for a batch of flat observations."""
         lay = self.layout
         batch = obs.shape[0]
         robot = obs[:, : lay.robot]

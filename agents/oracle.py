@@ -108,6 +108,7 @@ class OraclePolicy:
         self._bases = [make_policy(p, scenario) if isinstance(p, str) else p for p in self._specs]
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         self._seed = int(seed)
         for p in self._bases:
             p.reset(self._seed)
@@ -130,6 +131,7 @@ class OraclePolicy:
         return chosen
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         chosen = self.candidates(decision)
         if len(chosen) == 1:
             return chosen[0]

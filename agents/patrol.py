@@ -52,6 +52,7 @@ class PatrolPolicy:
         self._cursor: dict[int, int] = {}
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         self._cursor = {}
 
     def _tours(self, station: StationMap, robots: int) -> list[list[int]]:
@@ -62,6 +63,7 @@ class PatrolPolicy:
         return self._shares
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         sim = decision.sim
         tour = self._tours(sim.station, len(sim.robots))[decision.robot]
         alarms = [

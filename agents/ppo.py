@@ -277,9 +277,11 @@ class ActorCritic(nn.Module):
             self.critic = mlp(layout.size, 1, hidden, 1.0)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """The critic's value of each observation of the batch."""
         return self.critic(obs).squeeze(-1)
 
     def dist(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.distributions.Categorical:
+        """The actor's masked action distribution for each observation of the batch."""
         # validate_args off: the argument checks cost more than the network on small batches
         return torch.distributions.Categorical(
             logits=masked_logits(self.actor(obs), mask), validate_args=False
@@ -338,6 +340,7 @@ class Rollout:
     returns: np.ndarray | None = None
 
     def flat(self) -> dict[str, np.ndarray]:
+        """The rollout's arrays with the step and env axes flattened into one."""
         if self.advantages is None or self.returns is None:
             raise RuntimeError("flat() before the advantages and returns are computed")
         n = self.obs.shape[0] * self.obs.shape[1]
@@ -390,10 +393,12 @@ class Collector:
 
     @property
     def scenario(self) -> Scenario:
+        """The scenario the envs run."""
         return self.envs.scenario
 
     @property
     def n_actions(self) -> int:
+        """Actions of each decision."""
         return self.envs.n_actions
 
     def _reset(self, idx: list[int]) -> list[np.ndarray]:
@@ -412,6 +417,7 @@ class Collector:
     def collect(
         self, model: ActorCritic, steps: int, rng: torch.Generator
     ) -> tuple[Rollout, np.ndarray, np.ndarray]:
+        """``steps`` steps of every env with ``model``; the rollout, last values and dones."""
         n = self.envs.n
         shape = (steps, n)
         buf = Rollout(

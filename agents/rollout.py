@@ -105,6 +105,7 @@ class StreamSettings:
 
     @classmethod
     def of(cls, args: Args) -> StreamSettings:
+        """The settings of a training run's ``args``."""
         return cls(args.gamma, args.time_discount, args.bootstrap_truncation)
 
 
@@ -239,6 +240,7 @@ class EnvGroup:
         return [s.rollout(self.model, logits_of, steps, self.settings) for s in self.streams[kind]]
 
     def resync(self) -> None:
+        """Restart every twin env from its physical env's current state."""
         for twin in self.streams["twin"]:
             twin.resync()
 
@@ -354,6 +356,7 @@ class RolloutPool:
                 ) from None
 
     def collect(self, kind: str, model: ActorCritic, steps: int) -> list[EnvRollout]:
+        """``steps`` decisions of each env of ``kind`` with ``model``, over the workers."""
         if self._local is not None:
             return self._local.collect(kind, steps, model)
         weights: Any = model if not self._sent_model else model.state_dict()
@@ -366,6 +369,7 @@ class RolloutPool:
         return out  # type: ignore[return-value]
 
     def resync(self) -> None:
+        """Restart every twin env from its physical env's current state."""
         if self._local is not None:
             self._local.resync()
             return
@@ -373,6 +377,7 @@ class RolloutPool:
         self._receive_all()
 
     def close(self) -> None:
+        """Stop the workers (idempotent)."""
         if self._closed:
             return
         self._closed = True
@@ -403,6 +408,7 @@ class IndependentCollector:
         self.episodes: list[dict[str, Any]] = []
 
     def resync(self) -> None:
+        """Restart every twin env from its physical env's current state."""
         self.pool.resync()
 
     def collect(

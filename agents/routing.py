@@ -165,9 +165,11 @@ class RoutingPolicy:
         self._tables: StationTables | None = None
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         pass  # the solver is deterministic (see the module docstring)
 
     def act(self, decision: Decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         self._tables = station_tables(decision.sim.station, self._tables)
         problem = build_problem(decision, self._tables, self.task_factor * decision.n_slots)
         if problem.n_tasks == 0:

@@ -46,6 +46,7 @@ class SetEncoder(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoded tokens of a batch of set observations and which are present."""
         g, robots, tasks = self.layout.split(obs)
         tokens = torch.cat(
             [
@@ -93,6 +94,7 @@ class SetScorer(nn.Module):
             fixed_out.bias.copy_(torch.tensor(fixed_bias))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Logits of every action for a batch of set observations."""
         lay = self.layout
         h, _present = self.encode(obs)
         glob = h[:, 0]
@@ -121,6 +123,7 @@ class SetCritic(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The value of each set observation of the batch."""
         lay = self.layout
         h, present = self.encode(obs)
         w = present.float().unsqueeze(-1)

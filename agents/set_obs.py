@@ -67,9 +67,11 @@ class SetLayout:
 
     @property
     def size(self) -> int:
+        """Length of the flat set observation."""
         return self.glob + self.max_robots * self.robot + self.slots * self.task
 
     def as_list(self) -> list[int]:
+        """The sizes as a list (how a checkpoint records them)."""
         return [self.max_robots, self.slots, self.robot, self.task, self.glob]
 
     def split(self, obs):

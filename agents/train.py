@@ -127,6 +127,7 @@ def parse_args(argv: Sequence[str]) -> TrainArgs:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command on ``argv`` (default: the process's); the exit status."""
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
     except UsageError as err:

@@ -50,6 +50,7 @@ class EnvSpec:
     randomise: ScenarioRange | None = None
 
     def build(self, station=None) -> StationEnv:
+        """The env this spec describes (on ``station`` if given, else its own map)."""
         return StationEnv(
             self.scenario,
             plant=self.plant,
@@ -101,18 +102,23 @@ class EnvBatch:
     def reset(
         self, idx: list[int], seeds: list[int], snapshots: list[Snapshot] | None = None
     ) -> list[np.ndarray]:
+        """Reset the envs ``idx`` with ``seeds`` (or from ``snapshots``); their observations."""
         raise NotImplementedError
 
     def step(self, actions: np.ndarray) -> list[Step]:
+        """One step of every env with its action."""
         raise NotImplementedError
 
     def masks(self) -> np.ndarray:
+        """The valid actions of every env's pending decision."""
         raise NotImplementedError
 
     def snapshots(self, idx: list[int]) -> list[Snapshot]:
+        """The plant states of the envs ``idx``."""
         raise NotImplementedError
 
     def close(self) -> None:
+        """Release the envs (idempotent)."""
         pass
 
 
@@ -127,6 +133,7 @@ class LocalEnvs(EnvBatch):
         self.scenario = first.scenario
 
     def reset(self, idx, seeds, snapshots=None):
+        """Reset the envs ``idx`` with ``seeds`` (or from ``snapshots``); their observations."""
         return [obs for obs, _ in self.reset_with_masks(idx, seeds, snapshots)]
 
     def reset_with_masks(
@@ -137,12 +144,15 @@ class LocalEnvs(EnvBatch):
         return [_reset_one(self.envs[i], s, sn) for i, s, sn in zip(idx, seeds, snaps, strict=True)]
 
     def step(self, actions):
+        """One step of every env with its action."""
         return [_step_one(env, int(a)) for env, a in zip(self.envs, actions, strict=True)]
 
     def masks(self):
+        """The valid actions of every env's pending decision."""
         return np.stack([env.action_masks() for env in self.envs])
 
     def snapshots(self, idx):
+        """The plant states of the envs ``idx``."""
         return [self.envs[i].snapshot() for i in idx]
 
 
@@ -209,6 +219,7 @@ class ProcessEnvs(EnvBatch):
         return groups
 
     def reset(self, idx, seeds, snapshots=None):
+        """Reset the envs ``idx`` with ``seeds`` (or from ``snapshots``); their observations."""
         snaps = snapshots if snapshots is not None else [None] * len(idx)
         seed_of = dict(zip(idx, seeds, strict=True))
         snap_of = dict(zip(idx, snaps, strict=True))
@@ -225,6 +236,7 @@ class ProcessEnvs(EnvBatch):
         return [obs[i] for i in idx]
 
     def step(self, actions):
+        """One step of every env with its action, each worker stepping its own."""
         groups = self._by_worker(list(range(self.n)))
         for w, members in groups.items():
             self._conns[w].send(("step", [int(actions[i]) for i in members]))
@@ -236,9 +248,11 @@ class ProcessEnvs(EnvBatch):
         return out
 
     def masks(self):
+        """The valid actions of every env's pending decision."""
         return self._masks.copy()
 
     def snapshots(self, idx):
+        """The plant states of the envs ``idx``."""
         groups = self._by_worker(idx)
         for w, members in groups.items():
             self._conns[w].send(("snapshots", [self._home[i][1] for i in members]))
@@ -249,6 +263,7 @@ class ProcessEnvs(EnvBatch):
         return [snaps[i] for i in idx]
 
     def close(self) -> None:
+        """Stop the workers (idempotent)."""
         if self._closed:
             return
         self._closed = True

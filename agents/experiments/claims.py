@@ -146,6 +146,7 @@ class Claim:
 def paper_value(
     paper: Sequence[PaperRow], table: str, method: str, horizon: str, metric: str
 ) -> float:
+    """The paper's ``metric`` for ``method`` at ``horizon`` in ``table`` (NaN if absent)."""
     for r in paper:
         if r.table == table and r.method == method and r.horizon == horizon:
             return r.value(metric)
@@ -153,6 +154,7 @@ def paper_value(
 
 
 def paper_horizons(paper: Sequence[PaperRow], table: str) -> list[str]:
+    """The horizons ``table`` of the paper reports, in increasing order."""
     return sorted(
         {r.horizon for r in paper if r.table == table}, key=lambda h: float(h) if h else -1.0
     )

@@ -87,6 +87,7 @@ class Condition:
     rate: float | None = None
 
     def resolve(self) -> Scenario:
+        """The scenario this condition runs: its base with the condition's run options."""
         return with_run_options(
             load_scenario(self.scenario),
             horizon_slots=self.horizon_slots,
@@ -124,6 +125,7 @@ class UsageError(ValueError):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser of this command."""
     from desim.options import CommandParser
 
     p = CommandParser(
@@ -524,6 +526,7 @@ def _seed_text(seeds: Sequence[int]) -> str:
 
 
 def options_from(args: argparse.Namespace) -> tuple[list[Condition], list[str], dict, list[int]]:
+    """The conditions, allocators, checkpoints and seeds the parsed flags ask for."""
     seeds_text = args.seeds or (QUICK_SEEDS if args.quick else DEFAULT_SEEDS)
     try:
         seeds = parse_seeds(seeds_text)
@@ -569,6 +572,7 @@ def options_from(args: argparse.Namespace) -> tuple[list[Condition], list[str], 
 
 
 def command_of(args: argparse.Namespace) -> str:
+    """The command line that repeats this run (the flags that differ from the defaults)."""
     parts = ["python -m agents.experiments generalisation"]
     for flag, value in (
         ("--seeds", args.seeds),
@@ -593,6 +597,7 @@ def command_of(args: argparse.Namespace) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command on ``argv`` (default: the process's); the exit status."""
     args = build_parser().parse_args(argv)
     try:
         conditions, allocators, checkpoints, seeds = options_from(args)

@@ -116,6 +116,7 @@ class Setting(NamedTuple):
     robots: int
 
     def text(self) -> str:
+        """The setting in words for the report."""
         return (
             f"`{self.scenario}`, T = {self.horizon_slots} slots, chi = {self.rate} /min, "
             f"M = {self.robots} robots"
@@ -203,6 +204,7 @@ class PaperRow:
     metrics: Mapping[str, float]
 
     def value(self, metric: str) -> float:
+        """The row's value of ``metric`` (NaN if the paper does not report it)."""
         return self.metrics.get(metric, math.nan)
 
 

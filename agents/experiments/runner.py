@@ -329,7 +329,8 @@ class Executor(Protocol):
 
     name: str
 
-    def run(self, payloads: Sequence[Payload]) -> Iterator[tuple[Payload, str]]: ...
+    def run(self, payloads: Sequence[Payload]) -> Iterator[tuple[Payload, str]]:
+        """Run the jobs of ``payloads``; yield each with its result text as it finishes."""
 
 
 class InlineExecutor:
@@ -345,6 +346,7 @@ class InlineExecutor:
         return None
 
     def run(self, payloads: Sequence[Payload]) -> Iterator[tuple[Payload, str]]:
+        """Run the jobs one after another in this process, in the order given."""
         for payload in payloads:
             yield payload, run_job(payload)
 
@@ -378,6 +380,7 @@ class LocalExecutor:
         pool.shutdown(wait=True, cancel_futures=True)
 
     def run(self, payloads: Sequence[Payload]) -> Iterator[tuple[Payload, str]]:
+        """Run the jobs on this machine's worker processes (in this process with no workers)."""
         if not payloads:
             return
         if self.workers == 0:
@@ -454,6 +457,7 @@ class RayExecutor:
             self._started = False
 
     def run(self, payloads: Sequence[Payload]) -> Iterator[tuple[Payload, str]]:
+        """Run the jobs as Ray tasks; yield each as it finishes."""
         import ray
 
         if self._remote is None:

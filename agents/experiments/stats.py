@@ -50,14 +50,17 @@ def unique(values: Iterable[T]) -> list[T]:
 
 
 def of_experiment(rows: Sequence[ResultRow], experiment: str) -> list[ResultRow]:
+    """The rows of ``experiment``."""
     return [r for r in rows if r.experiment == experiment]
 
 
 def settings_of(rows: Sequence[ResultRow]) -> list[Setting]:
+    """The distinct settings of ``rows``, in their first order."""
     return unique(r.setting for r in rows)
 
 
 def by_allocator(rows: Sequence[ResultRow]) -> dict[str, list[ResultRow]]:
+    """``rows`` grouped by allocator, in their first order."""
     out: dict[str, list[ResultRow]] = {}
     for r in rows:
         out.setdefault(r.allocator, []).append(r)
@@ -75,6 +78,7 @@ def per_seed(rows: Sequence[ResultRow], metric: str) -> dict[int, float]:
 
 
 def finite(rows: Sequence[ResultRow], metric: str) -> list[float]:
+    """The finite values of ``metric`` in ``rows``."""
     return [v for v in (r.value(metric) for r in rows) if math.isfinite(v)]
 
 
@@ -84,6 +88,7 @@ def seed_count(rows: Sequence[ResultRow]) -> int:
 
 
 def signed(value: float, digits: int = 2) -> str:
+    """``value`` with its sign and ``digits`` decimals (``n/a`` if not finite)."""
     return "n/a" if not math.isfinite(value) else f"{value:+.{digits}f}"
 
 
@@ -111,6 +116,7 @@ class Gap:
 
     @property
     def has_ci(self) -> bool:
+        """Whether the gap has a confidence interval (two or more pairs, a finite half-width)."""
         return self.n >= 2 and math.isfinite(self.half)
 
     def text(self) -> str:

@@ -24,9 +24,11 @@ class Timed:
         self.cpu_s: list[float] = []
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         self.policy.reset(seed)
 
     def act(self, decision: Any) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         t0 = time.process_time()
         action = self.policy.act(decision)
         self.cpu_s.append(time.process_time() - t0)
