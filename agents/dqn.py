@@ -77,7 +77,6 @@ class Args:
     hidden: int = option(64, "slot net: hidden width", low=1)
     max_grad_norm: float = option(10.0, "gradient-norm clip", low=0.0)
     out: str | None = shared("out")
-    device: str = shared("device")
     progress: bool = option(True, "a progress bar of the steps")
 
     def __post_init__(self) -> None:
@@ -143,6 +142,7 @@ class ReplayBuffer:
         self.next_masks = np.zeros((size, n_actions), bool)
 
     def add(self, obs, action, reward, discount, done, next_obs, next_mask) -> None:
+        """Store one transition, overwriting the oldest once the buffer is full."""
         j = self.i
         self.obs[j], self.actions[j], self.rewards[j] = obs, action, reward
         self.discounts[j], self.dones[j] = discount, done
@@ -151,6 +151,7 @@ class ReplayBuffer:
         self.n = min(self.n + 1, self.size)
 
     def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """``batch`` stored transitions drawn uniformly with ``rng``, as tensors."""
         idx = rng.integers(0, self.n, size=batch)
         return {
             "obs": torch.as_tensor(self.obs[idx]),
@@ -187,6 +188,7 @@ def train(args: Args) -> TrainResult:
     seeds = [args.seed * 1000 + i for i in range(args.num_envs)]
     obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
     episodes: list[dict] = []
+    assert args.out is not None  # resolved above
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "log.csv"
@@ -201,9 +203,9 @@ def train(args: Args) -> TrainResult:
         for i, env in enumerate(envs):
             valid = np.flatnonzero(masks[i])
             action = int(rng.choice(valid)) if rng.random() < eps else int(greedy[i])
-            before = env.sim.now
+            before = env.now
             next_obs, reward, _, truncated, info = env.step(action)
-            discount = args.gamma ** ((env.sim.now - before) / slot_s)
+            discount = args.gamma ** ((env.now - before) / slot_s)
             rewards.append(float(reward))
             buffer.add(
                 obs[i], action, reward, discount, float(truncated), next_obs, info["action_mask"]

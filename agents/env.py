@@ -55,7 +55,8 @@ import numpy as np
 from agents import ENV_ID
 from agents.lyapunov import reward_terms
 from agents.networks import ObsLayout
-from agents.set_obs import SetLayout, SetObserver
+from agents.params import CHARGE_BELOW_FRAC
+from agents.set_obs import MAX_ROBOTS, SetLayout, SetObserver
 from agents.variants import ScenarioRange
 from desim.decision import Decision
 from desim.metrics import MetricsFold, RunMetrics
@@ -88,6 +89,7 @@ def observation_layout(scenario: Scenario) -> ObsLayout:
 
 
 def observation_size(scenario: Scenario) -> int:
+    """Length of the flat slot observation of ``scenario``."""
     return observation_layout(scenario).size
 
 
@@ -167,9 +169,9 @@ class StationEnv(gym.Env):
         horizon_slots: int | None = None,
         station: StationMap | None = None,
         work_conserving: bool = True,
-        charge_below_frac: float | None = 0.8,
+        charge_below_frac: float | None = CHARGE_BELOW_FRAC,
         obs: str = "slot",
-        max_robots: int = 8,
+        max_robots: int = MAX_ROBOTS,
         randomise: ScenarioRange | None = None,
         render_mode: str | None = None,
     ):
@@ -197,7 +199,7 @@ class StationEnv(gym.Env):
         self.charge_below_frac = charge_below_frac
         self.station = station if station is not None else build_station(sc)
         n = sc.tasks.candidates + 2
-        self.action_space = gym.spaces.Discrete(n)
+        self.action_space: gym.spaces.Discrete = gym.spaces.Discrete(n)
         if obs == "set":
             self.set_layout: SetLayout | None = SetLayout(max_robots, sc.tasks.candidates)
             self._set_observer = SetObserver(self.set_layout)
@@ -212,6 +214,7 @@ class StationEnv(gym.Env):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode (Gymnasium API): the first decision's observation and info."""
         super().reset(seed=seed)
         options = options or {}
         if seed is None:
@@ -254,10 +257,11 @@ class StationEnv(gym.Env):
         return self._obs(), {"action_mask": self.action_masks()}
 
     def step(self, action: int):
+        """Answer the pending decision with ``action`` and run to the next (Gymnasium API)."""
         if self.sim is None:
             raise RuntimeError("step() before reset()")
         if self.decision is None:  # reset landed on a plant with no decision left
-            info = {
+            info: dict[str, Any] = {
                 "metrics": self.metrics().as_row(),
                 "action_mask": self._dead_mask(),
                 "masked_action": False,
@@ -276,7 +280,7 @@ class StationEnv(gym.Env):
         terms = reward_terms(before, after, self.scenario.lyapunov)
         reward = terms.reward_lyapunov if self.reward_kind == "lyapunov" else terms.reward_cost
         truncated = self.decision is None
-        info: dict[str, Any] = {"reward_terms": terms.as_info(), "masked_action": masked}
+        info = {"reward_terms": terms.as_info(), "masked_action": masked}
         if truncated:
             info["metrics"] = self.metrics().as_row()
             info["action_mask"] = self._dead_mask()
@@ -329,7 +333,15 @@ class StationEnv(gym.Env):
         )
         return env
 
+    @property
+    def now(self) -> float:
+        """The running plant's clock (s)."""
+        if self.sim is None:
+            raise RuntimeError("no running plant: call reset() first")
+        return self.sim.now
+
     def snapshot(self) -> Snapshot:
+        """The running plant's state (:meth:`desim.sim.Simulation.snapshot`)."""
         if self.sim is None:
             raise RuntimeError("no running plant: call reset() first")
         return self.sim.snapshot()

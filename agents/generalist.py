@@ -47,7 +47,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -56,6 +56,7 @@ from agents.checkpoints import save_checkpoint
 from agents.env import effective_mask
 from agents.imitation import fit
 from agents.options import UsageError, add_flags, check_fields, option, parse_into
+from agents.params import CHARGE_BELOW_FRAC
 from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
 from agents.set_obs import SetLayout, SetObserver
 from desim.errors import PolicyError, ScenarioError
@@ -65,6 +66,9 @@ from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
 from desim.station import StationMap, build_station
 from desim.trace import Recorder
+
+if TYPE_CHECKING:
+    from agents.assignment import StationTables
 
 __all__ = [
     "FAMILIES",
@@ -117,7 +121,9 @@ class GeneralistArgs:
     pad_slots: int = option(24, "task rows of a training batch", low=1)
     work_conserving: bool = option(True, "the action rule (agents.env): no wait beside work")
     charge_below_frac: float = option(
-        0.8, "the action rule: no charge beside work at this battery fraction or more", low=0.0
+        CHARGE_BELOW_FRAC,
+        "the action rule: no charge beside work at this battery fraction or more",
+        low=0.0,
     )
     init: str = option("", "start from this generalist checkpoint's actor", metavar="CHECKPOINT")
     algo: str = option("dtppo", "recorded: the policy name the checkpoint is for")
@@ -142,7 +148,7 @@ def _yard_map(seed: int) -> FsPath:
         return path
     sys.path.insert(0, str(REPO / "tools"))
     try:
-        from make_scale import Yard, draw_yard  # type: ignore[import-not-found]
+        from make_scale import Yard, draw_yard
     finally:
         sys.path.pop(0)
     from planning import OccupancyGrid, largest_component
@@ -261,12 +267,14 @@ class ClusterTeacher:
 
     def __init__(self, scenario: Scenario | None = None, beta: float = 0.3):
         self.beta = beta
-        self._tables = None
+        self._tables: StationTables | None = None
 
     def reset(self, seed: int) -> None:
+        """Forget the previous run (the Policy protocol)."""
         pass
 
     def act(self, decision) -> int:
+        """The action for ``decision`` (the Policy protocol)."""
         from agents.assignment import station_tables
         from desim.policy import task_or_idle
 
@@ -333,15 +341,13 @@ def collect_episode(
     while decision is not None:
         mask = effective_mask(decision, args.work_conserving, args.charge_below_frac)
         student_acts = student is not None and (decision.t < warm_s or coin.random() >= beta)
-        obs = None
-        if student_acts or decision.t >= warm_s:
-            obs = observer(decision, mask)
         if decision.t < warm_s:
             if student_acts:
-                action = _student_action(student, obs, mask)
+                action = _student_action(student, observer(decision, mask), mask)
             else:
                 action = int(warm_policy.act(decision))
         else:
+            obs = observer(decision, mask)
             label = int(teacher.act(decision))
             action = label
             if student_acts:
@@ -491,6 +497,7 @@ def _append_csv(path: FsPath, row: dict[str, Any]) -> None:
 
 
 def parse_args(argv: Sequence[str]) -> GeneralistArgs:
+    """The run's arguments from ``argv`` (:class:`UsageError` on a bad flag)."""
     from desim.cli import CommandParser
 
     p = CommandParser(
@@ -503,6 +510,7 @@ def parse_args(argv: Sequence[str]) -> GeneralistArgs:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command on ``argv`` (default: the process's); the exit status."""
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
         result = train_generalist(args)

@@ -29,9 +29,11 @@ class ObsLayout:
 
     @property
     def size(self) -> int:
+        """Length of the flat observation."""
         return self.robot + self.slots * self.per_slot + self.system
 
     def as_list(self) -> list[int]:
+        """The sizes as a list (how a checkpoint records them)."""
         return [self.robot, self.slots, self.per_slot, self.system]
 
 
@@ -64,9 +66,10 @@ class SlotScorer(nn.Module):
     ):
         super().__init__()
         self.layout = layout
-        self.context = nn.Sequential(nn.Linear(layout.robot + layout.system, hidden), nn.Tanh())
-        nn.init.orthogonal_(self.context[0].weight, np.sqrt(2))
-        nn.init.zeros_(self.context[0].bias)
+        first = nn.Linear(layout.robot + layout.system, hidden)
+        self.context = nn.Sequential(first, nn.Tanh())
+        nn.init.orthogonal_(first.weight, np.sqrt(2))
+        nn.init.zeros_(first.bias)
         self.slot = mlp(layout.per_slot + hidden, 1, hidden, out_gain)
         self.fixed = nn.Linear(hidden, 2)
         nn.init.orthogonal_(self.fixed.weight, out_gain)
@@ -74,6 +77,7 @@ class SlotScorer(nn.Module):
             self.fixed.bias.copy_(torch.tensor(fixed_bias))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Logits of every action for a batch of flat observations."""
         lay = self.layout
         batch = obs.shape[0]
         robot = obs[:, : lay.robot]

@@ -44,7 +44,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import torch
@@ -54,8 +54,9 @@ from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import observation_layout
 from agents.networks import ObsLayout, SlotScorer, mlp
 from agents.options import check_fields, option
+from agents.params import CHARGE_BELOW_FRAC
 from agents.set_net import SetCritic, SetScorer
-from agents.set_obs import SetLayout
+from agents.set_obs import MAX_ROBOTS, SetLayout
 from agents.variants import HEAVY_RANGE
 from agents.vec import EnvBatch, EnvSpec, make_batch
 from desim.scenario import Scenario, load_scenario, with_overrides, with_run_options
@@ -65,7 +66,15 @@ if TYPE_CHECKING:
 
 __all__ = ["ALGOS", "ActorCritic", "Args", "TrainResult", "compute_gae", "masked_logits", "train"]
 
-ALGOS = {
+
+class Variant(TypedDict):
+    """A PPO variant: its reward and whether it trains on the twin."""
+
+    reward: str
+    twin: bool
+
+
+ALGOS: dict[str, Variant] = {
     "dtppo": {"reward": "lyapunov", "twin": True},
     "dtppo-noly": {"reward": "cost", "twin": True},
     "drl": {"reward": "cost", "twin": False},
@@ -87,13 +96,12 @@ SHARED_FIELDS: dict[str, dict[str, Any]] = {
     },
     "work_conserving": {"default": True, "help": 'no "wait" while a task is valid (agents.env)'},
     "charge_below_frac": {
-        "default": 0.8,
+        "default": CHARGE_BELOW_FRAC,
         "help": 'no "charge" at this battery fraction or more (none: no such rule)',
         "low": 0.0,
         "high": 1.0,
     },
     "out": {"help": "output folder", "none": "runs/<algo>-<scenario>-s<seed>", "metavar": "DIR"},
-    "device": {"default": "cpu", "help": "torch device recorded with the run (trains on the CPU)"},
 }
 
 
@@ -165,7 +173,7 @@ class Args:
         "slot", "network: slot (agents.networks) or set (agents.set_net)", choices=("slot", "set")
     )
     max_robots: int = option(
-        8, "set net: robot rows of the observation (most robots served)", low=1
+        MAX_ROBOTS, "set net: robot rows of the observation (most robots served)", low=1
     )
     d_model: int = option(32, "set net: token width", low=4, multiple_of=4)
     layers: int = option(2, "set net: encoder layers", low=1, high=16)
@@ -186,7 +194,6 @@ class Args:
         "phys", "the critic's data (drl: phys)", choices=("twin", "phys", "both")
     )
     out: str | None = shared("out")
-    device: str = shared("device")
     checkpoint_every: int = option(10, "iterations between checkpoints", low=1)
     resume: str | None = option(None, "checkpoint to resume from", metavar="CHECKPOINT")
     progress: bool = option(True, "a progress bar of the iterations")
@@ -270,9 +277,11 @@ class ActorCritic(nn.Module):
             self.critic = mlp(layout.size, 1, hidden, 1.0)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """The critic's value of each observation of the batch."""
         return self.critic(obs).squeeze(-1)
 
     def dist(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.distributions.Categorical:
+        """The actor's masked action distribution for each observation of the batch."""
         # validate_args off: the argument checks cost more than the network on small batches
         return torch.distributions.Categorical(
             logits=masked_logits(self.actor(obs), mask), validate_args=False
@@ -331,6 +340,9 @@ class Rollout:
     returns: np.ndarray | None = None
 
     def flat(self) -> dict[str, np.ndarray]:
+        """The rollout's arrays with the step and env axes flattened into one."""
+        if self.advantages is None or self.returns is None:
+            raise RuntimeError("flat() before the advantages and returns are computed")
         n = self.obs.shape[0] * self.obs.shape[1]
         return {
             "obs": self.obs.reshape(n, -1),
@@ -381,10 +393,12 @@ class Collector:
 
     @property
     def scenario(self) -> Scenario:
+        """The scenario the envs run."""
         return self.envs.scenario
 
     @property
     def n_actions(self) -> int:
+        """Actions of each decision."""
         return self.envs.n_actions
 
     def _reset(self, idx: list[int]) -> list[np.ndarray]:
@@ -403,6 +417,7 @@ class Collector:
     def collect(
         self, model: ActorCritic, steps: int, rng: torch.Generator
     ) -> tuple[Rollout, np.ndarray, np.ndarray]:
+        """``steps`` steps of every env with ``model``; the rollout, last values and dones."""
         n = self.envs.n
         shape = (steps, n)
         buf = Rollout(
@@ -433,6 +448,7 @@ class Collector:
                 self.done[i] = float(st.truncated)
                 self.obs[i] = st.obs
                 if st.truncated:
+                    assert st.metrics is not None  # an ended episode carries its metrics
                     self.episodes.append(st.metrics)
                     ended.append(i)
                     final_obs.append(st.obs)
@@ -554,7 +570,7 @@ def env_specs(args: Any, plant: str, reward: str, count: int) -> list[EnvSpec]:
         args.work_conserving,
         args.charge_below_frac,
         obs=getattr(args, "net", "slot"),
-        max_robots=getattr(args, "max_robots", 8),
+        max_robots=getattr(args, "max_robots", MAX_ROBOTS),
         randomise=HEAVY_RANGE if getattr(args, "randomise", False) and plant != "twin" else None,
     )
     return [spec] * count
@@ -676,6 +692,7 @@ def _train(
         torch.optim.Adam(model.actor.parameters(), lr=args.lr_actor, eps=1e-5, foreach=True),
         torch.optim.Adam(model.critic.parameters(), lr=args.lr_critic, eps=1e-5, foreach=True),
     )
+    assert args.out is not None  # train() resolved it
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
     global_step, start_iter = 0, 0

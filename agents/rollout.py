@@ -105,6 +105,7 @@ class StreamSettings:
 
     @classmethod
     def of(cls, args: Args) -> StreamSettings:
+        """The settings of a training run's ``args``."""
         return cls(args.gamma, args.time_discount, args.bootstrap_truncation)
 
 
@@ -223,7 +224,9 @@ class EnvGroup:
                 streams.append(EnvStream(env, seeds[kind][i], sampler, source))
             self.streams[kind] = streams
 
-    def collect(self, kind: str, steps: int, weights: Any) -> list[EnvRollout]:
+    def collect(
+        self, kind: str, steps: int, weights: ActorCritic | dict[str, torch.Tensor]
+    ) -> list[EnvRollout]:
         """``steps`` decisions of each env of ``kind`` with ``weights`` (the first time the
         actor-critic itself, then its state dict)."""
         if isinstance(weights, torch.nn.Module):
@@ -237,6 +240,7 @@ class EnvGroup:
         return [s.rollout(self.model, logits_of, steps, self.settings) for s in self.streams[kind]]
 
     def resync(self) -> None:
+        """Restart every twin env from its physical env's current state."""
         for twin in self.streams["twin"]:
             twin.resync()
 
@@ -299,7 +303,7 @@ class RolloutPool:
         ctx = mp.get_context(start_method or _start_method())
         for members in self._members:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(
+            proc = ctx.Process(  # type: ignore[attr-defined]  # typeshed's BaseContext lacks Process
                 target=_worker,
                 args=(child, (specs, seeds, members, args.seed, settings)),
                 daemon=True,
@@ -352,6 +356,7 @@ class RolloutPool:
                 ) from None
 
     def collect(self, kind: str, model: ActorCritic, steps: int) -> list[EnvRollout]:
+        """``steps`` decisions of each env of ``kind`` with ``model``, over the workers."""
         if self._local is not None:
             return self._local.collect(kind, steps, model)
         weights: Any = model if not self._sent_model else model.state_dict()
@@ -364,6 +369,7 @@ class RolloutPool:
         return out  # type: ignore[return-value]
 
     def resync(self) -> None:
+        """Restart every twin env from its physical env's current state."""
         if self._local is not None:
             self._local.resync()
             return
@@ -371,6 +377,7 @@ class RolloutPool:
         self._receive_all()
 
     def close(self) -> None:
+        """Stop the workers (idempotent)."""
         if self._closed:
             return
         self._closed = True
@@ -401,6 +408,7 @@ class IndependentCollector:
         self.episodes: list[dict[str, Any]] = []
 
     def resync(self) -> None:
+        """Restart every twin env from its physical env's current state."""
         self.pool.resync()
 
     def collect(

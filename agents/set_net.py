@@ -46,6 +46,7 @@ class SetEncoder(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoded tokens of a batch of set observations and which are present."""
         g, robots, tasks = self.layout.split(obs)
         tokens = torch.cat(
             [
@@ -86,15 +87,14 @@ class SetScorer(nn.Module):
             nn.Tanh(),
             _init(nn.Linear(d_model, 1), 0.01),
         )
-        self.fixed = nn.Sequential(
-            _init(nn.Linear(2 * d_model, d_model), np.sqrt(2)),
-            nn.Tanh(),
-            _init(nn.Linear(d_model, 2), 0.01),
-        )
+        fixed_in = _init(nn.Linear(2 * d_model, d_model), np.sqrt(2))
+        fixed_out = _init(nn.Linear(d_model, 2), 0.01)
+        self.fixed = nn.Sequential(fixed_in, nn.Tanh(), fixed_out)
         with torch.no_grad():  # a prior: an untrained actor serves a task rather than idle
-            self.fixed[-1].bias.copy_(torch.tensor(fixed_bias))
+            fixed_out.bias.copy_(torch.tensor(fixed_bias))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Logits of every action for a batch of set observations."""
         lay = self.layout
         h, _present = self.encode(obs)
         glob = h[:, 0]
@@ -123,6 +123,7 @@ class SetCritic(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The value of each set observation of the batch."""
         lay = self.layout
         h, present = self.encode(obs)
         w = present.float().unsqueeze(-1)

@@ -47,6 +47,10 @@ __all__ = [
 GLOBAL_FEATURES = 10
 ROBOT_FEATURES = 13
 TASK_FEATURES = 15
+#: robot rows of a set observation unless a run says otherwise: the most robots the set
+#: network serves (the default of every ``max_robots``)
+MAX_ROBOTS = 8
+
 _LEVELS = 3
 _TEN_MIN = 600.0
 
@@ -63,9 +67,11 @@ class SetLayout:
 
     @property
     def size(self) -> int:
+        """Length of the flat set observation."""
         return self.glob + self.max_robots * self.robot + self.slots * self.task
 
     def as_list(self) -> list[int]:
+        """The sizes as a list (how a checkpoint records them)."""
         return [self.max_robots, self.slots, self.robot, self.task, self.glob]
 
     def split(self, obs):

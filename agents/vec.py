@@ -27,6 +27,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from agents.env import StationEnv
+from agents.params import CHARGE_BELOW_FRAC
+from agents.set_obs import MAX_ROBOTS
 from agents.variants import ScenarioRange
 from desim.scenario import Scenario
 from desim.snapshot import Snapshot
@@ -42,12 +44,13 @@ class EnvSpec:
     plant: str
     reward: str
     work_conserving: bool
-    charge_below_frac: float | None = 0.8
+    charge_below_frac: float | None = CHARGE_BELOW_FRAC
     obs: str = "slot"
-    max_robots: int = 8
+    max_robots: int = MAX_ROBOTS
     randomise: ScenarioRange | None = None
 
     def build(self, station=None) -> StationEnv:
+        """The env this spec describes (on ``station`` if given, else its own map)."""
         return StationEnv(
             self.scenario,
             plant=self.plant,
@@ -99,18 +102,23 @@ class EnvBatch:
     def reset(
         self, idx: list[int], seeds: list[int], snapshots: list[Snapshot] | None = None
     ) -> list[np.ndarray]:
+        """Reset the envs ``idx`` with ``seeds`` (or from ``snapshots``); their observations."""
         raise NotImplementedError
 
     def step(self, actions: np.ndarray) -> list[Step]:
+        """One step of every env with its action."""
         raise NotImplementedError
 
     def masks(self) -> np.ndarray:
+        """The valid actions of every env's pending decision."""
         raise NotImplementedError
 
     def snapshots(self, idx: list[int]) -> list[Snapshot]:
+        """The plant states of the envs ``idx``."""
         raise NotImplementedError
 
     def close(self) -> None:
+        """Release the envs (idempotent)."""
         pass
 
 
@@ -125,6 +133,7 @@ class LocalEnvs(EnvBatch):
         self.scenario = first.scenario
 
     def reset(self, idx, seeds, snapshots=None):
+        """Reset the envs ``idx`` with ``seeds`` (or from ``snapshots``); their observations."""
         return [obs for obs, _ in self.reset_with_masks(idx, seeds, snapshots)]
 
     def reset_with_masks(
@@ -135,12 +144,15 @@ class LocalEnvs(EnvBatch):
         return [_reset_one(self.envs[i], s, sn) for i, s, sn in zip(idx, seeds, snaps, strict=True)]
 
     def step(self, actions):
+        """One step of every env with its action."""
         return [_step_one(env, int(a)) for env, a in zip(self.envs, actions, strict=True)]
 
     def masks(self):
+        """The valid actions of every env's pending decision."""
         return np.stack([env.action_masks() for env in self.envs])
 
     def snapshots(self, idx):
+        """The plant states of the envs ``idx``."""
         return [self.envs[i].snapshot() for i in idx]
 
 
@@ -190,7 +202,8 @@ class ProcessEnvs(EnvBatch):
         for w in range(workers):
             parent, child = ctx.Pipe()
             mine = [s for i, s in enumerate(specs) if i % workers == w]
-            proc = ctx.Process(target=_worker, args=(child, mine), daemon=True)
+            # typeshed's BaseContext lacks Process (every concrete context has it)
+            proc = ctx.Process(target=_worker, args=(child, mine), daemon=True)  # type: ignore[attr-defined]
             proc.start()
             child.close()
             self._conns.append(parent)
@@ -206,6 +219,7 @@ class ProcessEnvs(EnvBatch):
         return groups
 
     def reset(self, idx, seeds, snapshots=None):
+        """Reset the envs ``idx`` with ``seeds`` (or from ``snapshots``); their observations."""
         snaps = snapshots if snapshots is not None else [None] * len(idx)
         seed_of = dict(zip(idx, seeds, strict=True))
         snap_of = dict(zip(idx, snaps, strict=True))
@@ -222,6 +236,7 @@ class ProcessEnvs(EnvBatch):
         return [obs[i] for i in idx]
 
     def step(self, actions):
+        """One step of every env with its action, each worker stepping its own."""
         groups = self._by_worker(list(range(self.n)))
         for w, members in groups.items():
             self._conns[w].send(("step", [int(actions[i]) for i in members]))
@@ -230,12 +245,14 @@ class ProcessEnvs(EnvBatch):
             for i, st in zip(members, self._conns[w].recv(), strict=True):
                 out[i] = st
                 self._masks[i] = st.mask
-        return out  # type: ignore[return-value]
+        return out
 
     def masks(self):
+        """The valid actions of every env's pending decision."""
         return self._masks.copy()
 
     def snapshots(self, idx):
+        """The plant states of the envs ``idx``."""
         groups = self._by_worker(idx)
         for w, members in groups.items():
             self._conns[w].send(("snapshots", [self._home[i][1] for i in members]))
@@ -246,6 +263,7 @@ class ProcessEnvs(EnvBatch):
         return [snaps[i] for i in idx]
 
     def close(self) -> None:
+        """Stop the workers (idempotent)."""
         if self._closed:
             return
         self._closed = True
