@@ -100,10 +100,12 @@ def _alarms(url: str) -> None:
     c.loop_stop()
 
 
-def _lib_agv(node, url, serial, x, y, node_id, sc):
+def _lib_agv(node, url, serial, x, y, node_id, sc, refuse_kinds=()):
     spec = {
         "manufacturer": "gastwin",
-        "agvs": [{"serial": serial, "x": x, "y": y, "node": node_id}],
+        "agvs": [
+            {"serial": serial, "x": x, "y": y, "node": node_id, "refuseKinds": list(refuse_kinds)}
+        ],
         "mapId": MAP_ID,
         "speed": sc.robots.speed_mps,
     }
@@ -124,7 +126,7 @@ def test_vda_5050_lib_preemption_and_restart(mosquitto):
     task (cancelOrder, confirmed by the library, then the alarm's order); it is killed
     (SIGKILL) mid-order and started again where it stood (the master does not send it the
     stale order). No order is sent more than 1 + max_resends times, a task is never held by
-    two AGVs, the run ends with its summary. (A rejected order: the emulator's tests.)"""
+    two AGVs, the run ends with its summary. (A rejected order: the test below.)"""
     import time
 
     node = shutil.which("node")
@@ -222,6 +224,128 @@ def test_vda_5050_lib_preemption_and_restart(mosquitto):
         _schema_invalid([(t, m) for t, m in msgs if t.endswith(("/order", "/instantActions"))])
         == []
     )
+
+
+@pytest.mark.slow
+def test_vda_5050_lib_rejected_order(mosquitto):
+    """A rejected order, as the library really rejects one: agv0 cannot inspect an alarm (its
+    ``inspect`` action refuses kind "alarm", so vda-5050-lib's isActionExecutable check answers
+    the order with an ``orderError`` naming its orderId, every time, whatever the timing); it is
+    alone when the alarm comes, so the alarm's order goes to it and is rejected. The master must
+    recognise the error (not give the order up after its resends), never send the rejected
+    order again, requeue the task, and go on: agv1, started once the rejection is seen, does
+    the alarm. Every task accounted for once, never held by two AGVs.
+
+    (Why a forged state does not do: the master plans the order from the twin's position, and
+    the library checks the first node against its own position, so a forged far-away state
+    would make a noRouteError, but the AGV's true state follows within 500 ms and wins on
+    time, and while it runs routine work it is not free to be sent anything, so whether the
+    order is planned from the forged position is a race.)"""
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
+    assert (HERE / "node_modules" / "vda-5050-lib").is_dir()
+    from desim.fleet.bus import make_client
+    from desim.fleet.common import ALARM_TOPIC
+    from desim.scenario import with_overrides
+    from tests.desim.fleet.test_dependable import _double_held, _wait_until
+
+    sc = with_overrides(
+        with_run_options(load_scenario("gas_station"), horizon_slots=24, robots=2),
+        **{"tasks.emergent.rate_per_min": 0.0},
+    )
+    station = build_station(sc)
+    cells = [station.docks[i % len(station.docks)] for i in range(2)]
+    xy = [station.grid.cell_center_xy(c) for c in cells]
+    rec = Recorder(mosquitto.url)
+    procs = [
+        _lib_agv(
+            node, mosquitto.url, "agv0", *xy[0], f"c{cells[0][0]}-{cells[0][1]}", sc, ["alarm"]
+        )
+    ]
+    pol = make_policy("greedy", sc)
+    pol.reset(1)
+    core = MasterCore(sc, pol, 1, SimClock(SPEED), station=station, stale_s=120.0)
+    master = MasterNode(core, BrokerAddress.parse(mosquitto.url))
+    violations = []
+    receive = core.receive
+
+    def checked(t, p, wall=None):
+        out = receive(t, p, wall)
+        if _double_held(core):
+            violations.append(t)
+        return out
+
+    core.receive = checked
+    marks: dict = {}
+    addr = BrokerAddress.parse(mosquitto.url)
+
+    def script():
+        assert _wait_until(lambda: core.agvs[0].seen, 30)
+        c = make_client(addr, "alarm-system")
+        c.connect("127.0.0.1", addr.port)
+        c.loop_start()
+        point = station.points[len(station.points) // 2].id
+        c.publish(ALARM_TOPIC, json.dumps({"id": "a1", "point": point, "kind": "alarm"}), qos=1)
+        c.loop_stop()
+        c.disconnect()
+        assert _wait_until(lambda: core.counts["orders_rejected"] >= 1, 90), "no rejection"
+        procs.append(
+            _lib_agv(node, mosquitto.url, "agv1", *xy[1], f"c{cells[1][0]}-{cells[1][1]}", sc)
+        )
+        marks["done"] = True
+
+    th = threading.Thread(target=lambda: marks.setdefault("error", _try(script)), daemon=True)
+    th.start()
+    try:
+        s = master.run(sc.horizon.horizon_s)
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(20)
+        rec.close()
+    assert marks.get("error") is None and marks.get("done"), marks
+    assert s["accounted"] and violations == [], (s, violations[:3])
+    c = s["counts"]
+    assert c["orders_rejected"] >= 1 and c.get("orders_abandoned", 0) == 0, c
+    msgs = rec.decoded()
+    # the library's rejections: orderErrors naming the orderId, in agv0's states
+    first_seen: dict[str, int] = {}
+    for i, (t, m) in enumerate(msgs):
+        if not t.endswith("agv0/state"):
+            continue
+        for e in m["errors"]:
+            refs = {r["referenceKey"]: r["referenceValue"] for r in e.get("errorReferences", [])}
+            if e["errorType"] == "orderError" and "orderId" in refs:
+                assert e["errorDescription"].startswith("order action is not executable"), e
+                first_seen.setdefault(refs["orderId"], i)
+    assert first_seen, "the library rejected no order"
+    orders = [(i, m) for i, (t, m) in enumerate(msgs) if t.endswith("/order")]
+    again = [(m["orderId"], i) for i, m in orders if i > first_seen.get(m["orderId"], len(msgs))]
+    assert again == [], f"a rejected order was sent again unchanged: {again[:3]}"
+    # the rejected orders carried the alarm; agv1 did it, agv0 never ran it
+    alarm_tasks = {
+        p["value"]
+        for i, m in orders
+        if m["orderId"] in first_seen
+        for n in m["nodes"]
+        for a in n["actions"]
+        for p in a.get("actionParameters", [])
+        if p["key"] == "taskId"
+    }
+    assert len(alarm_tasks) == 1, alarm_tasks
+    (task,) = alarm_tasks
+    finished = {
+        t.split("/")[-2]
+        for t, m in msgs
+        if t.endswith("/state")
+        for a in m["actionStates"]
+        if a["actionStatus"] == "FINISHED" and a["actionId"].endswith(f"-inspect-t{task}")
+    }
+    assert finished == {"agv1"}, finished
+    assert sum(1 for t, m in orders if m["orderId"] in first_seen) >= 1
+    assert s["completed"] >= 1, s
 
 
 def _try(fn):

@@ -3,6 +3,10 @@
 // usage: node agvs.js BROKER_URL TIME_LAPSE SPEC_JSON
 // SPEC_JSON: {"manufacturer": "...", "agvs": [{"serial": "agv0", "x": 1.5, "y": 2.5}, ...],
 //             "mapId": "station", "speed": 1.0}
+// An AGV may carry "refuseKinds": the inspection kinds it cannot do (e.g. ["alarm"]: no gas
+// sensor); the library then rejects an order with such an inspect action (its
+// isActionExecutable check: an orderError "order action is not executable", naming the
+// orderId), a rejection as deterministic as the order itself.
 // Each AGV is an AgvController with a VirtualAgvAdapter extended by an "inspect" node action
 // (RUNNING for its "serviceTime" parameter, then FINISHED). The library validates every order
 // against the VDA 5050 2.0 schemas and its control logic, and rejects invalid ones.
@@ -19,7 +23,8 @@ class InspectingAgvAdapter extends VirtualAgvAdapter {
                 actionParameterConstraints: {
                     serviceTime: (v) => typeof v === "number" && v >= 0,
                     taskId: (v) => typeof v === "number",
-                    kind: (v) => typeof v === "string",
+                    kind: (v) =>
+                        typeof v === "string" && !(this.options.refuseKinds || []).includes(v),
                 },
                 transitions: {
                     ON_INIT: { next: ActionStatus.Running },
@@ -47,6 +52,7 @@ async function main() {
                 vehicleSpeed: spec.speed,
                 timeLapse: Number(lapse),
                 tickRate: 20,
+                refuseKinds: a.refuseKinds || [],
             },
         );
         await c.start();
