@@ -6,7 +6,9 @@ Run from the repository root::
     python benchmarks/chaos.py [--quick] [--seed 1] [--slots 40] [--speed 20]
 
 One run of the emulated fleet of ``gas_station_heavy`` (in this process, each AGV its own MQTT
-client) and the master (``python -m desim.fleet master`` with its SQLite store, a child
+client), where Node and ``tests/desim/fleet/interop/node_modules`` are present two
+``vda-5050-lib`` virtual AGVs beside it (one more Node process; the fleet grows by two, in
+both runs; the output says when they are absent), and the master (``python -m desim.fleet master`` with its SQLite store, a child
 process), with, at instants drawn from the seed:
 
 - AGVs killed and restarted where they stood (the connection breaks without DISCONNECT, the
@@ -28,6 +30,7 @@ completion with no faults>``. Targets: 0 lost, 0 double-held, 0 crashes, ratio >
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -56,6 +59,62 @@ from desim.scenario import load_scenario, with_run_options  # noqa: E402
 from desim.station import build_station  # noqa: E402
 
 SCENARIO = "gas_station_heavy"
+INTEROP = ROOT / "tests" / "desim" / "fleet" / "interop"
+LIB_AGVS = 2  # vda-5050-lib virtual AGVs beside the emulated fleet, where Node is present
+
+
+def lib_available() -> str | None:
+    """Why the vda-5050-lib AGVs cannot run here, or None if they can."""
+    if shutil.which("node") is None:
+        return "node is not on the PATH"
+    if not (INTEROP / "node_modules" / "vda-5050-lib").is_dir():
+        return f"vda-5050-lib is not installed (npm ci --prefix {INTEROP.relative_to(ROOT)})"
+    return None
+
+
+def stop_proc(proc: subprocess.Popen) -> None:
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
+def start_lib_agvs(url: str, sc, station, serials: list[str], speed: float) -> subprocess.Popen:
+    """The last AGVs of the fleet as Siemens' vda-5050-lib virtual AGVs (one Node process,
+    tests/desim/fleet/interop/agvs.js), each at its dock, the same speed as the fleet."""
+    from desim.fleet.common import MAP_ID, agv_serials
+
+    everyone = agv_serials(sc.robots.count)
+    agvs = []
+    for serial in serials:
+        dock = station.docks[everyone.index(serial) % len(station.docks)]
+        x, y = station.grid.cell_center_xy(dock)
+        agvs.append({"serial": serial, "x": x, "y": y, "node": f"c{dock[0]}-{dock[1]}"})
+    spec = {"manufacturer": "gastwin", "agvs": agvs, "mapId": MAP_ID, "speed": sc.robots.speed_mps}
+    proc = subprocess.Popen(
+        [
+            shutil.which("node") or "node",
+            str(INTEROP / "agvs.js"),
+            url,
+            str(speed),
+            json.dumps(spec),
+        ],
+        cwd=INTEROP,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    line = proc.stdout.readline().strip() if proc.stdout else ""
+    if line != "ready":
+        proc.kill()
+        raise RuntimeError(f"vda-5050-lib AGVs did not start: {proc.stderr.read()[-1500:]}")
+    return proc
+
+
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
@@ -67,11 +126,18 @@ class Watch:
         self.active: dict[str, set[int]] = {}
         self.double: set[int] = set()
         self.alarm_ids: set[str] = set()
+        self.orders: dict[str, int] = {}  # orders sent to each AGV
+        self.finished: dict[str, set[int]] = {}  # inspections each AGV reported FINISHED
         self._lock = threading.Lock()
         addr = BrokerAddress.parse(url)
         self.client = make_client(addr, f"chaos-watch-{os.getpid()}")
         self.client.on_connect = lambda c, *_: c.subscribe(
-            [("uagv/v2/+/+/state", 0), ("uagv/v2/+/+/connection", 1), (ALARM_TOPIC, 1)]
+            [
+                ("uagv/v2/+/+/state", 0),
+                ("uagv/v2/+/+/connection", 1),
+                ("uagv/v2/+/+/order", 0),
+                (ALARM_TOPIC, 1),
+            ]
         )
         self.client.on_message = self._on_message
         self.client.connect_async(addr.host, addr.port)
@@ -93,6 +159,9 @@ class Watch:
             serial, sub = parts[3], parts[4]
             if not serial.startswith("agv") or data.get("serialNumber") != serial:
                 return
+            if sub == "order":
+                self.orders[serial] = self.orders.get(serial, 0) + 1
+                return
             if sub == "connection":
                 if data.get("connectionState") in ("CONNECTIONBROKEN", "OFFLINE"):
                     self.active[serial] = set()
@@ -108,10 +177,16 @@ class Watch:
                 hit = re.search(r"-inspect-t(\d+)$", str(a.get("actionId", "")))
                 if hit and a.get("actionStatus") in ("WAITING", "INITIALIZING", "RUNNING"):
                     tasks.add(int(hit.group(1)))
+                elif hit and a.get("actionStatus") == "FINISHED":
+                    self.finished.setdefault(serial, set()).add(int(hit.group(1)))
             self.active[serial] = tasks
             for other, held in self.active.items():
                 if other != serial:
                     self.double |= tasks & held
+
+    def finished_by(self, serials: list[str]) -> set[int]:
+        with self._lock:
+            return set().union(*(self.finished.get(a, set()) for a in serials))
 
     def close(self) -> None:
         self.client.disconnect()
@@ -173,22 +248,39 @@ def rogue(url: str, stop: threading.Event, rng: np.random.Generator, robots: int
     return counts
 
 
-def one_run(seed: int, slots: int, speed: float, chaos: bool, quick: bool) -> dict:
-    sc = with_run_options(load_scenario(SCENARIO), horizon_slots=slots)
+def one_run(seed: int, slots: int, speed: float, chaos: bool, quick: bool, lib: int) -> dict:
+    from desim.fleet.common import agv_serials
+
+    base = load_scenario(SCENARIO)
+    # the lib's AGVs beside the emulated fleet: the fleet grows by them (the same fleet in the
+    # reference run, so that the ratio compares like with like)
+    robots = base.robots.count + lib
+    sc = with_run_options(base, horizon_slots=slots, robots=robots)
     horizon = sc.horizon.horizon_s
     wall_s = horizon / speed
     rng = np.random.default_rng([seed, 25])
-    with Broker("mosquitto") as broker, tempfile.TemporaryDirectory() as tmp:
+    serials = agv_serials(sc.robots.count)
+    emulated, lib_serials = serials[: len(serials) - lib], serials[len(serials) - lib :]
+    station = build_station(sc)
+    with (
+        Broker("mosquitto") as broker,
+        tempfile.TemporaryDirectory() as tmp,
+        contextlib.ExitStack() as stack,
+    ):
+        lib_proc = start_lib_agvs(broker.url, sc, station, lib_serials, speed) if lib else None
+        if lib_proc is not None:
+            stack.callback(stop_proc, lib_proc)  # also on an error
         start = datetime.now(UTC) + timedelta(seconds=10)  # the master is up by then
         emu = EmulatorNode(
             FleetEmulator(
                 sc,
                 seed,
                 SimClock(speed, start),
-                station=build_station(sc),
+                station=station,
                 drop=0.1 if chaos else 0.0,
                 duplicate=0.05 if chaos else 0.0,
                 drop_in=0.0,
+                only=emulated,
             ),
             BrokerAddress.parse(broker.url),
             connect_timeout_s=30.0,
@@ -211,6 +303,8 @@ def one_run(seed: int, slots: int, speed: float, chaos: bool, quick: bool) -> di
             iso_timestamp(start),
             "--horizon-slots",
             str(slots),
+            "--robots",
+            str(robots),
             "--policy",
             "greedy",
             "--store",
@@ -226,7 +320,7 @@ def one_run(seed: int, slots: int, speed: float, chaos: bool, quick: bool) -> di
         if chaos:
             n_agv, n_master = (2, 1) if quick else (4, 2)
             for x in rng.uniform(0.1, 0.8, size=n_agv):
-                events.append((float(x) * wall_s, "agv", int(rng.integers(sc.robots.count))))
+                events.append((float(x) * wall_s, "agv", int(rng.integers(len(emulated)))))
             for x in rng.uniform(0.2, 0.75, size=n_master):
                 events.append((float(x) * wall_s, "master", 0))
             events.append((float(rng.uniform(0.3, 0.6)) * wall_s, "broker", 0))
@@ -275,6 +369,9 @@ def one_run(seed: int, slots: int, speed: float, chaos: bool, quick: bool) -> di
         stop_rogue.set()
         emu.stop()
         t.join(30)
+        if lib_proc is not None:
+            stop_proc(lib_proc)
+        lib_finished = len(watch.finished_by(lib_serials))
         time.sleep(0.5)
         watch.close()
         if proc.returncode != 0:
@@ -313,6 +410,9 @@ def one_run(seed: int, slots: int, speed: float, chaos: bool, quick: bool) -> di
         "refused": sum(s.get("rejected", {}).values()),
         "rogue": rogue_counts,
         "emulator": dict(emu.emu.counts),
+        "lib_agvs": lib_serials,
+        "lib_finished": lib_finished,
+        "lib_orders": sum(watch.orders.get(a, 0) for a in lib_serials),
     }
 
 
@@ -331,9 +431,15 @@ def main() -> int:
     slots = args.slots or (15 if args.quick else 40)
     speed = args.speed or (30.0 if args.quick else 20.0)
     print(machine_line())
-    print(f"{SCENARIO}, seed {args.seed}, {slots} slots at speed {speed:g}; the fleet emulated")
-    ref = one_run(args.seed, slots, speed, chaos=False, quick=args.quick)
-    run = one_run(args.seed, slots, speed, chaos=True, quick=args.quick)
+    why = lib_available()
+    lib = 0 if why else LIB_AGVS
+    if why:
+        fleet = f"the fleet emulated; no vda-5050-lib AGVs ({why})"
+    else:
+        fleet = f"the fleet emulated and {lib} vda-5050-lib virtual AGVs beside it"
+    print(f"{SCENARIO}, seed {args.seed}, {slots} slots at speed {speed:g}; {fleet}")
+    ref = one_run(args.seed, slots, speed, chaos=False, quick=args.quick, lib=lib)
+    run = one_run(args.seed, slots, speed, chaos=True, quick=args.quick, lib=lib)
     for name, r in (("no faults", ref), ("chaos", run)):
         print(
             f"{name:>10}: generated {r['generated']}, completed {r['completed']}, dropped "
@@ -354,6 +460,12 @@ def main() -> int:
         f"AGV faults seen            {run['faults']}; messages refused {run['refused']}; rogue {run['rogue']}"
     )
     print(f"emulator                   {run['emulator']}")
+    if lib:
+        for name, r in (("no faults", ref), ("chaos", run)):
+            print(
+                f"vda-5050-lib AGVs ({name:>9}) {', '.join(r['lib_agvs'])}: orders "
+                f"{r['lib_orders']}, inspections finished {r['lib_finished']}"
+            )
     ratio = run["completion_pct"] / ref["completion_pct"] if ref["completion_pct"] else float("nan")
     print(f"ratio: {ratio:.3f}")
     return 0

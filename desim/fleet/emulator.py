@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -445,7 +446,8 @@ class FleetEmulator:
     ``drop``: probability that an incoming order/instant action or an outgoing state is lost;
     ``duplicate``: probability that an outgoing message is sent twice (both from the ``bus``
     RNG stream, so a run repeats); ``drop_in``: the probability for incoming messages alone
-    (default: ``drop``)."""
+    (default: ``drop``); ``only``: the serials it emulates (default: the whole fleet; the
+    others are left to another program, e.g. vda-5050-lib's virtual AGVs)."""
 
     def __init__(
         self,
@@ -460,6 +462,7 @@ class FleetEmulator:
         duplicate: float = 0.0,
         alarms: bool = True,
         drop_in: float | None = None,
+        only: Collection[str] | None = None,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -474,6 +477,8 @@ class FleetEmulator:
         sc = scenario.robots
         self.agvs: list[EmulatedAgv] = []
         for i, serial in enumerate(agv_serials(sc.count)):
+            if only is not None and serial not in only:
+                continue  # driven by another program (e.g. vda-5050-lib AGVs beside it)
             dock = self.station.docks[i % len(self.station.docks)]
             x, y = grid.cell_center_xy(dock)
             agv = EmulatedAgv(
