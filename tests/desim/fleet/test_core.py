@@ -299,3 +299,20 @@ def test_an_off_map_position_is_refused_before_dispatch_sees_it():
     lb.run(lb.t + 5)  # its true states make it plausible again
     assert m.agvs[3].position_ok
     _accounted(m)
+
+
+def test_emulator_only_some_agvs():
+    """``only`` emulates part of the fleet (the rest is another program's, e.g. the
+    vda-5050-lib AGVs of benchmarks/chaos.py): those AGVs, with their fleet index (their RNG
+    streams and docks), the same as in the whole fleet."""
+    from desim.fleet.common import SimClock
+    from desim.fleet.emulator import FleetEmulator
+
+    sc = with_run_options(load_scenario("gas_station"), robots=3)
+    whole = FleetEmulator(sc, 1, SimClock(1.0))
+    part = FleetEmulator(sc, 1, SimClock(1.0), only=["agv0", "agv2"])
+    assert [a.serial for a in part.agvs] == ["agv0", "agv2"]
+    assert [a.index for a in part.agvs] == [0, 2]
+    by = {a.serial: a for a in whole.agvs}
+    for a in part.agvs:
+        assert (a.x, a.y, a.last_node) == (by[a.serial].x, by[a.serial].y, by[a.serial].last_node)
