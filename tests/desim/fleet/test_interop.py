@@ -180,12 +180,14 @@ def test_vda_5050_lib_preemption_and_restart(mosquitto):
     def script():
         # 1. preemption
         assert _wait_until(running_task, 120)
+        marks["preempted_task"] = agv.task
         point = next(p.id for p in station.points if p.id != core.tasks[agv.task].point)
         publish([ALARM_TOPIC], [json.dumps({"id": "x1", "point": point, "kind": "alarm"})])
         assert _wait_until(lambda: core.counts["preempted"] >= 1, 60)
         # 2. a restart where it stood, mid-order
         assert _wait_until(lambda: running_task() and agv.driving, 120)
         marks["old_order"] = agv.order.orderId
+        marks["killed_task"] = agv.task
         procs[0].kill()
         procs[0].wait(10)
         assert _wait_until(lambda: agv.fault == "connectionbroken", 30)
@@ -219,6 +221,23 @@ def test_vda_5050_lib_preemption_and_restart(mosquitto):
         if t.endswith("/order"):
             sent[m["orderId"]] = sent.get(m["orderId"], 0) + 1
     assert max(sent.values()) <= 1 + core.max_resends, sent
+    # the alarm that preempted was done; the preempted task and the one the kill interrupted
+    # were not lost (done later, once, or still open at the horizon); with the alarm and at
+    # least one routine task done, the AGV worked before and after its restart
+    alarm_tasks = {
+        p["value"]
+        for t, m in msgs
+        if t.endswith("/order")
+        for n in m["nodes"]
+        for a in n["actions"]
+        if {"key": "kind", "value": "alarm"} in a.get("actionParameters", [])
+        for p in a["actionParameters"]
+        if p["key"] == "taskId"
+    }
+    assert len(alarm_tasks) == 1 and alarm_tasks <= set(core.completed), (alarm_tasks, s)
+    assert len(set(core.completed)) == len(core.completed), core.completed
+    for task in (marks["preempted_task"], marks["killed_task"]):
+        assert task in core.completed or task in core.tasks, (task, s)
     assert s["completed"] >= 2, s
     assert (
         _schema_invalid([(t, m) for t, m in msgs if t.endswith(("/order", "/instantActions"))])
