@@ -358,6 +358,10 @@ def restore(core: MasterCore, data: dict[str, Any]) -> None:
         core.next_task_id = int(st["next_task_id"])
         core._order_seq = int(st["order_seq"])
         core.counts.update(st["counts"])
+        # the counts go with full commits only, the tasks with every commit: a task made and
+        # committed before a kill that came before the next full commit is generated too
+        # (every task comes from _add_task, which numbers them from 0)
+        core.counts["generated"] = core.next_task_id
         core.rejected.update(st["rejected"])
         core.ignored.update(st["ignored"])
         core._headers._next.update(st["headers"])
