@@ -36,8 +36,10 @@ from desim.fleet.common import (
     topic,
 )
 from desim.fleet.emulator import FleetEmulator
+from desim.fleet.intake import INTAKE_TOPIC
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
+from desim.fleet.status import STATUS_MAX_BYTES, StatusPublisher
 from desim.fleet.store import MasterStore
 
 __all__ = ["BrokerAddress", "EmulatorNode", "MasterNode", "make_client"]
@@ -194,8 +196,13 @@ class MasterNode:
         mqtt_version: str = "5",
         session_expiry_s: int = 3600,
         max_message_bytes: int | None = None,
+        status_every_s: float = 2.0,
+        heartbeat_s: float = 1.0,
+        status_max_bytes: int = STATUS_MAX_BYTES,
     ):
         self.core = core
+        # the retained status and heartbeat for the site's systems (desim.fleet.status)
+        self.status = StatusPublisher(core, status_every_s, heartbeat_s, status_max_bytes)
         self.store = store
         self.commit_every_s = commit_every_s
         self._last_commit = -math.inf
@@ -221,6 +228,9 @@ class MasterNode:
         self.client.on_connect = self._on_connect
         self.client.on_connect_fail = self.link.on_connect_fail
         self.client.on_disconnect = self.link.on_disconnect
+        will = self.status.will()
+        if will is not None:
+            self.client.will_set(will[0], will[1], qos=1, retain=True)
         if persistent == "5":
             from paho.mqtt.packettypes import PacketTypes
             from paho.mqtt.properties import Properties
@@ -243,11 +253,13 @@ class MasterNode:
                 (f"{INTERFACE}/{m}/+/state", 0),
                 (f"{INTERFACE}/{m}/+/connection", 1),
                 (ALARM_TOPIC, 1),
+                (INTAKE_TOPIC, 1),
             ]
         )
 
     def publish(self, o: Outgoing) -> None:
-        self.client.publish(o.topic, o.payload, qos=0)
+        # an intake answer at QoS 1 (the request came so); the VDA 5050 topics at QoS 0
+        self.client.publish(o.topic, o.payload, qos=1 if o.kind == "intake_reply" else 0)
         if self.on_publish is not None:
             self.on_publish(o)
 
@@ -296,6 +308,8 @@ class MasterNode:
                         view = json.dumps(core.twin_view()).encode()
                         self.client.publish(TWIN_TOPIC, view, qos=0)
                         next_view = now_wall + self.twin_every_s
+                    for topic_, payload in self.status.due(now_wall):
+                        self.client.publish(topic_, payload, qos=1, retain=True)
                     if t >= until_s:
                         break
                     next_tick = now_wall + self.tick_s
@@ -311,9 +325,13 @@ class MasterNode:
             self._commit([], time.monotonic(), force=True)
             summary = core.summary()
             if self.link.up.is_set():
-                info = self.client.publish(SUMMARY_TOPIC, json.dumps(summary), qos=1)
+                infos = [
+                    self.client.publish(t, p, qos=1, retain=True) for t, p in self.status.final()
+                ]
+                infos.append(self.client.publish(SUMMARY_TOPIC, json.dumps(summary), qos=1))
                 with contextlib.suppress(RuntimeError, ValueError):
-                    info.wait_for_publish(2.0)
+                    for info in infos:
+                        info.wait_for_publish(2.0)
             self.link.closing = True
             self.client.disconnect()
             self.client.loop_stop()

@@ -28,6 +28,7 @@ from desim.fleet.common import SimClock, agv_serials
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
+from desim.fleet.plan import load_plan, plan_digest, use_plan
 from desim.fleet.store import MasterStore, StoreError, default_store_path, identity_of, restore
 from desim.options import (
     CommandParser,
@@ -131,6 +132,29 @@ def _parser() -> argparse.ArgumentParser:
             "$XDG_STATE_HOME/gastwin/master-SCENARIO-sSEED.sqlite for master, off for demo)",
         )
 
+        sp.add_argument(
+            "--plan",
+            default=None,
+            metavar="FILE",
+            help="inspection plan (TOML, [[plan]] tables: point or equipment, interval_h, kind, "
+            "service_s, priority, hours): routine tasks in rounds from it instead of the "
+            "scenario's Poisson arrivals (default: none, the Poisson emulation)",
+        )
+        sp.add_argument(
+            "--status-every-s",
+            type=float,
+            default=2.0,
+            help="publish the fleet and task status, retained, on gastwin/v1/status every this "
+            "many WALL seconds (0: off)",
+        )
+        sp.add_argument(
+            "--heartbeat-s",
+            type=float,
+            default=1.0,
+            help="publish a retained heartbeat on gastwin/v1/heartbeat every this many WALL "
+            "seconds (0: off); the master's last will marks it not alive",
+        )
+
     def emu_opts(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--drop", type=float, default=0.0, help="probability a message is lost")
         sp.add_argument(
@@ -166,6 +190,11 @@ def _check(args: argparse.Namespace) -> None:
         raise ValueError(f"--max-message-bytes: must be >= 1024, got {args.max_message_bytes}")
     if not getattr(args, "connect_timeout_s", 1.0) > 0:
         raise ValueError(f"--connect-timeout-s: must be > 0, got {args.connect_timeout_s}")
+    for name in ("status_every_s", "heartbeat_s"):
+        v = getattr(args, name, 0.0)
+        if not (v == 0 or 0.05 <= v <= 86_400):
+            flag = "--" + name.replace("_", "-")
+            raise ValueError(f"{flag}: must be 0 (off) or in [0.05, 86400] s, got {v}")
     for name in ("drop", "duplicate"):
         v = getattr(args, name, 0.0)
         if not 0.0 <= v < 1.0:
@@ -192,12 +221,16 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     name = args.policy or sc.policy
     policy = make_policy(name, sc, **policy_sets_from_args(args))
     policy.reset(seed)
+    plan = load_plan(args.plan) if getattr(args, "plan", None) else ()
     store = None
     where = args.store if args.store is not None else ("off" if args.command == "demo" else "")
     clock = None
     if where != "off":
         path = Path(where) if where else default_store_path(sc, seed)
-        store = MasterStore(path, identity_of(sc, seed, name, agv_serials(sc.robots.count)))
+        identity = identity_of(
+            sc, seed, name, agv_serials(sc.robots.count), plan=plan_digest(plan) if plan else None
+        )
+        store = MasterStore(path, identity)
         stored = store.clock()
         if stored is not None:
             start = parse_timestamp(stored["epoch"])
@@ -221,6 +254,7 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     core = MasterCore(
         sc, policy, seed, clock or _clock(args), station=station, stale_s=args.stale_s
     )
+    use_plan(core, plan, f"--plan: {args.plan}: plan")
     if store is not None and not store.fresh():
         restore(core, store.load())
         log.info("resumed from %s at t = %.1f s", store.path, core.now)
@@ -234,6 +268,8 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
         mqtt_version=version,
         session_expiry_s=args.session_expiry_s,
         max_message_bytes=args.max_message_bytes,
+        status_every_s=args.status_every_s,
+        heartbeat_s=args.heartbeat_s,
     )
 
 

@@ -10,6 +10,7 @@ simulated instant. It is put together from one mixin per job, each in its module
   it runs, faults and recoveries, the prediction between reports, the calibrator's feed);
 - :mod:`desim.fleet.dispatch`: the tasks (schedule, alarms, queue) and the decisions (the
   plant's own :class:`~desim.decision.Decision` through :mod:`desim.fleet.decide`);
+- :mod:`desim.fleet.intake`: one-off tasks and alarms from the intake topic, answered;
 - :mod:`desim.fleet.orders`: decisions as VDA 5050 orders and instant actions;
 - :mod:`desim.fleet.report`: the twin's view and the run's summary.
 
@@ -33,7 +34,9 @@ from desim.fleet.common import (
 )
 from desim.fleet.decide import DecisionBoard
 from desim.fleet.dispatch import Dispatch
+from desim.fleet.intake import INTAKE_TOPIC, Intake
 from desim.fleet.orders import Orders
+from desim.fleet.plan import PlanSchedule
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
 from desim.policy import Policy
@@ -48,7 +51,7 @@ __all__ = ["AgvTwin", "MasterCore"]
 log = logging.getLogger("desim.fleet")
 
 
-class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
+class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, Reports):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
     timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``."""
 
@@ -82,7 +85,10 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         serials = serials if serials is not None else agv_serials(scenario.robots.count)
         self.agvs = [AgvTwin(s, i) for i, s in enumerate(serials)]
         self._by_serial = {a.serial: a for a in self.agvs}
-        self.schedule = TaskSchedule(only_routine(scenario), seed, self.station)
+        # routine tasks: the scenario's Poisson arrivals, or a plan's rounds (plan.use_plan)
+        self.schedule: TaskSchedule | PlanSchedule = TaskSchedule(
+            only_routine(scenario), seed, self.station
+        )
         self.queue = TaskQueue(scenario.tasks.levels)
         self.tasks: dict[int, Task] = {}
         self.next_task_id = 0
@@ -123,6 +129,9 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self._stored_done = self._stored_dropped = 0
         self._schedule_taken = 0
         self._alarm_ids: set[str] = set()
+        # the intake's accepted requests ("client/id" -> answer) and those not yet stored
+        self._intake_ids: dict[str, dict] = {}
+        self._intake_out: list[tuple[str, int, str]] = []
 
     # ------------------------------------------------------------------ the service's edge
     def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:
@@ -130,6 +139,9 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         (:mod:`desim.fleet.checks`), and an error in handling it is contained: logged with the
         message, counted as ``handler_errors``, and the master goes on."""
         try:
+            if topic_ == INTAKE_TOPIC:
+                self.counts["received"] += 1
+                return self._on_intake(payload)
             return self._receive(topic_, payload, wall)
         except Exception:
             self.counts["handler_errors"] += 1

@@ -10,6 +10,8 @@
   orderIds are never reused;
 - ``agvs``: each AGV's twin as far as dispatch needs it (its order, task, back-off, pending
   cancel, rejected orders, last report);
+- ``intake``: each request accepted on the intake topic (``client/id``, its task, the answer),
+  so that a repeated id is the same task across restarts (:mod:`desim.fleet.intake`);
 - ``state``: the counters, the header ids the master publishes with and each AGV's last
   accepted header, the task and order sequences, the simulated time reached.
 
@@ -50,6 +52,7 @@ CREATE TABLE IF NOT EXISTS orders (
     task INTEGER, payload TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS agvs (serial TEXT PRIMARY KEY, data TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS state (key TEXT PRIMARY KEY, data TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS intake (key TEXT PRIMARY KEY, task INTEGER NOT NULL, answer TEXT NOT NULL);
 """
 
 #: the twin's fields that the store keeps (the rest is rebuilt from the AGV's next state)
@@ -90,11 +93,14 @@ class StoreError(ValueError):
     """A store that cannot be used (another run's, another format, damaged)."""
 
 
-def identity_of(scenario: Scenario, seed: int, policy: str, serials: list[str]) -> dict[str, Any]:
+def identity_of(
+    scenario: Scenario, seed: int, policy: str, serials: list[str], plan: str | None = None
+) -> dict[str, Any]:
     """What a store must match to be resumed: the scenario (digest of its every field), the
-    fleet's serials, the seed, the policy."""
+    fleet's serials, the seed, the policy, and the inspection plan's digest where there is one
+    (:meth:`desim.fleet.plan.PlanSchedule.digest`)."""
     digest = hashlib.sha256(scenario.model_dump_json().encode()).hexdigest()[:16]
-    return {
+    identity: dict[str, Any] = {
         "format": FORMAT,
         "scenario": scenario.name,
         "scenario_digest": digest,
@@ -102,6 +108,9 @@ def identity_of(scenario: Scenario, seed: int, policy: str, serials: list[str]) 
         "seed": seed,
         "policy": policy,
     }
+    if plan is not None:
+        identity["plan"] = plan
+    return identity
 
 
 def default_store_path(scenario: Scenario, seed: int) -> Path:
@@ -201,7 +210,7 @@ class MasterStore:
                     f"--store: {self.path}: format {stored.get('format')}, this master "
                     f"reads format {FORMAT}"
                 )
-            for key in ("scenario", "scenario_digest", "fleet", "seed", "policy"):
+            for key in ("scenario", "scenario_digest", "fleet", "seed", "policy", "plan"):
                 if stored.get(key) != identity.get(key):
                     raise StoreError(
                         f"--store: {self.path}: a store of another run ({key} "
@@ -301,7 +310,8 @@ class MasterStore:
             rows.append(("state", name, json.dumps(value, sort_keys=True)))
         changed = [r for r in rows if self._written.get((r[0], r[1])) != r[2]]
         new_orders = list(core._orders_out)
-        if not changed and not new_orders:
+        new_intake = list(core._intake_out)
+        if not changed and not new_orders and not new_intake:
             return
         db = self.db
         db.execute("BEGIN")
@@ -319,6 +329,8 @@ class MasterStore:
                     "INSERT OR REPLACE INTO orders VALUES (?, ?, ?, ?, ?)",
                     (order_id, update_id, serial, task, payload),
                 )
+            for key, task, answer in new_intake:
+                db.execute("INSERT OR REPLACE INTO intake VALUES (?, ?, ?)", (key, task, answer))
             db.execute("COMMIT")
         except BaseException:
             db.execute("ROLLBACK")
@@ -326,6 +338,7 @@ class MasterStore:
         for table, key, data in changed:
             self._written[(table, key)] = data
         del core._orders_out[: len(new_orders)]
+        del core._intake_out[: len(new_intake)]
         core._stored_done, core._stored_dropped = len(core.completed), len(core.dropped)
         self.commits += 1
 
@@ -345,6 +358,7 @@ class MasterStore:
                     for o, _, s, t, p in self.db.execute("SELECT * FROM orders ORDER BY rowid")
                 },
                 "agvs": {s: json.loads(d) for s, d in self.db.execute("SELECT * FROM agvs")},
+                "intake": {k: json.loads(a) for k, _, a in self.db.execute("SELECT * FROM intake")},
             }
         except (sqlite3.DatabaseError, ValueError, TypeError) as err:
             raise StoreError(f"--store: {self.path}: damaged ({err})") from None
@@ -369,6 +383,7 @@ def restore(core: MasterCore, data: dict[str, Any]) -> None:
         core._preempt_asked = set(st["preempt_asked"])
         core._wills = {(s, int(h), ts) for s, h, ts in st["wills"]}
         core._alarm_ids = set(st["alarm_ids"])
+        core._intake_ids = dict(data.get("intake", {}))
         # the routine arrivals already taken: the schedule replays them, the master skips them
         core._schedule_taken = int(st["schedule_taken"])
         replay = core.schedule.advance(core.now)
