@@ -28,7 +28,7 @@ from desim.fleet.common import SimClock, agv_serials
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
-from desim.fleet.plan import load_plan, plan_digest, use_plan
+from desim.fleet.plan import choose_plan, plan_digest, plan_targets, use_plan
 from desim.fleet.store import MasterStore, StoreError, default_store_path, identity_of, restore
 from desim.options import (
     CommandParser,
@@ -221,7 +221,9 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     name = args.policy or sc.policy
     policy = make_policy(name, sc, **policy_sets_from_args(args))
     policy.reset(seed)
-    plan = load_plan(args.plan) if getattr(args, "plan", None) else ()
+    # --plan FILE (or, with --fleet, the fleet file's [[plan]]: choose_plan(args.plan, fleet))
+    plan, plan_source = choose_plan(getattr(args, "plan", None))
+    plan_targets(plan, sc, station, plan_source)  # its errors before the store is opened
     store = None
     where = args.store if args.store is not None else ("off" if args.command == "demo" else "")
     clock = None
@@ -254,7 +256,7 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     core = MasterCore(
         sc, policy, seed, clock or _clock(args), station=station, stale_s=args.stale_s
     )
-    use_plan(core, plan, f"--plan: {args.plan}: plan")
+    use_plan(core, plan, plan_source)
     if store is not None and not store.fresh():
         restore(core, store.load())
         log.info("resumed from %s at t = %.1f s", store.path, core.now)

@@ -52,6 +52,8 @@ __all__ = [
     "PlanError",
     "PlanRound",
     "PlanSchedule",
+    "choose_plan",
+    "day_start_s",
     "load_plan",
     "plan_digest",
     "plan_entries",
@@ -120,6 +122,22 @@ def load_plan(path: str | Path) -> tuple[PlanEntry, ...]:
     except ValidationError as err:
         raise PlanError(_format_validation(err, f"--plan: {p}").replace("'", "'plan.", 1)) from None
     return entries
+
+
+def choose_plan(
+    plan_file: str | Path | None, fleet: FleetFile | None = None
+) -> tuple[tuple[PlanEntry, ...], str]:
+    """The command line's plan and the name its errors use: ``--plan FILE``, or the fleet
+    file's ``[[plan]]`` (``--fleet``); both with a plan is an error (say which one counts)."""
+    if plan_file:
+        if fleet is not None and fleet.plan:
+            raise PlanError(
+                f"--plan: {plan_file}: {fleet.source} has a [[plan]] too; give the plan once"
+            )
+        return load_plan(plan_file), f"--plan: {plan_file}: plan"
+    if fleet is not None and fleet.plan:
+        return fleet.plan, f"{fleet.source}: plan"
+    return (), "plan"
 
 
 def plan_entries(plan: FleetFile | Sequence[PlanEntry] | None) -> tuple[PlanEntry, ...]:

@@ -20,8 +20,9 @@ true``). Wall seconds, not simulated: its readers live in wall time. The payload
 task times are simulated seconds (``speed`` converts). The tasks are listed alarms first, then
 by priority and id; the payload is bounded by ``max_bytes`` (64 KiB by default): the tasks
 that do not fit, then the AGVs, are left out and counted in ``tasks_omitted`` and
-``agvs_omitted``. 100 AGVs and 200 open tasks take about 30 KB (``tests/desim/fleet/
-test_status.py`` measures it).
+``agvs_omitted``. An AGV takes about 100 bytes, an open task about 125: 100 AGVs and 518
+open tasks are 74 KB unbounded, and 448 of the tasks fit in 64 KiB
+(``tests/desim/fleet/test_status.py`` measures it).
 
 The heartbeat (``HEARTBEAT_TOPIC``, retained, QoS 1) is a small message every ``heartbeat_s``
 wall seconds (``--heartbeat-s``, 1 by default; 0: off) with ``"alive": true``; the master's

@@ -166,3 +166,55 @@ def test_a_restart_neither_repeats_nor_loses_a_round(sc, tmp_path):
     for other in (None, plan_digest([_e(equipment="meter", interval_h=0.3)])):
         with pytest.raises(StoreError, match="plan"):
             MasterStore(tmp_path / "m.sqlite", identity_of(run, 1, "greedy", agv_serials(4), other))
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        (None, "--plan: "),
+        ("[[plan]]\npoint = 999\ninterval_h = 1\n", "plan.0.point: 999: no such inspection point"),
+    ],
+)
+def test_a_bad_plan_on_the_command_line_is_one_error_line_and_exit_2(tmp_path, text, needle):
+    import subprocess
+    import sys
+
+    from tests.desim.fleet.test_bus import _env
+
+    path = tmp_path / "plan.toml"
+    if text is not None:
+        path.write_text(text)
+    r = subprocess.run(
+        [sys.executable, "-m", "desim.fleet", "master", "--broker", "mqtt://127.0.0.1:1",
+         "--scenario", "gas_station", "--store", "off", "--plan", str(path)],
+        capture_output=True, text=True, env=_env(), timeout=120,
+    )  # fmt: skip
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], r.stderr[-800:]
+    assert "Traceback" not in r.stderr
+
+
+def test_the_plan_comes_from_plan_file_or_the_fleet_file_not_both(tmp_path, sc, station):
+    from desim.fleet.fleetfile import parse_fleet
+    from desim.fleet.plan import choose_plan
+
+    fleet = parse_fleet(
+        {"agvs": [{"manufacturer": "acme", "serial_number": "A1"}],
+         "plan": [{"equipment": "tank", "interval_h": 6.0}]},
+        "fleet.toml",
+    )  # fmt: skip
+    entries, source = choose_plan(None, fleet)
+    assert entries == fleet.plan and source == "fleet.toml: plan"
+    assert choose_plan(None, None) == ((), "plan")
+    p = tmp_path / "plan.toml"
+    p.write_text("[[plan]]\npoint = 1\ninterval_h = 1\n")
+    assert choose_plan(p, None)[0][0].point == 1
+    with pytest.raises(PlanError, match="has a \\[\\[plan\\]\\] too"):
+        choose_plan(p, fleet)
+    with pytest.raises(PlanError, match="^fleet.toml: plan.0.kind"):
+        PlanSchedule(
+            [PlanEntry(equipment="tank", interval_h=1.0, kind="leak_sniffing")],
+            sc,
+            station,
+            source=choose_plan(None, fleet)[1],
+        )

@@ -7,25 +7,32 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import subprocess
 import threading
 import time
+from datetime import UTC, datetime, timedelta
 
+import numpy as np
 import pytest
 
-from desim.fleet.bus import BrokerAddress, MasterNode, make_client
+from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode, make_client
 from desim.fleet.common import SimClock, agv_serials
+from desim.fleet.emulator import FleetEmulator
 from desim.fleet.fleetfile import PlanEntry
 from desim.fleet.intake import INTAKE_TOPIC, REPLY_PREFIX
 from desim.fleet.master import MasterCore
-from desim.fleet.plan import PlanSchedule, plan_digest, use_plan
+from desim.fleet.messages import iso_timestamp
+from desim.fleet.plan import PlanSchedule, day_start_s, load_plan, plan_digest, use_plan
 from desim.fleet.status import HEARTBEAT_TOPIC, STATUS_TOPIC
 from desim.fleet.store import MasterStore, identity_of, restore
 from desim.policy import make_policy
 from desim.scenario import load_scenario, with_overrides, with_run_options
 from desim.station import build_station
 from tests.desim.fleet.conftest import Recorder
+from tests.desim.fleet.test_bus import _env
 from tests.desim.fleet.test_dependable import Rig, _wait_until
+from tests.desim.fleet.test_store import _check_store, _master_cmd, _stored_now
 
 
 def _no_alarms(slots: int):
@@ -209,3 +216,56 @@ def test_the_status_is_retained_for_a_late_reader_and_final_at_the_stop(mosquitt
     assert final["summary"]["completed"] == s["completed"]
     beat = _sub_one(mosquitto.url, HEARTBEAT_TOPIC)
     assert beat["alive"] is False and beat["reason"] == "stopped"
+
+
+def test_plan_rounds_through_kill_minus_nine_of_the_master_none_lost_none_twice(
+    mosquitto, tmp_path
+):
+    """``master --plan FILE --store PATH`` killed with SIGKILL at random instants and started
+    again: the tasks generated are exactly the plan's rounds up to where the last run ended
+    (a round taken twice would be one more, a lost one one less), and the store holds each."""
+    plan_file = tmp_path / "plan.toml"
+    plan_file.write_text(
+        '[[plan]]\nequipment = "meter"\ninterval_h = 0.05\nkind = "valve_check"\n'
+        "service_s = 60.0\n\n[[plan]]\npoint = 22\ninterval_h = 0.08\n"
+    )
+    slots, speed, seed = 14, 30.0, 2
+    sc = _no_alarms(slots)  # the emulator raises no alarms: every task is the plan's
+    start = datetime.now(UTC) + timedelta(seconds=4)
+    epoch = iso_timestamp(start)
+    store = tmp_path / "master.sqlite"
+    emu = EmulatorNode(
+        FleetEmulator(sc, seed, SimClock(speed, start), station=build_station(sc)),
+        BrokerAddress.parse(mosquitto.url),
+    )
+    t = threading.Thread(target=emu.run, args=(sc.horizon.horizon_s + 3 * speed,), daemon=True)
+    t.start()
+    cmd = _master_cmd(mosquitto.url, store, epoch, slots, speed, seed, "--plan", str(plan_file))
+    rng = np.random.default_rng(seed)
+    try:
+        for _ in range(3):
+            before = _stored_now(store)
+            proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            end = time.monotonic() + 90
+            while _stored_now(store) <= before and time.monotonic() < end:
+                assert proc.poll() is None, proc.stderr.read()[-2000:]
+                time.sleep(0.05)
+            time.sleep(float(rng.uniform(0.0, 2.0)))
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+        final = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
+    finally:
+        emu.stop()
+        t.join(15)
+    assert final.returncode == 0, final.stderr[-3000:]
+    s = json.loads(final.stdout)
+    plan = PlanSchedule(load_plan(plan_file), sc, build_station(sc), day_start_s(start))
+    rounds = plan.advance(s["t_s"])
+    assert s["generated"] == len(rounds) and s["accounted"], (s, len(rounds))
+    assert s["counts"]["restarts"] == 3, json.dumps(s)
+    _check_store(store, s)
+    # the same store with another plan, or none, is refused with one error line
+    bad = subprocess.run(
+        cmd[: cmd.index("--plan")], env=_env(), capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and "a store of another run (plan" in bad.stderr, bad.stderr

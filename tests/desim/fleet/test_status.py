@@ -48,7 +48,7 @@ def test_a_hundred_agvs_fit_and_the_bound_leaves_out_tasks_first_then_agvs():
     print(f"status: {len(core.agvs)} AGVs, {len(core.tasks)} open tasks: {len(full)} bytes")
     assert len(data["agvs"]) == 100 and len(core.tasks) >= 100
     per_agv = len(json.dumps(data["agvs"], separators=(",", ":"))) / 100
-    assert per_agv < 150  # about 110 bytes an AGV
+    assert per_agv < 150  # about 100 bytes an AGV
     bounded = status_payload(core, max_bytes=16 * 1024)
     b = json.loads(bounded)
     assert len(bounded) <= 16 * 1024 and len(b["agvs"]) == 100 and b["agvs_omitted"] == 0
