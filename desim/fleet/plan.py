@@ -37,7 +37,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from pydantic import TypeAdapter, ValidationError
 
@@ -325,11 +325,3 @@ def use_plan(
     )
     core.schedule = schedule
     return schedule
-
-
-def describe(schedule: PlanSchedule) -> dict[str, Any]:
-    """A short account of the plan (for the log and the status): targets per entry."""
-    per: dict[int, int] = {}
-    for tg in schedule.targets:
-        per[tg.entry] = per.get(tg.entry, 0) + 1
-    return {"entries": len(schedule.entries), "targets": len(schedule.targets), "per_entry": per}
