@@ -132,15 +132,19 @@ def status_payload(
         },
     }
 
+    # each item encoded once; a payload of the first n of each is then a join (the bound's
+    # bisection below costs string joins, not encodings)
+    sep = (",", ":")
+    agv_js = [json.dumps(a, separators=sep) for a in agvs]
+    task_js = [json.dumps(t, separators=sep) for t in tasks]
+    head_js = json.dumps(head, separators=sep)[:-1]
+
     def encode(n_agvs: int, n_tasks: int) -> bytes:
-        body = {
-            **head,
-            "agvs": agvs[:n_agvs],
-            "agvs_omitted": len(agvs) - n_agvs,
-            "tasks": tasks[:n_tasks],
-            "tasks_omitted": len(tasks) - n_tasks,
-        }
-        return json.dumps(body, separators=(",", ":")).encode()
+        return (
+            f'{head_js},"agvs":[{",".join(agv_js[:n_agvs])}],"agvs_omitted":'
+            f'{len(agvs) - n_agvs},"tasks":[{",".join(task_js[:n_tasks])}],"tasks_omitted":'
+            f"{len(tasks) - n_tasks}}}"
+        ).encode()
 
     out = encode(len(agvs), len(tasks))
     if len(out) <= max_bytes:
