@@ -22,7 +22,7 @@ import ssl
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from urllib.parse import urlparse
 
 import paho.mqtt.client as mqtt
@@ -47,14 +47,18 @@ log = logging.getLogger("desim.fleet")
 
 @dataclass(frozen=True)
 class BrokerAddress:
-    """Where the broker is: ``mqtt://[user:pass@]host:port`` (``mqtts://`` for TLS)."""
+    """Where the broker is: ``mqtt://[user:pass@]host:port`` (``mqtts://`` for TLS), and who
+    connects: a user name and password, or (mutual TLS) a client certificate and its key. The
+    password never shows in the address's ``repr`` (nor in any message of gastwin's)."""
 
     host: str
     port: int
     username: str | None = None
-    password: str | None = None
+    password: str | None = field(default=None, repr=False)
     tls: bool = False
     ca_file: str | None = None
+    cert_file: str | None = None
+    key_file: str | None = None
 
     @classmethod
     def parse(
@@ -64,20 +68,61 @@ class BrokerAddress:
         password: str | None = None,
         tls: bool = False,
         ca_file: str | None = None,
+        cert_file: str | None = None,
+        key_file: str | None = None,
     ) -> BrokerAddress:
         u = urlparse(url if "://" in url else f"mqtt://{url}")
+        shown = _redacted(url)
         if u.scheme not in ("mqtt", "mqtts", "tcp", "ssl"):
             raise ValueError(f"--broker: scheme '{u.scheme}' is not mqtt or mqtts")
         if not u.hostname:
-            raise ValueError(f"--broker: no host in '{url}'")
-        secure = tls or u.scheme in ("mqtts", "ssl")
+            raise ValueError(f"--broker: no host in '{shown}'")
+        secure = tls or u.scheme in ("mqtts", "ssl") or cert_file is not None
         try:
             port = u.port or (8883 if secure else 1883)
-        except ValueError as err:
-            raise ValueError(f"--broker: bad port in '{url}'") from err
+        except ValueError:
+            raise ValueError(f"--broker: bad port in '{shown}'") from None
         return cls(
-            u.hostname, port, username or u.username, password or u.password, secure, ca_file
+            u.hostname,
+            port,
+            username or u.username,
+            password or u.password,
+            secure,
+            ca_file,
+            cert_file,
+            key_file,
         )
+
+    def as_client(
+        self,
+        username: str | None,
+        password: str | None = None,
+        *,
+        cert_file: str | None = None,
+        key_file: str | None = None,
+        ca_file: str | None = None,
+    ) -> BrokerAddress:
+        """The same broker, reached as another client (its own account or certificate)."""
+        tls = self.tls or cert_file is not None
+        return replace(
+            self,
+            username=username,
+            password=password,
+            tls=tls,
+            cert_file=cert_file,
+            key_file=key_file,
+            ca_file=ca_file or self.ca_file,
+        )
+
+
+def _redacted(url: str) -> str:
+    """``url`` without the password of its ``user:password@`` part."""
+    head, sep, tail = url.rpartition("@")
+    if not sep:
+        return url
+    scheme, _, userinfo = head.rpartition("//")
+    user = userinfo.split(":", 1)[0]
+    return f"{scheme}//{user}:***@{tail}" if scheme else f"{user}:***@{tail}"
 
 
 def make_client(addr: BrokerAddress, client_id: str, *, persistent: str = "") -> mqtt.Client:
@@ -98,8 +143,13 @@ def make_client(addr: BrokerAddress, client_id: str, *, persistent: str = "") ->
         )
     if addr.username:
         client.username_pw_set(addr.username, addr.password)
-    if addr.tls:
-        client.tls_set(ca_certs=addr.ca_file, cert_reqs=ssl.CERT_REQUIRED)
+    if addr.tls:  # with a client certificate: mutual TLS
+        client.tls_set(
+            ca_certs=addr.ca_file,
+            certfile=addr.cert_file,
+            keyfile=addr.key_file,
+            cert_reqs=ssl.CERT_REQUIRED,
+        )
     client.reconnect_delay_set(min_delay=1, max_delay=2)
     client.max_queued_messages_set(0)
     return client
@@ -326,7 +376,9 @@ class MasterNode:
 
 class EmulatorNode:
     """The emulated fleet on a broker: one client per AGV (with its last will) and one for
-    the station's alarm system."""
+    the station's alarm system. ``addr_of(manufacturer, serial)``: each AGV's own address
+    (its account on a broker with access rules, :mod:`desim.fleet.acl`); ``alarm_addr``: the
+    alarm system's (an operator account); both default to ``addr``."""
 
     def __init__(
         self,
@@ -335,6 +387,8 @@ class EmulatorNode:
         *,
         tick_s: float = 0.02,
         connect_timeout_s: float = 10.0,
+        addr_of: Callable[[str, str], BrokerAddress] | None = None,
+        alarm_addr: BrokerAddress | None = None,
     ):
         self.emu = emu
         self.connect_timeout_s = connect_timeout_s
@@ -347,7 +401,8 @@ class EmulatorNode:
         self.clients: dict[str, mqtt.Client] = {}
         tag = f"{id(self):x}"
         for agv in emu.agvs:
-            c = make_client(addr, f"gastwin-{emu.manufacturer}-{agv.serial}-{tag}")
+            own = addr if addr_of is None else addr_of(emu.manufacturer, agv.serial)
+            c = make_client(own, f"gastwin-{emu.manufacturer}-{agv.serial}-{tag}")
             will = Connection(**emu.header(agv, "connection"), connectionState="CONNECTIONBROKEN")
             c.will_set(
                 topic(emu.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
@@ -358,7 +413,7 @@ class EmulatorNode:
             c.on_disconnect = self.link.on_disconnect
             c.connect_async(addr.host, addr.port, keepalive=5)
             self.clients[agv.serial] = c
-        self.alarm_client = make_client(addr, f"gastwin-alarms-{tag}")
+        self.alarm_client = make_client(alarm_addr or addr, f"gastwin-alarms-{tag}")
         self.alarm_client.connect_async(addr.host, addr.port, keepalive=5)
 
     def _connected(self, agv):

@@ -1,10 +1,13 @@
-"""``python -m desim.fleet master|emulate|demo``: the fleet bus from the command line.
+"""``python -m desim.fleet master|emulate|demo|acl``: the fleet bus from the command line.
 
 - ``master --broker URL --scenario NAME --policy NAME [--seed S] [--speed X] [--horizon-slots T] [--json]``
 - ``emulate --broker URL --scenario NAME --seed S [--speed X] [--drop P] [--duplicate P]``
 - ``demo --scenario NAME --policy NAME [...]``: a private broker on a free loopback port
   (Mosquitto if on the PATH, else amqtt), the emulator and the master in one process; prints
   the master's summary.
+- ``acl --fleet FILE --port P --out DIR [--host H] [--certs]``: a secured Mosquitto's files
+  for the fleet file's accounts (:mod:`desim.fleet.acl`); ``--credentials DIR`` of master and
+  emulate then gives each client its own account.
 
 Bad input prints one ``error: ...`` line and exits with status 2.
 """
@@ -15,14 +18,24 @@ import argparse
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
 from desim.errors import PolicyError, ScenarioError
+from desim.fleet.acl import (
+    address_with,
+    agv_account,
+    credentials_file,
+    credentials_of,
+    operator_credentials,
+    read_credentials,
+)
 from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
 from desim.fleet.common import SimClock, agv_serials
 from desim.fleet.emulator import FleetEmulator
@@ -59,9 +72,30 @@ def _parser() -> argparse.ArgumentParser:
                 "--broker", required=True, help="mqtt://[user:pass@]HOST:PORT (mqtts:// for TLS)"
             )
             sp.add_argument("--username", help="broker user name (default: none)")
-            sp.add_argument("--password", help="broker password (default: none)")
+            sp.add_argument(
+                "--password",
+                help="broker password; UNSAFE: a command line shows in ps to every user of "
+                "the machine: prefer --password-file, $GASTWIN_MQTT_PASSWORD or --credentials",
+            )
+            sp.add_argument(
+                "--password-file",
+                metavar="FILE",
+                help="read the broker password from the first line of FILE (keep it 0600); "
+                "without --password and --password-file: $GASTWIN_MQTT_PASSWORD if set",
+            )
+            sp.add_argument(
+                "--credentials",
+                metavar="PATH",
+                help="the credentials the acl command wrote: its --out DIR (master: the "
+                "master's account; emulate: each AGV's own account and an operator's for the "
+                "alarms) or one client's DIR/clients/NAME.json",
+            )
             sp.add_argument("--tls", action="store_true", help="TLS to the broker")
             sp.add_argument("--ca-file", help="CA certificates for --tls")
+            sp.add_argument(
+                "--cert", help="client certificate (PEM) for mutual TLS (implies --tls)"
+            )
+            sp.add_argument("--key", help="the client certificate's private key (PEM)")
             sp.add_argument(
                 "--connect-timeout-s",
                 type=float,
@@ -140,6 +174,24 @@ def _parser() -> argparse.ArgumentParser:
             "--state-period-s", type=float, default=1.0, help="state at least this often (sim s)"
         )
 
+    a = sub.add_parser(
+        "acl",
+        help="a secured Mosquitto for a fleet file: password (or certificate) and ACL files, "
+        "mosquitto.conf, each client's credentials",
+    )
+    a.add_argument("--fleet", required=True, metavar="FILE", help="the fleet file (TOML)")
+    a.add_argument("--port", required=True, type=int, help="the broker's port")
+    a.add_argument("--out", required=True, metavar="DIR", help="where to write the files")
+    a.add_argument("--host", default="127.0.0.1", help="the listener's address")
+    a.add_argument(
+        "--certs",
+        action="store_true",
+        help="client certificates (mutual TLS, common name = user name) instead of passwords",
+    )
+    a.add_argument(
+        "--force", action="store_true", help="replace the files of an earlier run (new secrets)"
+    )
+    a.add_argument("--json", action="store_true", help="print what was written as JSON")
     m = sub.add_parser("master", help="master control on a broker")
     common(m, True)
     master_opts(m)
@@ -170,6 +222,98 @@ def _check(args: argparse.Namespace) -> None:
         v = getattr(args, name, 0.0)
         if not 0.0 <= v < 1.0:
             raise ValueError(f"--{name}: must be in [0, 1), got {v}")
+
+
+PASSWORD_ENV = "GASTWIN_MQTT_PASSWORD"
+
+
+def _password(args: argparse.Namespace) -> str | None:
+    """--password, else the first line of --password-file, else $GASTWIN_MQTT_PASSWORD."""
+    if args.password is not None and args.password_file is not None:
+        raise ValueError("--password and --password-file: give one of them")
+    if args.password is not None:
+        return str(args.password)
+    if args.password_file is not None:
+        try:
+            text = Path(args.password_file).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            why = getattr(err, "strerror", None) or type(err).__name__
+            raise ValueError(f"--password-file: {args.password_file}: cannot read ({why})") from None
+        first = text.splitlines()[0] if text.strip() else ""
+        if not first:
+            raise ValueError(f"--password-file: {args.password_file}: empty")
+        return first
+    return os.environ.get(PASSWORD_ENV) or None
+
+
+def _address(args: argparse.Namespace) -> BrokerAddress:
+    """The broker and this command's client: its account, password or client certificate."""
+    own = [args.username, args.password, args.password_file, args.cert, args.key]
+    if args.credentials is not None and any(v is not None for v in own):
+        raise ValueError(
+            "--credentials: gives the account; not with --username, --password, "
+            "--password-file, --cert or --key"
+        )
+    if (args.cert is None) != (args.key is None):
+        raise ValueError("--cert and --key: give both (mutual TLS) or neither")
+    addr = BrokerAddress.parse(
+        args.broker, args.username, _password(args), args.tls, args.ca_file, args.cert, args.key
+    )
+    if args.credentials is not None and args.command == "master":
+        addr = address_with(addr, credentials_of(args.credentials, "master"))
+    return addr
+
+
+def _agv_addresses(args: argparse.Namespace, addr: BrokerAddress) -> dict:
+    """Each emulated AGV's own account (and the alarm system's: an operator's), from the acl
+    command's directory ``--credentials DIR``."""
+    if args.credentials is None:
+        return {}
+    where = Path(args.credentials)
+    if not where.is_dir():
+        raise ValueError(
+            f"--credentials {where}: emulate needs the acl command's --out directory "
+            "(each AGV has its own account)"
+        )
+
+    def addr_of(manufacturer: str, serial: str) -> BrokerAddress:
+        path = credentials_file(where, agv_account(manufacturer, serial))
+        if not path.is_file():
+            raise ValueError(
+                f"--credentials {where}: no account for AGV {manufacturer}/{serial} "
+                f"({path.name}); is it in the fleet file the acl command read?"
+            )
+        return address_with(addr, read_credentials(path))
+
+    operator = operator_credentials(where)
+    if operator is None:
+        log.warning(
+            "--credentials %s: no operator account; the station's alarms cannot be published",
+            where,
+        )
+    alarm = address_with(addr, operator) if operator is not None else None
+    return {"addr_of": addr_of, "alarm_addr": alarm}
+
+
+def _acl(args: argparse.Namespace) -> int:
+    from desim.fleet.acl import write_broker_files
+    from desim.fleet.fleetfile import load_fleet
+
+    fleet = load_fleet(args.fleet)
+    done = write_broker_files(
+        fleet, args.out, args.port, host=args.host, certs=args.certs, force=args.force
+    )
+    if args.json:
+        print(json.dumps(done, sort_keys=True))
+    else:
+        roles = Counter(done["accounts"].values())
+        print(
+            f"wrote {done['conf']} ({done['auth']}: {roles['agv']} AGVs, {roles['master']} "
+            f"master, {roles['operator']} operators; credentials in "
+            f"{Path(done['conf']).parent / 'clients'}, each 0600)"
+        )
+        print(f"run the broker: mosquitto -c {done['conf']}")
+    return 0
 
 
 def _clock(args) -> SimClock:
@@ -247,7 +391,12 @@ def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
         duplicate=args.duplicate,
         state_period_s=args.state_period_s,
     )
-    return EmulatorNode(emu, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
+    return EmulatorNode(
+        emu,
+        addr,
+        connect_timeout_s=getattr(args, "connect_timeout_s", 10.0),
+        **(_agv_addresses(args, addr) if args.command == "emulate" else {}),
+    )
 
 
 def _print(summary: dict, as_json: bool) -> None:
@@ -296,6 +445,8 @@ def _tick(done: threading.Event, horizon_s: float, speed: float, every_s: float 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        if args.command == "acl":
+            return _acl(args)
         _check(args)
         sc, seed = _scenario(args)
         station = build_station(sc)
@@ -331,9 +482,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 summary["broker"] = broker.kind
             _print(summary, args.json)
             return 0
-        addr = BrokerAddress.parse(
-            args.broker, args.username, args.password, args.tls, args.ca_file
-        )
+        addr = _address(args)
         if args.command == "master":
             node = _master(args, sc, seed, station, addr)
             # a service without --horizon-slots: it runs until SIGTERM or SIGINT, then stops
