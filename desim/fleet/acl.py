@@ -477,9 +477,7 @@ def read_credentials(path: str | Path) -> dict[str, Any]:
 
 def _roles(directory: Path, role: str) -> list[Path]:
     return sorted(
-        f
-        for f in (directory / "clients").glob("*.json")
-        if read_credentials(f).get("role") == role
+        f for f in (directory / "clients").glob("*.json") if read_credentials(f).get("role") == role
     )
 
 

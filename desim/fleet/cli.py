@@ -238,7 +238,9 @@ def _password(args: argparse.Namespace) -> str | None:
             text = Path(args.password_file).read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as err:
             why = getattr(err, "strerror", None) or type(err).__name__
-            raise ValueError(f"--password-file: {args.password_file}: cannot read ({why})") from None
+            raise ValueError(
+                f"--password-file: {args.password_file}: cannot read ({why})"
+            ) from None
         first = text.splitlines()[0] if text.strip() else ""
         if not first:
             raise ValueError(f"--password-file: {args.password_file}: empty")

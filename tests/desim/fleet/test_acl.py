@@ -1,0 +1,481 @@
+"""A bus only the right clients can write: ``python -m desim.fleet acl`` and a real Mosquitto
+started with its generated password, ACL and config files (issue 28 item 4)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import stat
+import subprocess
+import sys
+import threading
+import time
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import pytest
+
+from desim.fleet import acl
+from desim.fleet.acl import (
+    acl_text,
+    address_with,
+    credentials_file,
+    hash_password,
+    read_credentials,
+    verify_password,
+    write_broker_files,
+)
+from desim.fleet.brokers import free_port, wait_for_port
+from desim.fleet.bus import BrokerAddress, MasterNode, make_client
+from desim.fleet.common import ALARM_TOPIC, SimClock, topic
+from desim.fleet.emulator import FleetEmulator
+from desim.fleet.fleetfile import parse_fleet
+from desim.fleet.master import MasterCore
+from desim.fleet.messages import iso_timestamp
+from desim.policy import make_policy
+from desim.scenario import load_scenario, with_run_options
+from desim.station import build_station
+
+ROOT = Path(__file__).resolve().parents[3]
+N_AGVS = 4  # gas_station's fleet: gastwin/agv0..agv3 (the master's naming without --fleet)
+
+
+def _fleet(**extra):
+    agvs = [{"manufacturer": "gastwin", "serial_number": f"agv{i}"} for i in range(N_AGVS)]
+    return parse_fleet({"agvs": agvs, "operators": ["scada"], **extra}, "fleet.toml")
+
+
+def _env(**extra):
+    path = str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    return dict(os.environ, PYTHONPATH=path, **extra)
+
+
+def _cli(*args, **kw):
+    return subprocess.run(
+        [sys.executable, "-m", "desim.fleet", *args],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        **kw,
+    )
+
+
+class SecuredBroker:
+    """Mosquitto started with the acl command's files: ``mosquitto -c DIR/mosquitto.conf``."""
+
+    def __init__(self, out: Path, port: int):
+        self.out, self.port = out, port
+        self.proc = subprocess.Popen(
+            [shutil.which("mosquitto") or "mosquitto", "-c", str(out / "mosquitto.conf")],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            cwd="/",  # the generated paths are absolute: any working directory does
+        )
+        if not wait_for_port(port, 15.0):
+            self.close()
+            raise RuntimeError("the secured mosquitto did not start")
+
+    @property
+    def url(self) -> str:
+        return f"mqtt://127.0.0.1:{self.port}"
+
+    def addr(self, username: str | None = None) -> BrokerAddress:
+        base = BrokerAddress.parse(self.url)
+        if username is None:
+            return base
+        return address_with(base, read_credentials(credentials_file(self.out, username)))
+
+    def password(self, username: str) -> str:
+        return str(read_credentials(credentials_file(self.out, username))["password"])
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(10)
+
+
+@pytest.fixture
+def secured(tmp_path):
+    if shutil.which("mosquitto") is None:
+        pytest.skip("mosquitto is not on the PATH (apt-get install mosquitto; .ci/run does)")
+    port = free_port()
+    write_broker_files(_fleet(), tmp_path / "broker", port)
+    broker = SecuredBroker(tmp_path / "broker", port)
+    yield broker
+    broker.close()
+
+
+class Client:
+    """One MQTT client connected (or refused) synchronously; it records what it receives."""
+
+    def __init__(self, addr: BrokerAddress, name: str, subscribe=(), will=None):
+        self.received: list[tuple[str, bytes]] = []
+        self.result: list = []
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        self._subscribed = threading.Event()
+        self.c = make_client(addr, f"{name}-{id(self):x}")
+        self.c.reconnect_delay_set(30, 60)  # a refused client stays refused for the test
+        if will is not None:
+            self.c.will_set(will[0], will[1], qos=1, retain=False)
+        self.c.on_connect = self._on_connect
+        self.c.on_message = self._on_message
+        self.c.on_subscribe = lambda *_: self._subscribed.set()
+        self._topics = list(subscribe)
+        self.c.connect_async(addr.host, addr.port, keepalive=30)
+        self.c.loop_start()
+        assert self._done.wait(10), f"{name}: no CONNACK"
+        if self.connected and self._topics:
+            assert self._subscribed.wait(10)
+
+    def _on_connect(self, client, _u, _f, reason_code, _p) -> None:
+        self.result.append(reason_code)
+        if not reason_code.is_failure and self._topics:
+            client.subscribe([(t, 1) for t in self._topics])
+        self._done.set()
+
+    def _on_message(self, _c, _u, msg) -> None:
+        with self._lock:
+            self.received.append((msg.topic, bytes(msg.payload)))
+
+    @property
+    def connected(self) -> bool:
+        return bool(self.result) and not self.result[0].is_failure
+
+    def publish(self, topic_: str, payload: bytes, retain: bool = False) -> None:
+        info = self.c.publish(topic_, payload, qos=1, retain=retain)
+        info.wait_for_publish(10)  # PUBACK: the broker has routed (or denied) it
+
+    def got(self, payload: bytes) -> bool:
+        with self._lock:
+            return any(p == payload for _, p in self.received)
+
+    def wait_for(self, payload: bytes, timeout_s: float = 10.0) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.got(payload):
+                return True
+            time.sleep(0.02)
+        return False
+
+    def drop(self) -> None:
+        """Lose the connection without DISCONNECT: the broker sends the will."""
+        sock = self.c.socket()
+        self.c.loop_stop()
+        if sock is not None:
+            sock.close()
+
+    def close(self) -> None:
+        if self.connected:
+            self.c.disconnect()
+        self.c.loop_stop()
+
+
+# ---------------------------------------------------------------------- files and formats
+def test_hash_is_mosquitto_passwd_s_own_format(tmp_path):
+    """The $7$ entry gastwin writes is the one mosquitto_passwd writes for the same salt."""
+    if shutil.which("mosquitto_passwd") is None:
+        pytest.skip("mosquitto_passwd is not on the PATH")
+    f = tmp_path / "pw"
+    subprocess.run(["mosquitto_passwd", "-c", "-b", str(f), "alice", "s3cret"], check=True)
+    user, _, stored = f.read_text().strip().partition(":")
+    assert user == "alice" and stored.startswith("$7$101$")
+    import base64
+
+    salt = base64.b64decode(stored.split("$")[3])
+    assert hash_password("s3cret", salt=salt) == stored
+    assert verify_password("s3cret", stored) and not verify_password("s3cre", stored)
+    assert hash_password("s3cret") != hash_password("s3cret")  # a fresh salt each time
+
+
+def test_files_are_private_and_the_conf_names_them_absolutely(tmp_path):
+    out = tmp_path / "site"
+    done = write_broker_files(_fleet(), out, 18830)
+    assert done["broker"] == "mqtt://127.0.0.1:18830"
+    for f in [out / "passwd", out / "acl", *(out / "clients").rglob("*")]:
+        mode = stat.S_IMODE(f.stat().st_mode)
+        assert mode & 0o077 == 0, f"{f} is {oct(mode)}"
+    conf = (out / "mosquitto.conf").read_text()
+    assert "allow_anonymous false" in conf and "listener 18830 127.0.0.1" in conf
+    assert f"password_file {out.resolve() / 'passwd'}" in conf
+    assert f"acl_file {out.resolve() / 'acl'}" in conf
+    users = [line.split(":")[0] for line in (out / "passwd").read_text().splitlines()]
+    assert users == [f"gastwin/agv{i}" for i in range(N_AGVS)] + ["gastwin-master", "scada"]
+    cred = read_credentials(credentials_file(out, "gastwin/agv2"))
+    assert cred["role"] == "agv" and cred["serial_number"] == "agv2"
+    stored = dict(line.split(":", 1) for line in (out / "passwd").read_text().splitlines())
+    assert verify_password(cred["password"], stored["gastwin/agv2"])
+    assert cred["password"] not in (out / "passwd").read_text() + conf + json.dumps(done)
+    with pytest.raises(acl.AclError, match="--force"):
+        write_broker_files(_fleet(), out, 18830)
+
+
+def test_acl_names_each_agv_s_own_topics_only():
+    text = acl_text(
+        _fleet(agvs=[{"manufacturer": "acme", "serial_number": "A1", "version": "2.0.0"}])
+    )
+    block = text.split("user acme/A1\n")[1].split("\n\n")[0].splitlines()
+    assert block == [
+        "topic write uagv/v2/acme/A1/state",
+        "topic write uagv/v2/acme/A1/connection",
+        "topic write uagv/v2/acme/A1/visualization",
+        "topic write uagv/v2/acme/A1/factsheet",
+        "topic read uagv/v2/acme/A1/order",
+        "topic read uagv/v2/acme/A1/instantActions",
+    ]
+    op = text.split("user scada\n")[1].split("\n\n")[0]
+    assert f"topic write {ALARM_TOPIC}" in op and "uagv" not in op
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--port", "0"], "--port"),
+        (["--port", "70000"], "--port"),
+        (["--port", "1883", "--host", "a b"], "--host"),
+    ],
+)
+def test_acl_command_bad_input_is_one_error_line(tmp_path, args, needle):
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text(
+        'operators = ["scada"]\n[[agvs]]\nmanufacturer = "acme"\nserial_number = "A1"\n'
+    )
+    r = _cli("acl", "--fleet", str(fleet), "--out", str(tmp_path / "o"), *args)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and needle in r.stderr, r.stderr
+
+
+def test_acl_command_refuses_a_colon_name_and_a_missing_fleet(tmp_path):
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text('[[agvs]]\nmanufacturer = "acme"\nserial_number = "A:1"\n')
+    r = _cli("acl", "--fleet", str(fleet), "--port", "1883", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "agvs.0.serial_number" in r.stderr and "--certs" in r.stderr
+    r = _cli("acl", "--fleet", str(tmp_path / "nope.toml"), "--port", "1", "--out", "x")
+    assert r.returncode == 2 and "nope.toml" in r.stderr and r.stderr.count("\n") == 1
+
+
+# ---------------------------------------------------------------------- on a real Mosquitto
+def _state_and_will(serial: str, header_id: int) -> tuple[bytes, bytes]:
+    """A plausible state (FINISHED nothing, idle) and last will of gastwin/``serial``."""
+    sc = load_scenario("gas_station")
+    emu = FleetEmulator(sc, 1, SimClock(1.0), station=build_station(sc), alarms=False)
+    out = {o.topic: o.payload for o in emu.step(0.0)}
+    state = json.loads(out[topic("gastwin", serial, "state")])
+    state["headerId"] = header_id
+    will = json.loads(emu.connection(emu.agvs[0], "CONNECTIONBROKEN").payload)
+    will.update(serialNumber=serial, headerId=header_id)
+    return json.dumps(state).encode(), json.dumps(will).encode()
+
+
+def test_rogue_clients_cannot_forge_a_state_a_will_an_alarm_or_an_order(secured):
+    """Each forged message is denied by the broker: the master's account sees none of them
+    (while the same kinds from the right accounts arrive), and the master's counts hold only
+    the legitimate ones."""
+    sc = with_run_options(load_scenario("gas_station"), horizon_slots=600)
+    pol = make_policy("greedy", sc)
+    pol.reset(1)
+    core = MasterCore(sc, pol, 1, SimClock(1.0), station=build_station(sc))
+    master = MasterNode(core, secured.addr("gastwin-master"), twin_every_s=0)
+    ran: dict = {}
+    t = threading.Thread(target=lambda: ran.update(master.run(1e9)), daemon=True)
+    t.start()
+    assert master.link.up.wait(10)
+    spy = Client(secured.addr("gastwin-master"), "spy", ["uagv/#", "gastwin/#"])
+    agv0_in = Client(
+        secured.addr("gastwin/agv0"),
+        "agv0-in",
+        [topic("gastwin", "agv0", "order"), topic("gastwin", "agv0", "instantActions")],
+    )
+    forged: list[bytes] = []
+
+    def forge(client: Client, topic_: str, payload: bytes) -> None:
+        forged.append(payload)
+        client.publish(topic_, payload)
+
+    # refused outright: anonymous, a wrong password, a master account with an AGV's password
+    base = BrokerAddress.parse(secured.url)
+    for name, addr in [
+        ("anonymous", base),
+        ("wrong-password", base.as_client("gastwin/agv0", "not-the-password")),
+        ("swapped", base.as_client("gastwin-master", secured.password("gastwin/agv1"))),
+    ]:
+        c = Client(addr, name)
+        assert not c.connected and "authori" in str(c.result[0]).lower(), (name, c.result)
+        c.close()
+
+    agv1 = Client(secured.addr("gastwin/agv1"), "agv1")
+    scada = Client(secured.addr("scada"), "scada")
+    master_pub = Client(secured.addr("gastwin-master"), "master-pub")
+    state, _ = _state_and_will("agv0", 900)
+    # an AGV's account writing another AGV's state, order, instant actions, the alarm, the intake
+    forge(agv1, topic("gastwin", "agv0", "state"), state)
+    forge(agv1, topic("gastwin", "agv0", "connection"), _state_and_will("agv0", 901)[1])
+    forge(agv1, topic("gastwin", "agv0", "order"), b'{"orderId": "forged-by-agv1"}')
+    forge(agv1, topic("gastwin", "agv0", "instantActions"), b'{"forged": "by-agv1"}')
+    forge(agv1, ALARM_TOPIC, b'{"point": 3, "id": "forged-by-agv1"}')
+    forge(agv1, "gastwin/v1/tasks", b'{"id": "forged-intake-by-agv1", "point": 3}')
+    # an operator writing an order or a state; the master writing an alarm or a state
+    forge(scada, topic("gastwin", "agv0", "order"), b'{"orderId": "forged-by-scada"}')
+    forge(scada, topic("gastwin", "agv0", "state"), _state_and_will("agv0", 902)[0])
+    forge(master_pub, ALARM_TOPIC, b'{"point": 4, "id": "forged-by-master"}')
+    forge(master_pub, topic("gastwin", "agv0", "state"), _state_and_will("agv0", 903)[0])
+    # a last will on another AGV's connection topic, fired by losing the connection
+    will = _state_and_will("agv0", 904)[1]
+    forged.append(will)
+    rogue = Client(
+        secured.addr("gastwin/agv1"),
+        "rogue-will",
+        will=(topic("gastwin", "agv0", "connection"), will),
+    )
+    assert rogue.connected
+    rogue.drop()
+
+    # the same kinds of message from the right accounts arrive (so that silence above means
+    # "denied", not "not listening")
+    agv0 = Client(secured.addr("gastwin/agv0"), "agv0")
+    own_state = _state_and_will("agv0", 1)[0]
+    agv0.publish(topic("gastwin", "agv0", "state"), own_state)
+    alarm = b'{"point": 5, "id": "from-scada"}'
+    scada.publish(ALARM_TOPIC, alarm)
+    order = b'{"orderId": "from-the-master"}'
+    master_pub.publish(topic("gastwin", "agv0", "order"), order)
+    own_will = _state_and_will("agv0", 2)[1]
+    agv0_w = Client(
+        secured.addr("gastwin/agv0"),
+        "agv0-w",
+        will=(topic("gastwin", "agv0", "connection"), own_will),
+    )
+    time.sleep(0.5)  # the rogue's dropped connection (and its will, were it allowed) is seen
+    agv0_w.drop()
+    assert spy.wait_for(own_state) and spy.wait_for(alarm) and spy.wait_for(own_will)
+    assert agv0_in.wait_for(order)
+    # every client may read the status; an AGV reads no one else's order
+    status = b'{"status": "retained"}'
+    master_pub.publish("gastwin/v1/status", status, retain=True)
+    reader = Client(secured.addr("gastwin/agv1"), "status-reader", ["gastwin/v1/status", "uagv/#"])
+    assert reader.wait_for(status)
+    barrier = _state_and_will("agv0", 3)[0]
+    agv0.publish(topic("gastwin", "agv0", "state"), barrier)
+    assert spy.wait_for(barrier)
+    time.sleep(0.3)  # the master's loop takes the barrier in
+    master.stop()
+    t.join(15)
+    for c in (spy, agv0_in, agv1, scada, master_pub, agv0, reader):
+        c.close()
+
+    assert [p for p in forged if spy.got(p) or agv0_in.got(p)] == []
+    assert not reader.got(order) and not reader.got(own_state)
+    # the master took the legitimate messages only: 2 states, 1 will, 1 alarm
+    assert ran["counts"]["received"] == 4, ran["counts"]
+    assert ran["counts"]["states"] == 2 and ran["counts"]["alarms"] == 1
+    assert ran["generated"] == 1 and ran["rejected"] == {}
+
+
+def test_the_fleet_runs_with_its_own_accounts_and_no_password_leaks(secured, tmp_path):
+    """Master and emulated fleet as two processes on the secured broker, every AGV with its own
+    account (--credentials DIR), the master with --password-file (-vv, --json, a store): tasks
+    complete, every task is accounted, and no password shows in any output, log or the store."""
+    passwords = [
+        read_credentials(f)["password"] for f in sorted((secured.out / "clients").glob("*.json"))
+    ]
+    pw_file = tmp_path / "master.pw"
+    pw_file.write_text(secured.password("gastwin-master") + "\n")
+    pw_file.chmod(0o600)
+    store = tmp_path / "master.sqlite"
+    epoch = iso_timestamp(datetime.now(UTC) + timedelta(seconds=6))
+    common = [
+        "--epoch", epoch, "--broker", secured.url, "--scenario", "gas_station",
+        "--seed", "1", "--speed", "60", "--horizon-slots", "15", "-vv", "--rate", "2",
+        *[f"--set=tasks.kinds.{k}.service_s=30" for k in sorted(load_scenario("gas_station").tasks.kinds)],
+    ]  # fmt: skip
+    emu = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "desim.fleet",
+            "emulate",
+            *common,
+            "--credentials",
+            str(secured.out),
+        ],
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    master = _cli(
+        "master", *common, "--username", "gastwin-master", "--password-file", str(pw_file),
+        "--policy", "greedy", "--json", "--store", str(store), timeout=300,
+    )  # fmt: skip
+    emu_out, emu_err = emu.communicate(timeout=120)
+    assert master.returncode == 0, master.stderr[-2000:]
+    assert emu.returncode == 0, emu_err[-2000:]
+    s = json.loads(master.stdout)
+    assert s["accounted"] and s["completed"] >= 1 and s["counts"]["online"] == N_AGVS, json.dumps(s)
+    assert s["rejected"] == {} and s["counts"]["states"] > 100
+    assert json.loads(emu_out)["connects"] == N_AGVS
+    with sqlite3.connect(store) as db:
+        dump = "\n".join(db.iterdump())
+    texts = {"master stdout": master.stdout, "master log": master.stderr}
+    texts |= {"emulator stdout": emu_out, "emulator log": emu_err, "store": dump}
+    for where, text in texts.items():
+        for pw in passwords:
+            assert pw not in text, f"a password in the {where}"
+
+
+def test_a_refused_password_is_one_error_line_without_the_password(secured, tmp_path):
+    secret = "wrong-but-secret-123"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "desim.fleet",
+            "master",
+            "--broker",
+            secured.url,
+            "--username",
+            "gastwin-master",
+            "--scenario",
+            "gas_station",
+            "--store",
+            "off",
+            "--horizon-slots",
+            "1",
+            "--connect-timeout-s",
+            "5",
+            "-vv",
+        ],  # fmt: skip
+        env=_env(GASTWIN_MQTT_PASSWORD=secret),
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "refused" in r.stderr, r.stderr
+    assert secret not in r.stderr + r.stdout
+    bad = _cli("master", "--broker", f"mqtt://u:{secret}@127.0.0.1:x", "--store", "off")
+    assert bad.returncode == 2 and "bad port" in bad.stderr and secret not in bad.stderr
+    assert secret not in repr(BrokerAddress.parse(secured.url, "u", secret))
+
+
+def test_password_options_conflict_and_env(monkeypatch, tmp_path):
+    from desim.fleet.cli import _address, _parser
+
+    base = ["master", "--broker", "mqtt://127.0.0.1:1", "--username", "m"]
+    monkeypatch.setenv("GASTWIN_MQTT_PASSWORD", "from-env")
+    assert _address(_parser().parse_args(base)).password == "from-env"
+    f = tmp_path / "pw"
+    f.write_text("from-file\nignored\n")
+    assert (
+        _address(_parser().parse_args([*base, "--password-file", str(f)])).password == "from-file"
+    )
+    assert _address(_parser().parse_args([*base, "--password", "p"])).password == "p"
+    with pytest.raises(ValueError, match="give one"):
+        _address(_parser().parse_args([*base, "--password", "p", "--password-file", str(f)]))
+    with pytest.raises(ValueError, match="--cert and --key"):
+        _address(_parser().parse_args([*base, "--cert", "c.pem"]))
+    with pytest.raises(ValueError, match="--credentials"):
+        _address(_parser().parse_args([*base, "--credentials", str(tmp_path)]))
