@@ -479,3 +479,84 @@ def test_password_options_conflict_and_env(monkeypatch, tmp_path):
         _address(_parser().parse_args([*base, "--cert", "c.pem"]))
     with pytest.raises(ValueError, match="--credentials"):
         _address(_parser().parse_args([*base, "--credentials", str(tmp_path)]))
+
+
+# ---------------------------------------------------------------------- the site walk-through
+@pytest.mark.slow
+def test_site_walkthrough_agvs_alarm_and_status_on_the_secured_broker(tmp_path):
+    """The README's walk-through with examples/site/: the acl command on its fleet file, the
+    secured Mosquitto, the two vda-5050-lib AGVs with their own accounts (their states reach
+    the master's account, under their own manufacturer and serial numbers), an alarm by
+    mosquitto_pub from the operator's options file, the status read by mosquitto_sub. (The
+    master driving them needs ``--fleet``, tested where it is built.)"""
+    node = shutil.which("node")
+    lib = ROOT / "tests/desim/fleet/interop/node_modules/vda-5050-lib"
+    if node is None or not lib.is_dir() or shutil.which("mosquitto_pub") is None:
+        pytest.skip(
+            "needs node, vda-5050-lib (npm ci --prefix tests/desim/fleet/interop), mosquitto-clients"
+        )
+    site = ROOT / "examples/site"
+    out, port = tmp_path / "site", free_port()
+    r = _cli("acl", "--fleet", str(site / "fleet.toml"), "--port", str(port), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    broker = SecuredBroker(out, port)
+    agvs = None
+    try:
+        spy = Client(broker.addr("gastwin-master"), "spy", ["uagv/#", "gastwin/#"])
+        agvs = subprocess.Popen(
+            [node, str(site / "agvs.mjs"), str(site / "agvs.json"), str(out), "10"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert agvs.stdout is not None and agvs.stdout.readline().strip() == "ready"
+        end = time.monotonic() + 20
+        seen: set[str] = set()
+        while time.monotonic() < end and len(seen) < 2:
+            with spy._lock:
+                seen = {
+                    json.loads(p)["serialNumber"]
+                    for t, p in spy.received
+                    if t.startswith("uagv/v2/RobotCompany/") and t.endswith("/state")
+                }
+            time.sleep(0.1)
+        assert seen == {"AGV-0001", "AGV-0002"}
+        env = dict(os.environ, XDG_CONFIG_HOME=str(out / "clients/scada.mosquitto"))
+        alarm = b'{"id": "scada-0001", "point": 3, "kind": "alarm"}'
+        subprocess.run(
+            ["mosquitto_pub", "-q", "1", "-t", ALARM_TOPIC, "-m", alarm.decode()],
+            env=env,
+            check=True,
+        )
+        assert spy.wait_for(alarm)
+        master_pub = Client(broker.addr("gastwin-master"), "master-pub")
+        master_pub.publish("gastwin/v1/status", b'{"agvs": 2}', retain=True)
+        got = subprocess.run(
+            ["mosquitto_sub", "-t", "gastwin/v1/status", "-C", "1", "-W", "10"],
+            env=env, capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        assert json.loads(got.stdout) == {"agvs": 2}
+        # an AGV's account cannot raise an alarm through the same tools
+        agv_env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "agv-opts"))
+        (tmp_path / "agv-opts").mkdir()
+        cred = read_credentials(credentials_file(out, "RobotCompany/AGV-0001"))
+        (tmp_path / "agv-opts/mosquitto_pub").write_text(
+            f"-h 127.0.0.1\n-p {port}\n-u {cred['username']}\n-P {cred['password']}\n"
+        )
+        forged = b'{"id": "forged-by-an-agv", "point": 4}'
+        subprocess.run(
+            ["mosquitto_pub", "-q", "1", "-t", ALARM_TOPIC, "-m", forged.decode()],
+            env=agv_env,
+            check=True,
+        )
+        subprocess.run(
+            ["mosquitto_pub", "-q", "1", "-t", ALARM_TOPIC, "-m", "barrier"], env=env, check=True
+        )
+        assert spy.wait_for(b"barrier") and not spy.got(forged)
+        master_pub.close()
+        spy.close()
+    finally:
+        if agvs is not None:
+            agvs.terminate()
+            agvs.wait(20)
+        broker.close()
