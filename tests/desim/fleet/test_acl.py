@@ -124,6 +124,8 @@ class Client:
         self.c.on_connect = self._on_connect
         self.c.on_message = self._on_message
         self.c.on_subscribe = lambda *_: self._subscribed.set()
+        self.c.on_connect_fail = self._failed
+        self.c.on_disconnect = self._failed  # TLS 1.3: a refused certificate shows after
         self._topics = list(subscribe)
         self.c.connect_async(addr.host, addr.port, keepalive=30)
         self.c.loop_start()
@@ -137,13 +139,18 @@ class Client:
             client.subscribe([(t, 1) for t in self._topics])
         self._done.set()
 
+    def _failed(self, *_) -> None:
+        if not self._done.is_set():
+            self.result.append(None)
+            self._done.set()
+
     def _on_message(self, _c, _u, msg) -> None:
         with self._lock:
             self.received.append((msg.topic, bytes(msg.payload)))
 
     @property
     def connected(self) -> bool:
-        return bool(self.result) and not self.result[0].is_failure
+        return bool(self.result) and self.result[0] is not None and not self.result[0].is_failure
 
     def publish(self, topic_: str, payload: bytes, retain: bool = False) -> None:
         info = self.c.publish(topic_, payload, qos=1, retain=retain)
@@ -559,4 +566,68 @@ def test_site_walkthrough_agvs_alarm_and_status_on_the_secured_broker(tmp_path):
         if agvs is not None:
             agvs.terminate()
             agvs.wait(20)
+        broker.close()
+
+
+@pytest.mark.slow
+def test_mutual_tls_with_the_generated_certificates(tmp_path):
+    """--certs: the fleet runs on client certificates (common name = user name) and the same
+    access rules hold; a client without a certificate is refused."""
+    if shutil.which("mosquitto") is None:
+        pytest.skip("mosquitto is not on the PATH")
+    pytest.importorskip("cryptography")
+    from desim.fleet.bus import EmulatorNode
+
+    port = free_port()
+    out = tmp_path / "tls"
+    done = write_broker_files(_fleet(), out, port, certs=True)
+    assert done["auth"] == "certificates" and not (out / "passwd").exists()
+    assert (out / "common-names.txt").read_text().split() == [
+        *(f"gastwin/agv{i}" for i in range(N_AGVS)),
+        "gastwin-master",
+        "scada",
+    ]
+    for key in [out / "ca.key", out / "server.key", *(out / "clients").glob("*.key")]:
+        assert stat.S_IMODE(key.stat().st_mode) == 0o600
+    broker = SecuredBroker(out, port)
+    try:
+        base = BrokerAddress.parse(f"mqtts://127.0.0.1:{port}", ca_file=str(out / "ca.crt"))
+        anonymous = Client(base, "no-cert")
+        assert anonymous.result[:1] == [None]  # the TLS handshake fails: no CONNACK
+        anonymous.close()
+
+        def addr(username: str) -> BrokerAddress:
+            return address_with(base, read_credentials(credentials_file(out, username)))
+
+        spy = Client(addr("gastwin-master"), "spy", ["uagv/#"])
+        rogue = Client(addr("gastwin/agv1"), "rogue")
+        forged = _state_and_will("agv0", 900)[0]
+        rogue.publish(topic("gastwin", "agv0", "state"), forged)
+        own = _state_and_will("agv1", 1)[0]
+        rogue.publish(topic("gastwin", "agv1", "state"), own)
+        assert spy.wait_for(own) and not spy.got(forged)
+        rogue.close()
+        spy.close()
+
+        sc = with_run_options(load_scenario("gas_station"), horizon_slots=5)
+        station = build_station(sc)
+        pol = make_policy("greedy", sc)
+        pol.reset(1)
+        epoch = datetime.now(UTC)
+        emu = EmulatorNode(
+            FleetEmulator(sc, 1, SimClock(60, epoch), station=station),
+            base,
+            addr_of=lambda m, s: addr(f"{m}/{s}"),
+            alarm_addr=addr("scada"),
+        )
+        core = MasterCore(sc, pol, 1, SimClock(60, epoch), station=station)
+        master = MasterNode(core, addr("gastwin-master"))
+        t = threading.Thread(target=emu.run, args=(sc.horizon.horizon_s + 180,), daemon=True)
+        t.start()
+        s = master.run(sc.horizon.horizon_s)
+        emu.stop()
+        t.join(15)
+        assert s["accounted"] and s["counts"]["online"] == N_AGVS and s["counts"]["states"] > 50
+        assert s["rejected"] == {}
+    finally:
         broker.close()
