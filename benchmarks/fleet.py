@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/fleet.py [--quick] [--wall-s 20] [--store on|off]
+    python benchmarks/fleet.py [--quick] [--wall-s 20] [--store on|off] [--acl]
 
 For 4, 20 and 100 emulated AGVs (``gas_station`` with ``--robots N``, greedy, routine tasks
 at 20 times the default rate per robot and 20 s long, so that short runs dispatch), each reporting
@@ -13,6 +13,11 @@ paho subscriber to the same state topics. Per run: the state messages per second
 processed (twin updated) and those the bare subscriber received over the master's run, their
 ratio, the messages left unprocessed in the master's inbox at the end, and the dispatch latency
 (a state showing an AGV free with work waiting, to its next order published) p50/p95.
+
+With ``--acl`` the broker is the secured one of ``python -m desim.fleet acl`` (a fleet file of
+the run's AGVs, a password per account, the access rules; the same queue settings as the plain
+broker), every emulated AGV connects with its own account (``--credentials DIR``), the master
+and the bare subscriber with the master's.
 
 Every run lasts ``--wall-s`` wall seconds (the horizon is set to ``wall_s * speed`` simulated
 seconds, rounded up to whole slots). Final line ``ratio: <master msgs/s / bare subscriber
@@ -59,10 +64,10 @@ SHORT_TASKS = _short_tasks()
 class BareSubscriber:
     """Counts state messages, nothing else (the reference)."""
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, addr: BrokerAddress | None = None):
         self.arrivals: list[float] = []
         ready = threading.Event()
-        addr = BrokerAddress.parse(url)
+        addr = addr or BrokerAddress.parse(url)
         self.client = make_client(addr, f"bare-{os.getpid()}")
         self.client.on_connect = lambda c, *_: (c.subscribe("uagv/v2/+/+/state", 0), ready.set())
         self.client.on_message = self._on_message
@@ -79,12 +84,42 @@ class BareSubscriber:
         self.client.loop_stop()
 
 
-def one_run(robots: int, speed: float, wall_s: float, store: bool = True) -> dict:
+def secured_broker(robots: int, out: Path) -> Broker:
+    """The acl command's broker for ``robots`` AGVs ``gastwin/agv0..``, with the plain broker's
+    queue and log settings (so that the two differ by the access control alone)."""
+    from desim.fleet.acl import write_broker_files
+    from desim.fleet.brokers import free_port
+    from desim.fleet.fleetfile import parse_fleet
+
+    agvs = [{"manufacturer": "gastwin", "serial_number": f"agv{i}"} for i in range(robots)]
+    fleet = parse_fleet({"agvs": agvs, "operators": ["alarms"]}, "benchmark fleet")
+    port = free_port()
+    done = write_broker_files(fleet, out, port)
+    conf = Path(done["conf"])
+    with conf.open("a", encoding="utf-8") as f:
+        f.write("persistence false\nlog_dest none\nmax_queued_messages 100000\n")
+    return Broker("mosquitto", port=port, config=conf)
+
+
+def one_run(
+    robots: int, speed: float, wall_s: float, store: bool = True, acl: bool = False
+) -> dict:
     slots = max(1, math.ceil(wall_s * speed / 60.0))
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    with Broker("mosquitto") as broker, tempfile.TemporaryDirectory() as tmp:
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        secured_broker(robots, Path(tmp) / "broker") if acl else Broker("mosquitto") as broker,
+    ):
         where = str(Path(tmp) / "master.sqlite") if store else "off"
-        bare = BareSubscriber(broker.url)
+        creds: list[str] = ["--credentials", str(Path(tmp) / "broker")] if acl else []
+        bare_addr = None
+        if acl:
+            from desim.fleet.acl import address_with, credentials_of
+
+            bare_addr = address_with(
+                BrokerAddress.parse(broker.url), credentials_of(Path(tmp) / "broker", "master")
+            )
+        bare = BareSubscriber(broker.url, bare_addr)
         common = [
             "--broker",
             broker.url,
@@ -101,6 +136,7 @@ def one_run(robots: int, speed: float, wall_s: float, store: bool = True) -> dic
             "--rate",
             str(20 * 0.3 * robots / 4),
             *SHORT_TASKS,
+            *creds,
         ]
         emu = subprocess.Popen(
             [sys.executable, "-m", "desim.fleet", "emulate", *common],
@@ -167,6 +203,12 @@ def main() -> int:
         default="on",
         help="the master's SQLite store (a fresh file per run) or memory only",
     )
+    ap.add_argument(
+        "--acl",
+        action="store_true",
+        help="the secured broker of 'python -m desim.fleet acl': an account per AGV, the "
+        "access rules (the bare subscriber on the master's account)",
+    )
     args = ap.parse_args()
     if shutil.which("mosquitto") is None:
         print("error: mosquitto is not on the PATH (apt-get install mosquitto)", file=sys.stderr)
@@ -181,6 +223,7 @@ def main() -> int:
 
     print(machine_line(f"paho-mqtt {paho.mqtt.__version__}"))
     print(f"master store: {args.store}")
+    print(f"broker: {'secured (acl command: accounts, access rules)' if args.acl else 'open'}")
     print(
         f"each run {wall_s:.0f} wall s; a state per AGV at 1 Hz of simulated time and on change, "
         "at most one per emulator tick (20 ms wall)"
@@ -192,7 +235,7 @@ def main() -> int:
     last = None
     for robots, speeds in plan.items():
         for speed in speeds:
-            r = one_run(robots, speed, wall_s, store=args.store == "on")
+            r = one_run(robots, speed, wall_s, store=args.store == "on", acl=args.acl)
             fmt = lambda v: f"{v:11.1f}" if v is not None else f"{'-':>11}"  # noqa: E731
             print(
                 f"{robots:5d} {speed:6.0f} {r['master_msgs_s']:13.1f} {r['bare_msgs_s']:11.1f} {r['ratio']:6.3f} "

@@ -34,9 +34,11 @@ def wait_for_port(port: int, timeout_s: float = 10.0, host: str = "127.0.0.1") -
 
 class Broker:
     """A broker child process; ``url`` is ``mqtt://127.0.0.1:PORT``. ``restart`` stops it and
-    starts the same kind on the same port again (tests of a broker restart)."""
+    starts the same kind on the same port again (tests of a broker restart). ``config``: a
+    Mosquitto config file to start it with (its listener must be ``port``), e.g. the secured
+    broker of :mod:`desim.fleet.acl`."""
 
-    def __init__(self, kind: str = "auto", port: int | None = None):
+    def __init__(self, kind: str = "auto", port: int | None = None, config: Path | None = None):
         if kind == "auto":
             kind = "mosquitto" if shutil.which("mosquitto") else "amqtt"
         if kind not in ("mosquitto", "amqtt"):
@@ -44,6 +46,9 @@ class Broker:
         self.kind = kind
         self.port = port if port is not None else free_port()
         self._dir = tempfile.TemporaryDirectory(prefix="gastwin-broker-")
+        if config is not None and kind != "mosquitto":
+            raise ValueError("broker: a config file is for mosquitto only")
+        self.config = config  # Mosquitto's config file (e.g. the acl command's), else our own
         self.proc: subprocess.Popen | None = None
         self.start()
 
@@ -52,7 +57,9 @@ class Broker:
         return f"mqtt://127.0.0.1:{self.port}"
 
     def start(self) -> None:
-        if self.kind == "mosquitto":
+        if self.kind == "mosquitto" and self.config is not None:
+            cmd = [shutil.which("mosquitto") or "mosquitto", "-c", str(self.config)]
+        elif self.kind == "mosquitto":
             conf = Path(self._dir.name) / "mosquitto.conf"
             conf.write_text(
                 f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
