@@ -209,6 +209,15 @@ def main() -> int:
         help="the secured broker of 'python -m desim.fleet acl': an account per AGV, the "
         "access rules (the bare subscriber on the master's account)",
     )
+    ap.add_argument(
+        "--compare-acl",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead of the table: N pairs of runs at 100 AGVs and the highest speed, the open "
+        "and the secured broker alternately (what the access control costs, the machine's "
+        "load drifting alike for both)",
+    )
     args = ap.parse_args()
     if shutil.which("mosquitto") is None:
         print("error: mosquitto is not on the PATH (apt-get install mosquitto)", file=sys.stderr)
@@ -232,6 +241,25 @@ def main() -> int:
         f"{'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} {'ratio':>6} {'left':>5} "
         f"{'lat p50 ms':>11} {'lat p95 ms':>11} {'orders':>6}"
     )
+    if args.compare_acl:
+        speed = plan[100][-1]
+        ratios: dict[bool, list[float]] = {False: [], True: []}
+        print(
+            f"{'broker':>8} {'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} {'ratio':>6}"
+        )
+        for _ in range(args.compare_acl):
+            for acl in (False, True):
+                r = one_run(100, speed, wall_s, store=args.store == "on", acl=acl)
+                ratios[acl].append(r["ratio"])
+                print(
+                    f"{'secured' if acl else 'open':>8} {100:5d} {speed:6.0f} "
+                    f"{r['master_msgs_s']:13.1f} {r['bare_msgs_s']:11.1f} {r['ratio']:6.3f}",
+                    flush=True,
+                )
+        med = {k: sorted(v)[len(v) // 2] for k, v in ratios.items()}
+        print(f"median ratio: open {med[False]:.3f}, secured {med[True]:.3f}")
+        print(f"ratio: {med[True]:.3f}")
+        return 0
     last = None
     for robots, speeds in plan.items():
         for speed in speeds:
