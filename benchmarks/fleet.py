@@ -84,6 +84,17 @@ class BareSubscriber:
         self.client.loop_stop()
 
 
+def _cpu_s(pid: int | None) -> float:
+    """CPU seconds (user + system) a process has used so far (Linux /proc), 0 if unknown."""
+    if pid is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def secured_broker(robots: int, out: Path) -> Broker:
     """The acl command's broker for ``robots`` AGVs ``gastwin/agv0..``, with the plain broker's
     queue and log settings (so that the two differ by the access control alone)."""
@@ -146,6 +157,7 @@ def one_run(
             cwd=ROOT,
         )
         time.sleep(1.0)  # the fleet connects first; the master then sees every AGV from its start
+        broker_cpu0 = _cpu_s(broker.proc.pid if broker.proc else None)
         master = subprocess.run(
             [
                 sys.executable,
@@ -166,6 +178,7 @@ def one_run(
             text=True,
             cwd=ROOT,
         )
+        broker_cpu = _cpu_s(broker.proc.pid if broker.proc else None) - broker_cpu0
         emu.terminate()
         emu.wait(30)
         bare.close()
@@ -173,7 +186,7 @@ def one_run(
         raise RuntimeError(master.stderr[-2000:])
     s = json.loads(master.stdout)
     if os.environ.get("FLEET_BENCH_DEBUG"):
-        print(json.dumps(s)[:3000], file=sys.stderr)
+        print(json.dumps({k: v for k, v in s.items() if k != "agvs"}), file=sys.stderr)
     start, end = s["wall_window"]  # the master's loop, on the shared monotonic clock
     master_rate = s["counts"].get("states", 0) / (end - start)
     bare_rate = sum(1 for t in bare.arrivals if start <= t <= end) / (end - start)
@@ -188,6 +201,9 @@ def one_run(
         "lat_p95_ms": s["dispatch_latency_ms_p95"],
         "orders": s["counts"].get("orders", 0),
         "accounted": s["accounted"],
+        # the broker's CPU (user + system) per 1000 states the bare subscriber received, over
+        # the master's run and its start-up (each state reaches two subscribers)
+        "broker_cpu_ms_per_k": 1e6 * broker_cpu / max(len(bare.arrivals), 1),
     }
 
 
@@ -232,34 +248,50 @@ def main() -> int:
 
     print(machine_line(f"paho-mqtt {paho.mqtt.__version__}"))
     print(f"master store: {args.store}")
-    print(f"broker: {'secured (acl command: accounts, access rules)' if args.acl else 'open'}")
+    if not args.compare_acl:
+        print(f"broker: {'secured (acl command: accounts, access rules)' if args.acl else 'open'}")
     print(
         f"each run {wall_s:.0f} wall s; a state per AGV at 1 Hz of simulated time and on change, "
         "at most one per emulator tick (20 ms wall)"
     )
-    print(
-        f"{'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} {'ratio':>6} {'left':>5} "
-        f"{'lat p50 ms':>11} {'lat p95 ms':>11} {'orders':>6}"
-    )
     if args.compare_acl:
         speed = plan[100][-1]
         ratios: dict[bool, list[float]] = {False: [], True: []}
+        rates: dict[bool, list[float]] = {False: [], True: []}
+        cpu: dict[bool, list[float]] = {False: [], True: []}
         print(
-            f"{'broker':>8} {'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} {'ratio':>6}"
+            f"{'broker':>8} {'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} "
+            f"{'ratio':>6} {'broker CPU ms/1000 states':>26}"
         )
         for _ in range(args.compare_acl):
             for acl in (False, True):
                 r = one_run(100, speed, wall_s, store=args.store == "on", acl=acl)
                 ratios[acl].append(r["ratio"])
+                rates[acl].append(r["master_msgs_s"])
+                cpu[acl].append(r["broker_cpu_ms_per_k"])
                 print(
                     f"{'secured' if acl else 'open':>8} {100:5d} {speed:6.0f} "
-                    f"{r['master_msgs_s']:13.1f} {r['bare_msgs_s']:11.1f} {r['ratio']:6.3f}",
+                    f"{r['master_msgs_s']:13.1f} {r['bare_msgs_s']:11.1f} {r['ratio']:6.3f} "
+                    f"{r['broker_cpu_ms_per_k']:26.1f}",
                     flush=True,
                 )
-        med = {k: sorted(v)[len(v) // 2] for k, v in ratios.items()}
+
+        def median(v: list[float]) -> float:
+            return sorted(v)[len(v) // 2]
+
+        med = {k: median(v) for k, v in ratios.items()}
         print(f"median ratio: open {med[False]:.3f}, secured {med[True]:.3f}")
+        print(
+            f"median master msg/s: open {median(rates[False]):.1f}, "
+            f"secured {median(rates[True]):.1f}; median broker CPU ms/1000 states: "
+            f"open {median(cpu[False]):.1f}, secured {median(cpu[True]):.1f}"
+        )
         print(f"ratio: {med[True]:.3f}")
         return 0
+    print(
+        f"{'AGVs':>5} {'speed':>6} {'master msg/s':>13} {'bare msg/s':>11} {'ratio':>6} {'left':>5} "
+        f"{'lat p50 ms':>11} {'lat p95 ms':>11} {'orders':>6}"
+    )
     last = None
     for robots, speeds in plan.items():
         for speed in speeds:
