@@ -17,7 +17,7 @@ ratio, the messages left unprocessed in the master's inbox at the end, and the d
 With ``--acl`` the broker is the secured one of ``python -m desim.fleet acl`` (a fleet file of
 the run's AGVs, a password per account, the access rules; the same queue settings as the plain
 broker), every emulated AGV connects with its own account (``--credentials DIR``), the master
-and the bare subscriber with the master's.
+and the bare subscriber with a read-only monitor account.
 
 Every run lasts ``--wall-s`` wall seconds (the horizon is set to ``wall_s * speed`` simulated
 seconds, rounded up to whole slots). Final line ``ratio: <master msgs/s / bare subscriber
@@ -105,7 +105,7 @@ def secured_broker(robots: int, out: Path) -> Broker:
     agvs = [{"manufacturer": "gastwin", "serial_number": f"agv{i}"} for i in range(robots)]
     fleet = parse_fleet({"agvs": agvs, "operators": ["alarms"]}, "benchmark fleet")
     port = free_port()
-    done = write_broker_files(fleet, out, port)
+    done = write_broker_files(fleet, out, port, monitors=("reference",))
     conf = Path(done["conf"])
     with conf.open("a", encoding="utf-8") as f:
         f.write("persistence false\nlog_dest none\nmax_queued_messages 100000\n")
@@ -128,7 +128,7 @@ def one_run(
             from desim.fleet.acl import address_with, credentials_of
 
             bare_addr = address_with(
-                BrokerAddress.parse(broker.url), credentials_of(Path(tmp) / "broker", "master")
+                BrokerAddress.parse(broker.url), credentials_of(Path(tmp) / "broker", "monitor")
             )
         bare = BareSubscriber(broker.url, bare_addr)
         common = [
@@ -223,7 +223,7 @@ def main() -> int:
         "--acl",
         action="store_true",
         help="the secured broker of 'python -m desim.fleet acl': an account per AGV, the "
-        "access rules (the bare subscriber on the master's account)",
+        "access rules (the bare subscriber on a read-only monitor account)",
     )
     ap.add_argument(
         "--compare-acl",

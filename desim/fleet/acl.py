@@ -14,9 +14,11 @@ From a fleet file (:mod:`desim.fleet.fleetfile`) it writes, into ``--out DIR``:
 - ``DIR/acl``: who may write and read which topic (:func:`acl_text`);
 - ``DIR/mosquitto.conf``: a listener on ``--host`` (127.0.0.1) port ``--port``, no anonymous
   access, the files above by absolute path (Mosquitto reads relative paths from its working
-  directory, not from the config's), and ``user`` the account that wrote them (they are readable
+  directory, not from the config's), ``user`` the account that wrote them (they are readable
   only by their owner; a broker started as root would otherwise drop to the ``mosquitto`` user and
-  fail to read them);
+  fail to read them), and ``use_username_as_clientid`` (unless ``--shared-accounts``): Mosquitto
+  lets any client take over a client id in use, so without it an AGV's account could connect as
+  ``gastwin-master-...`` and disconnect the master; with it each account holds one connection;
 - ``DIR/clients/NAME.json`` (mode 0600, the directory 0700): each client's credentials (user
   name and password, or certificate and key), what ``--credentials`` of ``master`` and
   ``emulate`` read; NAME is the account (an AGV's ``manufacturer+serialNumber``); for the master
@@ -32,7 +34,8 @@ writes orders and instant actions to the fleet's manufacturers and reads their s
 connections, visualization and factsheets, reads alarms and the intake topic, and writes the
 intake's replies and gastwin's own status, heartbeat, summary and twin topics; only operator
 accounts write the alarm and intake topics, and they read gastwin's own topics (replies among
-them); every authenticated client reads the status.
+them); a ``--monitor`` account reads the AGVs' topics and gastwin's and writes nothing; every
+authenticated client reads the status.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ import ipaddress
 import json
 import os
 import pwd
+import re
 import secrets
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -87,6 +91,7 @@ AGV_WRITES = ("state", "connection", "visualization", "factsheet")
 AGV_READS = ("order", "instantActions")
 AGV_READS_V3 = ("zoneSet",)  # VDA 5050 3.0: the master sends zones
 
+_ACCOUNT = re.compile(r"^[A-Za-z0-9._-]+$")
 ITERATIONS = 101  # what mosquitto_passwd 2.0 writes; the passwords are random 192-bit tokens
 
 
@@ -127,8 +132,11 @@ def _interfaces(version: str | None) -> tuple[str, ...]:
     return ("uagv/v3",) if version.startswith("3.") else ("uagv/v2",)
 
 
-def accounts(fleet: FleetFile, *, certs: bool = False) -> list[Account]:
-    """The fleet's broker accounts: its AGVs, the master, the operators."""
+def accounts(
+    fleet: FleetFile, *, certs: bool = False, monitors: tuple[str, ...] = ()
+) -> list[Account]:
+    """The fleet's broker accounts: its AGVs, the master, the operators and any read-only
+    ``monitors`` (dashboards, a benchmark's reference subscriber)."""
     out = []
     for i, agv in enumerate(fleet.agvs):
         for what, v in (("manufacturer", agv.manufacturer), ("serial_number", agv.serial_number)):
@@ -150,6 +158,16 @@ def accounts(fleet: FleetFile, *, certs: bool = False) -> list[Account]:
         )
     out.append(Account(fleet.master, "master"))
     out += [Account(op, "operator") for op in fleet.operators]
+    taken = {a.username for a in out}
+    for name in monitors:
+        if not _ACCOUNT.match(name):
+            raise AclError(
+                f"--monitor: '{name}' cannot be an account (letters, digits and . _ - only)"
+            )
+        if name in taken:
+            raise AclError(f"--monitor: '{name}' is already an account of {fleet.source}")
+        taken.add(name)
+        out.append(Account(name, "monitor"))
     for a in out[len(fleet.agvs) :]:
         if ":" in a.username and not certs:
             raise AclError(
@@ -221,6 +239,9 @@ def acl_text(fleet: FleetFile, accts: list[Account] | None = None) -> str:
                 f"topic readwrite {SUMMARY_TOPIC}",
                 f"topic readwrite {TWIN_TOPIC}",
             ]
+        elif a.role == "monitor":  # reads the fleet's bus and gastwin's topics, writes nothing
+            lines += [f"topic read {iface}/#" for iface in sorted(makers)]
+            lines.append("topic read gastwin/v1/#")
         else:
             lines += [
                 f"topic write {ALARM_TOPIC}",
@@ -357,11 +378,16 @@ def write_broker_files(
     host: str = "127.0.0.1",
     certs: bool = False,
     force: bool = False,
+    monitors: tuple[str, ...] = (),
+    shared_accounts: bool = False,
 ) -> dict[str, Any]:
     """Write the secured broker's files for ``fleet`` into ``out`` (see the module's
-    docstring); returns what was written (no secret in it)."""
+    docstring); returns what was written (no secret in it). Unless ``shared_accounts``, the
+    broker names each client by its account (``use_username_as_clientid``): no account can
+    take over another's client id (which would disconnect the master, or an AGV), and an
+    account holds one connection at a time."""
     _validate(port, host)
-    accts = accounts(fleet, certs=certs)
+    accts = accounts(fleet, certs=certs, monitors=tuple(monitors))
     root = Path(out).resolve()
     conf = root / "mosquitto.conf"
     if conf.exists() and not force:
@@ -386,6 +412,11 @@ def write_broker_files(
         f"acl_file {root / 'acl'}",
         f"listener {port} {host}",
     ]
+    if not shared_accounts:  # a listener's option
+        lines += [
+            "# each client's id is its account: no account takes over another's session",
+            "use_username_as_clientid true",
+        ]
     cert_paths: dict[str, tuple[Path, Path]] = {}
     if certs:
         cert_paths = _certificates(root, host, accts)
@@ -413,7 +444,7 @@ def write_broker_files(
             root / "passwd",
             "".join(f"{u}:{hash_password(p)}\n" for u, p in passwords.items()).encode(),
         )
-        lines.insert(7, f"password_file {root / 'passwd'}")
+        lines.insert(lines.index(f"acl_file {root / 'acl'}"), f"password_file {root / 'passwd'}")
         with_secret = {u: {"password": p} for u, p in passwords.items()}
     _write_private(root / "acl", acl_text(fleet, accts).encode("utf-8"))
     for a in accts:

@@ -189,6 +189,20 @@ def _parser() -> argparse.ArgumentParser:
         help="client certificates (mutual TLS, common name = user name) instead of passwords",
     )
     a.add_argument(
+        "--monitor",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a read-only account (a dashboard): reads the AGVs' topics and gastwin's, writes "
+        "nothing (repeatable)",
+    )
+    a.add_argument(
+        "--shared-accounts",
+        action="store_true",
+        help="let an account hold several connections (no use_username_as_clientid): then any "
+        "account can take over another's client id and disconnect it, the master's among them",
+    )
+    a.add_argument(
         "--force", action="store_true", help="replace the files of an earlier run (new secrets)"
     )
     a.add_argument("--json", action="store_true", help="print what was written as JSON")
@@ -303,7 +317,14 @@ def _acl(args: argparse.Namespace) -> int:
 
     fleet = load_fleet(args.fleet)
     done = write_broker_files(
-        fleet, args.out, args.port, host=args.host, certs=args.certs, force=args.force
+        fleet,
+        args.out,
+        args.port,
+        host=args.host,
+        certs=args.certs,
+        force=args.force,
+        monitors=tuple(args.monitor),
+        shared_accounts=args.shared_accounts,
     )
     if args.json:
         print(json.dumps(done, sort_keys=True))
@@ -311,7 +332,7 @@ def _acl(args: argparse.Namespace) -> int:
         roles = Counter(done["accounts"].values())
         print(
             f"wrote {done['conf']} ({done['auth']}: {roles['agv']} AGVs, {roles['master']} "
-            f"master, {roles['operator']} operators; credentials in "
+            f"master, {roles['operator']} operators, {roles['monitor']} monitors; credentials in "
             f"{Path(done['conf']).parent / 'clients'}, each 0600)"
         )
         print(f"run the broker: mosquitto -c {done['conf']}")

@@ -102,7 +102,7 @@ def secured(tmp_path):
     if shutil.which("mosquitto") is None:
         pytest.skip("mosquitto is not on the PATH (apt-get install mosquitto; .ci/run does)")
     port = free_port()
-    write_broker_files(_fleet(), tmp_path / "broker", port)
+    write_broker_files(_fleet(), tmp_path / "broker", port, monitors=("spy",))
     broker = SecuredBroker(tmp_path / "broker", port)
     yield broker
     broker.close()
@@ -218,6 +218,20 @@ def test_files_are_private_and_the_conf_names_them_absolutely(tmp_path):
     assert cred["password"] not in (out / "passwd").read_text() + conf + json.dumps(done)
     with pytest.raises(acl.AclError, match="--force"):
         write_broker_files(_fleet(), out, 18830)
+    lines = conf.splitlines()  # a listener's option: after its listener line
+    assert lines.index("use_username_as_clientid true") > lines.index("listener 18830 127.0.0.1")
+
+
+def test_monitor_accounts_read_only_and_names_checked(tmp_path):
+    text = acl_text(_fleet(), acl.accounts(_fleet(), monitors=("dashboard",)))
+    block = text.split("user dashboard\n")[1].split("\n\n")[0].splitlines()
+    assert block and all(line.startswith("topic read ") for line in block)
+    with pytest.raises(acl.AclError, match="already an account"):
+        acl.accounts(_fleet(), monitors=("scada",))
+    with pytest.raises(acl.AclError, match="--monitor"):
+        acl.accounts(_fleet(), monitors=("a/b",))
+    shared = write_broker_files(_fleet(), tmp_path / "s", 1883, shared_accounts=True)
+    assert "use_username_as_clientid" not in Path(shared["conf"]).read_text()
 
 
 def test_acl_names_each_agv_s_own_topics_only():
@@ -277,22 +291,28 @@ def _state_and_will(serial: str, header_id: int) -> tuple[bytes, bytes]:
 
 
 def test_rogue_clients_cannot_forge_a_state_a_will_an_alarm_or_an_order(secured):
-    """Each forged message is denied by the broker: the master's account sees none of them
-    (while the same kinds from the right accounts arrive), and the master's counts hold only
-    the legitimate ones."""
+    """Each forged message is denied by the broker: a read-only monitor account sees none of
+    them (while the same kinds from the right accounts arrive), and the master's counts hold
+    only the legitimate ones; an account taking the master's client id does not disconnect it."""
     sc = with_run_options(load_scenario("gas_station"), horizon_slots=600)
     pol = make_policy("greedy", sc)
     pol.reset(1)
     core = MasterCore(sc, pol, 1, SimClock(1.0), station=build_station(sc))
-    master = MasterNode(core, secured.addr("gastwin-master"), twin_every_s=0)
+    master = MasterNode(
+        core, secured.addr("gastwin-master"), twin_every_s=0, client_id="gastwin-master-gastwin"
+    )
     ran: dict = {}
     t = threading.Thread(target=lambda: ran.update(master.run(1e9)), daemon=True)
     t.start()
     assert master.link.up.wait(10)
-    spy = Client(secured.addr("gastwin-master"), "spy", ["uagv/#", "gastwin/#"])
-    agv0_in = Client(
+
+    def as_master(topic_: str, payload: bytes, retain: bool = False) -> None:
+        master.client.publish(topic_, payload, qos=1, retain=retain).wait_for_publish(10)
+
+    spy = Client(secured.addr("spy"), "spy", ["uagv/#", "gastwin/#"])
+    agv0 = Client(
         secured.addr("gastwin/agv0"),
-        "agv0-in",
+        "agv0",
         [topic("gastwin", "agv0", "order"), topic("gastwin", "agv0", "instantActions")],
     )
     forged: list[bytes] = []
@@ -314,7 +334,6 @@ def test_rogue_clients_cannot_forge_a_state_a_will_an_alarm_or_an_order(secured)
 
     agv1 = Client(secured.addr("gastwin/agv1"), "agv1")
     scada = Client(secured.addr("scada"), "scada")
-    master_pub = Client(secured.addr("gastwin-master"), "master-pub")
     state, _ = _state_and_will("agv0", 900)
     # an AGV's account writing another AGV's state, order, instant actions, the alarm, the intake
     forge(agv1, topic("gastwin", "agv0", "state"), state)
@@ -326,8 +345,20 @@ def test_rogue_clients_cannot_forge_a_state_a_will_an_alarm_or_an_order(secured)
     # an operator writing an order or a state; the master writing an alarm or a state
     forge(scada, topic("gastwin", "agv0", "order"), b'{"orderId": "forged-by-scada"}')
     forge(scada, topic("gastwin", "agv0", "state"), _state_and_will("agv0", 902)[0])
-    forge(master_pub, ALARM_TOPIC, b'{"point": 4, "id": "forged-by-master"}')
-    forge(master_pub, topic("gastwin", "agv0", "state"), _state_and_will("agv0", 903)[0])
+    for payload, topic_ in [
+        (b'{"point": 4, "id": "forged-by-master"}', ALARM_TOPIC),
+        (_state_and_will("agv0", 903)[0], topic("gastwin", "agv0", "state")),
+    ]:
+        forged.append(payload)
+        as_master(topic_, payload)
+    agv1.close()
+    # an AGV's account taking the master's client id (Mosquitto would hand it over)
+    thief = make_client(secured.addr("gastwin/agv1"), "gastwin-master-gastwin")
+    thief.connect("127.0.0.1", secured.port)
+    thief.loop_start()
+    time.sleep(0.5)
+    thief.disconnect()
+    thief.loop_stop()
     # a last will on another AGV's connection topic, fired by losing the connection
     will = _state_and_will("agv0", 904)[1]
     forged.append(will)
@@ -341,27 +372,26 @@ def test_rogue_clients_cannot_forge_a_state_a_will_an_alarm_or_an_order(secured)
 
     # the same kinds of message from the right accounts arrive (so that silence above means
     # "denied", not "not listening")
-    agv0 = Client(secured.addr("gastwin/agv0"), "agv0")
     own_state = _state_and_will("agv0", 1)[0]
     agv0.publish(topic("gastwin", "agv0", "state"), own_state)
     alarm = b'{"point": 5, "id": "from-scada"}'
     scada.publish(ALARM_TOPIC, alarm)
     order = b'{"orderId": "from-the-master"}'
-    master_pub.publish(topic("gastwin", "agv0", "order"), order)
-    own_will = _state_and_will("agv0", 2)[1]
-    agv0_w = Client(
-        secured.addr("gastwin/agv0"),
-        "agv0-w",
-        will=(topic("gastwin", "agv0", "connection"), own_will),
+    as_master(topic("gastwin", "agv0", "order"), order)
+    own_will = json.dumps({**json.loads(_state_and_will("agv0", 2)[1]), "serialNumber": "agv2"})
+    agv2 = Client(
+        secured.addr("gastwin/agv2"),
+        "agv2-w",
+        will=(topic("gastwin", "agv2", "connection"), own_will.encode()),
     )
     time.sleep(0.5)  # the rogue's dropped connection (and its will, were it allowed) is seen
-    agv0_w.drop()
-    assert spy.wait_for(own_state) and spy.wait_for(alarm) and spy.wait_for(own_will)
-    assert agv0_in.wait_for(order)
+    agv2.drop()
+    assert spy.wait_for(own_state) and spy.wait_for(alarm) and spy.wait_for(own_will.encode())
+    assert agv0.wait_for(order)
     # every client may read the status; an AGV reads no one else's order
     status = b'{"status": "retained"}'
-    master_pub.publish("gastwin/v1/status", status, retain=True)
-    reader = Client(secured.addr("gastwin/agv1"), "status-reader", ["gastwin/v1/status", "uagv/#"])
+    as_master("gastwin/v1/status", status, retain=True)
+    reader = Client(secured.addr("gastwin/agv3"), "status-reader", ["gastwin/v1/status", "uagv/#"])
     assert reader.wait_for(status)
     barrier = _state_and_will("agv0", 3)[0]
     agv0.publish(topic("gastwin", "agv0", "state"), barrier)
@@ -369,15 +399,17 @@ def test_rogue_clients_cannot_forge_a_state_a_will_an_alarm_or_an_order(secured)
     time.sleep(0.3)  # the master's loop takes the barrier in
     master.stop()
     t.join(15)
-    for c in (spy, agv0_in, agv1, scada, master_pub, agv0, reader):
+    for c in (spy, agv0, scada, reader):
         c.close()
 
-    assert [p for p in forged if spy.got(p) or agv0_in.got(p)] == []
+    assert [p for p in forged if spy.got(p) or agv0.got(p)] == []
     assert not reader.got(order) and not reader.got(own_state)
-    # the master took the legitimate messages only: 2 states, 1 will, 1 alarm
+    # the master took the legitimate messages only: 2 states, 1 will, 1 alarm; and it kept
+    # its one connection
     assert ran["counts"]["received"] == 4, ran["counts"]
     assert ran["counts"]["states"] == 2 and ran["counts"]["alarms"] == 1
     assert ran["generated"] == 1 and ran["rejected"] == {}
+    assert ran["counts"]["broker_connects"] == 1
 
 
 def test_the_fleet_runs_with_its_own_accounts_and_no_password_leaks(secured, tmp_path):
@@ -504,12 +536,15 @@ def test_site_walkthrough_agvs_alarm_and_status_on_the_secured_broker(tmp_path):
         )
     site = ROOT / "examples/site"
     out, port = tmp_path / "site", free_port()
-    r = _cli("acl", "--fleet", str(site / "fleet.toml"), "--port", str(port), "--out", str(out))
+    r = _cli(
+        "acl", "--fleet", str(site / "fleet.toml"), "--port", str(port), "--out", str(out),
+        "--monitor", "spy",
+    )  # fmt: skip
     assert r.returncode == 0, r.stderr
     broker = SecuredBroker(out, port)
     agvs = None
     try:
-        spy = Client(broker.addr("gastwin-master"), "spy", ["uagv/#", "gastwin/#"])
+        spy = Client(broker.addr("spy"), "spy", ["uagv/#", "gastwin/#"])
         agvs = subprocess.Popen(
             [node, str(site / "agvs.mjs"), str(site / "agvs.json"), str(out), "10"],
             stdout=subprocess.PIPE,
@@ -580,12 +615,13 @@ def test_mutual_tls_with_the_generated_certificates(tmp_path):
 
     port = free_port()
     out = tmp_path / "tls"
-    done = write_broker_files(_fleet(), out, port, certs=True)
+    done = write_broker_files(_fleet(), out, port, certs=True, monitors=("spy",))
     assert done["auth"] == "certificates" and not (out / "passwd").exists()
     assert (out / "common-names.txt").read_text().split() == [
         *(f"gastwin/agv{i}" for i in range(N_AGVS)),
         "gastwin-master",
         "scada",
+        "spy",
     ]
     for key in [out / "ca.key", out / "server.key", *(out / "clients").glob("*.key")]:
         assert stat.S_IMODE(key.stat().st_mode) == 0o600
@@ -599,7 +635,7 @@ def test_mutual_tls_with_the_generated_certificates(tmp_path):
         def addr(username: str) -> BrokerAddress:
             return address_with(base, read_credentials(credentials_file(out, username)))
 
-        spy = Client(addr("gastwin-master"), "spy", ["uagv/#"])
+        spy = Client(addr("spy"), "spy", ["uagv/#"])
         rogue = Client(addr("gastwin/agv1"), "rogue")
         forged = _state_and_will("agv0", 900)[0]
         rogue.publish(topic("gastwin", "agv0", "state"), forged)
