@@ -36,6 +36,7 @@ python -m desim.fleet master --broker "mqtt://127.0.0.1:$PORT" --credentials "$O
     --speed "$SPEED" --horizon-slots "$SLOTS" --store "$OUT/master.sqlite" --json -v \
     >"$OUT/summary.json" 2>"$OUT/master.log" &
 MASTER=$!
+PIDS+=("$MASTER")
 
 # 4. two vda-5050-lib AGVs, each with its own account
 node examples/site/agvs.mjs examples/site/agvs.json "$OUT" "$SPEED" >"$OUT/agvs.log" 2>&1 &
