@@ -665,5 +665,20 @@ def test_mutual_tls_with_the_generated_certificates(tmp_path):
         t.join(15)
         assert s["accounted"] and s["counts"]["online"] == N_AGVS and s["counts"]["states"] > 50
         assert s["rejected"] == {}
+        # the command line's --cert, --key, --ca-file
+        cred = read_credentials(credentials_file(out, "gastwin-master"))
+        r = _cli(
+            "master", "--broker", f"mqtts://127.0.0.1:{port}", "--cert", cred["cert"],
+            "--key", cred["key"], "--ca-file", cred["ca_file"], "--scenario", "gas_station",
+            "--horizon-slots", "1", "--speed", "60", "--store", "off", "--json", timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["counts"]["broker_connects"] == 1
+        r = _cli(
+            "master", "--broker", f"mqtts://127.0.0.1:{port}", "--ca-file", cred["ca_file"],
+            "--scenario", "gas_station", "--horizon-slots", "1", "--store", "off",
+            "--connect-timeout-s", "3", timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 2 and r.stderr.startswith("error: --broker"), r.stderr
     finally:
         broker.close()
