@@ -149,27 +149,16 @@ def evaluate_parallel(
 ) -> list[RunMetrics]:
     """:func:`evaluate` over ``workers`` processes: the same runs in seed order (each run
     resets its allocator to its seed, so which process ran it changes nothing)."""
-    import multiprocessing as mp
-    import threading
-    from concurrent.futures import ProcessPoolExecutor
+    from agents.pool import TaskPool
 
-    # fork is quick where nothing else runs threads; spawn otherwise (agents/vec.py)
-    method = (
-        "fork"
-        if "fork" in mp.get_all_start_methods() and threading.active_count() == 1
-        else "spawn"
-    )
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context(method)) as pool:
-        futures = [pool.submit(_worker_run, spec, seed) for seed in seeds]
-        bar = tqdm(
-            total=len(futures), desc="evaluate", unit="run", disable=not progress, leave=False
-        )
-        runs = []
-        for future in futures:
-            runs.append(future.result())
+    runs: dict[int, RunMetrics] = {}
+    bar = tqdm(total=len(seeds), desc="evaluate", unit="run", disable=not progress, leave=False)
+    with TaskPool("evaluation", _worker_run, workers) as pool:
+        for i, metrics in pool.imap_unordered((spec, seed) for seed in seeds):
+            runs[i] = metrics
             bar.update(1)
-        bar.close()
-    return runs
+    bar.close()
+    return [runs[i] for i in range(len(seeds))]
 
 
 def summary(runs: Sequence[RunMetrics]) -> dict[str, tuple[float, float]]:

@@ -28,7 +28,6 @@ import csv
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
@@ -39,6 +38,7 @@ import torch
 from agents.checkpoints import load_checkpoint, save_checkpoint
 from agents.env import StationEnv
 from agents.options import UsageError, add_flags, check_fields, option, parse_into
+from agents.pool import TaskPool
 from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
 from agents.set_obs import MAX_ROBOTS, SetLayout
 from agents.variants import HEAVY_RANGE
@@ -242,10 +242,8 @@ def train_imitation(args: ImitationArgs, progress: bool = True) -> ImitationResu
         state = None if beta >= 1.0 else {k: v.clone() for k, v in model.actor.state_dict().items()}
         jobs = [(args, s, beta, state) for s in seeds]
         if args.workers > 1:
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("fork")) as pool:
-                episodes = list(pool.map(collect_episode, *zip(*jobs, strict=True)))
+            with TaskPool("imitation", collect_episode, args.workers) as pool:
+                episodes = pool.map(jobs)
         else:
             episodes = [collect_episode(*job) for job in jobs]
         for ep in episodes:

@@ -21,11 +21,7 @@ added after it.
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import multiprocessing as mp
-import pickle
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -34,7 +30,8 @@ import numpy as np
 import torch
 
 from agents.networks import SlotScorer, SlotScorerNumpy
-from agents.vec import EnvSpec, _start_method
+from agents.pool import WorkerError, Workers
+from agents.vec import EnvSpec
 from desim.rng import stream
 
 if TYPE_CHECKING:
@@ -44,10 +41,6 @@ if TYPE_CHECKING:
 __all__ = ["EnvRollout", "EnvStream", "IndependentCollector", "RolloutPool", "WorkerError"]
 
 KINDS = ("phys", "twin")
-
-
-class WorkerError(RuntimeError):
-    """A rollout worker died or raised; the message names it and says how."""
 
 
 def sampling_stream(seed: int, kind: str, index: int) -> np.random.Generator:
@@ -245,29 +238,10 @@ class EnvGroup:
             twin.resync()
 
 
-def _worker(conn, group_args: tuple) -> None:
-    """A worker's loop: builds its envs, then answers (command, payload) with ("ok", result)
-    or ("error", traceback)."""
+def _worker_group(*group_args: Any) -> EnvGroup:
+    """What a rollout worker serves: its :class:`EnvGroup`, torch on one thread."""
     torch.set_num_threads(1)
-    try:
-        group = EnvGroup(*group_args)
-        conn.send(("ok", None))
-        while True:
-            cmd, payload = pickle.loads(conn.recv_bytes())
-            if cmd == "close":
-                break
-            if cmd == "collect":
-                conn.send(("ok", group.collect(*payload)))
-            elif cmd == "resync":
-                group.resync()
-                conn.send(("ok", None))
-    except (EOFError, KeyboardInterrupt):
-        pass
-    except Exception:  # the trainer raises it as a WorkerError
-        with contextlib.suppress(Exception):
-            conn.send(("error", traceback.format_exc()))
-    finally:
-        conn.close()
+    return EnvGroup(*group_args)
 
 
 class RolloutPool:
@@ -282,117 +256,55 @@ class RolloutPool:
         args: Args,
         workers: int,
         start_method: str | None = None,
-        poll_s: float = 1.0,
     ):
         n = len(specs["phys"])
         self.n, self.scenario = n, specs["phys"][0].scenario
         self.n_actions = self.scenario.tasks.candidates + 2
         self._sent_model = False
-        self._poll_s = poll_s
         settings = StreamSettings.of(args)
         self._local: EnvGroup | None = None
-        self._conns: list[Any] = []
-        self._procs: list[Any] = []
-        self._closed = False
+        self._workers: Workers | None = None
         if workers <= 0:
             self._local = EnvGroup(specs, seeds, list(range(n)), args.seed, settings)
             self._members = [list(range(n))]
             return
         workers = min(workers, n)
         self._members = [list(range(w, n, workers)) for w in range(workers)]
-        ctx = mp.get_context(start_method or _start_method())
-        for members in self._members:
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(  # type: ignore[attr-defined]  # typeshed's BaseContext lacks Process
-                target=_worker,
-                args=(child, (specs, seeds, members, args.seed, settings)),
-                daemon=True,
-            )
-            proc.start()
-            child.close()
-            self._conns.append(parent)
-            self._procs.append(proc)
-        self._receive_all()  # every worker has built its envs (or says why not)
+        group_args = [(specs, seeds, members, args.seed, settings) for members in self._members]
+        # every worker has built its envs when this returns (or a WorkerError says why not)
+        self._workers = Workers("rollout", _worker_group, group_args, start_method)
 
     @property
     def worker_pids(self) -> list[int]:
         """The worker processes' ids (none when the envs run in this process)."""
-        return [int(proc.pid) for proc in self._procs]
-
-    def _receive(self, w: int) -> Any:
-        conn, proc = self._conns[w], self._procs[w]
-
-        def died() -> WorkerError:
-            proc.join(timeout=1)
-            return WorkerError(
-                f"rollout worker {w} (pid {proc.pid}) died with exit code {proc.exitcode}"
-            )
-
-        try:
-            while not conn.poll(self._poll_s):
-                if not proc.is_alive() and not conn.poll(0):
-                    raise died()
-            status, result = conn.recv()
-        except (EOFError, OSError):
-            raise died() from None
-        if status == "error":
-            raise WorkerError(f"rollout worker {w} (pid {proc.pid}) raised:\n{result}")
-        return result
-
-    def _receive_all(self) -> list[Any]:
-        return [self._receive(w) for w in range(len(self._conns))]
-
-    def _send_all(self, message: tuple) -> None:
-        # plain pickle: Connection.send would share torch tensors through file descriptors,
-        # which starts a server thread here (and later workers could no longer fork)
-        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-        for w, conn in enumerate(self._conns):
-            try:
-                conn.send_bytes(data)
-            except (BrokenPipeError, OSError):
-                raise WorkerError(
-                    f"rollout worker {w} (pid {self._procs[w].pid}) is gone "
-                    f"(exit code {self._procs[w].exitcode})"
-                ) from None
+        return self._workers.pids if self._workers is not None else []
 
     def collect(self, kind: str, model: ActorCritic, steps: int) -> list[EnvRollout]:
         """``steps`` decisions of each env of ``kind`` with ``model``, over the workers."""
-        if self._local is not None:
+        if self._workers is None:
+            assert self._local is not None
             return self._local.collect(kind, steps, model)
         weights: Any = model if not self._sent_model else model.state_dict()
         self._sent_model = True
-        self._send_all(("collect", (kind, steps, weights)))
         out: list[EnvRollout | None] = [None] * self.n
-        for members, rolls in zip(self._members, self._receive_all(), strict=True):
+        answers = self._workers.broadcast("collect", kind, steps, weights)
+        for members, rolls in zip(self._members, answers, strict=True):
             for i, roll in zip(members, rolls, strict=True):
                 out[i] = roll
         return out  # type: ignore[return-value]
 
     def resync(self) -> None:
         """Restart every twin env from its physical env's current state."""
-        if self._local is not None:
+        if self._workers is None:
+            assert self._local is not None
             self._local.resync()
             return
-        self._send_all(("resync", None))
-        self._receive_all()
+        self._workers.broadcast("resync")
 
     def close(self) -> None:
         """Stop the workers (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        for conn in self._conns:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                conn.send_bytes(pickle.dumps(("close", None)))
-        for proc in self._procs:
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
-                proc.join(timeout=5)
-
-    def __del__(self) -> None:  # a trainer that raised still ends its workers
-        with contextlib.suppress(Exception):
-            self.close()
+        if self._workers is not None:
+            self._workers.close()
 
 
 class IndependentCollector:

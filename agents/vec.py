@@ -18,9 +18,6 @@ do not carry.
 
 from __future__ import annotations
 
-import contextlib
-import multiprocessing as mp
-import threading
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -28,6 +25,7 @@ import numpy as np
 
 from agents.env import StationEnv
 from agents.params import CHARGE_BELOW_FRAC
+from agents.pool import Workers
 from agents.set_obs import MAX_ROBOTS
 from agents.variants import ScenarioRange
 from desim.scenario import Scenario
@@ -156,39 +154,10 @@ class LocalEnvs(EnvBatch):
         return [self.envs[i].snapshot() for i in idx]
 
 
-def _worker(conn, specs: list[EnvSpec]) -> None:
-    """A worker's loop: builds its envs, then answers (command, payload) messages."""
-    local = LocalEnvs(specs)
-    try:
-        while True:
-            cmd, payload = conn.recv()
-            if cmd == "step":
-                conn.send(local.step(payload))
-            elif cmd == "reset":
-                conn.send(local.reset_with_masks(*payload))
-            elif cmd == "masks":
-                conn.send(local.masks())
-            elif cmd == "snapshots":
-                conn.send(local.snapshots(payload))
-            elif cmd == "close":
-                break
-    except (EOFError, KeyboardInterrupt):
-        pass
-    finally:
-        conn.close()
-
-
-def _start_method() -> str:
-    """ "fork" (quick: the worker inherits the imported modules) where it is available and
-    this process runs no other thread (forking a threaded process can deadlock the child on
-    a lock some thread held); "spawn" otherwise (about 2.4 s per worker to start)."""
-    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
-        return "fork"
-    return "spawn"
-
-
 class ProcessEnvs(EnvBatch):
-    """The envs spread over ``workers`` processes (see :func:`_start_method`)."""
+    """The envs spread over ``workers`` processes (:class:`agents.pool.Workers`, started as
+    :func:`agents.pool.start_method` says); a worker that dies or raises is an
+    :class:`agents.pool.WorkerError` naming it, not a hang."""
 
     def __init__(self, specs: list[EnvSpec], workers: int, start_method: str | None = None):
         if workers < 1:
@@ -197,20 +166,15 @@ class ProcessEnvs(EnvBatch):
         self.scenario = specs[0].scenario
         workers = min(workers, self.n)
         self._home = [(i % workers, i // workers) for i in range(self.n)]  # (worker, local)
-        ctx = mp.get_context(start_method or _start_method())
-        self._conns, self._procs = [], []
-        for w in range(workers):
-            parent, child = ctx.Pipe()
-            mine = [s for i, s in enumerate(specs) if i % workers == w]
-            # typeshed's BaseContext lacks Process (every concrete context has it)
-            proc = ctx.Process(target=_worker, args=(child, mine), daemon=True)  # type: ignore[attr-defined]
-            proc.start()
-            child.close()
-            self._conns.append(parent)
-            self._procs.append(proc)
+        shares = [([s for i, s in enumerate(specs) if i % workers == w],) for w in range(workers)]
+        self._workers = Workers("env", LocalEnvs, shares, start_method)
         self.n_actions = self.scenario.tasks.candidates + 2
         self._masks = np.zeros((self.n, self.n_actions), dtype=bool)
-        self._closed = False
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """The worker processes' ids, in worker order."""
+        return self._workers.pids
 
     def _by_worker(self, idx: list[int]) -> dict[int, list[int]]:
         groups: dict[int, list[int]] = {}
@@ -227,10 +191,10 @@ class ProcessEnvs(EnvBatch):
         for w, members in groups.items():
             local = [self._home[i][1] for i in members]
             payload = (local, [seed_of[i] for i in members], [snap_of[i] for i in members])
-            self._conns[w].send(("reset", payload))
+            self._workers[w].send("reset_with_masks", *payload)
         obs: dict[int, np.ndarray] = {}
         for w, members in groups.items():
-            for i, (o, mask) in zip(members, self._conns[w].recv(), strict=True):
+            for i, (o, mask) in zip(members, self._workers[w].receive(), strict=True):
                 obs[i] = o
                 self._masks[i] = mask
         return [obs[i] for i in idx]
@@ -239,10 +203,10 @@ class ProcessEnvs(EnvBatch):
         """One step of every env with its action, each worker stepping its own."""
         groups = self._by_worker(list(range(self.n)))
         for w, members in groups.items():
-            self._conns[w].send(("step", [int(actions[i]) for i in members]))
+            self._workers[w].send("step", [int(actions[i]) for i in members])
         out: list[Step | None] = [None] * self.n
         for w, members in groups.items():
-            for i, st in zip(members, self._conns[w].recv(), strict=True):
+            for i, st in zip(members, self._workers[w].receive(), strict=True):
                 out[i] = st
                 self._masks[i] = st.mask
         return out
@@ -255,29 +219,16 @@ class ProcessEnvs(EnvBatch):
         """The plant states of the envs ``idx``."""
         groups = self._by_worker(idx)
         for w, members in groups.items():
-            self._conns[w].send(("snapshots", [self._home[i][1] for i in members]))
+            self._workers[w].send("snapshots", [self._home[i][1] for i in members])
         snaps: dict[int, Snapshot] = {}
         for w, members in groups.items():
-            for i, s in zip(members, self._conns[w].recv(), strict=True):
+            for i, s in zip(members, self._workers[w].receive(), strict=True):
                 snaps[i] = s
         return [snaps[i] for i in idx]
 
     def close(self) -> None:
         """Stop the workers (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        for conn in self._conns:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                conn.send(("close", None))
-        for proc in self._procs:
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
-
-    def __del__(self) -> None:  # a trainer that raised still ends its workers
-        with contextlib.suppress(Exception):  # interpreter teardown
-            self.close()
+        self._workers.close()
 
 
 def make_batch(specs: list[EnvSpec], workers: int) -> EnvBatch:

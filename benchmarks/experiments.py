@@ -57,10 +57,9 @@ def _own_cpu() -> float:
 
 def _worker_cpu(executor: LocalExecutor) -> list[float]:
     """CPU seconds of each live pool worker (Linux /proc; empty where unavailable)."""
-    pool = getattr(executor, "_pool", None)
     tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     out = []
-    for pid in getattr(pool, "_processes", {}) or {}:
+    for pid in executor.worker_pids:
         try:
             fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:

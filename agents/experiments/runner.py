@@ -25,8 +25,10 @@ fields are wrong, is recomputed with a warning on stderr. An interrupted sweep t
 resumes where it stopped; jobs shared by experiments (Table 4 at T = 300, Table 5 and Fig. 8
 at chi = 0.3 are the same runs) are computed once.
 
-**Executors.** :class:`LocalExecutor`, a process pool (spawned processes, so the job function
-is a top-level function of this module and its argument plain data), and :class:`RayExecutor`.
+**Executors.** :class:`LocalExecutor`, a process pool (:class:`agents.pool.TaskPool` of
+spawned processes, so the job function is a top-level function of this module and its argument
+plain data; a worker that dies is a :class:`agents.pool.WorkerError` naming it), and
+:class:`RayExecutor`.
 Workers run torch with one thread, so a learned policy's arithmetic is the same in every
 worker. Results are returned as JSON text and everything downstream is built from the JSON,
 so the CSV is byte-identical whichever executor ran a job and whether it came from the cache.
@@ -38,13 +40,11 @@ import contextlib
 import functools
 import hashlib
 import json
-import multiprocessing
 import os
 import shutil
 import signal
 import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib.metadata import PackageNotFoundError, version
@@ -62,6 +62,7 @@ from agents.experiments.spec import (
     paper_method_of,
     plan_entries,
 )
+from agents.pool import TaskPool
 from desim.atomic import replacing
 from desim.scenario import Scenario
 
@@ -360,7 +361,7 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None):
         self.workers = (os.cpu_count() or 1) if workers is None else max(0, workers)
-        self._pool: ProcessPoolExecutor | None = None
+        self._pool: TaskPool | None = None
 
     def __enter__(self) -> LocalExecutor:
         return self
@@ -369,15 +370,13 @@ class LocalExecutor:
         if self._pool is None:
             return
         pool, self._pool = self._pool, None
-        if kind is KeyboardInterrupt:  # stop now: running jobs are lost, finished ones cached
-            workers = list(getattr(pool, "_processes", {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for worker in workers:
-                worker.terminate()
-            for worker in workers:
-                worker.join(10)
-            return
-        pool.shutdown(wait=True, cancel_futures=True)
+        # Ctrl+C: stop now (running jobs are lost, finished ones cached)
+        pool.close(now=kind is KeyboardInterrupt)
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """The live worker processes' ids (none before the first job or without workers)."""
+        return self._pool.pids if self._pool is not None else []
 
     def run(self, payloads: Sequence[Payload]) -> Iterator[tuple[Payload, str]]:
         """Run the jobs on this machine's worker processes (in this process with no workers)."""
@@ -389,20 +388,11 @@ class LocalExecutor:
                 yield payload, run_job(payload)
             return
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker,
+            self._pool = TaskPool(
+                "experiment", run_job, self.workers, start="spawn", initializer=_init_worker
             )
-        pending: dict[Future[str], Payload] = {self._pool.submit(run_job, p): p for p in payloads}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in sorted(done, key=lambda f: pending[f]["key"]):
-                    yield pending.pop(future), future.result()
-        finally:
-            for future in pending:
-                future.cancel()
+        for i, text in self._pool.imap_unordered((p,) for p in payloads):
+            yield payloads[i], text
 
 
 class RayExecutor:

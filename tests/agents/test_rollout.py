@@ -109,7 +109,9 @@ def test_a_worker_that_dies_is_an_error_not_a_hang():
     try:
         pool.collect("phys", model, 4)
         os.kill(pool.worker_pids[1], signal.SIGKILL)
-        with pytest.raises(WorkerError, match="rollout worker 1 .* (died|is gone)"):
+        with pytest.raises(
+            WorkerError, match=r"rollout worker 1 \(pid \d+\) died with exit code -9"
+        ):
             pool.collect("phys", model, 4)
     finally:
         pool.close()
