@@ -50,7 +50,7 @@ sys.path.insert(0, str(ROOT))
 from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
 
 from agents.evaluate import HEAVY_METRICS, run_seed  # noqa: E402
-from agents.experiments.runner import one_torch_thread  # noqa: E402
+from agents.experiments.executors import one_torch_thread  # noqa: E402
 from desim.decision import Decision  # noqa: E402
 from desim.errors import PolicyError  # noqa: E402 - after the sys.path line
 from desim.policy import Policy, available_policies, make_policy  # noqa: E402

@@ -26,8 +26,9 @@ sys.path.insert(0, str(REPO))
 from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of this script
 
 from agents.evaluate import parse_seeds  # noqa: E402
+from agents.experiments.cache import Cache  # noqa: E402
 from agents.experiments.generalisation import Condition, _gap, _metric, _records, plan, run  # noqa: E402
-from agents.experiments.runner import Cache, software_version  # noqa: E402
+from agents.experiments.keys import software_version  # noqa: E402
 from desim.atomic import replacing  # noqa: E402
 
 CONDITIONS = tuple(

@@ -14,6 +14,8 @@ import pytest
 
 from agents.experiments.__main__ import main
 from agents.experiments.claims import check_claims
+from agents.experiments.executors import InlineExecutor, LocalExecutor
+from agents.experiments.keys import eval_key, software_version
 from agents.experiments.render import report_markdown
 from agents.experiments.results import (
     HEAD_COLUMNS,
@@ -23,14 +25,7 @@ from agents.experiments.results import (
     read_results,
     write_results_csv,
 )
-from agents.experiments.runner import (
-    InlineExecutor,
-    LocalExecutor,
-    eval_key,
-    planned_keys,
-    run_sweep,
-    software_version,
-)
+from agents.experiments.runner import planned_keys, run_sweep
 from agents.experiments.spec import PAPER_METRICS, Options, plan_entries
 from desim.scenario import load_scenario, with_overrides
 
@@ -425,7 +420,7 @@ def test_jobs_shared_by_experiments_have_one_key():
 
 
 def test_the_software_version_carries_a_digest_of_the_code():
-    from agents.experiments.runner import code_digest
+    from agents.experiments.keys import code_digest
 
     digest = code_digest()
     assert len(digest) == 12 and set(digest) <= set("0123456789abcdef")

@@ -24,9 +24,10 @@ from pathlib import Path
 
 from agents.evaluate import parse_seeds
 from agents.experiments.claims import DEFAULT_MARGIN
+from agents.experiments.executors import LocalExecutor, RayExecutor
 from agents.experiments.render import write_report
 from agents.experiments.results import load_results, write_results_csv
-from agents.experiments.runner import LocalExecutor, RayExecutor, check_allocators, run_sweep
+from agents.experiments.runner import check_allocators, run_sweep
 from agents.experiments.spec import (
     DEFAULT_SEED_BASE,
     DEFAULT_SEEDS,

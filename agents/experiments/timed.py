@@ -42,7 +42,8 @@ def run_timed(payload: dict[str, Any]) -> str:
     metrics."""
     from agents.checkpoints import CheckpointError
     from agents.evaluate import run_seed
-    from agents.experiments.runner import _resolved, flatten_metrics, one_torch_thread
+    from agents.experiments.executors import _resolved, one_torch_thread
+    from agents.experiments.keys import flatten_metrics
     from desim.errors import PolicyError
 
     scenario, station = _resolved(payload["scenario"])

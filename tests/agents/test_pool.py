@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from agents.experiments.runner import _init_worker
+from agents.experiments.executors import _init_worker
 from agents.pool import TaskPool, WorkerError, Workers
 from agents.ppo import Args, env_specs
 from agents.vec import LocalEnvs, ProcessEnvs
