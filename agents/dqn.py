@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
@@ -21,20 +22,21 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.checkpoints import save_checkpoint
+from agents.callbacks import (
+    EPISODE_METRICS,
+    Callback,
+    CallbackList,
+    CsvLog,
+    Iteration,
+    ProgressBar,
+    SaveCheckpoint,
+    episode_means,
+)
 from agents.env import observation_layout
 from agents.networks import SlotScorer
 from agents.options import check_fields, option
-from agents.ppo import (
-    EPISODE_METRICS,
-    TrainResult,
-    append_log,
-    default_out,
-    env_specs,
-    episode_means,
-    progress_bar,
-    shared,
-)
+from agents.ppo import TrainResult
+from agents.run_args import default_out, run_env_specs, shared
 from agents.vec import LocalEnvs
 
 __all__ = ["LOG_COLUMNS", "Args", "ReplayBuffer", "td_targets", "train"]
@@ -169,85 +171,124 @@ def _epsilon(args: Args, step: int) -> float:
     return args.eps_start + frac * (args.eps_end - args.eps_start)
 
 
-def train(args: Args) -> TrainResult:
+def train(args: Args, callbacks: Sequence[Callback] = ()) -> TrainResult:
     """Train a DQN / DDQN allocator on ``args.resolved()``; the checkpoint and a CSV log
-    (:data:`LOG_COLUMNS`, a row every 2048 steps) under its ``out``."""
+    (:data:`LOG_COLUMNS`, a row every 2048 steps) under its ``out`` (:mod:`agents.callbacks`;
+    ``callbacks`` are called after those)."""
     args = args.resolved()  # the checkpoint records the run as it trained
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
-    rng = np.random.default_rng(args.seed)
-    envs = LocalEnvs(env_specs(args, "physical", args.reward, args.num_envs)).envs
-    first = envs[0]
-    layout = observation_layout(first.scenario)
-    n_actions = int(first.action_space.n)
-    q_net, target = SlotScorer(layout, args.hidden, 1.0), SlotScorer(layout, args.hidden, 1.0)
-    target.load_state_dict(q_net.state_dict())
-    optimizer = torch.optim.Adam(q_net.parameters(), lr=args.lr)
-    buffer = ReplayBuffer(args.buffer_size, layout.size, n_actions)
-    slot_s = first.scenario.horizon.slot_s
-    seeds = [args.seed * 1000 + i for i in range(args.num_envs)]
-    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
-    episodes: list[dict] = []
+    run = _Run(args, np.random.default_rng(args.seed))
     assert args.out is not None  # resolved above
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    log_path = out / "log.csv"
-    history, losses, rewards = [], [], []
-    bar = progress_bar(args.planned_steps, args.progress, desc="steps", unit="step")
-    t0, step = time.perf_counter(), 0
-    while step < args.total_steps:
-        masks = np.stack([env.action_masks() for env in envs])
-        eps = _epsilon(args, step)
-        with torch.no_grad():
-            _, greedy = masked_max(q_net(torch.as_tensor(obs)), torch.as_tensor(masks))
-        for i, env in enumerate(envs):
-            valid = np.flatnonzero(masks[i])
-            action = int(rng.choice(valid)) if rng.random() < eps else int(greedy[i])
-            before = env.now
-            next_obs, reward, _, truncated, info = env.step(action)
-            discount = args.gamma ** ((env.now - before) / slot_s)
-            rewards.append(float(reward))
-            buffer.add(
-                obs[i], action, reward, discount, float(truncated), next_obs, info["action_mask"]
-            )
-            if truncated:
-                episodes.append(info["metrics"])
-                seeds[i] += 10_007
-                next_obs, _ = env.reset(seed=seeds[i])
-            obs[i] = next_obs
-            step += 1
-            if step >= args.learning_starts and step % args.train_every == 0:
-                losses.append(_gradient_step(q_net, target, optimizer, buffer, args, rng))
-            if step % args.target_every == 0:
-                target.load_state_dict(q_net.state_dict())
-            if step % LOG_EVERY == 0:
-                row = _row(step, time.perf_counter() - t0, eps, losses, rewards, episodes)
+    cbs = CallbackList([*_callbacks(args, out, run), *callbacks])
+    history: list[dict[str, float]] = []
+    t0 = time.perf_counter()
+    while run.step < args.total_steps:
+        for eps in run.sweep():  # after each env step
+            if run.step % LOG_EVERY == 0:
+                row = _row(
+                    run.step, time.perf_counter() - t0, eps, run.losses, run.rewards, run.episodes
+                )
                 history.append(row)
-                append_log(log_path, row, LOG_COLUMNS)
-                rewards.clear()
-                if bar is not None:
-                    bar.update(LOG_EVERY)
-    if bar is not None:
-        bar.update(step - bar.n)
-        bar.close()
+                cbs.on_iteration(Iteration(run.step, run.step, row))
+                run.rewards.clear()
+    cbs.on_end(Iteration(run.step, run.step, last=True))
     final = out / "policy.pt"
-    save_checkpoint(
-        final,
-        {
-            "algo": args.algo,
-            "obs_dim": layout.size,
-            "n_actions": n_actions,
-            "hidden": args.hidden,
-            "layout": layout.as_list(),
-            "net": "slot",
-            "q": q_net.state_dict(),
-            "args": json.dumps(dataclasses.asdict(args)),
-            "global_step": step,
-            "iteration": step,
-            "scenario": args.scenario,
-        },
+    return TrainResult(
+        str(final), run.step, run.step, time.perf_counter() - t0, str(out / "log.csv"), history
     )
-    return TrainResult(str(final), step, step, time.perf_counter() - t0, str(log_path), history)
+
+
+def _callbacks(args: Args, out: FsPath, run: _Run) -> list[Callback]:
+    """A DQN run's own callbacks: log.csv, the progress bar of the steps, the final policy."""
+    callbacks: list[Callback] = [CsvLog(out / "log.csv", LOG_COLUMNS)]
+    if args.progress:
+        callbacks.append(ProgressBar(args.planned_steps, desc="steps", unit="step", count="step"))
+    callbacks.append(SaveCheckpoint(out / "policy.pt", run.checkpoint, at_end=True))
+    return callbacks
+
+
+class _Run:
+    """A DQN run's state: the envs in turn, the online and target networks, the optimiser,
+    the replay buffer, the steps taken and what the log rows average."""
+
+    def __init__(self, args: Args, rng: np.random.Generator):
+        self.args, self.rng = args, rng
+        self.envs = LocalEnvs(run_env_specs(args, "physical", args.reward, args.num_envs)).envs
+        first = self.envs[0]
+        self.layout = observation_layout(first.scenario)
+        self.n_actions = int(first.action_space.n)
+        self.q_net = SlotScorer(self.layout, args.hidden, 1.0)
+        self.target = SlotScorer(self.layout, args.hidden, 1.0)
+        self.target.load_state_dict(self.q_net.state_dict())
+        self.optimizer = torch.optim.Adam(self.q_net.parameters(), lr=args.lr)
+        self.buffer = ReplayBuffer(args.buffer_size, self.layout.size, self.n_actions)
+        self.slot_s = first.scenario.horizon.slot_s
+        self.seeds = [args.seed * 1000 + i for i in range(args.num_envs)]
+        self.obs = np.stack(
+            [env.reset(seed=s)[0] for env, s in zip(self.envs, self.seeds, strict=True)]
+        )
+        self.episodes: list[dict] = []
+        self.losses: list[float] = []
+        self.rewards: list[float] = []
+        self.step = 0
+
+    def sweep(self) -> Iterator[float]:
+        """One step of every env in turn (epsilon-greedy on the online network, each
+        transition stored, a gradient step and a target copy when due); yields the epsilon
+        after each env's step."""
+        args = self.args
+        masks = np.stack([env.action_masks() for env in self.envs])
+        eps = _epsilon(args, self.step)
+        with torch.no_grad():
+            _, greedy = masked_max(self.q_net(torch.as_tensor(self.obs)), torch.as_tensor(masks))
+        for i in range(len(self.envs)):
+            valid = np.flatnonzero(masks[i])
+            action = int(self.rng.choice(valid)) if self.rng.random() < eps else int(greedy[i])
+            self._env_step(i, action)
+            self.step += 1
+            if self.step >= args.learning_starts and self.step % args.train_every == 0:
+                self.losses.append(
+                    _gradient_step(
+                        self.q_net, self.target, self.optimizer, self.buffer, args, self.rng
+                    )
+                )
+            if self.step % args.target_every == 0:
+                self.target.load_state_dict(self.q_net.state_dict())
+            yield eps
+
+    def _env_step(self, i: int, action: int) -> None:
+        env = self.envs[i]
+        before = env.now
+        next_obs, reward, _, truncated, info = env.step(action)
+        discount = self.args.gamma ** ((env.now - before) / self.slot_s)
+        self.rewards.append(float(reward))
+        self.buffer.add(
+            self.obs[i], action, reward, discount, float(truncated), next_obs, info["action_mask"]
+        )
+        if truncated:
+            self.episodes.append(info["metrics"])
+            self.seeds[i] += 10_007
+            next_obs, _ = env.reset(seed=self.seeds[i])
+        self.obs[i] = next_obs
+
+    def checkpoint(self, it: Iteration) -> dict[str, Any]:
+        """The checkpoint of the online network at ``it``."""
+        return {
+            "algo": self.args.algo,
+            "obs_dim": self.layout.size,
+            "n_actions": self.n_actions,
+            "hidden": self.args.hidden,
+            "layout": self.layout.as_list(),
+            "net": "slot",
+            "q": self.q_net.state_dict(),
+            "args": json.dumps(dataclasses.asdict(self.args)),
+            "global_step": it.step,
+            "iteration": it.step,
+            "scenario": self.args.scenario,
+        }
 
 
 def _gradient_step(

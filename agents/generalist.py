@@ -39,12 +39,11 @@ decisions (``beta``), so it also learns from the states its own choices lead to.
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import TYPE_CHECKING, Any
@@ -52,7 +51,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from agents.checkpoints import save_checkpoint
+from agents.callbacks import (
+    CallbackList,
+    CsvLog,
+    Iteration,
+    ProgressLines,
+    SaveCheckpoint,
+    append_log,
+)
 from agents.env import effective_mask
 from agents.imitation import fit
 from agents.options import UsageError, add_flags, check_fields, option, parse_into
@@ -415,6 +421,16 @@ def train_generalist(args: GeneralistArgs, progress: bool = True) -> dict[str, A
     data: dict[str, list[np.ndarray]] = {"obs": [], "masks": [], "labels": []}
     t0 = time.perf_counter()
     history = []
+    callbacks = CallbackList(
+        [
+            CsvLog(out / "log.csv"),
+            SaveCheckpoint(
+                out / "policy.pt",
+                lambda it: generalist_checkpoint(model, args, int(it.row["samples"])),
+            ),
+            *([ProgressLines(_round_line)] if progress else []),
+        ]
+    )
     for rnd in range(first, first + args.rounds):
         beta = args.beta**rnd
         state = None if beta >= 1.0 else {k: v.clone() for k, v in model.actor.state_dict().items()}
@@ -422,7 +438,7 @@ def train_generalist(args: GeneralistArgs, progress: bool = True) -> dict[str, A
         for e in range(args.episodes):
             ep = collect_episode(args, args.seed * 100_000 + rnd * 1_000 + e, beta, state)
             episodes.append(ep)
-            _append_csv(
+            append_log(
                 out / "episodes.csv",
                 {
                     "round": rnd,
@@ -460,15 +476,9 @@ def train_generalist(args: GeneralistArgs, progress: bool = True) -> dict[str, A
             "seconds": round(time.perf_counter() - t0, 1),
         }
         history.append(row)
-        _append_csv(out / "log.csv", row)
-        save_checkpoint(out / "policy.pt", generalist_checkpoint(model, args, int(len(labels))))
-        if progress:
-            print(
-                f"round {rnd}: {len(labels)} samples, loss {losses[0]:.3f} -> {losses[-1]:.3f}, "
-                f"accuracy {row['train_accuracy']:.3f}, agreement {row['agreement']:.3f}, "
-                f"{row['seconds']:.0f} s",
-                flush=True,
-            )
+        callbacks.on_iteration(Iteration(rnd, len(labels), row))
+        callbacks.on_checkpoint(Iteration(rnd, len(labels), row))
+    callbacks.on_end(Iteration(first + args.rounds - 1, len(data["labels"]), last=True))
     return {
         "checkpoint": str(out / "policy.pt"),
         "seconds": time.perf_counter() - t0,
@@ -487,13 +497,14 @@ def _accuracy(actor: torch.nn.Module, obs, masks, labels) -> float:
     return hits / max(len(labels), 1)
 
 
-def _append_csv(path: FsPath, row: dict[str, Any]) -> None:
-    new = not path.exists() or path.stat().st_size == 0
-    with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
+def _round_line(row: Mapping[str, Any]) -> str:
+    losses = row["losses"].split()
+    return (
+        f"round {row['round']}: {row['samples']} samples, "
+        f"loss {float(losses[0]):.3f} -> {float(losses[-1]):.3f}, "
+        f"accuracy {row['train_accuracy']:.3f}, agreement {row['agreement']:.3f}, "
+        f"{row['seconds']:.0f} s"
+    )
 
 
 def parse_args(argv: Sequence[str]) -> GeneralistArgs:

@@ -24,10 +24,9 @@ the number of workers.
 
 from __future__ import annotations
 
-import csv
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any
@@ -35,11 +34,19 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.checkpoints import load_checkpoint, save_checkpoint
+from agents.actor_critic import ActorCritic, checkpoint_dict, masked_logits
+from agents.callbacks import (
+    Callback,
+    CallbackList,
+    CsvLog,
+    Iteration,
+    ProgressLines,
+    SaveCheckpoint,
+)
+from agents.checkpoints import load_checkpoint
 from agents.env import StationEnv
 from agents.options import UsageError, add_flags, check_fields, option, parse_into
 from agents.pool import TaskPool
-from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
 from agents.set_obs import MAX_ROBOTS, SetLayout
 from agents.variants import HEAVY_RANGE
 from desim.errors import PolicyError, ScenarioError
@@ -235,6 +242,7 @@ def train_imitation(args: ImitationArgs, progress: bool = True) -> ImitationResu
         first = 1  # the student already knows something: let it act from the first round
     data: dict[str, list[np.ndarray]] = {"obs": [], "masks": [], "labels": []}
     history: list[dict[str, float]] = []
+    callbacks = CallbackList(_callbacks(args, out, model, progress))
     t0 = time.perf_counter()
     for rnd in range(first, first + args.rounds):
         beta = args.beta**rnd
@@ -272,28 +280,36 @@ def train_imitation(args: ImitationArgs, progress: bool = True) -> ImitationResu
             "seconds": time.perf_counter() - t0,
         }
         history.append(row)
-        _append_csv(out / "log.csv", row)
-        save_checkpoint(
-            out / "policy.pt", {**checkpoint_dict(model, args, 0, 0), "imitation": True}
-        )
-        if progress:
-            print(
-                f"round {rnd}: {len(labels)} samples, loss {losses[0]:.3f} -> {losses[-1]:.3f}, "
-                f"accuracy {row['train_accuracy']:.3f}, episodes {row['episode_completion_pct']:.1f} %, "
-                f"{row['seconds']:.0f} s",
-                flush=True,
-            )
+        callbacks.on_iteration(Iteration(rnd, len(labels), row))
+        callbacks.on_checkpoint(Iteration(rnd, len(labels), row))
+    callbacks.on_end(Iteration(first + args.rounds - 1, len(labels), last=True))
     final = out / "policy.pt"  # written after every round: the last round's student
     return ImitationResult(str(final), int(len(labels)), time.perf_counter() - t0, history)
 
 
-def _append_csv(path: FsPath, row: dict[str, float]) -> None:
-    new = not path.exists() or path.stat().st_size == 0
-    with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
+def _callbacks(
+    args: ImitationArgs, out: FsPath, model: ActorCritic, progress: bool
+) -> list[Callback]:
+    """An imitation run's callbacks: log.csv (a row per round), the student's checkpoint after
+    every round, and a line per round when ``progress``."""
+    callbacks: list[Callback] = [
+        CsvLog(out / "log.csv"),
+        SaveCheckpoint(
+            out / "policy.pt", lambda _: {**checkpoint_dict(model, args, 0, 0), "imitation": True}
+        ),
+    ]
+    if progress:
+        callbacks.append(ProgressLines(_round_line))
+    return callbacks
+
+
+def _round_line(row: Mapping[str, Any]) -> str:
+    return (
+        f"round {int(row['round'])}: {int(row['samples'])} samples, "
+        f"loss {row['loss_first']:.3f} -> {row['loss_last']:.3f}, "
+        f"accuracy {row['train_accuracy']:.3f}, "
+        f"episodes {row['episode_completion_pct']:.1f} %, {row['seconds']:.0f} s"
+    )
 
 
 def parse_args(argv: Sequence[str]) -> ImitationArgs:

@@ -1,7 +1,8 @@
 """DTPPO: twin-assisted PPO with masked actions (MODEL.md section 10, CleanRL-readable).
 
-Reads top to bottom: the :class:`Args` of a run, the networks, GAE, rollout collection, the
-update, then :func:`train`. Algorithm 1 made concrete::
+Reads top to bottom: the :class:`Args` of a run, GAE, the update, then :func:`train` (the
+network is :mod:`agents.actor_critic`, rollout collection :mod:`agents.collect`, what the run
+reports :mod:`agents.callbacks`). Algorithm 1 made concrete::
 
     for iteration in 1..m:
         physical rollouts: num_steps decisions in each of num_envs physical plants
@@ -38,10 +39,9 @@ learns exactly that: we saw the completion rate collapse to under 50 % within 25
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import TYPE_CHECKING, Any, TypedDict
@@ -50,16 +50,28 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.checkpoints import load_checkpoint, save_checkpoint
+from agents.actor_critic import ActorCritic, checkpoint_dict
+from agents.actor_critic import masked_logits as masked_logits  # for agents/generalist.py
+from agents.callbacks import (
+    EPISODE_METRICS,
+    Callback,
+    CallbackList,
+    CsvLog,
+    Iteration,
+    ProgressBar,
+    SaveCheckpoint,
+    TensorBoard,
+    episode_means,
+)
+from agents.checkpoints import load_checkpoint
+from agents.collect import Collector, Rollout
 from agents.env import observation_layout
-from agents.networks import ObsLayout, SlotScorer, mlp
+from agents.networks import ObsLayout
 from agents.options import check_fields, option
-from agents.params import CHARGE_BELOW_FRAC
-from agents.set_net import SetCritic, SetScorer
+from agents.run_args import default_out, run_env_specs, shared
 from agents.set_obs import MAX_ROBOTS, SetLayout
-from agents.variants import HEAVY_RANGE
-from agents.vec import EnvBatch, EnvSpec, make_batch
-from desim.scenario import Scenario, load_scenario, with_overrides, with_run_options
+from agents.vec import EnvSpec, make_batch
+from desim.scenario import Scenario
 
 if TYPE_CHECKING:
     from agents.rollout import IndependentCollector
@@ -79,43 +91,6 @@ ALGOS: dict[str, Variant] = {
     "dtppo-noly": {"reward": "cost", "twin": True},
     "drl": {"reward": "cost", "twin": False},
 }
-
-
-#: the fields both trainers' ``Args`` have (:class:`agents.dqn.Args` takes them from here):
-#: their one help text and range each, given to :func:`agents.options.option`
-SHARED_FIELDS: dict[str, dict[str, Any]] = {
-    "scenario": {"default": "gas_station", "help": "scenario: built-in name or TOML path"},
-    "seed": {"default": 0, "help": "training seed", "low": 0},
-    "horizon_slots": {"help": "training episode length T in slots", "none": "the scenario's"},
-    "rate": {"help": "routine task rate chi (1/min)", "none": "the scenario's"},
-    "robots": {"help": "fleet size M", "none": "the scenario's"},
-    "overrides": {
-        "factory": dict,
-        "help": "a scenario field to train with, e.g. lyapunov.v=10 (repeatable; JSON values)",
-        "flag": "set",
-    },
-    "work_conserving": {"default": True, "help": 'no "wait" while a task is valid (agents.env)'},
-    "charge_below_frac": {
-        "default": CHARGE_BELOW_FRAC,
-        "help": 'no "charge" at this battery fraction or more (none: no such rule)',
-        "low": 0.0,
-        "high": 1.0,
-    },
-    "out": {"help": "output folder", "none": "runs/<algo>-<scenario>-s<seed>", "metavar": "DIR"},
-}
-
-
-def shared(name: str) -> Any:
-    """The field ``name`` of :data:`SHARED_FIELDS` (a None default where none is given)."""
-    spec = dict(SHARED_FIELDS[name])
-    if "factory" not in spec:
-        spec.setdefault("default", None)
-    return option(**spec)
-
-
-def default_out(args: Any) -> str:
-    """The output folder of a run whose ``out`` is not given (PPO and DQN ``Args``)."""
-    return f"runs/{args.algo}-{args.scenario}-s{args.seed}"
 
 
 @dataclass
@@ -245,54 +220,6 @@ class Args:
         return dataclasses.replace(self, **changes)
 
 
-# ---------------------------------------------------------------------- networks
-class ActorCritic(nn.Module):
-    """A masked categorical actor and a critic: slot scorer and MLP (``layout`` an ObsLayout)
-    or the set network's scorer and critic (``layout`` a SetLayout)."""
-
-    def __init__(
-        self,
-        layout: ObsLayout | SetLayout,
-        n_actions: int,
-        hidden: int = 64,
-        d_model: int = 64,
-        layers: int = 2,
-    ):
-        super().__init__()
-        if n_actions != layout.slots + 2:
-            raise ValueError(f"{n_actions} actions for {layout.slots} candidate slots")
-        self.layout, self.obs_dim, self.n_actions, self.hidden = (
-            layout,
-            layout.size,
-            n_actions,
-            hidden,
-        )
-        self.net_kind = "set" if isinstance(layout, SetLayout) else "slot"
-        self.d_model, self.layers = d_model, layers
-        if isinstance(layout, SetLayout):
-            self.actor: nn.Module = SetScorer(layout, d_model, layers, fixed_bias=(-2.0, -2.0))
-            self.critic: nn.Module = SetCritic(layout, d_model, layers)
-        else:
-            self.actor = SlotScorer(layout, hidden, out_gain=0.01, fixed_bias=(-2.0, -2.0))
-            self.critic = mlp(layout.size, 1, hidden, 1.0)
-
-    def value(self, obs: torch.Tensor) -> torch.Tensor:
-        """The critic's value of each observation of the batch."""
-        return self.critic(obs).squeeze(-1)
-
-    def dist(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.distributions.Categorical:
-        """The actor's masked action distribution for each observation of the batch."""
-        # validate_args off: the argument checks cost more than the network on small batches
-        return torch.distributions.Categorical(
-            logits=masked_logits(self.actor(obs), mask), validate_args=False
-        )
-
-
-def masked_logits(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Logits with masked actions at a large negative value: never sampled, no NaN."""
-    return torch.where(mask, logits, torch.full_like(logits, -1e8))
-
-
 # ---------------------------------------------------------------------- advantages
 def compute_gae(
     rewards: np.ndarray,
@@ -323,155 +250,6 @@ def compute_gae(
         last = delta + gammas[t] * lam * nonterminal * last
         adv[t] = last
     return adv, adv + values
-
-
-# ---------------------------------------------------------------------- rollouts
-@dataclass
-class Rollout:
-    obs: np.ndarray
-    actions: np.ndarray
-    logprobs: np.ndarray
-    rewards: np.ndarray
-    discounts: np.ndarray
-    dones: np.ndarray
-    values: np.ndarray
-    masks: np.ndarray
-    advantages: np.ndarray | None = None
-    returns: np.ndarray | None = None
-
-    def flat(self) -> dict[str, np.ndarray]:
-        """The rollout's arrays with the step and env axes flattened into one."""
-        if self.advantages is None or self.returns is None:
-            raise RuntimeError("flat() before the advantages and returns are computed")
-        n = self.obs.shape[0] * self.obs.shape[1]
-        return {
-            "obs": self.obs.reshape(n, -1),
-            "actions": self.actions.reshape(n),
-            "logprobs": self.logprobs.reshape(n),
-            "masks": self.masks.reshape(n, -1),
-            "advantages": self.advantages.reshape(n),
-            "returns": self.returns.reshape(n),
-        }
-
-
-class ReturnScale:
-    """Running standard deviation of the discounted return (SB3's VecNormalize reward): a
-    reward is divided by it so that returns are of order one whatever the scenario's scale."""
-
-    def __init__(self, n: int):
-        self.ret = np.zeros(n)
-        self.count, self.mean, self.var = 1e-4, 0.0, 1.0
-
-    def __call__(self, rewards: np.ndarray, discounts: np.ndarray, dones: np.ndarray) -> np.ndarray:
-        self.ret = self.ret * discounts + rewards
-        batch_mean, batch_var, n = float(self.ret.mean()), float(self.ret.var()), self.ret.size
-        delta, total = batch_mean - self.mean, self.count + n
-        self.mean += delta * n / total
-        m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
-        self.var, self.count = m2 / total, total
-        self.ret[dones.astype(bool)] = 0.0
-        return rewards / np.sqrt(self.var + 1e-8)
-
-
-class Collector:
-    """Steps a batch of environments (:mod:`agents.vec`) in lock step with the current policy."""
-
-    def __init__(
-        self, envs: EnvBatch, seeds: list[int], args: Args, source: EnvBatch | None = None
-    ):
-        self.envs = envs
-        self.source = source  # for twin collectors: physical envs to sync from
-        self.seeds = list(seeds)
-        self.gamma = args.gamma
-        self.time_discount = args.time_discount
-        self.bootstrap = args.bootstrap_truncation
-        self.scale = ReturnScale(envs.n) if args.reward_norm else None
-        self.slot_s = envs.scenario.horizon.slot_s
-        self.episodes: list[dict[str, Any]] = []
-        self.obs = np.stack(self._reset(list(range(envs.n))))
-        self.done = np.zeros(envs.n, dtype=np.float32)
-
-    @property
-    def scenario(self) -> Scenario:
-        """The scenario the envs run."""
-        return self.envs.scenario
-
-    @property
-    def n_actions(self) -> int:
-        """Actions of each decision."""
-        return self.envs.n_actions
-
-    def _reset(self, idx: list[int]) -> list[np.ndarray]:
-        seeds = []
-        for i in idx:
-            seeds.append(self.seeds[i])
-            self.seeds[i] += 10_007  # next episode of this env: a new, reproducible seed
-        snaps = self.source.snapshots(idx) if self.source is not None else None
-        return self.envs.reset(idx, seeds, snaps)
-
-    def resync(self) -> None:
-        """Twin collectors: restart every twin env from its physical env's current state."""
-        self.obs = np.stack(self._reset(list(range(self.envs.n))))
-        self.done[:] = 0.0
-
-    def collect(
-        self, model: ActorCritic, steps: int, rng: torch.Generator
-    ) -> tuple[Rollout, np.ndarray, np.ndarray]:
-        """``steps`` steps of every env with ``model``; the rollout, last values and dones."""
-        n = self.envs.n
-        shape = (steps, n)
-        buf = Rollout(
-            obs=np.zeros((*shape, self.obs.shape[1]), np.float32),
-            actions=np.zeros(shape, np.int64),
-            logprobs=np.zeros(shape, np.float32),
-            rewards=np.zeros(shape, np.float32),
-            discounts=np.full(shape, self.gamma, np.float32),
-            dones=np.zeros(shape, np.float32),
-            values=np.zeros(shape, np.float32),
-            masks=np.zeros((*shape, self.envs.n_actions), bool),
-        )
-        for t in range(steps):
-            masks = self.envs.masks()
-            buf.obs[t], buf.dones[t], buf.masks[t] = self.obs, self.done, masks
-            with torch.no_grad():
-                obs_t = torch.as_tensor(self.obs)
-                dist = model.dist(obs_t, torch.as_tensor(masks))
-                action = sample_actions(dist, rng)
-                buf.logprobs[t] = dist.log_prob(action).numpy()
-                buf.values[t] = model.value(obs_t).numpy()
-            buf.actions[t] = action.numpy()
-            ended, final_obs = [], []
-            for i, st in enumerate(self.envs.step(buf.actions[t])):
-                buf.rewards[t, i] = st.reward
-                if self.time_discount:  # gamma per slot of simulated time spanned
-                    buf.discounts[t, i] = self.gamma ** (st.elapsed_s / self.slot_s)
-                self.done[i] = float(st.truncated)
-                self.obs[i] = st.obs
-                if st.truncated:
-                    assert st.metrics is not None  # an ended episode carries its metrics
-                    self.episodes.append(st.metrics)
-                    ended.append(i)
-                    final_obs.append(st.obs)
-            if self.scale is not None:
-                buf.rewards[t] = self.scale(buf.rewards[t], buf.discounts[t], self.done)
-            if ended and self.bootstrap:  # a truncation, not an end: V of where it stopped
-                with torch.no_grad():
-                    tail = model.value(torch.as_tensor(np.stack(final_obs))).numpy()
-                buf.rewards[t, ended] += buf.discounts[t, ended] * tail
-            if ended:  # episodes are independent: resetting after the others' steps is the same
-                for i, obs in zip(ended, self._reset(ended), strict=True):
-                    self.obs[i] = obs
-        with torch.no_grad():
-            last_value = model.value(torch.as_tensor(self.obs)).numpy()
-        return buf, last_value, self.done.copy()
-
-
-def sample_actions(dist: torch.distributions.Categorical, rng: torch.Generator) -> torch.Tensor:
-    """Seeded categorical sampling by inverse CDF. Masked actions have probability exactly 0,
-    so their intervals are empty and ``right=True`` never lands on one."""
-    cdf = dist.probs.cumsum(-1)
-    u = torch.rand(cdf.shape[0], 1, generator=rng) * cdf[:, -1:]
-    return torch.searchsorted(cdf, u, right=True).squeeze(-1).clamp(max=cdf.shape[-1] - 1)
 
 
 # ---------------------------------------------------------------------- update
@@ -550,30 +328,18 @@ class TrainResult:
     history: list[dict[str, float]]
 
 
-def training_scenario(args: Any) -> Scenario:
-    """The scenario a run trains on: ``args.scenario`` with its ``overrides``, horizon, fleet
-    size and task rate (PPO and DQN ``Args`` both carry these fields)."""
-    return with_run_options(
-        with_overrides(load_scenario(args.scenario), **args.overrides),
-        horizon_slots=args.horizon_slots,
-        robots=args.robots,
-        rate=args.rate,
-    )
-
-
-def env_specs(args: Any, plant: str, reward: str, count: int) -> list[EnvSpec]:
-    """``count`` identical env specs of a run (PPO and DQN ``Args``)."""
-    spec = EnvSpec(
-        training_scenario(args),
+def env_specs(args: Args, plant: str, reward: str, count: int) -> list[EnvSpec]:
+    """``count`` identical env specs of a PPO run (:func:`agents.run_args.run_env_specs` with
+    its ``net``, ``max_robots`` and ``randomise``)."""
+    return run_env_specs(
+        args,
         plant,
         reward,
-        args.work_conserving,
-        args.charge_below_frac,
-        obs=getattr(args, "net", "slot"),
-        max_robots=getattr(args, "max_robots", MAX_ROBOTS),
-        randomise=HEAVY_RANGE if getattr(args, "randomise", False) and plant != "twin" else None,
+        count,
+        obs=args.net,
+        max_robots=args.max_robots,
+        randomise=args.randomise,
     )
-    return [spec] * count
 
 
 def _with_gae(
@@ -591,47 +357,17 @@ def _with_gae(
     return roll.flat()
 
 
-def checkpoint_dict(
-    model: ActorCritic,
-    args: Any,
-    global_step: int,
-    iteration: int,
-    optimizers: tuple[torch.optim.Optimizer, torch.optim.Optimizer] | None = None,
-) -> dict[str, Any]:
-    """The checkpoint of ``model`` (``args``: a dataclass of training arguments)."""
-    data: dict[str, Any] = {
-        "algo": args.algo,
-        "obs_dim": model.obs_dim,
-        "n_actions": model.n_actions,
-        "hidden": model.hidden,
-        "layout": model.layout.as_list(),
-        "net": model.net_kind,
-        "actor": model.actor.state_dict(),
-        "critic": model.critic.state_dict(),
-        "args": json.dumps(dataclasses.asdict(args)),
-        "global_step": global_step,
-        "iteration": iteration,
-        "scenario": args.scenario,
-    }
-    if model.net_kind == "set":
-        data["d_model"], data["layers"] = model.d_model, model.layers
-    if optimizers is not None:
-        data["optimizer"] = optimizers[0].state_dict()
-        data["critic_optimizer"] = optimizers[1].state_dict()
-    return data
-
-
-def build_model(args: Any, scenario: Scenario, n_actions: int) -> ActorCritic:
+def build_model(args: Args, scenario: Scenario, n_actions: int) -> ActorCritic:
     """The untrained actor-critic of a run's ``net`` for ``scenario``."""
-    if getattr(args, "net", "slot") == "set":
+    if args.net == "set":
         layout: ObsLayout | SetLayout = SetLayout(args.max_robots, scenario.tasks.candidates)
         return ActorCritic(layout, n_actions, args.hidden, args.d_model, args.layers)
     return ActorCritic(observation_layout(scenario), n_actions, args.hidden)
 
 
-def train(args: Args) -> TrainResult:
+def train(args: Args, callbacks: Sequence[Callback] = ()) -> TrainResult:
     """Train one allocator on ``args.resolved()``; writes checkpoints and logs under its
-    ``out``."""
+    ``out`` (:mod:`agents.callbacks`; ``callbacks`` are called after those)."""
     args = args.resolved()  # the checkpoints record the run as it trained
     variant = ALGOS[args.algo]
     torch.manual_seed(args.seed)
@@ -640,7 +376,7 @@ def train(args: Args) -> TrainResult:
         args, "both" if variant["twin"] else "physical", variant["reward"], args.num_envs
     )
     if args.rollout == "independent":
-        return _train_independent(args, specs)
+        return _train_independent(args, specs, callbacks)
     phys_envs = make_batch(specs, args.workers)
     batches = [phys_envs]
     try:
@@ -655,13 +391,15 @@ def train(args: Args) -> TrainResult:
                 args,
                 source=phys_envs,
             )
-        return _train(args, phys, twin)
+        return _train(args, phys, twin, callbacks)
     finally:
         for batch in batches:
             batch.close()
 
 
-def _train_independent(args: Args, specs: list[EnvSpec]) -> TrainResult:
+def _train_independent(
+    args: Args, specs: list[EnvSpec], callbacks: Sequence[Callback]
+) -> TrainResult:
     """:func:`train` with ``rollout="independent"`` (:mod:`agents.rollout`)."""
     from agents.rollout import IndependentCollector, RolloutPool
 
@@ -674,20 +412,23 @@ def _train_independent(args: Args, specs: list[EnvSpec]) -> TrainResult:
     try:
         phys = IndependentCollector(pool, "phys", args)
         twin = IndependentCollector(pool, "twin", args) if "twin" in all_specs else None
-        return _train(args, phys, twin)
+        return _train(args, phys, twin, callbacks)
     finally:
         pool.close()
+
+
+Optimizers = tuple[torch.optim.Optimizer, torch.optim.Optimizer]
 
 
 def _train(
     args: Args,
     phys: Collector | IndependentCollector,
     twin: Collector | IndependentCollector | None,
+    extra: Sequence[Callback],
 ) -> TrainResult:
     rng = np.random.default_rng(args.seed)
     sample_rng = torch.Generator().manual_seed(args.seed)
     model = build_model(args, phys.scenario, phys.n_actions)
-    obs_dim = model.obs_dim
     optimizers = (
         torch.optim.Adam(model.actor.parameters(), lr=args.lr_actor, eps=1e-5, foreach=True),
         torch.optim.Adam(model.critic.parameters(), lr=args.lr_critic, eps=1e-5, foreach=True),
@@ -695,88 +436,111 @@ def _train(
     assert args.out is not None  # train() resolved it
     out = FsPath(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    global_step, start_iter = 0, 0
-    if args.init and not args.resume:  # a warm start: weights only, a fresh run
-        ck = load_checkpoint(args.init, obs_dim=obs_dim, n_actions=model.n_actions)
-        model.actor.load_state_dict(ck["actor"])
-        if "critic" in ck:
-            model.critic.load_state_dict(ck["critic"])
-    if args.resume:
-        ck = load_checkpoint(args.resume, obs_dim=obs_dim, n_actions=model.n_actions)
-        model.actor.load_state_dict(ck["actor"])
-        model.critic.load_state_dict(ck["critic"])
-        if "critic_optimizer" in ck:
-            optimizers[0].load_state_dict(ck["optimizer"])
-            optimizers[1].load_state_dict(ck["critic_optimizer"])
-        global_step, start_iter = int(ck["global_step"]), int(ck["iteration"])
-    per_iter, iterations = args.steps_per_iteration, args.iterations
-    log_path = out / "log.csv"
-    writer = _tensorboard(out) if args.tensorboard else None
+    global_step, start_iter = _warm_start(args, model, optimizers)
+    callbacks = CallbackList([*_callbacks(args, out, model, optimizers, start_iter), *extra])
     history: list[dict[str, float]] = []
-    bar = progress_bar(iterations - start_iter, args.progress)
     t0 = time.perf_counter()
-    for iteration in range(start_iter + 1, iterations + 1):
-        roll, last_v, last_d = phys.collect(model, args.num_steps, sample_rng)
-        flats = {"phys": _with_gae(roll, last_v, last_d, args)}
-        global_step += per_iter
-        if twin is not None:
-            twin.resync()
-            twin_steps = max(1, int(round(args.num_steps * args.twin_ratio)))
-            t_roll, t_last_v, t_last_d = twin.collect(model, twin_steps, sample_rng)
-            flats["twin"] = _with_gae(t_roll, t_last_v, t_last_d, args)
-        stats = ppo_update(
-            model,
-            optimizers,
-            _pick(flats, args.actor_data),
-            _pick(flats, args.critic_data),
-            args,
-            rng,
-            train_actor=iteration > args.critic_warmup,
-        )
+    for iteration in range(start_iter + 1, args.iterations + 1):
+        roll, stats = _iteration(args, model, optimizers, phys, twin, rng, sample_rng, iteration)
+        global_step += args.steps_per_iteration
         row = _log_row(iteration, global_step, time.perf_counter() - t0, roll, stats, phys.episodes)
         history.append(row)
-        append_log(log_path, row, LOG_COLUMNS)
-        if writer is not None:
-            for key, value in row.items():
-                writer.add_scalar(key, value, global_step)
-        if iteration % args.checkpoint_every == 0 or iteration == iterations:
-            save_checkpoint(
-                out / "checkpoint.pt",
-                checkpoint_dict(model, args, global_step, iteration, optimizers),
-            )
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(
-                completion=f"{row.get('completion_pct', float('nan')):.1f}",
-                ret=f"{row['reward_mean']:.3f}",
-            )
-    if bar is not None:
-        bar.close()
-    if writer is not None:
-        writer.close()
-    final = out / "policy.pt"
-    save_checkpoint(final, checkpoint_dict(model, args, global_step, iterations))
+        it = Iteration(iteration, global_step, row, last=iteration == args.iterations)
+        callbacks.on_iteration(it)
+        if iteration % args.checkpoint_every == 0 or it.last:
+            callbacks.on_checkpoint(it)
+    callbacks.on_end(Iteration(args.iterations, global_step, last=True))
     return TrainResult(
-        str(final), global_step, iterations, time.perf_counter() - t0, str(log_path), history
+        str(out / "policy.pt"),
+        global_step,
+        args.iterations,
+        time.perf_counter() - t0,
+        str(out / "log.csv"),
+        history,
     )
 
 
-EPISODE_METRICS = (
-    "completion_pct",
-    "mean_wait_min",
-    "energy_wh",
-    "cost",
-    "mean_backlog",
-    "mean_deficit_wh",
-)
+def _warm_start(args: Args, model: ActorCritic, optimizers: Optimizers) -> tuple[int, int]:
+    """Load ``init``'s weights (a fresh run) or ``resume``'s whole state; the global step and
+    iteration the run starts from."""
+    if args.init and not args.resume:  # a warm start: weights only, a fresh run
+        ck = load_checkpoint(args.init, obs_dim=model.obs_dim, n_actions=model.n_actions)
+        model.actor.load_state_dict(ck["actor"])
+        if "critic" in ck:
+            model.critic.load_state_dict(ck["critic"])
+    if not args.resume:
+        return 0, 0
+    ck = load_checkpoint(args.resume, obs_dim=model.obs_dim, n_actions=model.n_actions)
+    model.actor.load_state_dict(ck["actor"])
+    model.critic.load_state_dict(ck["critic"])
+    if "critic_optimizer" in ck:
+        optimizers[0].load_state_dict(ck["optimizer"])
+        optimizers[1].load_state_dict(ck["critic_optimizer"])
+    return int(ck["global_step"]), int(ck["iteration"])
 
 
-def episode_means(episodes: list[dict[str, Any]], last: int = 8) -> dict[str, float]:
-    """Means of the headline metrics over the last ``last`` finished training episodes."""
-    recent = episodes[-last:]
-    if not recent:
-        return {}
-    return {key: float(np.mean([m[key] for m in recent])) for key in EPISODE_METRICS}
+def _callbacks(
+    args: Args, out: FsPath, model: ActorCritic, optimizers: Optimizers, start_iter: int
+) -> list[Callback]:
+    """A PPO run's own callbacks: log.csv, TensorBoard, the progress bar, the checkpoint
+    every ``checkpoint_every`` iterations (with the optimisers) and the final policy."""
+    callbacks: list[Callback] = [CsvLog(out / "log.csv", LOG_COLUMNS)]
+    if args.tensorboard:
+        callbacks.append(TensorBoard(out / "tb"))
+    if args.progress:
+        callbacks.append(
+            ProgressBar(args.iterations - start_iter, start=start_iter, postfix=_postfix)
+        )
+    callbacks.append(
+        SaveCheckpoint(
+            out / "checkpoint.pt",
+            lambda it: checkpoint_dict(model, args, it.step, it.index, optimizers),
+        )
+    )
+    callbacks.append(
+        SaveCheckpoint(
+            out / "policy.pt", lambda it: checkpoint_dict(model, args, it.step, it.index), True
+        )
+    )
+    return callbacks
+
+
+def _postfix(row: Mapping[str, Any]) -> dict[str, str]:
+    return {
+        "completion": f"{row.get('completion_pct', float('nan')):.1f}",
+        "ret": f"{row['reward_mean']:.3f}",
+    }
+
+
+def _iteration(
+    args: Args,
+    model: ActorCritic,
+    optimizers: Optimizers,
+    phys: Collector | IndependentCollector,
+    twin: Collector | IndependentCollector | None,
+    rng: np.random.Generator,
+    sample_rng: torch.Generator,
+    iteration: int,
+) -> tuple[Rollout, dict[str, float]]:
+    """One iteration: the physical rollouts, the twin's from the synced state, GAE on both,
+    the update; the physical rollout and the update's statistics."""
+    roll, last_v, last_d = phys.collect(model, args.num_steps, sample_rng)
+    flats = {"phys": _with_gae(roll, last_v, last_d, args)}
+    if twin is not None:
+        twin.resync()
+        twin_steps = max(1, int(round(args.num_steps * args.twin_ratio)))
+        t_roll, t_last_v, t_last_d = twin.collect(model, twin_steps, sample_rng)
+        flats["twin"] = _with_gae(t_roll, t_last_v, t_last_d, args)
+    stats = ppo_update(
+        model,
+        optimizers,
+        _pick(flats, args.actor_data),
+        _pick(flats, args.critic_data),
+        args,
+        rng,
+        train_actor=iteration > args.critic_warmup,
+    )
+    return roll, stats
 
 
 def _log_row(
@@ -811,30 +575,3 @@ LOG_COLUMNS = (
     "clipfrac",
     *EPISODE_METRICS,
 )
-
-
-def append_log(path: FsPath, row: dict[str, float], columns: tuple[str, ...]) -> None:
-    """Append ``row`` to the CSV log at ``path`` (its header of ``columns`` first if new)."""
-    new = not path.exists() or path.stat().st_size == 0
-    with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
-        if new:
-            w.writeheader()
-        w.writerow({k: row.get(k, "") for k in columns})
-
-
-def _tensorboard(out: FsPath):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is optional: the CSV log always exists
-        return None
-    return SummaryWriter(str(out / "tb"))
-
-
-def progress_bar(total: int, enabled: bool, desc: str = "iterations", unit: str = "it"):
-    """A tqdm bar of ``total`` units, or None when not ``enabled``."""
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit)

@@ -1,6 +1,6 @@
 """Independent rollouts: every env rolls out on its own, here or in worker processes.
 
-The lock-step :class:`agents.ppo.Collector` asks the policy for all envs at once at every step,
+The lock-step :class:`agents.collect.Collector` asks the policy for all envs at once at every step,
 with one sampling stream, so envs in worker processes (:class:`agents.vec.ProcessEnvs`) cost
 a round trip per step. Here (``Args.rollout = "independent"``) each env is an
 :class:`EnvStream` with its own sampling generator, seeded from the training seed and the
@@ -14,7 +14,7 @@ critic once per env after its rollout, so no number depends on which envs share 
 run is the same for any number of workers, 0 (in this process) included (tests pin it).
 
 :class:`IndependentCollector` merges the envs' rollouts into the (steps, envs) arrays of
-:class:`agents.ppo.Rollout` and then does what couples the envs, in step order as the lock-step
+:class:`agents.collect.Rollout` and then does what couples the envs, in step order as the lock-step
 collector does: the running return scale (``reward_norm``) and the truncation bootstrap
 added after it.
 """
@@ -29,14 +29,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from agents.collect import ReturnScale, Rollout
 from agents.networks import SlotScorer, SlotScorerNumpy
 from agents.pool import WorkerError, Workers
 from agents.vec import EnvSpec
 from desim.rng import stream
 
 if TYPE_CHECKING:
+    from agents.actor_critic import ActorCritic
     from agents.env import StationEnv
-    from agents.ppo import ActorCritic, Args, Rollout
+    from agents.ppo import Args
 
 __all__ = ["EnvRollout", "EnvStream", "IndependentCollector", "RolloutPool", "WorkerError"]
 
@@ -123,7 +125,7 @@ class EnvStream:
         options = {"snapshot": self.source.env.snapshot()} if self.source is not None else None
         self.obs, info = self.env.reset(seed=self.seed, options=options)
         self.mask = info["action_mask"]
-        self.seed += 10_007  # as agents.ppo.Collector: a new, reproducible seed per episode
+        self.seed += 10_007  # as agents.collect.Collector: a new, reproducible seed per episode
 
     def resync(self) -> None:
         """A twin env: restart from its physical env's current state."""
@@ -308,12 +310,10 @@ class RolloutPool:
 
 
 class IndependentCollector:
-    """The lock-step collector's interface (:class:`agents.ppo.Collector`) over one kind of
+    """The lock-step collector's interface (:class:`agents.collect.Collector`) over one kind of
     env of a :class:`RolloutPool`."""
 
     def __init__(self, pool: RolloutPool, kind: str, args: Args):
-        from agents.ppo import ReturnScale
-
         self.pool, self.kind = pool, kind
         self.scenario, self.n_actions = pool.scenario, pool.n_actions
         self.scale = ReturnScale(pool.n) if args.reward_norm else None
@@ -326,10 +326,8 @@ class IndependentCollector:
     def collect(
         self, model: ActorCritic, steps: int, rng: torch.Generator | None = None
     ) -> tuple[Rollout, np.ndarray, np.ndarray]:
-        """The envs' rollouts as one (steps, envs) :class:`agents.ppo.Rollout`, its last
+        """The envs' rollouts as one (steps, envs) :class:`agents.collect.Rollout`, its last
         values and dones. ``rng`` is not used (each env samples from its own stream)."""
-        from agents.ppo import Rollout
-
         rolls = self.pool.collect(self.kind, model, steps)
 
         def stack(name: str) -> np.ndarray:

@@ -218,8 +218,10 @@ def collect_rate(n_envs: int, workers: int, iterations: int, rollout: str = "loc
     """Environment steps per wall second of rollout collection alone (``drl``, untrained
     actor, ``iterations`` x 128 steps of ``n_envs`` envs), in-process or with workers, in
     lock step (``agents.vec``) or independent (``agents.rollout``)."""
+    from agents.actor_critic import ActorCritic
+    from agents.collect import Collector
     from agents.env import observation_layout
-    from agents.ppo import ActorCritic, Collector, env_specs
+    from agents.ppo import env_specs
     from agents.rollout import IndependentCollector, RolloutPool
     from agents.vec import make_batch
 

@@ -340,8 +340,9 @@ def bench_landed_ppo(repeat: int, quick: bool) -> dict[str, float]:
     import torch
 
     try:
+        from agents.actor_critic import ActorCritic
         from agents.env import observation_layout
-        from agents.ppo import ActorCritic, Args, ppo_update
+        from agents.ppo import Args, ppo_update
     except Exception as err:  # the trainer is young: report, do not fail the benchmark
         print(f"landed PPO update: not measured ({type(err).__name__}: {err})")
         return {}

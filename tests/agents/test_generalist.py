@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import agents.registry  # noqa: F401 - registers the allocators
+from agents.actor_critic import ActorCritic
 from agents.checkpoints import CheckpointError, save_checkpoint
 from agents.generalist import (
     ClusterTeacher,
@@ -21,7 +22,6 @@ from agents.generalist import (
 )
 from agents.learned import load_shipped, shipped_checkpoint, shipped_checkpoints
 from agents.learned_policy import LearnedPolicy
-from agents.ppo import ActorCritic
 from agents.set_net import SetScorer
 from agents.set_obs import SetLayout, SetObserver
 from desim.policy import available_policies, make_policy

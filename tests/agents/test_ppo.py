@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from agents.actor_critic import ActorCritic
 from agents.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from agents.collect import sample_actions
 from agents.learned import LearnedPolicy
 from agents.networks import ObsLayout
-from agents.ppo import ActorCritic, Args, compute_gae, sample_actions, train
+from agents.ppo import Args, compute_gae, train
 from desim.scenario import load_scenario
 
 
@@ -178,7 +180,7 @@ class _ConstCritic(torch.nn.Module):
 
 @pytest.mark.parametrize("bootstrap", [True, False])
 def test_truncation_is_bootstrapped_with_the_value_of_the_last_observation(bootstrap):
-    from agents.ppo import Collector
+    from agents.collect import Collector
 
     args = Args(scenario="tiny", bootstrap_truncation=bootstrap)
     col = Collector(_OneStepEnvs(), [1, 2], args)

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from agents.actor_critic import ActorCritic
 from agents.checkpoints import load_checkpoint
 from agents.env import observation_layout
 from agents.networks import SlotScorerNumpy
-from agents.ppo import ActorCritic, Args, env_specs, train
+from agents.ppo import Args, env_specs, train
 from agents.rollout import RolloutPool, WorkerError
 
 KEYS = ("pg_loss", "v_loss", "entropy", "reward_mean", "completion_pct")

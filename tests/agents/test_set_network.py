@@ -96,7 +96,7 @@ def test_pointer_never_selects_a_masked_slot():
             scores = net(torch.as_tensor(obs)[None])[0].numpy()
         # push the masked actions' raw scores up: masking must still win
         scores = np.where(mask, scores, scores + 1e6)
-        from agents.ppo import masked_logits
+        from agents.actor_critic import masked_logits
 
         logits = masked_logits(torch.as_tensor(scores)[None], torch.as_tensor(mask)[None])
         dist = torch.distributions.Categorical(logits=logits)
@@ -203,9 +203,10 @@ def test_ly_never_charges_beside_valid_work_above_the_charge_threshold():
 
 
 def test_the_traced_set_network_gives_the_eager_outputs_on_real_observations(tmp_path):
+    from agents.actor_critic import ActorCritic, checkpoint_dict
     from agents.checkpoints import save_checkpoint
     from agents.learned_policy import LearnedPolicy
-    from agents.ppo import ActorCritic, Args, checkpoint_dict
+    from agents.ppo import Args
 
     sc = with_overrides(load_scenario("gas_station_heavy"), **{"horizon.horizon_slots": 30})
     torch.manual_seed(3)

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from agents import dqn, ppo
+from agents.actor_critic import ActorCritic, checkpoint_dict
 from agents.options import ArgsError, UsageError, flag_of
 from agents.train import main, parse_args, train, train_args
 
@@ -104,9 +105,9 @@ def _set_checkpoint(path: Path) -> Path:
     from desim.scenario import load_scenario
 
     slots = load_scenario("tiny").tasks.candidates
-    model = ppo.ActorCritic(SetLayout(6, slots), slots + 2, 64, 16, 1)
+    model = ActorCritic(SetLayout(6, slots), slots + 2, 64, 16, 1)
     made = ppo.Args(scenario="tiny", net="set", max_robots=6, d_model=16, layers=1)
-    save_checkpoint(path, ppo.checkpoint_dict(model, made, 0, 0))
+    save_checkpoint(path, checkpoint_dict(model, made, 0, 0))
     return path
 
 
@@ -151,7 +152,7 @@ def test_dqn_logs_its_own_columns(tmp_path):
 
 
 def test_the_experiment_runner_trains_through_the_library(tmp_path, monkeypatch, capsys):
-    from agents.experiments import runner
+    from agents.experiments import executors
 
     calls = []
 
@@ -173,7 +174,7 @@ def test_the_experiment_runner_trains_through_the_library(tmp_path, monkeypatch,
         "rate": 0.5,
         "robots": None,
     }
-    assert runner.run_job(payload)
+    assert executors.run_job(payload)
     assert calls == [
         (
             "dqn",
@@ -190,7 +191,7 @@ def test_the_experiment_runner_trains_through_the_library(tmp_path, monkeypatch,
         )
     ]
     with pytest.raises(RuntimeError, match="training dqn seed 2 failed: total_steps: -1"):
-        runner.run_job({**payload, "total_steps": -1})
+        executors.run_job({**payload, "total_steps": -1})
 
 
 def _script_commands(path: Path, algo: str, module: str = "agents.train") -> list[list[str]]:
