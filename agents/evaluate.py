@@ -124,7 +124,7 @@ class PolicySpec:
         """The scenario and the allocator this spec names (a checkpoint or a registered name)."""
         scenario = Scenario.model_validate_json(self.scenario_json)
         if self.checkpoint is not None:
-            from agents.learned import LearnedPolicy
+            from agents.shipped import LearnedPolicy
 
             return scenario, LearnedPolicy(self.checkpoint, scenario)
         assert self.policy is not None
@@ -206,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.checkpoint:
             if sets:
                 raise ValueError("--policy-set: a checkpoint has no parameters (use --policy)")
-            from agents.learned import LearnedPolicy
+            from agents.shipped import LearnedPolicy
 
             policy: Policy = LearnedPolicy(args.checkpoint, scenario)
         else:

@@ -4,7 +4,7 @@
 (:class:`agents.set_net.SetScorer`) by DAgger imitation (as :mod:`agents.imitation`) on a
 *distribution of conditions* rather than one episode shape, and writes a checkpoint that
 ``--policy dtppo`` runs on every scenario without a checkpoint of its own
-(:func:`agents.learned.shipped_checkpoint`):
+(:func:`agents.shipped.shipped_checkpoint`):
 
 - **any fleet size**: the network has no robot cap. Its weights do not depend on the number
   of robot or task rows (per-row embeddings, attention with absent rows masked, a pointer

@@ -2,7 +2,7 @@
 
 A checkpoint trained work-conserving (all the shipped ones) acts greedily on its network's
 outputs, the actor's argmax or the highest Q-value; an older PPO checkpoint without that rule
-is sampled (seeded by ``reset``). See :mod:`agents.learned` for the registered names and the
+is sampled (seeded by ``reset``). See :mod:`agents.shipped` for the registered names and the
 shipped checkpoints.
 """
 

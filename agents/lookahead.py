@@ -14,7 +14,7 @@ high), and scores each on forks of the plant:
 - the score is MODEL.md section 7's drift-plus-penalty over that interval,
   ``-(L(theta(t+H)) - L(theta(t)) + V * C[t, t+H)) / R`` (agents.lyapunov.reward_terms), the
   energy of activities still running at t+H counted pro rata
-  (:func:`agents.ly.queue_state_running`), summed over the samples.
+  (:func:`agents.ly_allocator.queue_state_running`), summed over the samples.
 
 The best score wins; ties go to the base's ranking. With ``k = 1`` and ``nearest`` off no
 fork is made and the wrapper is its base exactly (same trace). Forks are seeded from the
@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.ly import queue_state_running
+from agents.ly_allocator import queue_state_running
 from agents.lyapunov import reward_terms
 from agents.params import LookaheadParams
 from desim.decision import Decision

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from agents.learned import describe, learned_factory
 from agents.params import (
     AntColonyParams,
     AuctionParams,
@@ -24,6 +23,7 @@ from agents.params import (
     RoutingParams,
     SwarmParams,
 )
+from agents.shipped import describe, learned_factory
 from desim.policy import register_lazy, register_policy
 
 #: (name, description, "module:class", parameters with this name's defaults or None)
@@ -73,7 +73,7 @@ ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
     (
         "ly",
         "Ly: one-step drift-plus-penalty minimization on forks of the twin",
-        "agents.ly:LyapunovPolicy",
+        "agents.ly_allocator:LyapunovPolicy",
         LyapunovParams(),
     ),
     (

@@ -42,8 +42,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.env import StationEnv  # noqa: E402
-from agents.learned import LearnedPolicy  # noqa: E402
 from agents.ppo import Args, train  # noqa: E402
+from agents.shipped import LearnedPolicy  # noqa: E402
 from agents.vec import EnvBatch  # noqa: E402
 
 EVAL_SEEDS = (100, 101, 102)

@@ -22,8 +22,8 @@ from typing import Any
 
 from desim.errors import PolicyError, ScenarioError
 from desim.export import ROBOT_FIELDS, TASK_FIELDS, RunTables, check_writable, write_csv
-from desim.load import offered_load
 from desim.metrics import RunMetrics
+from desim.offered_load import offered_load
 from desim.options import (
     DEFAULT_SCENARIO,
     CommandParser,

@@ -48,7 +48,7 @@ def test_a_greedy_run_imports_no_extra(block):
     """Without the extras' libraries, and with them installed: a greedy run imports none of
     them (but gymnasium where installed: importing agents registers its env id), nor any
     allocator module of agents (the registry names them without importing them; it reads the
-    shipped checkpoints' file names through agents.learned, which imports no torch)."""
+    shipped checkpoints' file names through agents.shipped, which imports no torch)."""
     code, modules, stdout = _run_without_extras(
         "--scenario", "tiny", "--policy", "greedy", block=block
     )
@@ -57,9 +57,9 @@ def test_a_greedy_run_imports_no_extra(block):
     assert not [m for m in modules if m.split(".")[0] in heavy]
     assert [m for m in modules if m.startswith("agents.")] == [
         "agents.checkpoints",
-        "agents.learned",
         "agents.params",
         "agents.registry",
+        "agents.shipped",
     ]
 
 

@@ -378,7 +378,7 @@ def test_ray_missing_is_an_error_naming_the_option(tmp_path, capsys, monkeypatch
 
 def test_a_learned_allocator_that_does_not_fit_is_an_error(tmp_path, capsys):
     # dqn has no generalist: on tiny it falls back to dqn-gas_station.pt, made for another
-    # observation size (dtppo runs its generalist there, agents.learned)
+    # observation size (dtppo runs its generalist there, agents.shipped)
     code = main(["table5", "--quick", "--scenario", "tiny", "--allocators", "dqn", "--seeds", "1"]
                 + ["--out", str(tmp_path), "--no-progress", "--workers", "1"])  # fmt: skip
     assert code == 2

@@ -23,7 +23,7 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from agents.evaluate import evaluate, parse_seeds
-from desim.load import offered_load
+from desim.offered_load import offered_load
 from desim.options import CommandParser, status
 from desim.policy import make_policy
 from desim.scenario import Scenario, load_scenario

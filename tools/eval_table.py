@@ -25,7 +25,7 @@ def _one(job: tuple[str, str, str, list[int], dict]) -> tuple[str, list[dict]]:
     if overrides:
         scenario = with_overrides(scenario, **overrides)
     if what.endswith(".pt"):
-        from agents.learned import LearnedPolicy
+        from agents.shipped import LearnedPolicy
 
         policy = LearnedPolicy(what, scenario)
     else:

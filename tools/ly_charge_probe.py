@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 
 from agents.evaluate import parse_seeds, run_seed
-from agents.ly import LyapunovPolicy
+from agents.ly_allocator import LyapunovPolicy
 from desim.scenario import load_scenario
 from desim.station import build_station
 

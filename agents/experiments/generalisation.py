@@ -196,7 +196,7 @@ def _resolved_checkpoint(allocator: str, scenario: Scenario) -> tuple[str | None
 
     if allocator not in LEARNED and not allocator.endswith("-lookahead"):
         return None, ""
-    from agents.learned import shipped_checkpoint
+    from agents.shipped import shipped_checkpoint
 
     algo = allocator.removesuffix("-lookahead")
     try:

@@ -88,13 +88,13 @@ _FITS: dict[tuple[str, str], Path] = {}  # (allocator, scenario JSON): the file 
 def _shipped(algo: str, scenario: Scenario) -> Path:
     """The shipped checkpoint a learned allocator loads on this scenario, checked to fit
     (raises PolicyError naming the allocator when it does not)."""
-    from agents.learned import load_shipped
+    from agents.shipped import load_shipped
     from desim.errors import PolicyError
 
     key = (algo, scenario.model_dump_json())
     try:
         if key not in _FITS:  # loading builds the network: once per allocator and scenario
-            # the scenario's own file if it fits, else the generalist (agents.learned)
+            # the scenario's own file if it fits, else the generalist (agents.shipped)
             _FITS[key] = load_shipped(algo, scenario)[0].path
     except PolicyError as err:
         raise PolicyError(f"allocator '{algo}' on scenario '{scenario.name}': {err}") from None

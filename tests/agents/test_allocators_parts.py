@@ -18,7 +18,7 @@ from agents.assignment import (
     station_tables,
 )
 from agents.auction import AuctionPolicy
-from agents.ly import LyapunovPolicy
+from agents.ly_allocator import LyapunovPolicy
 from agents.metaheuristics import order_crossover, swap_mutation
 from agents.patrol import patrol_shares
 from agents.routing import solve_routes

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from agents.dqn import Args, ReplayBuffer, masked_max, td_targets, train
-from agents.learned import LearnedPolicy
+from agents.shipped import LearnedPolicy
 from desim.scenario import load_scenario
 
 

@@ -20,10 +20,10 @@ from agents.generalist import (
     pad_sample,
     sample_variant,
 )
-from agents.learned import load_shipped, shipped_checkpoint, shipped_checkpoints
 from agents.learned_policy import LearnedPolicy
 from agents.set_net import SetScorer
 from agents.set_obs import SetLayout, SetObserver
+from agents.shipped import load_shipped, shipped_checkpoint, shipped_checkpoints
 from desim.policy import available_policies, make_policy
 from desim.scenario import load_scenario, with_overrides
 from desim.sim import Simulation

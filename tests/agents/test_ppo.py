@@ -9,9 +9,9 @@ import torch
 from agents.actor_critic import ActorCritic
 from agents.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from agents.collect import sample_actions
-from agents.learned import LearnedPolicy
 from agents.networks import ObsLayout
 from agents.ppo import Args, compute_gae, train
+from agents.shipped import LearnedPolicy
 from desim.scenario import load_scenario
 
 

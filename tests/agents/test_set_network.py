@@ -10,7 +10,7 @@ import agents.registry  # noqa: F401 - registers the allocators
 from agents.env import StationEnv, effective_mask
 from agents.imitation import ImitationArgs, collect_episode, fit
 from agents.lookahead import LookaheadPolicy, ranked_actions
-from agents.ly import LyapunovPolicy
+from agents.ly_allocator import LyapunovPolicy
 from agents.set_net import SetCritic, SetScorer
 from agents.set_obs import SetLayout, SetObserver
 from desim.policy import make_policy

@@ -256,8 +256,8 @@ def test_device_is_no_option_and_checkpoints_that_record_it_still_load(tmp_path,
     import json
 
     from agents.checkpoints import load_checkpoint
-    from agents.learned import shipped_checkpoint
     from agents.learned_policy import LearnedPolicy
+    from agents.shipped import shipped_checkpoint
     from desim.scenario import load_scenario
 
     with pytest.raises(SystemExit) as stop:  # argparse: an unknown flag

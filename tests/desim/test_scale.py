@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from desim.load import offered_load
+from desim.offered_load import offered_load
 from desim.policy import make_policy
 from desim.scenario import load_scenario, with_overrides
 from desim.sim import Simulation

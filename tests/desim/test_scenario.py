@@ -6,7 +6,7 @@ import pytest
 from pydantic import ValidationError
 
 from desim.errors import ScenarioError
-from desim.load import offered_load
+from desim.offered_load import offered_load
 from desim.scenario import builtin_names, load_scenario, parse_scenario, with_overrides
 from desim.station import build_station, parse_layout
 from tests.desim.helpers import run

@@ -1,4 +1,4 @@
-"""Ly: one-step drift-plus-penalty minimization on forks of the plant (MODEL.md 7 and 11).
+"""The ``ly`` allocator: one-step drift-plus-penalty minimization on forks of the plant (MODEL.md 7 and 11).
 
 For each valid action the allocator forks the running plant (no new arrivals, no faults, a
 recorder that keeps nothing), applies the action in the fork, runs the fork ahead and scores

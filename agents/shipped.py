@@ -1,4 +1,4 @@
-"""Learned allocators as plant policies: a checkpoint answers decisions.
+"""The shipped checkpoints as allocators: which file a scenario's learned allocator loads, and their registry entries.
 
 The shipped checkpoints live in ``agents/checkpoints/`` as ``<algo>-<scenario>.pt`` with a
 model card (``MODEL_CARD.md``) giving the exact command, seed and steps that made each. The
@@ -38,7 +38,7 @@ def __getattr__(name: str) -> Any:
         from agents.learned_policy import LearnedPolicy
 
         return LearnedPolicy
-    raise AttributeError(f"module 'agents.learned' has no attribute '{name}'")
+    raise AttributeError(f"module 'agents.shipped' has no attribute '{name}'")
 
 
 log = logging.getLogger(__name__)
