@@ -139,13 +139,13 @@ class LiveViewer(_Viewer):
         self.token = token
         self.save_dir = Path(save_dir)
         self.server = _start_server(host, port, token)
-        plant = runner.plant
+        plant = runner.view
         self.layout = build_layout(plant.station)
         t0 = time.monotonic()
         self.scene = SceneView(
             self.server,
             self.layout,
-            len(plant.robots),
+            plant.scenario.robots.count,
             plant.scenario.tasks.levels,
             phase=lambda: time.monotonic() - t0,
             build=False,  # after the panel (see SceneView.build)
@@ -155,7 +155,7 @@ class LiveViewer(_Viewer):
             self.server,
             self.scene,
             mode="live",
-            title=f"{sc.name}, seed {runner.seed}, {len(plant.robots)} robots (live)",
+            title=f"{sc.name}, seed {runner.seed}, {sc.robots.count} robots (live)",
             speed=runner.speed,
             horizon_s=plant.horizon_s,
             levels=sc.tasks.levels,
@@ -186,7 +186,7 @@ class LiveViewer(_Viewer):
         runner.subscribe(self._draw)
 
     def _now(self) -> float:
-        return self.runner.plant.now
+        return self.runner.view.now
 
     def _draw(self, frame: Frame) -> None:
         self.scene.apply(frame)
@@ -273,7 +273,7 @@ class LiveViewer(_Viewer):
 
         def done(fut) -> None:
             err = fut.exception()
-            t = self.runner.plant.now
+            t = self.runner.view.now
             if not err:
                 self.panel.log.add(t, f"operator switches the allocator to {name}")
             self.panel.note_policy(
@@ -285,7 +285,7 @@ class LiveViewer(_Viewer):
     def _raise_alarm(self, point: int) -> None:
         def done(fut) -> None:
             err = fut.exception()
-            t = self.runner.plant.now
+            t = self.runner.view.now
             where = self.layout.point_labels[point] if 0 <= point < len(self.layout.points) else ""
             if err:
                 text = f"error: {err}"

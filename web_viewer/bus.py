@@ -28,7 +28,7 @@ from desim.station import StationMap, build_station
 from .frames import Frame, MetricsView, RobotFrame, TaskFrame, stack_slots
 from .live import MetricsHistory
 
-__all__ = ["BusRunner", "frame_of_view"]
+__all__ = ["BusPlantView", "BusRunner", "frame_of_view"]
 
 
 def frame_of_view(view: dict[str, Any], station: StationMap, levels: int) -> Frame:
@@ -90,15 +90,17 @@ def frame_of_view(view: dict[str, Any], station: StationMap, levels: int) -> Fra
 
 
 @dataclass(frozen=True)
-class _BusPlant:
-    """What the viewer reads of a plant, as the master's twin views tell it: station,
-    scenario, robots, horizon, clock (the last view's time)."""
+class BusPlantView:
+    """The facts of a bus fleet's plant that the live viewer reads (those it reads of a
+    :class:`desim.view.PlantView` when the plant runs here), as the master's twin views tell
+    them: scenario, station, horizon, the clock (the last view's time) and the robots of
+    the last view. Frozen: a new view replaces it."""
 
     scenario: Scenario
     station: StationMap
-    robots: list
     horizon_s: float
     now: float = 0.0
+    robots: tuple[RobotFrame, ...] = ()
 
 
 class BusRunner:
@@ -107,9 +109,7 @@ class BusRunner:
     def __init__(self, scenario: Scenario, url: str, *, station: StationMap | None = None):
         self.scenario = scenario
         station = station if station is not None else build_station(scenario)
-        self.plant = _BusPlant(
-            scenario, station, list(range(scenario.robots.count)), scenario.horizon.horizon_s
-        )
+        self.view = BusPlantView(scenario, station, scenario.horizon.horizon_s)
         self.seed = scenario.seed
         self.speed = 1.0
         self.policy_name = scenario.policy  # shown only: the master chooses
@@ -129,12 +129,12 @@ class BusRunner:
     def _on_message(self, _client, _userdata, msg) -> None:
         try:
             view = json.loads(msg.payload)
-            frame = frame_of_view(view, self.plant.station, self.scenario.tasks.levels)
+            frame = frame_of_view(view, self.view.station, self.scenario.tasks.levels)
         except (ValueError, KeyError, TypeError, IndexError) as err:
             self.failed = f"bad twin view: {err}"
             return
         self.failed = ""
-        self.plant = dataclasses.replace(self.plant, now=frame.t)
+        self.view = dataclasses.replace(self.view, now=frame.t, robots=frame.robots)
         self.views += 1
         self._publish_frame(frame)
 
@@ -178,7 +178,7 @@ class BusRunner:
     def raise_alarm(self, point: int) -> Future:
         """Publish an alarm at ``point`` on the alarm topic; the future gets the point."""
         future: Future = Future()
-        if not 0 <= point < len(self.plant.station.points):
+        if not 0 <= point < len(self.view.station.points):
             future.set_exception(ValueError(f"point {point}: no such inspection point"))
             return future
         payload = json.dumps({"point": int(point), "kind": "alarm"}).encode()

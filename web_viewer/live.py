@@ -32,6 +32,7 @@ from desim.sim import Simulation
 from desim.station import StationMap
 from desim.trace import Recorder, TraceEvent
 from desim.twin import Twin
+from desim.view import PlantView
 
 from .console import SpeedGauge
 from .frames import Frame, MetricsView, PathCache, live_frame
@@ -217,6 +218,12 @@ class LiveRunner:
     def on_restart(self, fn: Callable[[], None]) -> None:
         """Call ``fn()`` in the simulation thread after every :meth:`restart`."""
         self._restart_subscribers.append(fn)
+
+    @property
+    def view(self) -> PlantView:
+        """The running plant, read-only (:class:`desim.view.PlantView`; a restart's new plant
+        from then on)."""
+        return self.plant.view
 
     @property
     def real_speed(self) -> float | None:
