@@ -75,10 +75,8 @@ class TrainingArgs(Protocol):
 
     __dataclass_fields__: ClassVar[dict[str, Any]]
 
-    @property
-    def algo(self) -> str: ...
-    @property
-    def scenario(self) -> str: ...
+    algo: str
+    scenario: str
 
 
 def checkpoint_dict(

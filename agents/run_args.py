@@ -30,24 +30,15 @@ __all__ = [
 class RunArgs(Protocol):
     """The fields of a training run that both trainers' ``Args`` have."""
 
-    @property
-    def algo(self) -> str: ...
-    @property
-    def scenario(self) -> str: ...
-    @property
-    def seed(self) -> int: ...
-    @property
-    def horizon_slots(self) -> int | None: ...
-    @property
-    def rate(self) -> float | None: ...
-    @property
-    def robots(self) -> int | None: ...
-    @property
-    def overrides(self) -> dict[str, Any]: ...
-    @property
-    def work_conserving(self) -> bool: ...
-    @property
-    def charge_below_frac(self) -> float | None: ...
+    algo: str
+    scenario: str
+    seed: int
+    horizon_slots: int | None
+    rate: float | None
+    robots: int | None
+    overrides: dict[str, Any]
+    work_conserving: bool
+    charge_below_frac: float | None
 
 
 #: the fields both trainers' ``Args`` have (:class:`agents.dqn.Args` takes them from here):

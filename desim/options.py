@@ -91,6 +91,7 @@ class CommandParser(argparse.ArgumentParser):
     def parse_args(  # type: ignore[override]
         self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
     ) -> argparse.Namespace:
+        """Parse ``args`` as argparse does, then set up logging from ``-v``/``-q`` where the command has them."""
         parsed = super().parse_args(args, namespace)
         if hasattr(parsed, "verbose"):
             configure_logging(parsed.verbose, parsed.quiet)

@@ -54,6 +54,7 @@ class RunSamples:
             self._completed += 1
 
     def take(self, sim: Simulation) -> None:
+        """Record the plant's state now: Q per level, backlog, deficit and each robot's battery and status."""
         now = sim.now
         cap = sim.scenario.robots.battery_wh
         self.t.append(now)

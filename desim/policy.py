@@ -337,9 +337,11 @@ class RandomPolicy:
         self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int) -> None:
+        """Seed the random choices from ``seed`` (the ``policy`` stream)."""
         self._rng = stream(seed, "policy")
 
     def act(self, decision: Decision) -> int:
+        """A valid action drawn uniformly."""
         valid = np.flatnonzero(decision.mask)
         return int(valid[self._rng.integers(len(valid))])
 
@@ -356,9 +358,11 @@ class GreedyPolicy:
         pass
 
     def reset(self, seed: int) -> None:
+        """Nothing to reset: the rule has no state."""
         pass
 
     def act(self, decision: Decision) -> int:
+        """The greedy rule's task for the deciding robot, else idle."""
         return task_or_idle(decision, greedy_task(decision))
 
 
@@ -373,9 +377,11 @@ class NearestPolicy:
         pass
 
     def reset(self, seed: int) -> None:
+        """Nothing to reset: the rule has no state."""
         pass
 
     def act(self, decision: Decision) -> int:
+        """The nearest valid task (emergent first), else idle."""
         return task_or_idle(
             decision, best_task(decision, lambda i, c: (-int(c.emergent), c.distance_m, i))
         )

@@ -153,6 +153,7 @@ class Twin:
         self.physical.recorder.unlisten(self.calibrator.feed)
 
     def estimates(self) -> Estimates:
+        """The estimates the fleet manager plans with: calibrated from the syncs, or nominal."""
         if self.spec.calibrate:
             return self.calibrator.estimates()
         return Estimates.nominal(self.physical.scenario)

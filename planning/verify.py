@@ -23,6 +23,7 @@ class RowCheck:
 
     @property
     def error(self) -> float:
+        """The absolute difference between our length and the file's optimal one."""
         return abs(self.got - self.row.optimal_length)
 
 
@@ -40,10 +41,12 @@ class CheckReport:
 
     @property
     def max_error(self) -> float:
+        """The largest error of any row (0 with no rows)."""
         return max((c.error for c in self.checks), default=0.0)
 
     @property
     def seconds_per_query(self) -> float:
+        """Wall seconds per checked row."""
         return self.seconds / max(len(self.checks), 1)
 
 

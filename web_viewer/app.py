@@ -319,6 +319,7 @@ class LiveViewer(_Viewer):
         self.runner.start()
 
     def stop(self) -> None:
+        """Stop the plant's thread and the web server."""
         self.runner.stop()
         self.server.stop()
 
@@ -392,6 +393,7 @@ class ReplayViewer(_Viewer):
         self.t = t
 
     def show(self, t: float) -> Frame:
+        """Show the recorded run at time ``t`` (s): scene, panel, log; the frame shown."""
         frame = self.timeline.frame_at(t)
         self.scene.apply(frame)
         self._show_log(t)
@@ -429,10 +431,12 @@ class ReplayViewer(_Viewer):
             self._stop.wait(period)
 
     def start(self) -> None:
+        """Start the replay's playback thread."""
         self._thread = threading.Thread(target=self._loop, name="gastwin-replay", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop playback and the web server."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)

@@ -43,6 +43,7 @@ def is_loopback(host: str) -> bool:
 
 
 def new_token() -> str:
+    """A fresh URL-safe access token (24 random bytes)."""
     return secrets.token_urlsafe(24)
 
 
@@ -121,6 +122,7 @@ class BadFrames(logging.Filter):
         return cls._installed
 
     def filter(self, record: logging.LogRecord) -> bool:
+        """Count a failed websocket handshake and log one line for it, not its traceback."""
         if record.getMessage() != "connection handler failed":
             return True
         exc = record.exc_info[1] if record.exc_info else None

@@ -147,11 +147,13 @@ class BusRunner:
                 fn(frame)
 
     def publish(self) -> Frame:
+        """Send the last frame (or an empty one) to every subscriber again; that frame."""
         frame = self.last_frame or Frame(0.0, (), ())
         self._publish_frame(frame)
         return frame
 
     def subscribe(self, fn: Callable[[Frame], None]) -> None:
+        """Call ``fn(frame)`` for every frame from now on."""
         self._subscribers.append(fn)
 
     @staticmethod
@@ -161,15 +163,19 @@ class BusRunner:
         return future
 
     def set_speed(self, _speed: float) -> Future:
+        """Refused: the master owns the clock."""
         return self._refuse("the clock")
 
     def set_paused(self, _paused: bool) -> Future:
+        """Refused: the master decides when the fleet runs."""
         return self._refuse("pausing")
 
     def set_policy(self, _name: str) -> Future:
+        """Refused: the master chooses the allocator."""
         return self._refuse("the allocator")
 
     def set_ghost_threshold(self, metres: float) -> Future:
+        """Set the ghost threshold (m) the panel shows; done at once."""
         self.ghost_threshold_m = float(metres)
         future: Future = Future()
         future.set_result(self.ghost_threshold_m)
@@ -189,9 +195,11 @@ class BusRunner:
         return future
 
     def start(self) -> None:
+        """Connect to the broker and follow the twin topic (in paho's thread)."""
         self.client.connect_async(self.addr.host, self.addr.port, keepalive=5)
         self.client.loop_start()
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Disconnect from the broker and stop paho's thread."""
         self.client.disconnect()
         self.client.loop_stop()

@@ -275,6 +275,7 @@ def load_timeline(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``python -m web_viewer`` on ``argv`` (default: the process's); the exit status."""
     args = _parser().parse_args(argv)
     try:
         _check(args)

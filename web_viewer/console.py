@@ -133,6 +133,7 @@ def fleet_rows(frame: Frame, point_labels: Sequence[str]) -> list[FleetRow]:
 
 
 def fleet_markdown(rows: Sequence[FleetRow]) -> str:
+    """The fleet table as Markdown, one row per robot."""
     head = "| robot | status | battery | task | ETA |\n|---|---|---|---|---|\n"
     return head + "\n".join(
         f"| {r.robot} | {r.status} | {r.battery} | {r.task} | {r.eta} |" for r in rows
@@ -236,21 +237,25 @@ class EventLog:
         self.added = 0  # lines ever added (tells a reader whether anything changed)
 
     def add(self, t: float, text: str) -> None:
+        """Add a line at simulated time ``t`` (s)."""
         with self._lock:
             self._lines.append((t, text))
             self.added += 1
 
     def feed(self, ev: TraceEvent, point_labels: Sequence[str]) -> None:
+        """Add the line of a trace record, if it makes one."""
         text = event_line(ev, point_labels)
         if text is not None:
             self.add(ev.t, text)
 
     def clear(self) -> None:
+        """Empty the log (a restart)."""
         with self._lock:
             self._lines.clear()
             self.added += 1
 
     def latest(self, n: int) -> list[tuple[float, str]]:
+        """The last ``n`` lines, oldest first, as (t, text)."""
         with self._lock:
             return list(self._lines)[-n:] if n > 0 else []
 
@@ -324,6 +329,7 @@ class TaskBook:
         self._lock = threading.Lock()
 
     def feed(self, ev: TraceEvent) -> None:
+        """Note a task's kind when it arrives and how it ended."""
         with self._lock:
             if isinstance(ev, TaskArrived):
                 self._kinds[ev.task] = "alarm" if ev.emergent else ev.task_kind.replace("_", " ")
@@ -504,6 +510,7 @@ class AlarmBook:
             return True
 
     def is_acknowledged(self, task: int) -> bool:
+        """Whether the operator has acknowledged the alarm of ``task``."""
         return task in self._acked
 
     def unacknowledged(self) -> list[int]:
@@ -512,6 +519,7 @@ class AlarmBook:
             return sorted(tid for tid in self._open if tid not in self._acked)
 
     def clear(self) -> None:
+        """Forget every alarm (a restart)."""
         with self._lock:
             self._open.clear()
             self._closed.clear()
@@ -596,6 +604,7 @@ class SpeedGauge:
         self._samples: deque[tuple[float, float]] = deque()
 
     def add(self, wall: float, sim: float) -> None:
+        """Add a sample: wall-clock and simulated time (s); a clock that ran back starts over."""
         if self._samples and sim < self._samples[-1][1]:  # a restart: start over
             self._samples.clear()
         self._samples.append((wall, sim))
@@ -679,6 +688,7 @@ def headline_markdown(m: Any) -> str:
 
 
 def trace_file_name(scenario: str, seed: int, policy: str) -> str:
+    """The file name of a saved trace: scenario, seed and allocator, safe for any file system."""
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", f"{scenario}-s{seed}-{policy}")
     return f"{safe}.jsonl"
 

@@ -281,6 +281,7 @@ class PathCache:
         self._cache: dict[int, tuple[Path, Path]] = {}
 
     def simplified(self, robot: int, path: Path) -> Path:
+        """``path`` simplified for drawing, computed once per path of ``robot``."""
         hit = self._cache.get(robot)
         if hit is not None and hit[0] is path:
             return hit[1]

@@ -60,6 +60,7 @@ class MetricsHistory:
         return True
 
     def clear(self) -> None:
+        """Forget every sample (a restart)."""
         self.samples.clear()
 
 
@@ -278,6 +279,7 @@ class LiveRunner:
         return self.submit(run)
 
     def set_speed(self, speed: float) -> Future:
+        """Set the simulated seconds per wall second (positive), in the plant's thread."""
         if not speed > 0:
             raise ValueError(f"speed: {speed} is not positive")
 
@@ -289,6 +291,8 @@ class LiveRunner:
         return self.submit(run)
 
     def set_paused(self, paused: bool) -> Future:
+        """Pause or resume the plant, in its thread."""
+
         def run() -> bool:
             self.paused, self._reanchor = bool(paused), True
             self.gauge.reset()
@@ -312,6 +316,8 @@ class LiveRunner:
         return self.submit(run)
 
     def set_ghost_threshold(self, metres: float) -> Future:
+        """Set the ghost threshold (m), in the plant's thread."""
+
         def run() -> float:
             self.ghost_threshold_m = float(metres)
             return self.ghost_threshold_m
@@ -329,6 +335,7 @@ class LiveRunner:
         self._thread.start()
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Stop the plant's thread (waits ``timeout`` s)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
@@ -336,6 +343,7 @@ class LiveRunner:
 
     @property
     def running(self) -> bool:
+        """Whether the plant's thread is running."""
         return self._thread is not None and self._thread.is_alive()
 
     def _loop(self) -> None:

@@ -167,9 +167,11 @@ class Panel:
         self.summary_folder.visible = True
 
     def hide_summary(self) -> None:
+        """Hide the run's summary."""
         self.summary_folder.visible = False
 
     def note_summary(self, text: str) -> None:
+        """Show ``text`` under the run's summary."""
         self.summary_note.content = text
 
     def reset(self) -> None:
@@ -213,6 +215,7 @@ class Panel:
         self.threshold.on_update(lambda _e: self.on_threshold(float(self.threshold.value)))
 
     def selected_point(self) -> int:
+        """The index of the inspection point chosen in the alarm selector."""
         return self.scene.layout.point_labels.index(str(self.point.value))
 
     def pick_point(self, point: int) -> None:
@@ -221,12 +224,15 @@ class Panel:
         self.scene.select_point(point)
 
     def note_alarm(self, text: str) -> None:
+        """Show ``text`` under the alarm button."""
         self.alarm_note.content = text
 
     def note_policy(self, text: str) -> None:
+        """Show ``text`` under the allocator selector."""
         self.policy_note.content = text
 
     def note_twin(self, text: str) -> None:
+        """Show the twin's figures (live view only)."""
         if self.mode == "live" and self.twin_note.content != text:
             self.twin_note.content = text
 
