@@ -421,16 +421,7 @@ def train_generalist(args: GeneralistArgs, progress: bool = True) -> dict[str, A
     data: dict[str, list[np.ndarray]] = {"obs": [], "masks": [], "labels": []}
     t0 = time.perf_counter()
     history = []
-    callbacks = CallbackList(
-        [
-            CsvLog(out / "log.csv"),
-            SaveCheckpoint(
-                out / "policy.pt",
-                lambda it: generalist_checkpoint(model, args, int(it.row["samples"])),
-            ),
-            *([ProgressLines(_round_line)] if progress else []),
-        ]
-    )
+    callbacks = _callbacks(args, out, model, progress)
     for rnd in range(first, first + args.rounds):
         beta = args.beta**rnd
         state = None if beta >= 1.0 else {k: v.clone() for k, v in model.actor.state_dict().items()}
@@ -495,6 +486,22 @@ def _accuracy(actor: torch.nn.Module, obs, masks, labels) -> float:
             )
             hits += int((logits.argmax(-1).numpy() == labels[s : s + 4096]).sum())
     return hits / max(len(labels), 1)
+
+
+def _callbacks(
+    args: GeneralistArgs, out: FsPath, model: ActorCritic, progress: bool
+) -> CallbackList:
+    """log.csv (a row per round), the checkpoint after every round, a line per round."""
+    return CallbackList(
+        [
+            CsvLog(out / "log.csv"),
+            SaveCheckpoint(
+                out / "policy.pt",
+                lambda it: generalist_checkpoint(model, args, int(it.row["samples"])),
+            ),
+            *([ProgressLines(_round_line)] if progress else []),
+        ]
+    )
 
 
 def _round_line(row: Mapping[str, Any]) -> str:

@@ -276,6 +276,54 @@ def _train_seed_spread(a_rows: Sequence[ResultRow], b_rows: Sequence[ResultRow])
     return f"over training seeds the gap of means ranges {low:+.2f} to {high:+.2f}"
 
 
+@dataclass
+class _Tally:
+    """The gaps of a robustness claim counted: against the margin (non-inferior, inferior),
+    against 0 (above, tied, below), the worst gap (gap, point, baseline), whether some gap had
+    no interval, and the fewest seeds any gap rests on."""
+
+    worst: tuple[Gap, int | float, str] | None = None
+    above: int = 0
+    tied: int = 0
+    below: int = 0
+    noninferior: int = 0
+    inferior: int = 0
+    undecided: bool = False
+    fewest: float = math.inf
+
+
+def _tally(
+    groups_at: Mapping[int | float, Mapping[str, Sequence[ResultRow]]],
+    points: Sequence[int | float],
+    a: str,
+    baselines: Sequence[str],
+    margin: float,
+) -> _Tally:
+    """Every gap ``a`` - baseline of completion at every point, counted (:class:`_Tally`)."""
+    t = _Tally()
+    for x in points:
+        groups = groups_at[x]
+        for b in baselines:
+            gap = gap_between(groups.get(a, []), groups.get(b, []), "completion_pct")
+            t.fewest = min(t.fewest, gap.n if gap is not None else 0)
+            if gap is None or not gap.has_ci:
+                t.undecided = True
+                continue
+            if gap.low > 0:
+                t.above += 1
+            elif gap.high < 0:
+                t.below += 1
+            else:
+                t.tied += 1
+            if gap.low > margin:
+                t.noninferior += 1
+            elif gap.high < margin:
+                t.inferior += 1
+            if t.worst is None or gap.mean < t.worst[0].mean:
+                t.worst = (gap, x, b)
+    return t
+
+
 def _robustness_claim(spec: ClaimSpec, rows: Sequence[ResultRow], margin: float) -> Claim:
     """Claims 3 and 4: at every point x of the figure and against every other allocator b, the
     paired gap a - b of completion must clear the non-inferiority margin (module docstring).
@@ -303,36 +351,14 @@ def _robustness_claim(spec: ClaimSpec, rows: Sequence[ResultRow], margin: float)
         missing = spec.a if points and not have_a else "other allocators"
         empty = (f"no rows for {missing}",) if points else ()
         return Claim(spec.number, statement, where, paper_text, None, None, "not run", empty)
-    worst: tuple[Gap, int | float, str] | None = None
-    above = tied = below = noninferior = inferior = 0
-    undecided = False
-    fewest = math.inf
-    for x in points:
-        groups = groups_at[x]
-        for b in baselines:
-            gap = gap_between(groups.get(spec.a, []), groups.get(b, []), "completion_pct")
-            fewest = min(fewest, gap.n if gap is not None else 0)
-            if gap is None or not gap.has_ci:
-                undecided = True
-                continue
-            if gap.low > 0:
-                above += 1
-            elif gap.high < 0:
-                below += 1
-            else:
-                tied += 1
-            if gap.low > margin:
-                noninferior += 1
-            elif gap.high < margin:
-                inferior += 1
-            if worst is None or gap.mean < worst[0].mean:
-                worst = (gap, x, b)
+    t = _tally(groups_at, points, spec.a, baselines, margin)
+    worst, noninferior, inferior = t.worst, t.noninferior, t.inferior
     pairs = len(points) * len(baselines)
     details = [
         f"DTPPO against {len(baselines)} allocators at {len(points)} points: non-inferior "
         f"(CI above {margin:+g}) in {noninferior} of {pairs}, worse by more than the margin in "
-        f"{inferior}; significantly above in {above}, within the CI in {tied}, significantly "
-        f"below in {below}"
+        f"{inferior}; significantly above in {t.above}, within the CI in {t.tied}, significantly "
+        f"below in {t.below}"
     ]
     if worst is not None:
         details.append(f"worst point: {fig.x} = {worst[1]} against {worst[2]}: {worst[0].text()}")
@@ -343,7 +369,7 @@ def _robustness_claim(spec: ClaimSpec, rows: Sequence[ResultRow], margin: float)
     details.extend(_drops(groups_at, points, fig.easiest, [spec.a, *baselines], fig.x))
     if inferior:
         verdict = "not supported"
-    elif undecided or worst is None or noninferior < pairs:
+    elif t.undecided or worst is None or noninferior < pairs:
         verdict = "inconclusive"
     else:
         verdict = "supported"
@@ -356,7 +382,7 @@ def _robustness_claim(spec: ClaimSpec, rows: Sequence[ResultRow], margin: float)
         worst[0] if worst else None,
         verdict,
         tuple(details),
-        seeds=0 if not math.isfinite(fewest) else int(fewest),
+        seeds=0 if not math.isfinite(t.fewest) else int(t.fewest),
     )
 
 

@@ -340,8 +340,32 @@ def report_markdown(
 ) -> str:
     """REPORT.md: the claims with verdicts, our numbers beside the paper's, rank orders."""
     experiments = unique(r.experiment for r in rows)
-    versions = sorted({r.version for r in rows})
+    sections: dict[str, tuple[list[str], list[str]]] = {
+        e: _beside_paper(rows, paper, e, PAPER_TABLE[e])
+        for e in ("table3", "table4", "table5")
+        if e in experiments
+    }
     lines = [
+        *_report_intro(rows, command, margin),
+        *_claims_section(claims),
+        *_differences_section(claims, sections),
+    ]
+    for experiment, (table_lines, _) in sections.items():
+        lines += [
+            f"## Table {PAPER_TABLE[experiment]} (`{experiment}.md` has every allocator)",
+            "",
+            *table_lines,
+        ]
+    for experiment in ("fig8", "fig9"):
+        if experiment in experiments:
+            lines += _figure_section(experiment)
+    return "\n".join(lines)
+
+
+def _report_intro(rows: Sequence[ResultRow], command: str, margin: float) -> list[str]:
+    """REPORT.md's title and how to read its verdicts."""
+    versions = sorted({r.version for r in rows})
+    return [
         "# Experiments: our results beside the DTPPO paper's",
         "",
         f"Made by `{command}` (gastwin {', '.join(versions) or '?'}; {len(rows)} result rows in "
@@ -360,6 +384,12 @@ def report_markdown(
         "only.",
         "",
         *_few_seeds_note(rows),
+    ]
+
+
+def _claims_section(claims: Sequence[Claim]) -> list[str]:
+    """The claims' table, then each claim's verdict and details."""
+    lines = [
         "## Claims",
         "",
         "| # | claim | paper | ours: gap [95% CI] | verdict |",
@@ -375,13 +405,16 @@ def report_markdown(
         lines += [f"- {d}" if not d.startswith("  ") else f"    - {d.strip()}" for d in c.details]
         if c.details:
             lines.append("")
+    return lines
+
+
+def _differences_section(
+    claims: Sequence[Claim], sections: Mapping[str, tuple[list[str], list[str]]]
+) -> list[str]:
+    """Where our results differ from the paper's: the claims not supported or open, what
+    was not run, the rank orders."""
     differ = [c for c in claims if c.verdict in ("not supported", "inconclusive")]
-    sections: dict[str, tuple[list[str], list[str]]] = {
-        e: _beside_paper(rows, paper, e, PAPER_TABLE[e])
-        for e in ("table3", "table4", "table5")
-        if e in experiments
-    }
-    lines += ["## Where our results differ from the paper's", ""]
+    lines = ["## Where our results differ from the paper's", ""]
     if differ:
         for c in differ:
             lines.append(
@@ -400,25 +433,20 @@ def report_markdown(
         "paper's order; methods with equal means are joined by '=')."
     )
     lines.append("")
-    for experiment, (table_lines, _) in sections.items():
-        lines += [
-            f"## Table {PAPER_TABLE[experiment]} (`{experiment}.md` has every allocator)",
-            "",
-            *table_lines,
-        ]
-    for experiment in ("fig8", "fig9"):
-        if experiment not in experiments:
-            continue
-        fig = FIGURES[experiment]
-        lines += [
-            f"## {fig.title}: completion rate vs {fig.x_label}",
-            "",
-            f"![{fig.title}]({experiment}.png)",
-            "",
-            f"The numbers are in `{experiment}.md`; the paper gives this figure in its text only.",
-            "",
-        ]
-    return "\n".join(lines)
+    return lines
+
+
+def _figure_section(experiment: str) -> list[str]:
+    """A figure's section: its picture and where its numbers are."""
+    fig = FIGURES[experiment]
+    return [
+        f"## {fig.title}: completion rate vs {fig.x_label}",
+        "",
+        f"![{fig.title}]({experiment}.png)",
+        "",
+        f"The numbers are in `{experiment}.md`; the paper gives this figure in its text only.",
+        "",
+    ]
 
 
 def write_report(
