@@ -291,11 +291,34 @@ def check_snapshot_dict(data: Any) -> None:
     n = len(robots_data)
     robots = [_robot(rs, i, t) for i, rs in enumerate(robots_data)]
     tasks = [_task(ts, k, t, n) for k, ts in enumerate(_list(data["tasks"], "tasks"))]
+    by_id = _tasks_by_id(tasks)
+    _check_holders(robots, by_id)
+    _check_waiting(data, by_id)
+    _check_docks(data, robots_data, robots)
+    c = _check_counters(data, by_id, t)
+    deficit = _list(data["deficit"], "deficit", 3)
+    _typed(deficit[0], "deficit[0]", "nonneg", t, False)
+    _int(deficit[1], "deficit[1]", 0, 10**12)
+    _typed(deficit[2], "deficit[2]", "nonneg", t, False)
+    _rng_states(data, n)
+    for j, pr in enumerate(_list(data["preempt_requests"], "preempt_requests", limit=10_000)):
+        p = _list(pr, f"preempt_requests[{j}]", 2)
+        _int(p[0], f"preempt_requests[{j}][0]", 0, n - 1)
+        _int(p[1], f"preempt_requests[{j}][1]", 0, max(c["next_task_id"] - 1, 0))
+
+
+def _tasks_by_id(tasks: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    """The checked tasks by id (an id listed twice is an error)."""
     by_id: dict[int, dict[str, Any]] = {}
     for k, task in enumerate(tasks):
         if task["id"] in by_id:
             raise _fail(f"tasks[{k}].id", f"task {task['id']} listed twice")
         by_id[task["id"]] = task
+    return by_id
+
+
+def _check_holders(robots: list[dict[str, Any]], by_id: dict[int, dict[str, Any]]) -> None:
+    """A robot's task exists and names it; a task's robot holds it."""
     for i, r in enumerate(robots):
         tid = r["task"]
         if tid is None:
@@ -308,6 +331,10 @@ def check_snapshot_dict(data: Any) -> None:
         holder = task["robot"]
         if holder is not None and robots[holder]["task"] != tid:
             raise _fail(f"tasks[id={tid}].robot", f"robot {holder} does not hold task {tid}")
+
+
+def _check_waiting(data: dict[str, Any], by_id: dict[int, dict[str, Any]]) -> None:
+    """Q: every waiting task once, at its priority's level, and nothing else."""
     levels = _list(data["waiting"], "waiting", limit=9)
     if not levels:
         raise _fail("waiting", "no priority level")
@@ -327,6 +354,13 @@ def check_snapshot_dict(data: Any) -> None:
     for tid, task in by_id.items():
         if task["state"] == "waiting" and tid not in seen:
             raise _fail(f"tasks[id={tid}].state", "waiting but not in Q")
+
+
+def _check_docks(
+    data: dict[str, Any], robots_data: list[Any], robots: list[dict[str, Any]]
+) -> None:
+    """The dock queues: each docked robot once, at its own dock, a charging one first."""
+    n = len(robots_data)
     docked: set[int] = set()
     for d, queue in enumerate(_list(data["dock_queues"], "dock_queues", limit=10_000)):
         for j, rid in enumerate(_list(queue, f"dock_queues[{d}]")):
@@ -340,6 +374,12 @@ def check_snapshot_dict(data: Any) -> None:
     for i, rs in enumerate(robots_data):
         if rs["status"] in _DOCKED and i not in docked:
             raise _fail(f"robots[{i}].status", f"{rs['status']} but in no dock queue")
+
+
+def _check_counters(
+    data: dict[str, Any], by_id: dict[int, dict[str, Any]], t: float
+) -> dict[str, Any]:
+    """The counters, consistent with the tasks and the clock; their values."""
     counters = _pairs(data["counters"], "counters", _COUNTERS)
     c = {k: _typed(counters[k], f"counters.{k}", kind, t, False) for k, kind in _COUNTERS.items()}
     if by_id and c["next_task_id"] <= max(by_id):
@@ -351,15 +391,7 @@ def check_snapshot_dict(data: Any) -> None:
     for name in ("next_routine_t", "next_emergent_t"):
         if c[name] < t:
             raise _fail(f"counters.{name}", f"{c[name]} is before t={t}")
-    deficit = _list(data["deficit"], "deficit", 3)
-    _typed(deficit[0], "deficit[0]", "nonneg", t, False)
-    _int(deficit[1], "deficit[1]", 0, 10**12)
-    _typed(deficit[2], "deficit[2]", "nonneg", t, False)
-    _rng_states(data, n)
-    for j, pr in enumerate(_list(data["preempt_requests"], "preempt_requests", limit=10_000)):
-        p = _list(pr, f"preempt_requests[{j}]", 2)
-        _int(p[0], f"preempt_requests[{j}][0]", 0, n - 1)
-        _int(p[1], f"preempt_requests[{j}][1]", 0, max(c["next_task_id"] - 1, 0))
+    return c
 
 
 def _rng_states(data: dict[str, Any], n_robots: int) -> None:
