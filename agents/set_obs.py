@@ -119,19 +119,18 @@ class SetObserver:
         if decision.n_slots != lay.slots:
             raise ValueError(f"{decision.n_slots} candidate slots: the network has {lay.slots}")
         self._tables = station_tables(sim.station, self._tables)
-        tables = self._tables
-        sc = sim.scenario
-        grid = sim.station.grid
-        width, height = grid.width * grid.cell_m, grid.height * grid.cell_m
-        diag = math.hypot(width, height)
-        cap = sc.robots.battery_wh
-        speed = sim.estimates.speed_mps
-        m = len(sim.robots)
         out = np.zeros(lay.size, dtype=np.float32)
         g, robots, tasks = lay.split(out[None, :])
-        g, robots, tasks = g[0], robots[0], tasks[0]
+        batteries = self._global(decision, g[0])
+        free_s, start_m, points = self._robots(decision, robots[0], batteries)
+        self._tasks(decision, mask, tasks[0], free_s, start_m, points)
+        np.clip(out, -10.0, 10.0, out=out)
+        return out
 
-        # global
+    def _global(self, decision: Decision, g: np.ndarray) -> list[float]:
+        """The global row: Q per level, backlog, deficit, idle share, time, mean battery,
+        fleet size, whether the decision may preempt; each robot's battery now (Wh)."""
+        sim, sc, m = decision.sim, decision.sim.scenario, len(decision.sim.robots)
         qs = sim.queue_state()
         q = list(qs.q[:_LEVELS]) + [0] * max(_LEVELS - len(qs.q), 0)
         if len(qs.q) > _LEVELS:
@@ -144,15 +143,26 @@ class SetObserver:
             qs.energy_deficit / (10.0 * budget),
             sum(1 for r in sim.robots if r.status is Status.IDLE) / m,
             0.0 if self.time_free else sim.now / sim.horizon_s,
-            sum(batteries) / (cap * m),
+            sum(batteries) / (sc.robots.battery_wh * m),
             m / 10.0,
             float(decision.preemptive),
         ]
+        return batteries
 
-        # robots, with when and where each will be free (robot_starts' figures, computed
-        # here in one pass so that robot_free_at runs once a robot: yard512 has 100)
-        cands = decision.candidates
-        points = np.array([c.point for c in cands], dtype=np.intp)
+    def _robots(
+        self, decision: Decision, robots: np.ndarray, batteries: list[float]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A row per robot, with when and where each will be free (robot_starts' figures,
+        computed here in one pass so that robot_free_at runs once a robot: yard512 has 100);
+        each robot's seconds until free, metres from there to each candidate, the candidates'
+        points."""
+        sim, tables = decision.sim, self._tables
+        assert tables is not None
+        grid = sim.station.grid
+        width, height = grid.width * grid.cell_m, grid.height * grid.cell_m
+        cap = sim.scenario.robots.battery_wh
+        m = len(sim.robots)
+        points = np.array([c.point for c in decision.candidates], dtype=np.intp)
         free_s, free_wh, start_m = np.zeros(m), np.zeros(m), np.zeros((m, len(points)))
         cells = [sim.station.points[int(p)].cell for p in points]
         for r in sim.robots:
@@ -185,8 +195,26 @@ class SetObserver:
                 batteries[i] / cap,
                 *_status_onehot(r.status),
             ]
+        return free_s, start_m, points
 
-        # tasks
+    def _tasks(
+        self,
+        decision: Decision,
+        mask: np.ndarray,
+        tasks: np.ndarray,
+        free_s: np.ndarray,
+        start_m: np.ndarray,
+        points: np.ndarray,
+    ) -> None:
+        """A row per candidate task, with the soonest another robot could reach it and the
+        nearest other candidate."""
+        sim, tables = decision.sim, self._tables
+        assert tables is not None
+        sc, grid = sim.scenario, sim.station.grid
+        width, height = grid.width * grid.cell_m, grid.height * grid.cell_m
+        diag = math.hypot(width, height)
+        cap, speed = sc.robots.battery_wh, sim.estimates.speed_mps
+        cands = decision.candidates
         levels = sc.tasks.levels
         others = [r.id for r in sim.robots if r.id != decision.robot]
         if len(cands):
@@ -215,8 +243,6 @@ class SetObserver:
                 _finite(c.deadline_slack_s, _TEN_MIN, 1.0),
                 float(c.feasible),
             ]
-        np.clip(out, -10.0, 10.0, out=out)
-        return out
 
 
 def _finite(value: float, scale: float, default: float) -> float:
