@@ -72,6 +72,13 @@ class Panel:
     ):
         self.server, self.scene, self.mode = server, scene, mode
         self.horizon_s, self.levels = horizon_s, levels
+        self._init_state()
+        self._build_header(title, speed, span)
+        self._build_tabs(policies, policy, ghost_threshold_m)
+
+    def _init_state(self) -> None:
+        """The panel's state before any widget: the callbacks (none yet), the books, the
+        last times shown."""
         self.paused = False
         self.behind = False  # the last clock line warned that the plant falls behind
         self.on_speed: Callable[[float], None] = lambda _x: None
@@ -92,7 +99,11 @@ class Panel:
         self._last_t = 0.0
         self.tasks = TaskBook()
         self.task_sort = "age"
-        gui = server.gui
+
+    def _build_header(self, title: str, speed: float, span: tuple[float, float]) -> None:
+        """The theme and dock, the title, the clock, speed and pause (and, replaying, the
+        time slider), the run's summary."""
+        gui = self.server.gui
         gui.configure_theme(control_width="large", show_share_button=False)
         # docked, not floating: the 3D view gets the rest of the window, so the yard framed
         # by the scene's camera is never under the panel
@@ -106,13 +117,16 @@ class Panel:
             "speed (sim s / s)", min=1.0, max=top, step=1.0, initial_value=float(speed)
         )
         self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
-        if mode == "replay":
+        if self.mode == "replay":
             self._build_time_slider(span)
         self.speed.on_update(lambda _e: self.on_speed(float(self.speed.value)))
         self.pause.on_click(lambda _e: self._toggle_pause())
         self._build_summary()
-        # what an operator needs at a glance, all on the first screen: the headline figures,
-        # the fleet, the open alarms and the open tasks; the rest behind tabs
+
+    def _build_tabs(self, policies: Sequence[str], policy: str, ghost_threshold_m: float) -> None:
+        """What an operator needs at a glance, all on the first screen (the headline figures,
+        the fleet, the open alarms and the open tasks), the rest behind tabs."""
+        gui = self.server.gui
         self.headline = gui.add_markdown("*no figures yet*")
         with gui.add_folder("Fleet"):
             self.fleet = gui.add_markdown("")
@@ -128,14 +142,14 @@ class Panel:
             self.history_list = gui.add_markdown("*no finished tasks yet*")
         with tabs.add_tab("Log", viser.Icon.NOTES):
             self.log_view = gui.add_markdown("*no events yet*")
-        if mode == "live":
+        if self.mode == "live":
             with tabs.add_tab("Operate", viser.Icon.ADJUSTMENTS):
                 self._build_live_controls(policies, policy, ghost_threshold_m)
         with tabs.add_tab("Metrics", viser.Icon.CHART_LINE):
             self.metrics = gui.add_markdown("")
             self.plots = self._build_plots()
         with tabs.add_tab("Legend", viser.Icon.PALETTE):
-            self.legend = gui.add_html(legend_html(levels))
+            self.legend = gui.add_html(legend_html(self.levels))
             for name, label in LAYERS.items():
                 box = gui.add_checkbox(label, initial_value=self.scene.layers[name])
                 box.on_update(functools.partial(self._toggle_layer, name, box))
