@@ -14,6 +14,8 @@ import pytest
 
 from agents.experiments.__main__ import main
 from agents.experiments.claims import check_claims
+from agents.experiments.executors import InlineExecutor, LocalExecutor
+from agents.experiments.keys import eval_key, software_version
 from agents.experiments.render import report_markdown
 from agents.experiments.results import (
     HEAD_COLUMNS,
@@ -23,14 +25,7 @@ from agents.experiments.results import (
     read_results,
     write_results_csv,
 )
-from agents.experiments.runner import (
-    InlineExecutor,
-    LocalExecutor,
-    eval_key,
-    planned_keys,
-    run_sweep,
-    software_version,
-)
+from agents.experiments.runner import planned_keys, run_sweep
 from agents.experiments.spec import PAPER_METRICS, Options, plan_entries
 from desim.scenario import load_scenario, with_overrides
 
@@ -383,7 +378,7 @@ def test_ray_missing_is_an_error_naming_the_option(tmp_path, capsys, monkeypatch
 
 def test_a_learned_allocator_that_does_not_fit_is_an_error(tmp_path, capsys):
     # dqn has no generalist: on tiny it falls back to dqn-gas_station.pt, made for another
-    # observation size (dtppo runs its generalist there, agents.learned)
+    # observation size (dtppo runs its generalist there, agents.shipped)
     code = main(["table5", "--quick", "--scenario", "tiny", "--allocators", "dqn", "--seeds", "1"]
                 + ["--out", str(tmp_path), "--no-progress", "--workers", "1"])  # fmt: skip
     assert code == 2
@@ -425,7 +420,7 @@ def test_jobs_shared_by_experiments_have_one_key():
 
 
 def test_the_software_version_carries_a_digest_of_the_code():
-    from agents.experiments.runner import code_digest
+    from agents.experiments.keys import code_digest
 
     digest = code_digest()
     assert len(digest) == 12 and set(digest) <= set("0123456789abcdef")

@@ -32,6 +32,7 @@ from desim.sim import Simulation
 from desim.station import StationMap
 from desim.trace import Recorder, TraceEvent
 from desim.twin import Twin
+from desim.view import PlantView
 
 from .console import SpeedGauge
 from .frames import Frame, MetricsView, PathCache, live_frame
@@ -59,6 +60,7 @@ class MetricsHistory:
         return True
 
     def clear(self) -> None:
+        """Forget every sample (a restart)."""
         self.samples.clear()
 
 
@@ -219,6 +221,12 @@ class LiveRunner:
         self._restart_subscribers.append(fn)
 
     @property
+    def view(self) -> PlantView:
+        """The running plant, read-only (:class:`desim.view.PlantView`; a restart's new plant
+        from then on)."""
+        return self.plant.view
+
+    @property
     def real_speed(self) -> float | None:
         """Simulated seconds per wall second over the last few seconds (None: not known)."""
         return self.gauge.real()
@@ -271,6 +279,7 @@ class LiveRunner:
         return self.submit(run)
 
     def set_speed(self, speed: float) -> Future:
+        """Set the simulated seconds per wall second (positive), in the plant's thread."""
         if not speed > 0:
             raise ValueError(f"speed: {speed} is not positive")
 
@@ -282,6 +291,8 @@ class LiveRunner:
         return self.submit(run)
 
     def set_paused(self, paused: bool) -> Future:
+        """Pause or resume the plant, in its thread."""
+
         def run() -> bool:
             self.paused, self._reanchor = bool(paused), True
             self.gauge.reset()
@@ -305,6 +316,8 @@ class LiveRunner:
         return self.submit(run)
 
     def set_ghost_threshold(self, metres: float) -> Future:
+        """Set the ghost threshold (m), in the plant's thread."""
+
         def run() -> float:
             self.ghost_threshold_m = float(metres)
             return self.ghost_threshold_m
@@ -322,6 +335,7 @@ class LiveRunner:
         self._thread.start()
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Stop the plant's thread (waits ``timeout`` s)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
@@ -329,6 +343,7 @@ class LiveRunner:
 
     @property
     def running(self) -> bool:
+        """Whether the plant's thread is running."""
         return self._thread is not None and self._thread.is_alive()
 
     def _loop(self) -> None:

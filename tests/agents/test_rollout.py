@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from agents.actor_critic import ActorCritic
 from agents.checkpoints import load_checkpoint
 from agents.env import observation_layout
 from agents.networks import SlotScorerNumpy
-from agents.ppo import ActorCritic, Args, env_specs, train
+from agents.ppo import Args, env_specs, train
 from agents.rollout import RolloutPool, WorkerError
 
 KEYS = ("pg_loss", "v_loss", "entropy", "reward_mean", "completion_pct")
@@ -109,7 +110,9 @@ def test_a_worker_that_dies_is_an_error_not_a_hang():
     try:
         pool.collect("phys", model, 4)
         os.kill(pool.worker_pids[1], signal.SIGKILL)
-        with pytest.raises(WorkerError, match="rollout worker 1 .* (died|is gone)"):
+        with pytest.raises(
+            WorkerError, match=r"rollout worker 1 \(pid \d+\) died with exit code -9"
+        ):
             pool.collect("phys", model, 4)
     finally:
         pool.close()
