@@ -237,14 +237,7 @@ class MasterNode:
         if not self.link.connected(reason_code):
             return
         self.connects += 1
-        m = self.core.manufacturer
-        client.subscribe(
-            [
-                (f"{INTERFACE}/{m}/+/state", 0),
-                (f"{INTERFACE}/{m}/+/connection", 1),
-                (ALARM_TOPIC, 1),
-            ]
-        )
+        client.subscribe(self.core.subscriptions())
 
     def publish(self, o: Outgoing) -> None:
         self.client.publish(o.topic, o.payload, qos=0)
@@ -347,10 +340,10 @@ class EmulatorNode:
         self.clients: dict[str, mqtt.Client] = {}
         tag = f"{id(self):x}"
         for agv in emu.agvs:
-            c = make_client(addr, f"gastwin-{emu.manufacturer}-{agv.serial}-{tag}")
+            c = make_client(addr, f"gastwin-{agv.manufacturer}-{agv.serial}-{tag}")
             will = Connection(**emu.header(agv, "connection"), connectionState="CONNECTIONBROKEN")
             c.will_set(
-                topic(emu.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
+                topic(agv.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
             )
             c.on_message = self.inbox.on_message
             c.on_connect = self._connected(agv)
@@ -371,7 +364,7 @@ class EmulatorNode:
                 # a fresh will (header) for the next connection, so that each break is news
                 will = self.emu.connection(agv, "CONNECTIONBROKEN")
             client.will_set(will.topic, will.payload, qos=1, retain=True)
-            base = f"{INTERFACE}/{self.emu.manufacturer}/{agv.serial}"
+            base = f"{INTERFACE}/{agv.manufacturer}/{agv.serial}"
             client.subscribe([(f"{base}/order", 0), (f"{base}/instantActions", 0)])
             client.publish(online.topic, online.payload, qos=1, retain=True)
 

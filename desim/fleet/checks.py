@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ValidationError
@@ -52,14 +53,23 @@ class Checks:
         if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE:
             return self._reject("unknown_topic")
         _, _, manufacturer, serial, sub = parts
-        agv = self._by_serial.get(serial)
-        if agv is None or manufacturer != self.manufacturer:
-            return self._reject("unknown_agv")
+        agv = self._by_key.get((manufacturer, serial))
+        if agv is None:
+            if self.discover and sub in ("connection", "state", "factsheet"):
+                return self._discover(manufacturer, serial, sub, payload)
+            return self._refuse("unknown_agv", f"{manufacturer}/{serial}")
         data = payload
         if sub == "state":
             msg = self._parse(State, data, sub)
             if msg is None:
                 return []
+            if not self._same_vehicle(agv, msg):
+                return []
+            p = msg.agvPosition
+            if p is not None and p.mapId != self.map_id:
+                return self._refuse("wrong_map", agv.serial, f"mapId {p.mapId[:40]!r}")
+            if self.frame is not None:
+                self._to_station(msg)
             if not self._plausible(msg):
                 return self._reject("implausible")
             refused = self._on_map(agv, msg)
@@ -72,6 +82,8 @@ class Checks:
             msg = self._parse(Connection, data, sub)
             if msg is None:
                 return []
+            if not self._same_vehicle(agv, msg):
+                return []
             if msg.connectionState == "CONNECTIONBROKEN":
                 # the last will was registered (header and all) before the ONLINE that
                 # followed it, so only an exact repeat of it is a duplicate
@@ -83,10 +95,152 @@ class Checks:
             elif not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
             return self._on_connection(agv, msg)
+        if sub == "factsheet" and self.discover:
+            return self._on_factsheet(agv, payload)
         if sub in ("visualization", "factsheet", "order", "instantActions"):
             self.ignored["not_for_master"] += 1
             return []
         return self._reject("unknown_topic")
+
+    # ------------------------------------------------------------------ identity (issue 28)
+    def subscriptions(self: MasterCore) -> list[tuple[str, int]]:
+        """The topics (and QoS) the master reads: its AGVs' state and connection (one filter
+        per manufacturer; ``--discover``: every manufacturer's, and factsheets), and alarms."""
+        if self.discover:
+            makers = ["+"]
+        else:
+            makers = sorted({a.manufacturer for a in self.agvs if not a.vacant})
+        subs = []
+        for m in makers:
+            subs += [(f"{INTERFACE}/{m}/+/state", 0), (f"{INTERFACE}/{m}/+/connection", 1)]
+        if self.discover:
+            subs.append((f"{INTERFACE}/+/+/factsheet", 0))
+        return [*subs, (ALARM_TOPIC, 1)]
+
+    def _refuse(self: MasterCore, why: str, who: str, detail: str = "") -> list[Outgoing]:
+        """Count a message refused for who sent it (``rejected[why]``) and log it: the first
+        of each cause at once, then at most one line per cause every ``log_every_s`` wall
+        seconds, with how many more came meanwhile (a flood of forgeries cannot flood the
+        log)."""
+        self.rejected[why] += 1
+        self._log_refusal(why, who, detail)
+        return []
+
+    def _log_refusal(self: MasterCore, why: str, who: str, detail: str = "") -> None:
+        now = time.monotonic()
+        last = self._refusal_log.get(why)
+        if last is not None and now < last[0] + self.log_every_s:
+            self._refusal_log[why] = (last[0], last[1] + 1)
+            return
+        more = f"; {last[1]} more since the last line" if last is not None and last[1] else ""
+        self._refusal_log[why] = (now, 0)
+        log.warning("%s: %s (refused%s%s)", who[:80], why, f": {detail}" if detail else "", more)
+
+    def _same_vehicle(self: MasterCore, agv: AgvTwin, msg: State | Connection) -> bool:
+        """The header names the vehicle of the topic (a state published on another AGV's
+        topic, or under another name, is refused: ``header_mismatch``)."""
+        if msg.manufacturer == agv.manufacturer and msg.serialNumber == agv.serial:
+            return True
+        self._refuse(
+            "header_mismatch",
+            agv.serial,
+            f"header names {msg.manufacturer[:40]}/{msg.serialNumber[:40]}",
+        )
+        return False
+
+    def _to_station(self: MasterCore, msg: State) -> None:
+        """The state's positions (the AGV's and its nodes') from the AGVs' map frame into the
+        station's."""
+        frame = self.frame
+        assert frame is not None
+        p = msg.agvPosition
+        if p is not None:
+            p.x, p.y = frame.to_station(p.x, p.y)
+            p.theta = frame.theta_to_station(p.theta)
+        for n in msg.nodeStates:
+            q = n.nodePosition
+            if q is not None:
+                q.x, q.y = frame.to_station(q.x, q.y)
+                if q.theta is not None:
+                    q.theta = frame.theta_to_station(q.theta)
+
+    def _action_refused(
+        self: MasterCore, agv: AgvTwin, msg: State, action_id: str, status: str
+    ) -> str:
+        """Why a status change of ``action_id`` in ``msg`` is not believed ("" if it is): an
+        action the master never sent this AGV (``action_not_sent``), one of an order the
+        state does not name as the one the AGV runs (``action_not_running``), or one started
+        or FINISHED at a node of the current order that the AGV has not reached yet
+        (``action_node_not_reached``: its lastNodeSequenceId is before that node; VDA 5050
+        starts a node's actions when the node is reached, a cancel may fail them anywhere)."""
+        if action_id in agv.instant_sent:
+            return ""
+        owner = self._action_owner.get(action_id)
+        if owner is None or owner[1] != agv.serial:
+            return "action_not_sent"
+        if msg.orderId != owner[0]:
+            return "action_not_running"
+        order = agv.order
+        if status in ("WAITING", "FAILED") or order is None or order.orderId != owner[0]:
+            return ""
+        for n in order.nodes:
+            if any(x.actionId == action_id for x in n.actions):
+                if msg.lastNodeSequenceId < n.sequenceId:
+                    return "action_node_not_reached"
+                break
+        return ""
+
+    def _discover(
+        self: MasterCore, manufacturer: str, serial: str, sub: str, payload: bytes
+    ) -> list[Outgoing]:
+        """An AGV the master does not know yet (``--discover``): admitted into a free slot
+        when it says ONLINE on its connection topic (the header naming it), its manufacturer
+        is one the fleet file's [discover] allows and its serial number is not taken."""
+        who = f"{manufacturer}/{serial}"
+        assert self.fleet is not None
+        if manufacturer not in self.fleet.discover.manufacturers:
+            return self._refuse("unknown_agv", who)
+        if sub != "connection":
+            return self._refuse("not_admitted", who, f"{sub} before its ONLINE")
+        msg = self._parse(Connection, payload, sub)
+        if msg is None:
+            return []
+        if msg.manufacturer != manufacturer or msg.serialNumber != serial:
+            return self._refuse(
+                "header_mismatch", who, f"header names {msg.manufacturer}/{msg.serialNumber}"
+            )
+        if msg.connectionState != "ONLINE":
+            return self._refuse("not_admitted", who, f"{msg.connectionState} before its ONLINE")
+        if serial in self._by_serial:
+            return self._refuse("discover_serial_taken", who)
+        slot = next((a for a in self.agvs if a.vacant), None)
+        if slot is None:
+            return self._refuse("discover_full", who, "no --discover-max slot left")
+        self._admit(slot, manufacturer, serial)
+        log.info("%s: discovered, robot %d of the plant", who, slot.index)
+        if not self._fresh(slot, sub, msg.headerId, msg.timestamp):
+            return []
+        return self._on_connection(slot, msg)
+
+    def _admit(self: MasterCore, slot: AgvTwin, manufacturer: str, serial: str) -> None:
+        """``slot`` becomes the AGV ``manufacturer/serial`` (also on restore from the store)."""
+        slot.vacant = False
+        slot.manufacturer, slot.serial = manufacturer, serial
+        self._by_serial[serial] = slot
+        self._by_key[slot.key] = slot
+        self.counts["discovered"] += 1
+
+    def _on_factsheet(self: MasterCore, agv: AgvTwin, payload: bytes) -> list[Outgoing]:
+        """A factsheet, kept on the twin as published (JSON object; size already bounded)."""
+        try:
+            data = json.loads(payload)
+        except (ValueError, UnicodeDecodeError, RecursionError):
+            return self._reject("not_json")
+        if not isinstance(data, dict):
+            return self._reject("schema")
+        agv.factsheet = data
+        self.counts["factsheets"] += 1
+        return []
 
     def _reject(self: MasterCore, why: str) -> list[Outgoing]:
         """Count a refused message (``-v``: one line naming the topic's AGV and why)."""

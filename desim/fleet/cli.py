@@ -26,6 +26,7 @@ from desim.errors import PolicyError, ScenarioError
 from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
 from desim.fleet.common import SimClock, agv_serials
 from desim.fleet.emulator import FleetEmulator
+from desim.fleet.fleetfile import check_docks, fleet_scenario, load_fleet
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
 from desim.fleet.store import MasterStore, StoreError, default_store_path, identity_of, restore
@@ -77,6 +78,14 @@ def _parser() -> argparse.ArgumentParser:
             "--speed", type=float, default=1.0, help="simulated seconds per wall second"
         )
         sp.add_argument(
+            "--fleet",
+            default=None,
+            metavar="FILE",
+            help="the site's fleet file (TOML): its AGVs by their own manufacturer and serial "
+            "number, its mapId and map frame (the robot count is the file's AGVs); default: "
+            "gastwin's own AGVs gastwin/agv0.. on map 'station'",
+        )
+        sp.add_argument(
             "--epoch",
             default=None,
             help="wall-clock instant of simulated t = 0 (ISO 8601, UTC); give master and "
@@ -86,6 +95,19 @@ def _parser() -> argparse.ArgumentParser:
     def master_opts(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
             "--policy", default=None, help="allocator (default: the scenario's policy field)"
+        )
+        sp.add_argument(
+            "--discover",
+            action="store_true",
+            help="also admit AGVs that say ONLINE on uagv/v2/+/+/connection, of a manufacturer "
+            "the fleet file's [discover] allows, into --discover-max free slots (needs --fleet)",
+        )
+        sp.add_argument(
+            "--discover-max",
+            type=int,
+            default=None,
+            metavar="N",
+            help="robots the plant keeps free for discovered AGVs (default 4 with --discover)",
         )
         add_policy_set_option(sp)
         sp.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -166,6 +188,13 @@ def _check(args: argparse.Namespace) -> None:
         raise ValueError(f"--max-message-bytes: must be >= 1024, got {args.max_message_bytes}")
     if not getattr(args, "connect_timeout_s", 1.0) > 0:
         raise ValueError(f"--connect-timeout-s: must be > 0, got {args.connect_timeout_s}")
+    if getattr(args, "discover", False) and args.fleet is None:
+        raise ValueError("--discover: needs --fleet (its [discover] names who may join)")
+    if getattr(args, "discover_max", None) is not None:
+        if not getattr(args, "discover", False):
+            raise ValueError("--discover-max: needs --discover")
+        if not 1 <= args.discover_max <= 100:
+            raise ValueError(f"--discover-max: must be in 1..100, got {args.discover_max}")
     for name in ("drop", "duplicate"):
         v = getattr(args, name, 0.0)
         if not 0.0 <= v < 1.0:
@@ -182,13 +211,27 @@ def _clock(args) -> SimClock:
     return SimClock(args.speed, start)
 
 
+def _discover_max(args) -> int:
+    if not getattr(args, "discover", False):
+        return 0
+    return 4 if args.discover_max is None else args.discover_max
+
+
 def _scenario(args):
+    """The scenario, its seed and the fleet file (None without ``--fleet``): with one, the
+    robot count is the file's AGVs (plus the ``--discover-max`` slots)."""
     sc = scenario_from_args(args)
     seed = sc.seed if args.seed is None else args.seed
-    return sc, seed
+    if args.fleet is None:
+        return sc, seed, None
+    fleet = load_fleet(args.fleet)
+    n = fleet.robots(_discover_max(args))
+    if args.robots is not None and args.robots != n:
+        raise ValueError(f"--robots: {args.robots}, but the fleet file {args.fleet} has {n}")
+    return fleet_scenario(fleet, sc, _discover_max(args)), seed, fleet
 
 
-def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
+def _master(args, sc, seed, station, addr: BrokerAddress, fleet=None) -> MasterNode:
     name = args.policy or sc.policy
     policy = make_policy(name, sc, **policy_sets_from_args(args))
     policy.reset(seed)
@@ -197,7 +240,13 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     clock = None
     if where != "off":
         path = Path(where) if where else default_store_path(sc, seed)
-        store = MasterStore(path, identity_of(sc, seed, name, agv_serials(sc.robots.count)))
+        if fleet is None:
+            identity = identity_of(sc, seed, name, agv_serials(sc.robots.count))
+        else:
+            site = fleet.identity() | {"discover_max": _discover_max(args)}
+            serials = [a.serial_number for a in fleet.agvs]
+            identity = identity_of(sc, seed, name, serials, site=site)
+        store = MasterStore(path, identity)
         stored = store.clock()
         if stored is not None:
             start = parse_timestamp(stored["epoch"])
@@ -219,7 +268,14 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
             clock = _clock(args)
             store.set_clock(iso_timestamp(clock.start), args.speed)
     core = MasterCore(
-        sc, policy, seed, clock or _clock(args), station=station, stale_s=args.stale_s
+        sc,
+        policy,
+        seed,
+        clock or _clock(args),
+        station=station,
+        stale_s=args.stale_s,
+        fleet=fleet,
+        discover_max=_discover_max(args),
     )
     if store is not None and not store.fresh():
         restore(core, store.load())
@@ -237,12 +293,13 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     )
 
 
-def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
+def _emulator(args, sc, seed, station, addr: BrokerAddress, fleet=None) -> EmulatorNode:
     emu = FleetEmulator(
         sc,
         seed,
         _clock(args),
         station=station,
+        fleet=fleet,
         drop=args.drop,
         duplicate=args.duplicate,
         state_period_s=args.state_period_s,
@@ -297,8 +354,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         _check(args)
-        sc, seed = _scenario(args)
+        sc, seed, fleet = _scenario(args)
         station = build_station(sc)
+        if fleet is not None:
+            check_docks(fleet, len(station.docks))
         if args.command == "demo":
             from desim.fleet.brokers import Broker
 
@@ -307,8 +366,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 addr = BrokerAddress.parse(broker.url)
                 if args.epoch is None:  # one clock for both sides
                     args.epoch = iso_timestamp()
-                emu = _emulator(args, sc, seed, station, addr)
-                master = _master(args, sc, seed, station, addr)
+                emu = _emulator(args, sc, seed, station, addr, fleet)
+                master = _master(args, sc, seed, station, addr, fleet)
                 horizon = sc.horizon.horizon_s
                 status(
                     f"demo: {broker.kind} broker at {broker.url}, {sc.robots.count} AGVs; "
@@ -335,7 +394,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.broker, args.username, args.password, args.tls, args.ca_file
         )
         if args.command == "master":
-            node = _master(args, sc, seed, station, addr)
+            node = _master(args, sc, seed, station, addr, fleet)
             # a service without --horizon-slots: it runs until SIGTERM or SIGINT, then stops
             # dispatching, commits, publishes its summary and exits 0
             until = sc.horizon.horizon_s if args.horizon_slots is not None else math.inf
@@ -347,7 +406,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if node.store is not None:
                     node.store.close()
         else:
-            counts = _emulator(args, sc, seed, station, addr).run(
+            counts = _emulator(args, sc, seed, station, addr, fleet).run(
                 sc.horizon.horizon_s + 5 * args.speed
             )
             print(json.dumps(counts, sort_keys=True))

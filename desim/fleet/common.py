@@ -72,14 +72,16 @@ class HeaderIds:
         for key in [k for k in self._next if k.startswith(f"{serial}/")]:
             del self._next[key]
 
-    def header(self, serial: str, sub: str, t: float) -> dict:
+    def header(self, serial: str, sub: str, t: float, manufacturer: str | None = None) -> dict:
+        """The next header of ``serial`` on ``sub`` (``manufacturer``: the AGV's own, when
+        the fleet is not one manufacturer's)."""
         key = f"{serial}/{sub}"
         hid = self._next[key]
         self._next[key] += 1
         return {
             "headerId": hid,
             "timestamp": iso_timestamp(self.clock.wall(t)),
-            "manufacturer": self.manufacturer,
+            "manufacturer": self.manufacturer if manufacturer is None else manufacturer,
             "serialNumber": serial,
         }
 

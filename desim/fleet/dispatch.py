@@ -142,6 +142,8 @@ class Dispatch:
         ]
         self._cancel_pending.clear()
         for agv in self.agvs:
+            if agv.will_t is not None and self.now >= agv.will_until_t:
+                self._expire_will(agv)
             if agv.seen and not agv.fault and self.now - agv.t_state > self.stale_s:
                 self._fault(agv, "stale")
             if agv.cancel_id and self.now > agv.cancel_sent_t + self.cancel_timeout_s:
@@ -201,12 +203,13 @@ class Dispatch:
         return False
 
     def is_free(self: MasterCore, agv: AgvTwin) -> bool:
-        """Connected, reporting from a plausible position, no FATAL error, no open order nor
-        pending cancel, not driving nor charging, no action running, no work left (nodes or
-        edges, released or not)."""
+        """Connected (and no CONNECTIONBROKEN pending), reporting from a plausible position, no
+        FATAL error, no open order nor pending cancel, not driving nor charging, no action
+        running, no work left (nodes or edges, released or not)."""
         return (
             agv.seen
             and not agv.fault
+            and agv.will_t is None
             and not agv.fatal
             and agv.position_ok
             and agv.order is None

@@ -39,6 +39,7 @@ from desim.fleet.common import (
     only_alarms,
     topic,
 )
+from desim.fleet.fleetfile import FleetFile
 from desim.fleet.messages import (
     ActionState,
     AgvPosition,
@@ -103,6 +104,8 @@ class EmulatedAgv:
     changed: bool = True
     distance_m: float = 0.0
     refuse_instant: bool = False  # answer every instant action with a validationError
+    manufacturer: str = MANUFACTURER  # its identity on the bus (a fleet file's AGVs: their own)
+    map_id: str = MAP_ID  # the mapId it reports (positions are in that map's frame)
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -420,7 +423,7 @@ class EmulatedAgv:
             errors=list(self.errors),
             safetyState=SafetyState(),
             agvPosition=AgvPosition(
-                x=self.x, y=self.y, theta=self.theta, mapId=MAP_ID, positionInitialized=True
+                x=self.x, y=self.y, theta=self.theta, mapId=self.map_id, positionInitialized=True
             ),
             velocity=Velocity(vx=v, vy=0.0, omega=0.0),
             distanceSinceLastNode=0.0,
@@ -447,7 +450,10 @@ class FleetEmulator:
     ``duplicate``: probability that an outgoing message is sent twice (both from the ``bus``
     RNG stream, so a run repeats); ``drop_in``: the probability for incoming messages alone
     (default: ``drop``); ``only``: the serials it emulates (default: the whole fleet; the
-    others are left to another program, e.g. vda-5050-lib's virtual AGVs)."""
+    others are left to another program, e.g. vda-5050-lib's virtual AGVs); ``fleet``: a fleet
+    file (:mod:`desim.fleet.fleetfile`) whose AGVs it emulates instead, each by its own
+    manufacturer and serial number, at its start dock, in the fleet's map frame and mapId (as
+    a site's AGVs would report: the master maps them onto the station)."""
 
     def __init__(
         self,
@@ -463,6 +469,7 @@ class FleetEmulator:
         alarms: bool = True,
         drop_in: float | None = None,
         only: Collection[str] | None = None,
+        fleet: FleetFile | None = None,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -476,14 +483,25 @@ class FleetEmulator:
         grid = self.station.grid
         sc = scenario.robots
         self.agvs: list[EmulatedAgv] = []
-        for i, serial in enumerate(agv_serials(sc.count)):
+        ids = (
+            [(manufacturer, s, None) for s in agv_serials(sc.count)]
+            if fleet is None
+            else [(e.manufacturer, e.serial_number, e.dock) for e in fleet.agvs]
+        )
+        docks = self.station.docks
+        for i, (maker, serial, dock_index) in enumerate(ids):
             if only is not None and serial not in only:
                 continue  # driven by another program (e.g. vda-5050-lib AGVs beside it)
-            dock = self.station.docks[i % len(self.station.docks)]
+            dock = docks[i % len(docks) if dock_index is None else dock_index]
             x, y = grid.cell_center_xy(dock)
             agv = EmulatedAgv(
                 serial, i, scenario, x, y, sc.battery_wh * sc.initial_battery_frac, seed
             )
+            agv.manufacturer = maker
+            if fleet is not None:
+                agv.map_id = fleet.map_id
+                agv.x, agv.y = fleet.frame.to_agv(x, y)
+                agv.theta = fleet.frame.theta_to_agv(0.0)
             agv.last_node = f"c{dock[0]}-{dock[1]}"
             self.agvs.append(agv)
         self._by_serial = {a.serial: a for a in self.agvs}
@@ -494,16 +512,21 @@ class FleetEmulator:
         self.now = 0.0
 
     def header(self, agv: EmulatedAgv, sub: str) -> dict:
-        return self._headers.header(agv.serial, sub, self.now)
+        return self._headers.header(agv.serial, sub, self.now, agv.manufacturer)
 
     def connection(self, agv: EmulatedAgv, state: str = "ONLINE") -> Outgoing:
         msg = Connection(**self.header(agv, "connection"), connectionState=state)
-        return Outgoing(topic(self.manufacturer, agv.serial, "connection"), dump(msg), "connection")
+        return Outgoing(topic(agv.manufacturer, agv.serial, "connection"), dump(msg), "connection")
 
     def receive(self, topic_: str, payload: bytes) -> None:
         """An order or instant actions for one of the AGVs (bad messages are counted)."""
         parts = topic_.split("/")
-        if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE or parts[3] not in self._by_serial:
+        if (
+            len(parts) != 5
+            or "/".join(parts[:2]) != INTERFACE
+            or parts[3] not in self._by_serial
+            or self._by_serial[parts[3]].manufacturer != parts[2]
+        ):
             self.counts["rejected"] += 1
             return
         if self.drop_in and self._bus_rng.random() < self.drop_in:
@@ -554,7 +577,7 @@ class FleetEmulator:
                 if self.drop and self._bus_rng.random() < self.drop:
                     self.counts["dropped_out"] += 1
                     continue
-                o = Outgoing(topic(self.manufacturer, agv.serial, "state"), dump(msg), "state")
+                o = Outgoing(topic(agv.manufacturer, agv.serial, "state"), dump(msg), "state")
                 out.append(o)
                 if self.duplicate and self._bus_rng.random() < self.duplicate:
                     out.append(o)

@@ -49,7 +49,7 @@ from typing import Any, Literal
 from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from desim.errors import ScenarioError
-from desim.scenario import _format_validation, _Frozen
+from desim.scenario import _format_validation, _Frozen, with_run_options
 
 __all__ = [
     "AgvEntry",
@@ -58,6 +58,8 @@ __all__ = [
     "Frame",
     "PlanEntry",
     "VDA_VERSIONS",
+    "check_docks",
+    "fleet_scenario",
     "load_fleet",
     "parse_fleet",
 ]
@@ -200,13 +202,21 @@ class FleetFile(_Frozen):
     @model_validator(mode="after")
     def _unique(self) -> FleetFile:
         seen: set[tuple[str, str]] = set()
+        serials: set[str] = set()
         names: set[str] = set()
         for i, agv in enumerate(self.agvs):
             if agv.key in seen:
                 raise ValueError(
                     f"agvs.{i}: {agv.manufacturer}/{agv.serial_number} is listed twice"
                 )
+            if agv.serial_number in serials:
+                # the master keys its twin, its orderIds and its store by serial number
+                raise ValueError(
+                    f"agvs.{i}: serial_number {agv.serial_number!r} is used by two "
+                    "manufacturers (gastwin needs serial numbers unique within the fleet)"
+                )
             seen.add(agv.key)
+            serials.add(agv.serial_number)
             if agv.name is not None:
                 if agv.name in names:
                     raise ValueError(f"agvs.{i}: name {agv.name!r} is used twice")
@@ -218,12 +228,46 @@ class FleetFile(_Frozen):
             raise ValueError("agvs: list at least one AGV, or allow manufacturers in [discover]")
         return self
 
+    def robots(self, discover_max: int = 0) -> int:
+        """How many robots the plant has: the file's AGVs plus the ``--discover-max`` slots."""
+        return len(self.agvs) + discover_max
+
+    def identity(self) -> dict[str, Any]:
+        """What a master store of this fleet must match: its AGVs, map and frame."""
+        return {
+            "agvs": [list(a.key) for a in self.agvs],
+            "map_id": self.map_id,
+            "frame": [*self.frame.origin, self.frame.rotation_deg],
+        }
+
     def find(self, manufacturer: str, serial: str) -> AgvEntry | None:
         """The entry of an AGV by its identity, or None."""
         for agv in self.agvs:
             if agv.key == (manufacturer, serial):
                 return agv
         return None
+
+
+def fleet_scenario(fleet: FleetFile, scenario: Any, discover_max: int = 0) -> Any:
+    """The scenario with the fleet's robot count (its AGVs plus ``discover_max`` slots); a
+    FleetFileError if the scenario cannot hold that many robots."""
+    n = fleet.robots(discover_max)
+    try:
+        return with_run_options(scenario, robots=n)
+    except ScenarioError as err:
+        raise FleetFileError(
+            f"{fleet.source}: agvs: the station cannot hold {n} robots ({err})"
+        ) from None
+
+
+def check_docks(fleet: FleetFile, docks: int) -> None:
+    """Every AGV's start dock is one of the station's ``docks``."""
+    for i, agv in enumerate(fleet.agvs):
+        if agv.dock is not None and agv.dock >= docks:
+            raise FleetFileError(
+                f"{fleet.source}: agvs.{i}.dock: {agv.dock} is not a dock of the station "
+                f"(it has {docks}: 0..{docks - 1})"
+            )
 
 
 def parse_fleet(data: dict[str, Any], source: str) -> FleetFile:

@@ -24,6 +24,7 @@ from collections import Counter
 from desim.fleet.checks import Checks
 from desim.fleet.common import (
     MANUFACTURER,
+    MAP_ID,
     HeaderIds,
     Outgoing,
     SimClock,
@@ -33,6 +34,7 @@ from desim.fleet.common import (
 )
 from desim.fleet.decide import DecisionBoard
 from desim.fleet.dispatch import Dispatch
+from desim.fleet.fleetfile import FleetFile, Frame
 from desim.fleet.orders import Orders
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
@@ -50,7 +52,10 @@ log = logging.getLogger("desim.fleet")
 
 class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
-    timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``."""
+    timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``, all of
+    ``manufacturer``; a ``fleet`` file (:mod:`desim.fleet.fleetfile`) names them instead (each
+    by its own manufacturer and serial number, the scenario's robot count being the file's AGVs
+    plus ``discover_max`` slots for AGVs ``--discover`` admits), with its mapId and map frame."""
 
     def __init__(
         self,
@@ -72,6 +77,8 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         cancel_timeout_s: float | None = None,
         position_tol_m: float | None = None,
         max_message_bytes: int = 256 * 1024,
+        fleet: FleetFile | None = None,
+        discover_max: int = 0,
     ):
         self.scenario = scenario
         self.policy = policy
@@ -79,9 +86,33 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self.clock = clock
         self.station = station if station is not None else build_station(scenario)
         self.manufacturer = manufacturer
-        serials = serials if serials is not None else agv_serials(scenario.robots.count)
-        self.agvs = [AgvTwin(s, i) for i, s in enumerate(serials)]
-        self._by_serial = {a.serial: a for a in self.agvs}
+        self.fleet = fleet
+        self.map_id = MAP_ID if fleet is None else fleet.map_id
+        #: the AGVs' map frame (None: the station's own, nothing to transform)
+        self.frame: Frame | None = None if fleet is None or fleet.frame.identity else fleet.frame
+        self.discover = fleet is not None and discover_max > 0
+        if fleet is None:
+            serials = serials if serials is not None else agv_serials(scenario.robots.count)
+            self.agvs = [AgvTwin(s, i, manufacturer=manufacturer) for i, s in enumerate(serials)]
+        else:
+            if fleet.robots(discover_max) != scenario.robots.count:
+                raise ValueError(
+                    f"{fleet.source}: {fleet.robots(discover_max)} robots, the scenario has "
+                    f"{scenario.robots.count} (desim.fleet.fleetfile.fleet_scenario)"
+                )
+            self.agvs = [
+                AgvTwin(e.serial_number, i, manufacturer=e.manufacturer)
+                for i, e in enumerate(fleet.agvs)
+            ]
+            n = len(self.agvs)
+            self.agvs += [
+                AgvTwin(f"slot{k}", n + k, manufacturer="", vacant=True)
+                for k in range(discover_max)
+            ]
+        self._by_serial = {a.serial: a for a in self.agvs if not a.vacant}
+        self._by_key = {a.key: a for a in self.agvs if not a.vacant}
+        self.log_every_s = 60.0  # identity refusals: one log line per cause this often (wall)
+        self._refusal_log: dict[str, tuple[float, int]] = {}
         self.schedule = TaskSchedule(only_routine(scenario), seed, self.station)
         self.queue = TaskQueue(scenario.tasks.levels)
         self.tasks: dict[int, Task] = {}
@@ -97,7 +128,9 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self.max_orders_per_min = max_orders_per_min
         self.cancel_timeout_s = 2.0 * resend_s if cancel_timeout_s is None else cancel_timeout_s
         cell_m = self.station.grid.cell_m
-        self.position_tol_m = 0.5 * cell_m if position_tol_m is None else position_tol_m
+        if position_tol_m is None:
+            position_tol_m = 0.5 * cell_m if fleet is None else fleet.frame.snap_tolerance_m
+        self.position_tol_m = position_tol_m
         self.counts: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self.ignored: Counter[str] = Counter()
@@ -109,6 +142,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self.now: float = 0.0
         self._last_header: dict[tuple[str, str], tuple[int, float]] = {}
         self._task_of_action: dict[str, int] = {}
+        self._action_owner: dict[str, tuple[str, str]] = {}  # actionId -> (orderId, serial)
         self._order_seq = 0
         self._headers = HeaderIds(self.manufacturer, clock)
         self._preempt_asked: set[int] = set()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from desim.fleet.common import MAP_ID, Outgoing, path_to, topic
+from desim.fleet.common import Outgoing, path_to, topic
 from desim.fleet.messages import (
     Action,
     ActionParameter,
@@ -36,7 +36,7 @@ class Orders:
     """Mixin of :class:`~desim.fleet.master.MasterCore`: the orders it sends."""
 
     def _header(self: MasterCore, agv: AgvTwin, sub: str) -> dict:
-        return self._headers.header(agv.serial, sub, self.now)
+        return self._headers.header(agv.serial, sub, self.now, agv.manufacturer)
 
     def _order(self: MasterCore, agv: AgvTwin, goal_cell, final: Action) -> tuple[Order, Path]:
         path = path_to(self.station, (agv.x, agv.y), goal_cell)
@@ -44,8 +44,11 @@ class Orders:
         self._order_seq += 1
         order_id = f"{agv.serial}-{self._order_seq}"
         nodes, edges = [], []
+        frame = self.frame
         for i, (x, y) in enumerate(path.waypoints):
             r, c = grid.cell_at_xy(float(x), float(y))
+            # the AGVs' map frame (issue 28): positions go out as the AGV reports them
+            ax, ay = (float(x), float(y)) if frame is None else frame.to_agv(float(x), float(y))
             last = i == len(path.waypoints) - 1
             nodes.append(
                 Node(
@@ -54,7 +57,7 @@ class Orders:
                     released=True,
                     actions=[final] if last else [],
                     nodePosition=NodePosition(
-                        x=float(x), y=float(y), mapId=MAP_ID, allowedDeviationXy=0.5 * grid.cell_m
+                        x=ax, y=ay, mapId=self.map_id, allowedDeviationXy=0.5 * grid.cell_m
                     ),
                 )
             )
@@ -134,6 +137,7 @@ class Orders:
         self: MasterCore, agv: AgvTwin, order: Order, path: Path, wall: float | None
     ) -> Outgoing:
         agv.order, agv.path, agv.path_s = order, path, 0.0
+        self._own_actions(agv, order)
         agv.inspect_start_t = None
         if wall is not None and agv.free_wall is not None:
             self.dispatch_latency_s.append(max(wall - agv.free_wall, 0.0))
@@ -141,6 +145,13 @@ class Orders:
         agv.accepted, agv.resends = False, 0
         self.counts["orders"] += 1
         return self._send_order(agv, order)
+
+    def _own_actions(self: MasterCore, agv: AgvTwin, order: Order) -> None:
+        """Remember whose each of the order's actions is (its orderId and AGV): a status the
+        AGV reports for an action is believed only for these (:meth:`Checks._action_refused`)."""
+        for n in order.nodes:
+            for a in n.actions:
+                self._action_owner[a.actionId] = (order.orderId, agv.serial)
 
     def _send_order(self: MasterCore, agv: AgvTwin, order: Order, resend: bool = False) -> Outgoing:
         if resend:  # a new headerId and timestamp, same order
@@ -152,7 +163,7 @@ class Orders:
             self._orders_out.append(
                 (order.orderId, order.orderUpdateId, agv.serial, agv.task, payload.decode())
             )
-        return Outgoing(topic(self.manufacturer, agv.serial, "order"), payload, "order")
+        return Outgoing(topic(agv.manufacturer, agv.serial, "order"), payload, "order")
 
     def _cancel(self: MasterCore, agv: AgvTwin, then: int | None = None) -> Outgoing:
         """cancelOrder to ``agv``: its order stays the twin's until the AGV confirms the
@@ -167,9 +178,10 @@ class Orders:
             **self._header(agv, "instantActions"), actions=[cancel], instantActions=[cancel]
         )
         agv.cancel_id = msg.actions[0].actionId
+        agv.instant_sent.add(agv.cancel_id)
         agv.cancel_order = agv.order.orderId if agv.order is not None else ""
         agv.cancel_sent_t = self.now
         agv.preempt_for = then
         return Outgoing(
-            topic(self.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
+            topic(agv.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
         )

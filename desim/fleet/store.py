@@ -90,11 +90,18 @@ class StoreError(ValueError):
     """A store that cannot be used (another run's, another format, damaged)."""
 
 
-def identity_of(scenario: Scenario, seed: int, policy: str, serials: list[str]) -> dict[str, Any]:
+def identity_of(
+    scenario: Scenario,
+    seed: int,
+    policy: str,
+    serials: list[str],
+    site: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """What a store must match to be resumed: the scenario (digest of its every field), the
-    fleet's serials, the seed, the policy."""
+    fleet's serials, the seed, the policy; ``site``: a fleet file's identity (its
+    (manufacturer, serialNumber) list, mapId, frame and discover slots), absent without one."""
     digest = hashlib.sha256(scenario.model_dump_json().encode()).hexdigest()[:16]
-    return {
+    out = {
         "format": FORMAT,
         "scenario": scenario.name,
         "scenario_digest": digest,
@@ -102,6 +109,9 @@ def identity_of(scenario: Scenario, seed: int, policy: str, serials: list[str]) 
         "seed": seed,
         "policy": policy,
     }
+    if site is not None:
+        out["site"] = site
+    return out
 
 
 def default_store_path(scenario: Scenario, seed: int) -> Path:
@@ -250,6 +260,8 @@ class MasterStore:
         for tid in core.dropped[core._stored_dropped :]:
             rows.append(("tasks", tid, "dropped"))
         for a in core.agvs:
+            if a.vacant:  # a --discover slot nobody took: nothing to keep
+                continue
             akey = (
                 a.order.orderId if a.order is not None else None,
                 a.order_kind,
@@ -287,6 +299,10 @@ class MasterStore:
             "alarm_ids": sorted(core._alarm_ids)[-10_000:],
             "cancel_pending": [a.serial for a in core._cancel_pending],
         }
+        if core.discover:  # the slots --discover gave away (restored before the AGVs)
+            state["discovered"] = [
+                [a.index, a.manufacturer, a.serial] for a in core.agvs if not a.vacant
+            ][len(core.fleet.agvs) if core.fleet is not None else 0 :]
         if full or self.commits == 0:
             state |= {
                 "counts": dict(core.counts),
@@ -390,13 +406,14 @@ def restore(core: MasterCore, data: dict[str, Any]) -> None:
                     core.queue.push(task)
         core._stored_done, core._stored_dropped = len(core.completed), len(core.dropped)
         orders = data["orders"]
-        for _serial, task, payload in orders.values():
-            if task is None:
-                continue
+        for order_id, (serial, task, payload) in orders.items():
             for node in json.loads(payload)["nodes"]:
                 for act in node.get("actions", []):
-                    if act.get("actionType") == "inspect":
+                    core._action_owner[act["actionId"]] = (order_id, serial)
+                    if task is not None and act.get("actionType") == "inspect":
                         core._task_of_action[act["actionId"]] = task
+        for index, manufacturer, serial in st.get("discovered", []):
+            core._admit(core.agvs[int(index)], manufacturer, serial)
         by_serial = {a.serial: a for a in core.agvs}
         for serial, d in data["agvs"].items():
             agv = by_serial[serial]

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from desim.fleet.common import Outgoing
+from desim.fleet.common import MANUFACTURER, Outgoing
 from desim.fleet.messages import Connection, Order, State, parse_timestamp
 from desim.records import TaskState
 from desim.trace import InspectStart, LegEnd, LegStart, TaskArrived
@@ -121,6 +121,21 @@ class AgvTwin:
     cancel_sent_t: float = -math.inf
     preempt_for: int | None = None  # the alarm it takes once the cancel is confirmed
     readopt: bool = False  # restored from the store: its next state re-adopts it
+    # identity (issue 28): who it is on the bus, and what the master believes of its messages
+    manufacturer: str = MANUFACTURER
+    vacant: bool = False  # a --discover slot that no AGV has taken yet
+    will_t: float | None = None  # a CONNECTIONBROKEN not yet believed (when it came, sim s)
+    will_until_t: float = math.inf  # when it is believed if nothing contradicts it
+    will_states: int = 0  # fresh states since that CONNECTIONBROKEN (without an ONLINE)
+    gap_s: float = 0.0  # the longest recent time between its states (decays, sim s)
+    instant_sent: set[str] = field(default_factory=set)  # instant actionIds sent to it
+    refused_actions: dict[str, str] = field(default_factory=dict)  # status changes refused
+    factsheet: dict | None = None  # its factsheet as published (--discover reads it)
+
+    @property
+    def key(self) -> tuple[str, str]:
+        """Its identity on the bus: (manufacturer, serialNumber)."""
+        return (self.manufacturer, self.serial)
 
 
 class FleetTwin:
@@ -131,12 +146,55 @@ class FleetTwin:
             self.counts["online"] += 1
             # a restarted AGV counts its headerIds from 0 again
             self._last_header.pop((agv.serial, "state"), None)
+            if agv.will_t is not None:
+                # back after a CONNECTIONBROKEN: its connection did break (and it may have
+                # restarted), whatever states came between
+                self._believe_will(agv)
             return []
-        self.counts[
-            "connection_broken" if msg.connectionState == "CONNECTIONBROKEN" else "offline"
-        ] += 1
-        self._fault(agv, msg.connectionState.lower())
+        if msg.connectionState == "CONNECTIONBROKEN":
+            self.counts["connection_broken"] += 1
+            self._suspect_will(agv)
+            return []
+        self.counts["offline"] += 1
+        self._fault(agv, "offline")
         return []
+
+    # ------------------------------------------------------------------ last wills
+    def _suspect_will(self: MasterCore, agv: AgvTwin) -> None:
+        """A CONNECTIONBROKEN (the AGV's last will, or a forgery of it) stops dispatch to the
+        AGV at once but faults it (its task back to the queue) only once believed: when the
+        AGV says ONLINE again (it reconnected: the break was real), or when no fresh state
+        of it arrives within the grace (:meth:`_will_grace`). Fresh states within the grace
+        and no ONLINE contradict it: a live AGV sent no will, so it is refused
+        (``forged_will``) and the AGV carries on. (The broker's ACL is the real defence: a
+        forger that also stops the AGV's states, or forges its ONLINE, is believed.)"""
+        if agv.fault or agv.will_t is not None:
+            return
+        agv.will_t = self.now
+        agv.will_until_t = self.now + self._will_grace(agv)
+        agv.will_states = 0
+
+    def _will_grace(self: MasterCore, agv: AgvTwin) -> float:
+        """How long a CONNECTIONBROKEN waits for a contradiction (simulated s): three of the
+        AGV's longest recent gaps between states, at least half a wall second (the bus's
+        latency at the clock's speed) and a simulated second, at most the stale window."""
+        return min(self.stale_s, max(3.0 * agv.gap_s, 0.5 * self.clock.speed, 1.0))
+
+    def _believe_will(self: MasterCore, agv: AgvTwin) -> None:
+        agv.will_t, agv.will_until_t = None, math.inf
+        self._fault(agv, "connectionbroken")
+
+    def _expire_will(self: MasterCore, agv: AgvTwin) -> None:
+        """At the end of the grace: believed if the AGV was silent, refused if it was not."""
+        if agv.will_states == 0:
+            self._believe_will(agv)
+            return
+        agv.will_t, agv.will_until_t = None, math.inf
+        self._refuse(
+            "forged_will",
+            agv.serial,
+            f"CONNECTIONBROKEN, but {agv.will_states} fresh states and no ONLINE followed",
+        )
 
     def _fault(self: MasterCore, agv: AgvTwin, cause: str) -> None:
         if agv.fault:
@@ -155,6 +213,10 @@ class FleetTwin:
     def _on_state(self: MasterCore, agv: AgvTwin, msg: State, wall: float | None) -> list[Outgoing]:
         t = self.clock.at(parse_timestamp(msg.timestamp))
         self.counts["states"] += 1
+        if agv.seen and t > agv.t_state:
+            agv.gap_s = max(t - agv.t_state, 0.95 * agv.gap_s)
+        if agv.will_t is not None:
+            agv.will_states += 1
         if msg.agvPosition is not None:
             if agv.seen and not agv.fault:
                 px, py = self.predict_xy(agv, t)
@@ -189,9 +251,29 @@ class FleetTwin:
         agv.battery_wh = battery
         self._project(agv)
         statuses: dict[str, str] = {s.actionId: s.actionStatus for s in msg.actionStates}
+        refused: list[str] = []
         for action_id, status in statuses.items():
             if agv.action_status.get(action_id) != status:
+                why = self._action_refused(agv, msg, action_id, status)
+                if why:
+                    refused.append(action_id)
+                    if agv.refused_actions.get(action_id) == status:
+                        continue  # counted when first seen
+                    agv.refused_actions[action_id] = status
+                    if status == "FINISHED":  # not a completion: refused, counted, logged
+                        self._refuse(why, agv.serial, f"{action_id[:60]} FINISHED")
+                    else:
+                        self.ignored[why] += 1
+                    continue
                 self._on_action(agv, action_id, status, t)
+        for action_id in refused:  # the twin keeps what it believed of them
+            old = agv.action_status.get(action_id)
+            if old is None:
+                del statuses[action_id]
+            else:
+                statuses[action_id] = old
+        if agv.refused_actions and len(agv.refused_actions) > len(refused):
+            agv.refused_actions = {a: agv.refused_actions[a] for a in refused}
         agv.action_status = statuses
         self._order_errors(agv, msg)
         if agv.cancel_id:

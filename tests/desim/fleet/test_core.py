@@ -81,7 +81,10 @@ def test_a_stale_agv_is_a_fault_its_task_returns_and_it_recovers():
     assert not agv.fault
 
 
-def test_connection_broken_is_a_fault():
+def test_connection_broken_is_a_fault_once_the_agv_is_silent():
+    """A CONNECTIONBROKEN stops dispatch to the AGV at once and faults it (its task back to
+    the queue) when no state of it follows within the grace; its next state recovers it and,
+    as it still runs the task, reclaims the task (issue 28: no longer a fault at once)."""
     lb = Loopback(_scenario(), "greedy", 4)
     m = lb.master
     while not any(a.task is not None for a in m.agvs):
@@ -89,13 +92,50 @@ def test_connection_broken_is_a_fault():
     agv = next(a for a in m.agvs if a.task is not None)
     task = agv.task
     lb._to_master(lb.emulator.connection(lb.emulator.agvs[agv.index], "CONNECTIONBROKEN"))
-    assert agv.fault == "connectionbroken"
-    assert m.tasks[task].state.value == "waiting" and m.counts["requeued"] == 1
+    assert agv.will_t is not None and not m.is_free(agv) and agv.fault == ""
+    lb.cut.add(agv.index)  # the link is down: nothing of it comes through
+    end = lb.t + m._will_grace(agv) + 1.0
+    while agv.fault == "" and lb.t < end:
+        lb.step(0.5)
+    assert agv.fault == "connectionbroken" and m.counts["requeued"] == 1
+    assert task in m.completed or m.tasks[task].robot != agv.index  # back to the queue
+    lb.cut.clear()
     lb.run(lb.t + 5)
-    assert not agv.fault  # its next state recovers it; it still runs the task: reclaimed
-    assert m.counts["reclaimed"] == 1 and m.tasks[task].robot == agv.index
+    assert not agv.fault  # its next state recovers it
+    assert m.counts["recovered"] == 1
     lb.run(_scenario().horizon.horizon_s)
     _accounted(m)
+
+
+def test_a_last_will_of_a_live_agv_is_refused_as_forged():
+    """A CONNECTIONBROKEN while the AGV's fresh states keep coming, with no ONLINE after it,
+    is refused and counted (``forged_will``): no fault, its task stays with it."""
+    lb = Loopback(_scenario(), "greedy", 4)
+    m = lb.master
+    while not any(a.task is not None for a in m.agvs):
+        lb.step(1.0)
+    agv = next(a for a in m.agvs if a.task is not None)
+    task = agv.task
+    lb._to_master(lb.emulator.connection(lb.emulator.agvs[agv.index], "CONNECTIONBROKEN"))
+    lb.run(lb.t + m._will_grace(agv) + 2.0)
+    assert agv.will_t is None and agv.fault == "" and m.rejected["forged_will"] == 1
+    assert m.counts.get("faults", 0) == 0 and m.counts.get("requeued", 0) == 0
+    assert m.tasks[task].robot == agv.index or task in m.completed
+    lb.run(_scenario().horizon.horizon_s)
+    _accounted(m)
+
+
+def test_a_break_then_online_is_a_fault_even_with_states_between():
+    """CONNECTIONBROKEN, a state, then ONLINE (a reconnection whose first state overtook its
+    ONLINE): the break was real, the AGV is faulted at the ONLINE."""
+    lb = Loopback(_scenario(), "greedy", 4)
+    m = lb.master
+    lb.run(10)
+    emu = lb.emulator.agvs[1]
+    lb._to_master(lb.emulator.connection(emu, "CONNECTIONBROKEN"))
+    lb.step(0.2)
+    lb._to_master(lb.emulator.connection(emu, "ONLINE"))
+    assert m.counts["fault_connectionbroken"] == 1 and m.rejected.get("forged_will", 0) == 0
 
 
 def test_lossy_link_orders_are_resent_duplicates_ignored_nothing_lost():
