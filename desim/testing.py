@@ -11,7 +11,7 @@ import json
 import random
 from typing import Any
 
-__all__ = ["JUNK", "mutate_lines", "mutate_text", "mutate_tree"]
+__all__ = ["JUNK", "forged_state", "mutate_lines", "mutate_text", "mutate_tree"]
 
 #: values a mutated leaf may take: wrong types, extremes, non-finite numbers, odd text
 JUNK: list[Any] = [
@@ -125,3 +125,49 @@ def mutate_text(text: str, rng: random.Random, alphabet: str) -> str:
                 lines.insert(j, rng.choice(["", "height 99999999", "width 0", "map", "@" * 33]))
             chars = list("\n".join(lines))
     return "".join(chars)
+
+
+def forged_state(
+    serial: str,
+    x: float,
+    y: float,
+    header_id: int,
+    *,
+    manufacturer: str = "gastwin",
+    map_id: str = "station",
+    timestamp: str | None = None,
+    **extra: Any,
+) -> bytes:
+    """A schema-valid VDA 5050 2.0 state of AGV ``manufacturer/serial`` standing idle at
+    (``x``, ``y``) on ``map_id``, as a rogue client would publish it (``extra`` overrides any
+    field: ``orderId``, ``actionStates``, ``lastNodeSequenceId``, ``errors``...)."""
+    from desim.fleet.messages import iso_timestamp
+
+    msg: dict[str, Any] = {
+        "headerId": header_id,
+        "timestamp": timestamp or iso_timestamp(),
+        "version": "2.0.0",
+        "manufacturer": manufacturer,
+        "serialNumber": serial,
+        "orderId": "",
+        "orderUpdateId": 0,
+        "lastNodeId": "",
+        "lastNodeSequenceId": 0,
+        "nodeStates": [],
+        "edgeStates": [],
+        "driving": False,
+        "actionStates": [],
+        "batteryState": {"batteryCharge": 80.0, "charging": False},
+        "operatingMode": "AUTOMATIC",
+        "errors": [],
+        "safetyState": {"eStop": "NONE", "fieldViolation": False},
+        "agvPosition": {
+            "x": x,
+            "y": y,
+            "theta": 0.0,
+            "mapId": map_id,
+            "positionInitialized": True,
+        },
+    }
+    msg.update(extra)
+    return json.dumps(msg).encode()

@@ -8,6 +8,7 @@ from datetime import UTC, datetime
 
 from desim.fleet.common import ALARM_TOPIC, Outgoing, SimClock
 from desim.fleet.emulator import FleetEmulator
+from desim.fleet.fleetfile import FleetFile
 from desim.fleet.master import MasterCore
 from desim.policy import make_policy
 from desim.scenario import Scenario
@@ -30,17 +31,19 @@ class Loopback:
         drop: float = 0.0,
         duplicate: float = 0.0,
         master_kwargs: dict | None = None,
+        fleet: FleetFile | None = None,
     ):
         self.clock = SimClock(1.0, datetime(2026, 1, 1, tzinfo=UTC))
         station = build_station(scenario)
         pol = make_policy(policy, scenario)
         pol.reset(seed)
         self.master = MasterCore(
-            scenario, pol, seed, self.clock, station=station, **(master_kwargs or {})
+            scenario, pol, seed, self.clock, station=station, fleet=fleet, **(master_kwargs or {})
         )
         self.emulator = FleetEmulator(
-            scenario, seed, self.clock, station=station, drop=drop, duplicate=duplicate
+            scenario, seed, self.clock, station=station, drop=drop, duplicate=duplicate, fleet=fleet
         )
+        self._index = {a.serial: a.index for a in self.emulator.agvs}
         self.tap = tap
         self.t = 0.0
         self.cut: set[int] = set()  # AGVs whose messages do not get through (a broken link)
@@ -50,7 +53,7 @@ class Loopback:
     def _to_master(self, o: Outgoing) -> None:
         if self.tap is not None:
             self.tap(o)
-        if o.topic != ALARM_TOPIC and int(o.topic.split("/")[3][3:]) in self.cut:
+        if o.topic != ALARM_TOPIC and self._index.get(o.topic.split("/")[3]) in self.cut:
             return
         for back in self.master.receive(o.topic, o.payload):
             self._to_emulator(back)
@@ -58,7 +61,7 @@ class Loopback:
     def _to_emulator(self, o: Outgoing) -> None:
         if self.tap is not None:
             self.tap(o)
-        if int(o.topic.split("/")[3][3:]) in self.cut:
+        if self._index.get(o.topic.split("/")[3]) in self.cut:
             return
         self.emulator.receive(o.topic, o.payload)
 

@@ -129,7 +129,7 @@ class AgvTwin:
     will_states: int = 0  # fresh states since that CONNECTIONBROKEN (without an ONLINE)
     gap_s: float = 0.0  # the longest recent time between its states (decays, sim s)
     instant_sent: set[str] = field(default_factory=set)  # instant actionIds sent to it
-    refused_actions: dict[str, str] = field(default_factory=dict)  # status changes refused
+    refused_actions: dict[str, tuple[str, str]] = field(default_factory=dict)  # (status, why)
     factsheet: dict | None = None  # its factsheet as published (--discover reads it)
 
     @property
@@ -257,9 +257,9 @@ class FleetTwin:
                 why = self._action_refused(agv, msg, action_id, status)
                 if why:
                     refused.append(action_id)
-                    if agv.refused_actions.get(action_id) == status:
+                    if agv.refused_actions.get(action_id) == (status, why):
                         continue  # counted when first seen
-                    agv.refused_actions[action_id] = status
+                    agv.refused_actions[action_id] = (status, why)
                     if status == "FINISHED":  # not a completion: refused, counted, logged
                         self._refuse(why, agv.serial, f"{action_id[:60]} FINISHED")
                     else:

@@ -43,7 +43,7 @@ class Rig:
     raises what the master raised). Every message the master handles is followed by the
     invariant's check; its violations are kept."""
 
-    def __init__(self, sc, seed, url, speed, **master_kwargs):
+    def __init__(self, sc, seed, url, speed, fleet=None, **master_kwargs):
         self.sc, self.speed = sc, speed
         station = build_station(sc)
         pol = make_policy("greedy", sc)
@@ -52,9 +52,11 @@ class Rig:
         epoch = datetime.now(UTC)
         self.clock = SimClock(speed, epoch)
         self.emu = EmulatorNode(
-            FleetEmulator(sc, seed, SimClock(speed, epoch), station=station), addr
+            FleetEmulator(sc, seed, SimClock(speed, epoch), station=station, fleet=fleet), addr
         )
-        self.core = MasterCore(sc, pol, seed, self.clock, station=station, **master_kwargs)
+        self.core = MasterCore(
+            sc, pol, seed, self.clock, station=station, fleet=fleet, **master_kwargs
+        )
         self.master = MasterNode(self.core, addr)
         self.violations: list[tuple[str, dict]] = []
         receive = self.core.receive
@@ -161,7 +163,9 @@ def test_implausible_positions_are_refused_and_the_master_goes_on(mosquitto):
             if deep:
                 x, y = grid.cell_center_xy(deep[i % len(deep)])
                 c.publish(t, _state("agv1", x, y, 10**6 + 3 * i + 1), qos=1).wait_for_publish(5)
-            c.publish(t, _state("agv2", ex, ey, 10**6 + 3 * i + 2), qos=1).wait_for_publish(5)
+            c.publish(
+                topic("gastwin", "agv2", "state"), _state("agv2", ex, ey, 10**6 + 3 * i + 2), qos=1
+            ).wait_for_publish(5)
             time.sleep(0.1)
         c.disconnect()
         c.loop_stop()
