@@ -19,7 +19,9 @@ __all__ = ["Loopback"]
 
 class Loopback:
     """``step(dt)`` moves simulated time on by ``dt`` s: the emulator reports, the master
-    reads and dispatches, the emulator receives. ``tap`` sees every message published."""
+    reads and dispatches, the emulator receives. ``tap`` sees every message published;
+    ``fleet``: both sides' fleet file, ``emulated``: the emulator's own (e.g. more AGVs than
+    the master's file lists, for ``--discover``)."""
 
     def __init__(
         self,
@@ -32,6 +34,7 @@ class Loopback:
         duplicate: float = 0.0,
         master_kwargs: dict | None = None,
         fleet: FleetFile | None = None,
+        emulated: FleetFile | None = None,
     ):
         self.clock = SimClock(1.0, datetime(2026, 1, 1, tzinfo=UTC))
         station = build_station(scenario)
@@ -41,7 +44,13 @@ class Loopback:
             scenario, pol, seed, self.clock, station=station, fleet=fleet, **(master_kwargs or {})
         )
         self.emulator = FleetEmulator(
-            scenario, seed, self.clock, station=station, drop=drop, duplicate=duplicate, fleet=fleet
+            scenario,
+            seed,
+            self.clock,
+            station=station,
+            drop=drop,
+            duplicate=duplicate,
+            fleet=fleet if emulated is None else emulated,
         )
         self._index = {a.serial: a.index for a in self.emulator.agvs}
         self.tap = tap

@@ -338,12 +338,13 @@ def test_forged_inputs_over_mosquitto_are_refused_and_counted(mosquitto):
             ("agv2", {"orderId": orders[3]["orderId"], "actionStates": fin(orders[3])}),
             ("agv3", {"orderId": orders[0]["orderId"], "actionStates": fin(orders[3])}),
         ]
+        # stamped a little ahead, so that no true state stamped meanwhile makes one late
+        ahead = iso_timestamp(datetime.now(UTC) + timedelta(seconds=0.5))
         for serial, extra in variants:
             a = core._by_serial[serial]
             hid += 1
-            c.publish(
-                topic("gastwin", serial, "state"), forged_state(serial, a.x, a.y, hid, **extra), 1
-            ).wait_for_publish(5)
+            forged = forged_state(serial, a.x, a.y, hid, timestamp=ahead, **extra)
+            c.publish(topic("gastwin", serial, "state"), forged, 1).wait_for_publish(5)
         time.sleep(0.5)
         marks["completed_after_forgery"] = [t for t in forged_tasks if t in core.completed]
         # agv2's state on agv1's topic; a state on another map; an AGV not in the fleet
@@ -458,3 +459,92 @@ def test_cli_master_and_emulator_with_a_fleet_file(mosquitto, tmp_path):
     s = json.loads(master.stdout)
     assert s["accounted"] and s["completed"] >= 3 and s["rejected"] == {}, s
     assert sorted(s["agvs"]) == ["A-0042", "A-0043", "R7", "R8"]
+
+
+# ---------------------------------------------------------------------- --discover
+MASTER_FILE = {
+    "map_id": "yard-north",
+    "discover": {"manufacturers": ["acme"]},
+    "agvs": [
+        {"manufacturer": "acme", "serial_number": "A-1"},
+        {"manufacturer": "robotco", "serial_number": "R-1"},
+    ],
+}
+#: what is on the bus: the listed two, two more of acme, one of a vendor not allowed, and a
+#: third acme beyond the slots
+ON_THE_BUS = {
+    "map_id": "yard-north",
+    "agvs": [
+        *MASTER_FILE["agvs"],
+        {"manufacturer": "acme", "serial_number": "A-7"},
+        {"manufacturer": "acme", "serial_number": "A-8"},
+        {"manufacturer": "evil", "serial_number": "E-1"},
+        {"manufacturer": "acme", "serial_number": "A-9"},
+    ],
+}
+
+
+def _discovering(seed=5, slots=30):
+    from desim.fleet.fleetfile import fleet_scenario
+
+    listed = parse_fleet(MASTER_FILE, "master.toml")
+    sc = fleet_scenario(listed, _scenario(slots), discover_max=2)
+    return Loopback(
+        sc,
+        "greedy",
+        seed,
+        fleet=listed,
+        emulated=parse_fleet(ON_THE_BUS, "bus.toml"),
+        master_kwargs={"discover_max": 2},
+    )
+
+
+def test_discover_admits_allowed_manufacturers_into_free_slots():
+    """``--discover``: AGVs that say ONLINE are admitted while slots are free, if their
+    manufacturer is allowed; the others are refused and counted; the discovered AGVs work
+    like the listed ones; a factsheet is kept on the twin."""
+    lb = _discovering()
+    m = lb.master
+    assert m.counts["discovered"] == 2
+    assert [a.key for a in m.agvs] == [
+        ("acme", "A-1"),
+        ("robotco", "R-1"),
+        ("acme", "A-7"),
+        ("acme", "A-8"),
+    ]
+    assert m.rejected["unknown_agv"] == 1 and m.rejected["discover_full"] == 1
+    subs = dict(m.subscriptions())
+    assert "uagv/v2/+/+/connection" in subs and "uagv/v2/+/+/factsheet" in subs
+    factsheet = {"headerId": 0, "typeSpecification": {"seriesName": "A"}, "version": "2.0.0"}
+    m.receive(topic("acme", "A-7", "factsheet"), json.dumps(factsheet).encode())
+    assert m._by_serial["A-7"].factsheet == factsheet
+    lb.run(_scenario().horizon.horizon_s)
+    s = m.summary()
+    assert s["accounted"] and s["completed"] >= 5
+    assert {"A-7", "A-8"} <= set(s["agvs"]) and "E-1" not in s["agvs"]
+    # the states of the AGVs not admitted are refused; no admitted AGV's is
+    assert s["rejected"].get("not_admitted", 0) > 0 and s["rejected"].get("header_mismatch", 0) == 0
+    assert m._by_serial["A-7"].seen and m._by_serial["A-8"].seen
+
+
+def test_discovered_agvs_survive_a_restart_of_the_master(tmp_path):
+    """The slots given away are in the store: a restarted master knows A-7 and A-8 again."""
+    from desim.fleet.master import MasterCore
+    from desim.fleet.store import MasterStore, identity_of, restore
+    from desim.policy import make_policy
+
+    lb = _discovering()
+    lb.run(120)
+    m = lb.master
+    ident = identity_of(m.scenario, 5, "greedy", ["A-1", "R-1"], site={"x": 1})
+    store = MasterStore(tmp_path / "m.sqlite", ident)
+    store.commit(m, full=True)
+    pol = make_policy("greedy", m.scenario)
+    pol.reset(5)
+    again = MasterCore(
+        m.scenario, pol, 5, lb.clock, fleet=m.fleet, discover_max=2, station=m.station
+    )
+    restore(again, store.load())
+    store.close()
+    assert [a.key for a in again.agvs] == [a.key for a in m.agvs]
+    assert again._by_key[("acme", "A-8")].index == 3

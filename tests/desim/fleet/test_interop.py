@@ -25,22 +25,57 @@ HERE = Path(__file__).parent / "interop"
 SPEED = 10.0
 
 
+#: the library's AGVs by their own names (not gastwin's), on a map whose frame is offset from
+#: the station's and turned by 30 degrees (issue 28)
+LIB_FLEET = {
+    "map_id": "hall-3",
+    "frame": {"origin": [40.0, 7.5], "rotation_deg": 30.0},
+    "agvs": [
+        {"manufacturer": "vdalib", "serial_number": "V-001", "name": "lib-1"},
+        {"manufacturer": "vdalib", "serial_number": "V-002", "name": "lib-2"},
+    ],
+}
+
+
 @pytest.mark.slow
 def test_master_drives_vda_5050_lib_agvs(mosquitto):
+    """gastwin's master drives two vda-5050-lib AGVs named by their own manufacturer and
+    serial numbers (``vdalib/V-001``, ``vdalib/V-002``: a fleet file), reporting on their own
+    map (``hall-3``) in a frame offset and rotated from the station's: the library accepts
+    every order (its first node where it stands, in its frame), drives it and reports
+    FINISHED; every state it sends passes the master's checks."""
+    from desim.fleet.fleetfile import fleet_scenario, parse_fleet
+
     node = shutil.which("node")
     if node is None:
         pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
     assert (HERE / "node_modules" / "vda-5050-lib").is_dir(), (
         f"vda-5050-lib is not installed: run 'npm install --prefix {HERE}' (as .ci/run does)"
     )
-    sc = with_run_options(load_scenario("gas_station"), horizon_slots=20, robots=2)
+    fleet = parse_fleet(LIB_FLEET, "lib-fleet.toml")
+    sc = fleet_scenario(fleet, with_run_options(load_scenario("gas_station"), horizon_slots=20))
     station = build_station(sc)
+    frame = fleet.frame
     agvs = []
-    for i in range(2):
+    for i, entry in enumerate(fleet.agvs):
         dock = station.docks[i % len(station.docks)]
-        x, y = station.grid.cell_center_xy(dock)
-        agvs.append({"serial": f"agv{i}", "x": x, "y": y, "node": f"c{dock[0]}-{dock[1]}"})
-    spec = {"manufacturer": "gastwin", "agvs": agvs, "mapId": MAP_ID, "speed": sc.robots.speed_mps}
+        x, y = frame.to_agv(*station.grid.cell_center_xy(dock))
+        agvs.append(
+            {
+                "manufacturer": entry.manufacturer,
+                "serial": entry.serial_number,
+                "x": x,
+                "y": y,
+                "theta": frame.theta_to_agv(0.0),
+                "node": f"c{dock[0]}-{dock[1]}",
+            }
+        )
+    spec = {
+        "manufacturer": "vdalib",
+        "agvs": agvs,
+        "mapId": fleet.map_id,
+        "speed": sc.robots.speed_mps,
+    }
     rec = Recorder(mosquitto.url)
     proc = subprocess.Popen(
         [node, str(HERE / "agvs.js"), mosquitto.url, str(SPEED), json.dumps(spec)],
@@ -53,7 +88,7 @@ def test_master_drives_vda_5050_lib_agvs(mosquitto):
         assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
         pol = make_policy("greedy", sc)
         pol.reset(1)
-        core = MasterCore(sc, pol, 1, SimClock(SPEED), station=station, stale_s=120.0)
+        core = MasterCore(sc, pol, 1, SimClock(SPEED), station=station, stale_s=120.0, fleet=fleet)
         master = MasterNode(core, BrokerAddress.parse(mosquitto.url))
         feed = threading.Thread(target=_alarms, args=(mosquitto.url,), daemon=True)
         feed.start()
@@ -66,10 +101,16 @@ def test_master_drives_vda_5050_lib_agvs(mosquitto):
     assert s["counts"]["orders"] >= 2
     assert s["counts"].get("orders_rejected", 0) == 0, s  # the library accepted every order
     assert s["completed"] >= 2, s  # it drove them and reported FINISHED
-    assert s["rejected"] == {}, s  # and every state it sent parsed
+    assert s["rejected"] == {}, s  # and every state it sent parsed and passed the checks
+    assert sorted(s["agvs"]) == ["V-001", "V-002"]
+    assert s["position_err_m_p95"] <= 1.0, s  # its positions mapped onto the station
     msgs = rec.decoded()
     sent = [(t, m) for t, m in msgs if t.endswith(("/order", "/instantActions"))]
     assert sent and _schema_invalid(sent) == []
+    assert {t.split("/")[2] for t, _ in sent} == {"vdalib"}
+    assert {
+        n["nodePosition"]["mapId"] for t, m in sent if t.endswith("/order") for n in m["nodes"]
+    } == {"hall-3"}
     finished = {
         a["actionId"]
         for t, m in msgs

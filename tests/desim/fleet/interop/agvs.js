@@ -3,6 +3,8 @@
 // usage: node agvs.js BROKER_URL TIME_LAPSE SPEC_JSON
 // SPEC_JSON: {"manufacturer": "...", "agvs": [{"serial": "agv0", "x": 1.5, "y": 2.5}, ...],
 //             "mapId": "station", "speed": 1.0}
+// An AGV may carry its own "manufacturer" (default: the spec's) and "theta" (default 0), in
+// its map's frame (a site's fleet file maps that frame onto gastwin's station).
 // An AGV may carry "refuseKinds": the inspection kinds it cannot do (e.g. ["alarm"]: no gas
 // sensor); the library then rejects an order with such an inspect action (its
 // isActionExecutable check: an orderError "order action is not executable", naming the
@@ -44,11 +46,17 @@ async function main() {
     const controllers = [];
     for (const a of spec.agvs) {
         const c = new AgvController(
-            { manufacturer: spec.manufacturer, serialNumber: a.serial },
+            { manufacturer: a.manufacturer || spec.manufacturer, serialNumber: a.serial },
             { interfaceName: "uagv", transport: { brokerUrl }, vdaVersion: "2.0.0" },
             { agvAdapterType: InspectingAgvAdapter, publishStateInterval: 500 },
             {
-                initialPosition: { mapId: spec.mapId, x: a.x, y: a.y, theta: 0, lastNodeId: a.node },
+                initialPosition: {
+                    mapId: spec.mapId,
+                    x: a.x,
+                    y: a.y,
+                    theta: a.theta || 0,
+                    lastNodeId: a.node,
+                },
                 vehicleSpeed: spec.speed,
                 timeLapse: Number(lapse),
                 tickRate: 20,
