@@ -2,10 +2,13 @@
 before the twin sees it.
 
 A mixin of :class:`desim.fleet.master.MasterCore`. :meth:`~Checks.receive` takes one message
-(topic, raw payload): the topic names a known AGV of this fleet (identity checks belong here),
-the payload parses and passes the model (``validate_incoming``: the official schema too), the
-values are plausible, and the header is fresh (per AGV and topic: duplicates and messages out of
-order are ignored, messages from the future rejected). What passes goes to the fleet's twin
+(topic, raw payload): the topic names a known AGV of this fleet (or one ``--discover`` admits),
+the payload parses and passes the model (``validate_incoming``: the official schema too), its
+header names the topic's vehicle and its position the fleet's map (identity, issue 28), the
+positions go from the AGVs' map frame into the station's, the values are plausible, and the
+header is fresh (per AGV and topic: duplicates and messages out of order are ignored, messages
+from the future rejected). The twin believes an action's status only for an action the master
+sent that AGV (:meth:`~Checks._action_refused`). What passes goes to the fleet's twin
 (:mod:`desim.fleet.twin`) or, for alarms, to dispatch (:mod:`desim.fleet.dispatch`); every
 message that does not is counted under ``rejected`` or ``ignored``.
 """
