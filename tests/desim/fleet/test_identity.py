@@ -10,6 +10,7 @@ import logging
 import math
 import subprocess
 import sys
+import threading
 import time
 from datetime import UTC, datetime, timedelta
 
@@ -548,3 +549,53 @@ def test_discovered_agvs_survive_a_restart_of_the_master(tmp_path):
     store.close()
     assert [a.key for a in again.agvs] == [a.key for a in m.agvs]
     assert again._by_key[("acme", "A-8")].index == 3
+
+
+def test_discover_over_mosquitto(mosquitto):
+    """``--discover`` on a real broker: the master subscribes to every manufacturer's
+    connection topic, admits the two acme AGVs it does not list (their retained ONLINE or the
+    live one), refuses the vendor it does not allow and the acme AGV beyond its slots, and
+    the admitted AGVs take orders."""
+    from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode
+    from desim.fleet.common import SimClock
+    from desim.fleet.emulator import FleetEmulator
+    from desim.fleet.fleetfile import fleet_scenario
+    from desim.fleet.master import MasterCore
+    from desim.policy import make_policy
+    from desim.station import build_station
+
+    listed = parse_fleet(MASTER_FILE, "master.toml")
+    sc = fleet_scenario(
+        listed,
+        with_run_options(load_scenario("gas_station"), horizon_slots=12, rate=4.0),
+        discover_max=2,
+    )
+    station = build_station(sc)
+    epoch = datetime.now(UTC)
+    addr = BrokerAddress.parse(mosquitto.url)
+    on_bus = parse_fleet(ON_THE_BUS, "bus.toml")
+    emu = EmulatorNode(
+        FleetEmulator(sc, 7, SimClock(30, epoch), station=station, fleet=on_bus), addr
+    )
+    pol = make_policy("greedy", sc)
+    pol.reset(7)
+    core = MasterCore(
+        sc, pol, 7, SimClock(30, epoch), station=station, fleet=listed, discover_max=2
+    )
+    master = MasterNode(core, addr)
+    rec = Recorder(mosquitto.url, topics=("uagv/+/+/+/order",))
+    t = threading.Thread(target=emu.run, args=(sc.horizon.horizon_s + 90,), daemon=True)
+    t.start()
+    try:
+        s = master.run(sc.horizon.horizon_s)
+    finally:
+        emu.stop()
+        t.join(15)
+        rec.close()
+    assert s["accounted"] and s["counts"]["discovered"] == 2, s
+    assert sorted(s["agvs"]) == ["A-1", "A-7", "A-8", "R-1"]
+    assert s["rejected"].get("unknown_agv", 0) >= 1  # evil/E-1
+    assert s["rejected"].get("discover_full", 0) >= 1  # acme/A-9
+    served = {tp.split("/")[3] for tp, _ in rec.decoded()}
+    assert served & {"A-7", "A-8"}, served
+    assert not served & {"E-1", "A-9"}
