@@ -36,7 +36,6 @@ from desim.fleet.common import (
     topic,
 )
 from desim.fleet.emulator import FleetEmulator
-from desim.fleet.intake import INTAKE_TOPIC
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
 from desim.fleet.status import STATUS_MAX_BYTES, StatusPublisher
@@ -297,15 +296,7 @@ class MasterNode:
         if not self.link.connected(reason_code):
             return
         self.connects += 1
-        m = self.core.manufacturer
-        client.subscribe(
-            [
-                (f"{INTERFACE}/{m}/+/state", 0),
-                (f"{INTERFACE}/{m}/+/connection", 1),
-                (ALARM_TOPIC, 1),
-                (INTAKE_TOPIC, 1),
-            ]
-        )
+        client.subscribe(self.core.subscriptions())
 
     def publish(self, o: Outgoing) -> None:
         # an intake answer at QoS 1 (the request came so); the VDA 5050 topics at QoS 0
@@ -419,11 +410,11 @@ class EmulatorNode:
         self.clients: dict[str, mqtt.Client] = {}
         tag = f"{id(self):x}"
         for agv in emu.agvs:
-            own = addr if addr_of is None else addr_of(emu.manufacturer, agv.serial)
-            c = make_client(own, f"gastwin-{emu.manufacturer}-{agv.serial}-{tag}")
+            own = addr if addr_of is None else addr_of(agv.manufacturer, agv.serial)
+            c = make_client(own, f"gastwin-{agv.manufacturer}-{agv.serial}-{tag}")
             will = Connection(**emu.header(agv, "connection"), connectionState="CONNECTIONBROKEN")
             c.will_set(
-                topic(emu.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
+                topic(agv.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
             )
             c.on_message = self.inbox.on_message
             c.on_connect = self._connected(agv)
@@ -444,7 +435,7 @@ class EmulatorNode:
                 # a fresh will (header) for the next connection, so that each break is news
                 will = self.emu.connection(agv, "CONNECTIONBROKEN")
             client.will_set(will.topic, will.payload, qos=1, retain=True)
-            base = f"{INTERFACE}/{self.emu.manufacturer}/{agv.serial}"
+            base = f"{INTERFACE}/{agv.manufacturer}/{agv.serial}"
             client.subscribe([(f"{base}/order", 0), (f"{base}/instantActions", 0)])
             client.publish(online.topic, online.payload, qos=1, retain=True)
 
