@@ -44,6 +44,9 @@ __all__ = ["main"]
 
 log = logging.getLogger("desim.fleet")
 
+#: ``--order-updates``' default (benchmarks/order_updates.py: what they save)
+ORDER_UPDATES_DEFAULT = "off"
+
 
 def _parser() -> argparse.ArgumentParser:
     p = CommandParser(
@@ -129,6 +132,16 @@ def _parser() -> argparse.ArgumentParser:
             help="the master's durable state (SQLite): a restart with the same command resumes "
             "from it; 'off': memory only (default: "
             "$XDG_STATE_HOME/gastwin/master-SCENARIO-sSEED.sqlite for master, off for demo)",
+        )
+
+        sp.add_argument(
+            "--order-updates",
+            choices=["on", "off"],
+            default=ORDER_UPDATES_DEFAULT,
+            help="on: append an AGV's next task to its running order (a VDA 5050 order update, "
+            "decided a few simulated seconds before its inspection ends) instead of a new "
+            f"order per task (default: {ORDER_UPDATES_DEFAULT}; benchmarks/order_updates.py "
+            "measures both)",
         )
 
     def emu_opts(sp: argparse.ArgumentParser) -> None:
@@ -219,7 +232,13 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
             clock = _clock(args)
             store.set_clock(iso_timestamp(clock.start), args.speed)
     core = MasterCore(
-        sc, policy, seed, clock or _clock(args), station=station, stale_s=args.stale_s
+        sc,
+        policy,
+        seed,
+        clock or _clock(args),
+        station=station,
+        stale_s=args.stale_s,
+        order_updates=args.order_updates == "on",
     )
     if store is not None and not store.fresh():
         restore(core, store.load())

@@ -33,13 +33,18 @@ class DecisionBoard:
         self.seed = seed
         self.station = station
 
-    def plant(self, master: MasterCore) -> Simulation:
+    def plant(self, master: MasterCore, ahead: AgvTwin | None = None) -> Simulation:
         """A plant at the master's time holding the fleet's state (built without starting it:
-        no RNG streams, no processes, so one costs little even for a large fleet)."""
+        no RNG streams, no processes, so one costs little even for a large fleet). ``ahead``:
+        an AGV whose inspection ends soon, shown free where it stands with the battery it will
+        have then (a decision taken ahead, :mod:`desim.fleet.updates`)."""
+        robots = [self._robot(master, agv) for agv in master.agvs]
+        if ahead is not None:
+            robots[ahead.index] = self._free_soon(master, ahead)
         return Simulation.from_state(
             self.scenario,
             t=master.now,
-            robots=[self._robot(master, agv) for agv in master.agvs],
+            robots=robots,
             waiting=master.queue.ordered(),
             known=master.tasks.values(),
             next_task_id=master.next_task_id,
@@ -73,6 +78,21 @@ class DecisionBoard:
             r.task = agv.task
         else:
             r.status = Status.TO_DOCK if agv.order_kind == "charge" else Status.FAILED
+        return r
+
+    def _free_soon(self, master: MasterCore, agv: AgvTwin) -> RobotRecord:
+        """``agv`` as the plant shows a robot that has just finished its inspection: idle at
+        its cell, its battery less what the rest of the inspection takes."""
+        grid = self.station.grid
+        cell = grid.cell_at_xy(agv.x, agv.y)
+        x, y = grid.cell_center_xy(cell)
+        battery = agv.battery_wh
+        task = master.tasks.get(agv.task) if agv.task is not None else None
+        if task is not None and task.service_s > 0 and agv.inspect_start_t is not None:
+            left = max(task.service_s - (master.now - agv.inspect_start_t), 0.0)
+            battery = max(battery - task.inspect_wh * left / task.service_s, 0.0)
+        r = RobotRecord(agv.index, Status.IDLE, x, y, cell, battery, since_t=master.now)
+        r.hold_until_t = agv.hold_until_t
         return r
 
     def decision(self, master: MasterCore, agv: AgvTwin, preemptive: bool = False) -> Decision:

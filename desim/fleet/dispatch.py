@@ -171,12 +171,18 @@ class Dispatch:
             o = agv.order
             if o is None or agv.fault or agv.accepted or agv.cancel_id:
                 continue
-            if agv.reported_order == o.orderId or o.orderId in agv.rejected:
+            if (
+                agv.reported_order == o.orderId and agv.reported_update >= o.orderUpdateId
+            ) or o.orderId in agv.rejected:
                 continue
             if agv.t_state > agv.order_sent_t + self.resend_s:
                 if agv.resends >= self.max_resends:
+                    why = f"not taken after {agv.resends} resends"
+                    if self._update_pending(agv):
+                        self._update_rejected(agv, why)
+                        continue
                     self.counts["orders_abandoned"] += 1
-                    self._order_rejected(agv, f"not taken after {agv.resends} resends")
+                    self._order_rejected(agv, why)
                     continue
                 if not self._rate_ok(agv):
                     continue
@@ -235,6 +241,8 @@ class Dispatch:
         for a in self.agvs:
             if a.task is not None and not a.fault:
                 held.setdefault(a.task, set()).add(a.serial)
+            if a.next_task is not None and not a.fault:  # appended by an order update
+                held.setdefault(a.next_task, set()).add(a.serial)
         for t in self.tasks.values():
             if t.robot is not None and not self.agvs[t.robot].fault:
                 held.setdefault(t.id, set()).add(self.agvs[t.robot].serial)
@@ -262,6 +270,8 @@ class Dispatch:
                 board = None  # the board may be half-updated: a fresh one
             else:
                 out += sent
+        if self.order_updates:
+            out += self._appends(wall)
         out += self._preemptions(wall)
         return out
 
@@ -279,7 +289,11 @@ class Dispatch:
             self._back_off(agv, "dispatch error")
             return None
 
-    def _decide(self: MasterCore, agv: AgvTwin, board: Any, wall: float | None) -> list[Outgoing]:
+    def _decide(
+        self: MasterCore, agv: AgvTwin, board: Any, wall: float | None, append: bool = False
+    ) -> list[Outgoing]:
+        """The plant's decision for ``agv`` on ``board``, as an order (with ``append``: as an
+        update of its running order, :mod:`desim.fleet.updates`)."""
         out: list[Outgoing] = []
         robot = board.robots[agv.index]
         decision = board.build_decision(robot)
@@ -294,11 +308,11 @@ class Dispatch:
             self.counts["waits"] += 1
             robot.hold_until_t = agv.hold_until_t
         elif action == decision.charge_action:
-            out.append(self._charge_order(agv, wall))
+            out.append(self._charge_order(agv, wall, append))
             robot.status = Status.TO_DOCK
         else:
             task = self.tasks[decision.candidates[action].task]
-            out.append(self._task_order(agv, task, wall))
+            out.append(self._task_order(agv, task, wall, append))
             copy = board.tasks[task.id]
             board.queue.remove(copy)
             copy.state, copy.robot = TaskState.ASSIGNED, agv.index

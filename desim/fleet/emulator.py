@@ -61,7 +61,7 @@ from desim.station import StationMap, build_station
 
 __all__ = ["EmulatedAgv", "FleetEmulator"]
 
-ORDER_ERROR_TYPES = ("orderError", "noRouteError")
+ORDER_ERROR_TYPES = ("orderError", "noRouteError", "orderUpdateError")
 
 
 @dataclass
@@ -90,6 +90,7 @@ class EmulatedAgv:
     last_node: str = ""
     last_seq: int = 0
     next_node: int = 0  # index into order.nodes of the node being driven to
+    base_end: int = -1  # index into order.nodes of the last released (base) node
     action_status: dict[str, str] = field(default_factory=dict)
     action_type: dict[str, str] = field(default_factory=dict)
     running: _Running | None = None
@@ -103,6 +104,7 @@ class EmulatedAgv:
     changed: bool = True
     distance_m: float = 0.0
     refuse_instant: bool = False  # answer every instant action with a validationError
+    queued: list = field(default_factory=list)  # actions an update added to the node it runs at
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -117,9 +119,9 @@ class EmulatedAgv:
         if self.faulted:
             return self._reject(order, "AGV is faulted")
         if self.order is not None and order.orderId == self.order.orderId:
-            if order.orderUpdateId <= self.order_update:
+            if order.orderUpdateId == self.order_update:
                 return True  # a resend or duplicate of what runs: nothing to do
-            return self._reject(order, "order updates are not supported by the emulator")
+            return self._update(order)
         if self.order is not None and self._active():
             return self._reject(order, "an order is still running (cancel it first)")
         first = order.nodes[0]
@@ -133,6 +135,7 @@ class EmulatedAgv:
             return self._reject(order, "nodes without position")
         self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
         self.order, self.order_update = order, order.orderUpdateId
+        self.base_end = _base_end(order)
         self.next_node = 0
         for n in order.nodes:
             for a in n.actions:
@@ -142,6 +145,66 @@ class EmulatedAgv:
         self.changed = True
         self._arrive(0)
         return True
+
+    def _update(self, order: Order) -> bool:
+        """An order update (VDA 5050 2.0 section 6.6): a newer ``orderUpdateId`` of the running
+        order whose new base starts at the last base node (the stitching node: same nodeId and
+        sequenceId) while the order runs, or at the last node traversed once it is over. The
+        old horizon is dropped, the new nodes and edges appended, the stitching node's actions
+        added to it. A stale ``orderUpdateId`` or a base that does not start there is refused
+        with an ``orderUpdateError``; the order runs on."""
+        assert self.order is not None
+        if order.orderUpdateId < self.order_update:
+            return self._reject(
+                order,
+                f"orderUpdateId {order.orderUpdateId} is older than {self.order_update}",
+                "orderUpdateError",
+            )
+        first, end = order.nodes[0], self.order.nodes[self.base_end]
+        # while it runs: the base's end; once over: where it stopped
+        at = (end.nodeId, end.sequenceId) if self._active() else (self.last_node, self.last_seq)
+        if (first.nodeId, first.sequenceId) != at:
+            return self._reject(
+                order,
+                f"the new base starts at {first.nodeId} (sequenceId {first.sequenceId}), not at "
+                f"the last base node {at[0]} (sequenceId {at[1]})",
+                "orderUpdateError",
+            )
+        if any(n.nodePosition is None for n in order.nodes):
+            return self._reject(order, "nodes without position", "orderUpdateError")
+        i = next(
+            (k for k, n in enumerate(self.order.nodes) if n.sequenceId == first.sequenceId), -1
+        )
+        if i < 0:
+            return self._reject(order, "the stitching node is not in the order", "orderUpdateError")
+        old = self.order.nodes[i]
+        reached = self.next_node > i
+        stitch = old.model_copy(update={"actions": [*old.actions, *first.actions]})
+        nodes = [*self.order.nodes[:i], stitch, *order.nodes[1:]]
+        edges = [e for e in self.order.edges if e.sequenceId < first.sequenceId] + list(order.edges)
+        self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
+        self.order = order.model_copy(update={"nodes": nodes, "edges": edges})
+        self.order_update = order.orderUpdateId
+        self.base_end = _base_end(self.order)
+        if reached:
+            self.next_node = i + 1
+        for n in order.nodes:
+            for a in n.actions:
+                self.action_status[a.actionId] = "WAITING"
+                self.action_type[a.actionId] = a.actionType
+        self._draw_leg_noise()
+        self.changed = True
+        if reached:  # standing at the stitching node: its new actions start after its own
+            self.queued.extend(first.actions)
+            if self.running is None:
+                self._start_queued()
+        return True
+
+    def _start_queued(self) -> None:
+        while self.queued and self.running is None:
+            a = self.queued.pop(0)
+            if self.action_status.get(a.actionId) == "WAITING":
+                self._start_action(a.actionId, a.actionType, a)
 
     def _reject(self, order: Order, why: str, kind: str = "orderError") -> bool:
         self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
@@ -178,7 +241,7 @@ class EmulatedAgv:
         if self.order is None:
             return False
         return (
-            self.next_node < len(self.order.nodes)
+            self.next_node <= self.base_end
             or self.running is not None
             or any(s in ("WAITING", "RUNNING", "INITIALIZING") for s in self.action_status.values())
         )
@@ -230,12 +293,15 @@ class EmulatedAgv:
         self.action_status[run.action_id] = "FINISHED"
         self.running = None
         self.changed = True
+        if self.queued:
+            self._start_queued()
 
     def restart(self) -> None:
         """A reboot where it stands: the order, its actions and its errors are forgotten."""
-        self.order, self.order_update, self.next_node = None, 0, 0
+        self.order, self.order_update, self.next_node, self.base_end = None, 0, 0, -1
         self.action_status.clear()
         self.action_type.clear()
+        self.queued.clear()
         self.running, self.driving, self.charging = None, False, False
         self.errors = []
         self.changed = True
@@ -268,6 +334,7 @@ class EmulatedAgv:
 
     def _cancel(self) -> None:
         """Stop where it is; the order's unfinished actions fail; its nodes are dropped."""
+        self.queued.clear()
         if self.running is not None:
             self.action_status[self.running.action_id] = "FAILED"
             self.running = None
@@ -300,7 +367,7 @@ class EmulatedAgv:
                 if self.running is not None and self.t >= self.running.end_t - 1e-12:
                     self._finish_running()
                 continue
-            if self.order is not None and self.next_node < len(self.order.nodes):
+            if self.order is not None and self.next_node <= self.base_end:
                 self._drive(horizon)
                 continue
             self._stand(horizon)
@@ -333,7 +400,7 @@ class EmulatedAgv:
             return
         if step >= dist - 1e-12:
             self._arrive(self.next_node)
-            if self.next_node >= len(self.order.nodes):
+            if self.next_node > self.base_end:
                 self.driving = False
                 self.changed = True
 
@@ -432,6 +499,16 @@ class EmulatedAgv:
         for a in done[:-keep] if len(done) > keep else []:
             del self.action_status[a]
             self.action_type.pop(a, None)
+
+
+def _base_end(order: Order) -> int:
+    """The index of an order's last released node (its base's end; the horizon follows)."""
+    end = 0
+    for i, n in enumerate(order.nodes):
+        if not n.released:
+            break
+        end = i
+    return end
 
 
 def _bus_stream(seed: int) -> np.random.Generator:

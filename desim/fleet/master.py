@@ -11,6 +11,7 @@ simulated instant. It is put together from one mixin per job, each in its module
 - :mod:`desim.fleet.dispatch`: the tasks (schedule, alarms, queue) and the decisions (the
   plant's own :class:`~desim.decision.Decision` through :mod:`desim.fleet.decide`);
 - :mod:`desim.fleet.orders`: decisions as VDA 5050 orders and instant actions;
+- :mod:`desim.fleet.updates`: order updates (the next task appended to the running order);
 - :mod:`desim.fleet.report`: the twin's view and the run's summary.
 
 This module holds the state they share (:meth:`MasterCore.__init__`).
@@ -36,6 +37,7 @@ from desim.fleet.dispatch import Dispatch
 from desim.fleet.orders import Orders
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
+from desim.fleet.updates import OrderUpdates
 from desim.policy import Policy
 from desim.queues import TaskQueue
 from desim.records import Task
@@ -48,9 +50,11 @@ __all__ = ["AgvTwin", "MasterCore"]
 log = logging.getLogger("desim.fleet")
 
 
-class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
+class MasterCore(Checks, FleetTwin, Dispatch, Orders, OrderUpdates, Reports):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
-    timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``."""
+    timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``.
+    ``order_updates``: append an AGV's next task to its running order, decided
+    ``lookahead_s`` simulated seconds before its inspection ends (:mod:`desim.fleet.updates`)."""
 
     def __init__(
         self,
@@ -72,6 +76,8 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         cancel_timeout_s: float | None = None,
         position_tol_m: float | None = None,
         max_message_bytes: int = 256 * 1024,
+        order_updates: bool = False,
+        lookahead_s: float = 5.0,
     ):
         self.scenario = scenario
         self.policy = policy
@@ -93,6 +99,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self.validate_incoming = validate_incoming
         self.max_resends = max_resends
         self.max_message_bytes = max_message_bytes
+        self.order_updates, self.lookahead_s = order_updates, lookahead_s
         self.backoff_s, self.backoff_max_s = backoff_s, backoff_max_s
         self.max_orders_per_min = max_orders_per_min
         self.cancel_timeout_s = 2.0 * resend_s if cancel_timeout_s is None else cancel_timeout_s

@@ -80,8 +80,18 @@ class Orders:
         )
         return order, path
 
-    def _task_order(self: MasterCore, agv: AgvTwin, task: Task, wall: float | None) -> Outgoing:
-        order_id_next = f"{agv.serial}-{self._order_seq + 1}"
+    def _next_id(self: MasterCore, agv: AgvTwin, append: bool) -> str:
+        """The prefix of the next order's action ids (of the update's, with ``append``)."""
+        if append and agv.order is not None:
+            return f"{agv.order.orderId}-u{agv.order.orderUpdateId + 1}"
+        return f"{agv.serial}-{self._order_seq + 1}"
+
+    def _task_order(
+        self: MasterCore, agv: AgvTwin, task: Task, wall: float | None, append: bool = False
+    ) -> Outgoing:
+        """The order that takes ``agv`` to ``task``; with ``append``, the update of its
+        running order that appends the task (:mod:`desim.fleet.updates`)."""
+        order_id_next = self._next_id(agv, append)
         action = Action(
             actionType="inspect",
             actionId=f"{order_id_next}-inspect-t{task.id}",
@@ -95,21 +105,30 @@ class Orders:
             ],
         )
         # the order first (it may fail: no path), then the task changes hands
-        order, path = self._order(agv, self.station.points[task.point].cell, action)
+        cell = self.station.points[task.point].cell
+        order, path = (self._update if append else self._order)(agv, cell, action)
         self._task_of_action[action.actionId] = task.id
         self.queue.remove(task)
         task.state = TaskState.ASSIGNED
         task.robot = agv.index
+        if append:
+            return self._start_update(agv, order, path, "task", task.id, None)
         agv.task, agv.order_kind, agv.dock = task.id, "task", None
         return self._start(agv, order, path, wall)
 
-    def _charge_order(self: MasterCore, agv: AgvTwin, wall: float | None) -> Outgoing:
+    def _charge_order(
+        self: MasterCore, agv: AgvTwin, wall: float | None, append: bool = False
+    ) -> Outgoing:
         dock = self._choose_dock(agv)
         action = Action(
             actionType="startCharging",
-            actionId=f"{agv.serial}-{self._order_seq + 1}-charge",
+            actionId=f"{self._next_id(agv, append)}-charge",
             blockingType="HARD",
         )
+        if append:
+            order, path = self._update(agv, self.station.docks[dock], action)
+            self.counts["charge_orders"] += 1
+            return self._start_update(agv, order, path, "charge", None, dock)
         order, path = self._order(agv, self.station.docks[dock], action)
         agv.task, agv.order_kind, agv.dock = None, "charge", dock
         self.counts["charge_orders"] += 1
@@ -149,8 +168,9 @@ class Orders:
         agv.order_times.append(self.now)
         payload = dump(order)
         if self.durable:  # the store writes it before it is published
+            task = agv.next_task if agv.next_kind else agv.task  # an update's: what it appends
             self._orders_out.append(
-                (order.orderId, order.orderUpdateId, agv.serial, agv.task, payload.decode())
+                (order.orderId, order.orderUpdateId, agv.serial, task, payload.decode())
             )
         return Outgoing(topic(self.manufacturer, agv.serial, "order"), payload, "order")
 

@@ -7,7 +7,8 @@
 - ``tasks``: every task and its state (open ones with all their fields, done and dropped ones
   too, so that the summary accounts for each exactly once);
 - ``orders``: every order sent (orderId, orderUpdateId, the AGV, the task, the order's JSON);
-  orderIds are never reused;
+  orderIds are never reused; ``order_updates``: every order update sent (orderUpdateId > 0,
+  :mod:`desim.fleet.updates`), with the task it appends;
 - ``agvs``: each AGV's twin as far as dispatch needs it (its order, task, back-off, pending
   cancel, rejected orders, last report);
 - ``state``: the counters, the header ids the master publishes with and each AGV's last
@@ -48,6 +49,9 @@ CREATE TABLE IF NOT EXISTS tasks (id INTEGER PRIMARY KEY, state TEXT NOT NULL, d
 CREATE TABLE IF NOT EXISTS orders (
     order_id TEXT PRIMARY KEY, order_update_id INTEGER NOT NULL, serial TEXT NOT NULL,
     task INTEGER, payload TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS order_updates (
+    order_id TEXT NOT NULL, order_update_id INTEGER NOT NULL, serial TEXT NOT NULL,
+    task INTEGER, payload TEXT NOT NULL, PRIMARY KEY (order_id, order_update_id));
 CREATE TABLE IF NOT EXISTS agvs (serial TEXT PRIMARY KEY, data TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS state (key TEXT PRIMARY KEY, data TEXT NOT NULL);
 """
@@ -263,6 +267,8 @@ class MasterStore:
                 a.hold_until_t,
                 a.position_ok,
                 len(a.rejected),
+                a.order.orderUpdateId if a.order is not None else None,
+                a.next_task,
             )
             if not full and self._agv_keys.get(a.serial) == akey:
                 continue
@@ -273,6 +279,8 @@ class MasterStore:
             for f in ("order_sent_t", "hold_until_t", "backoff_until_t", "cancel_sent_t"):
                 d[f] = _num(d[f])
             d["order_id"] = a.order.orderId if a.order is not None else None
+            if a.order is not None and a.order.orderUpdateId:  # desim.fleet.updates
+                d |= _update_fields(a)
             d["rejected"] = sorted(a.rejected)[-64:]
             d["error_keys"] = sorted(list(k) for k in a.error_keys)
             d["t_state"] = _num(a.t_state)
@@ -316,7 +324,9 @@ class MasterStore:
                     db.execute("INSERT OR REPLACE INTO state VALUES (?, ?)", (key, data))
             for order_id, update_id, serial, task, payload in new_orders:
                 db.execute(
-                    "INSERT OR REPLACE INTO orders VALUES (?, ?, ?, ?, ?)",
+                    "INSERT OR REPLACE INTO "
+                    + ("order_updates" if update_id else "orders")
+                    + " VALUES (?, ?, ?, ?, ?)",
                     (order_id, update_id, serial, task, payload),
                 )
             db.execute("COMMIT")
@@ -345,9 +355,43 @@ class MasterStore:
                     for o, _, s, t, p in self.db.execute("SELECT * FROM orders ORDER BY rowid")
                 },
                 "agvs": {s: json.loads(d) for s, d in self.db.execute("SELECT * FROM agvs")},
+                "updates": {
+                    (o, u): (s, t, p)
+                    for o, u, s, t, p in self.db.execute(
+                        "SELECT * FROM order_updates ORDER BY rowid"
+                    )
+                },
             }
         except (sqlite3.DatabaseError, ValueError, TypeError) as err:
             raise StoreError(f"--store: {self.path}: damaged ({err})") from None
+
+
+def _update_fields(a: Any) -> dict[str, Any]:
+    """What the store keeps of an AGV whose order was updated: the update it was sent, the
+    one its last state showed, the one it extends until shown, the work it appends."""
+    prev = a.prev_order.orderUpdateId if a.prev_order is not None else None
+    return {
+        "order_update_id": a.order.orderUpdateId,
+        "reported_update": a.reported_update,
+        "prev_update_id": prev,
+        "next_kind": a.next_kind,
+        "next_task": a.next_task,
+        "next_dock": a.next_dock,
+    }
+
+
+def _restore_update(agv: Any, d: dict, orders: dict, updates: dict) -> None:
+    """The updated order of ``agv`` back from the store (the path of appended work is not
+    kept: the twin predicts from the AGV's reports until its next order)."""
+    oid, uid = d["order_id"], int(d["order_update_id"])
+    agv.order = Order.model_validate_json(updates[(oid, uid)][2])
+    prev = d.get("prev_update_id")
+    if prev is not None:
+        payload = orders[oid][2] if prev == 0 else updates[(oid, int(prev))][2]
+        agv.prev_order = Order.model_validate_json(payload)
+    agv.reported_update = int(d.get("reported_update", 0))
+    agv.next_kind = d.get("next_kind", "")
+    agv.next_task, agv.next_dock = d.get("next_task"), d.get("next_dock")
 
 
 def restore(core: MasterCore, data: dict[str, Any]) -> None:
@@ -390,7 +434,8 @@ def restore(core: MasterCore, data: dict[str, Any]) -> None:
                     core.queue.push(task)
         core._stored_done, core._stored_dropped = len(core.completed), len(core.dropped)
         orders = data["orders"]
-        for _serial, task, payload in orders.values():
+        updates = data.get("updates", {})
+        for _serial, task, payload in [*orders.values(), *updates.values()]:
             if task is None:
                 continue
             for node in json.loads(payload)["nodes"]:
@@ -408,6 +453,8 @@ def restore(core: MasterCore, data: dict[str, Any]) -> None:
             agv.error_keys = frozenset(tuple(k) for k in d["error_keys"])
             oid = d["order_id"]
             agv.order = Order.model_validate_json(orders[oid][2]) if oid in orders else None
+            if agv.order is not None and d.get("order_update_id"):
+                _restore_update(agv, d, orders, updates)
             if agv.order is None:
                 agv.order_kind, agv.task = "", None
             agv.t_state = core.now  # not stale for having been away while the master was

@@ -121,6 +121,16 @@ class AgvTwin:
     cancel_sent_t: float = -math.inf
     preempt_for: int | None = None  # the alarm it takes once the cancel is confirmed
     readopt: bool = False  # restored from the store: its next state re-adopts it
+    # order updates (desim.fleet.updates): the orderUpdateId its last state showed, the order
+    # an update extends (until the AGV shows the update), the work it appends (until the
+    # running inspection ends), and whether a fault dropped that work
+    reported_update: int = 0
+    prev_order: Order | None = None
+    next_kind: str = ""  # "task" | "charge" | "": nothing appended
+    next_task: int | None = None
+    next_dock: int | None = None
+    next_path: Path | None = None
+    dropped_update: bool = False
 
 
 class FleetTwin:
@@ -149,6 +159,9 @@ class FleetTwin:
             task = self.tasks.get(agv.task)
             if task is not None and task.state is not TaskState.DONE:
                 self._requeue(task)
+        if agv.next_kind:  # the work an order update appended goes back too
+            self._drop_next(agv)
+            agv.dropped_update = True
         agv.driving = False
 
     # ------------------------------------------------------------------ state
@@ -169,6 +182,7 @@ class FleetTwin:
         agv.driving = msg.driving
         agv.charging = msg.batteryState.charging
         agv.reported_order = msg.orderId
+        agv.reported_update = msg.orderUpdateId
         agv.pending_nodes = len(msg.nodeStates)
         agv.pending_edges = len(msg.edgeStates)
         agv.running_actions = sum(
@@ -178,8 +192,14 @@ class FleetTwin:
             agv.position_ok = True
             self.counts["position_recovered"] += 1
             log.info("%s: plausible position again (%.2f, %.2f)", agv.serial, agv.x, agv.y)
-        if agv.order is not None and not agv.accepted and msg.orderId == agv.order.orderId:
+        if (
+            agv.order is not None
+            and not agv.accepted
+            and msg.orderId == agv.order.orderId
+            and msg.orderUpdateId >= agv.order.orderUpdateId
+        ):
             agv.accepted = True
+            agv.prev_order = None  # an update shown: the order it extended is done with
             agv.backoff_s = 0.0  # an order taken: the back-off starts afresh
         agv.t_state = t
         agv.seen = True
@@ -238,6 +258,12 @@ class FleetTwin:
             if not order_error(e.errorType, refs):
                 continue
             named = refs.get("orderId")
+            if self._update_pending(agv) and _error_key(e) in new:
+                assert order is not None  # an update is pending
+                if named is None or named == order.orderId:
+                    self._update_rejected(agv, f"{e.errorType}: {e.errorDescription or ''}")
+                    order = agv.order
+                    continue
             if order is None or agv.reported_order == order.orderId:
                 if _error_key(e) in new:
                     self.counts["order_errors_ignored"] += 1  # about an order it runs, or none
@@ -260,7 +286,7 @@ class FleetTwin:
         if order is None or agv.cancel_id:
             return
         if agv.reported_order == order.orderId:
-            agv.accepted = True
+            agv.accepted = agv.reported_update >= order.orderUpdateId or agv.accepted
             return
         if agv.accepted:
             task = self.tasks.get(agv.task) if agv.task is not None else None
@@ -392,12 +418,14 @@ class FleetTwin:
                     )
                 self._complete(task, agv)
             agv.inspect_start_t = None
+            self._promote(agv, task_id)
         elif status == "FAILED":
             agv.inspect_start_t = None
             if task is not None and task.robot == agv.index and task.state is not TaskState.DONE:
                 self._requeue(task)
             if task is not None and agv.task == task.id:
                 agv.task = None
+            self._promote(agv, task_id)
 
     def _recover(self: MasterCore, agv: AgvTwin) -> list[Outgoing]:
         cause = agv.fault
@@ -408,9 +436,16 @@ class FleetTwin:
         log.info("%s: recovered from %s", agv.serial, cause)
         self._back_off(agv, f"fault {cause}")
         out: list[Outgoing] = []
+        dropped, agv.dropped_update = agv.dropped_update, False
         if agv.order is None or agv.cancel_id:
             return out
         running = agv.reported_order == agv.order.orderId and not self._order_done(agv)
+        if running and dropped:
+            # it runs an update whose appended task went back to the queue at the fault:
+            # the order is cancelled (both its tasks wait for the next decisions)
+            agv.task = None
+            out.append(self._cancel(agv))
+            return out
         task = self.tasks.get(agv.task) if agv.task is not None else None
         if (
             running
@@ -443,6 +478,8 @@ class FleetTwin:
         return all(agv.action_status.get(i) in ("FINISHED", "FAILED") for i in ids)
 
     def _close_order(self: MasterCore, agv: AgvTwin) -> None:
+        self._drop_next(agv)  # work an order update appended and not begun: back to the queue
+        agv.prev_order = None
         agv.order, agv.order_kind, agv.path = None, "", None
         agv.task = None
         agv.accepted, agv.resends = False, 0
