@@ -242,6 +242,8 @@ class MasterNode:
             [
                 (f"{INTERFACE}/{m}/+/state", 0),
                 (f"{INTERFACE}/{m}/+/connection", 1),
+                (f"{INTERFACE}/{m}/+/factsheet", 0),
+                (f"{INTERFACE}/{m}/+/visualization", 0),
                 (ALARM_TOPIC, 1),
             ]
         )

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 from pydantic import BaseModel, ValidationError
 
 from desim.fleet.common import ALARM_TOPIC, INTERFACE, Outgoing
-from desim.fleet.messages import Connection, State, parse_timestamp
+from desim.fleet.messages import Connection, State, Visualization, parse_timestamp
 
 if TYPE_CHECKING:
     from desim.fleet.master import MasterCore
@@ -83,7 +83,11 @@ class Checks:
             elif not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
             return self._on_connection(agv, msg)
-        if sub in ("visualization", "factsheet", "order", "instantActions"):
+        if sub == "factsheet":
+            return self._on_factsheet(agv, data)
+        if sub == "visualization":
+            return self._on_visualization(agv, data)
+        if sub in ("order", "instantActions"):
             self.ignored["not_for_master"] += 1
             return []
         return self._reject("unknown_topic")
@@ -134,7 +138,7 @@ class Checks:
         span = 10.0 * grid.cell_m * max(h, w)
         return all(math.isfinite(v) and abs(v) < span for v in (p.x, p.y, p.theta))
 
-    def _on_map(self: MasterCore, agv: AgvTwin, msg: State) -> str:
+    def _on_map(self: MasterCore, agv: AgvTwin, msg: State | Visualization) -> str:
         """Whether the reported position lies on the station's free cells: "" if it does (a
         position within ``position_tol_m`` of a free cell is moved onto that cell, counted as
         ``position_snapped``), else why not (``position_off_map``, ``position_blocked``): the

@@ -105,6 +105,10 @@ class EmulatedAgv:
     distance_m: float = 0.0
     refuse_instant: bool = False  # answer every instant action with a validationError
     queued: list = field(default_factory=list)  # actions an update added to the node it runs at
+    # what the benchmarks read: the time from each inspection's end to its next move or
+    # inspection (benchmarks/order_updates.py), never fed back into the run
+    ended_t: float | None = None
+    gaps_s: list[float] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -262,6 +266,7 @@ class EmulatedAgv:
     def _start_action(self, action_id: str, kind: str, action=None) -> None:
         sc = self.scenario
         if kind == "inspect":
+            self._busy_again()
             nominal = float(action.parameter("serviceTime", 0.0)) if action is not None else 0.0
             kind_name = action.parameter("kind", "") if action is not None else ""
             wh = (
@@ -279,6 +284,7 @@ class EmulatedAgv:
                 self._finish_running()
         elif kind == "startCharging":
             self.charging = True
+            self.ended_t = None
             self.action_status[action_id] = "FINISHED"
         elif kind == "stopCharging":
             self.charging = False
@@ -287,12 +293,18 @@ class EmulatedAgv:
             self.action_status[action_id] = "FAILED"
         self.changed = True
 
+    def _busy_again(self) -> None:
+        if self.ended_t is not None:
+            self.gaps_s.append(self.t - self.ended_t)
+            self.ended_t = None
+
     def _finish_running(self) -> None:
         run = self.running
         assert run is not None
         self.action_status[run.action_id] = "FINISHED"
         self.running = None
         self.changed = True
+        self.ended_t = self.t
         if self.queued:
             self._start_queued()
 
@@ -381,6 +393,7 @@ class EmulatedAgv:
         if not self.driving:
             self.driving = True
             self.changed = True
+            self._busy_again()
         if dist > 1e-9:
             self.theta = math.atan2(dy, dx)
         reach = self.battery_wh / self.wh_per_m if self.wh_per_m > 0 else math.inf
@@ -426,6 +439,7 @@ class EmulatedAgv:
 
     def _fail(self, cause: str) -> None:
         self._cancel()
+        self.ended_t = None
         self.charging = False
         self.fault_until = self.t + self.scenario.faults.repair_s
         self.errors.append(

@@ -12,6 +12,7 @@ simulated instant. It is put together from one mixin per job, each in its module
   plant's own :class:`~desim.decision.Decision` through :mod:`desim.fleet.decide`);
 - :mod:`desim.fleet.orders`: decisions as VDA 5050 orders and instant actions;
 - :mod:`desim.fleet.updates`: order updates (the next task appended to the running order);
+- :mod:`desim.fleet.factsheet`: each AGV's factsheet (speed, battery) and visualization;
 - :mod:`desim.fleet.report`: the twin's view and the run's summary.
 
 This module holds the state they share (:meth:`MasterCore.__init__`).
@@ -34,6 +35,7 @@ from desim.fleet.common import (
 )
 from desim.fleet.decide import DecisionBoard
 from desim.fleet.dispatch import Dispatch
+from desim.fleet.factsheet import AgvSheets
 from desim.fleet.orders import Orders
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
@@ -50,7 +52,7 @@ __all__ = ["AgvTwin", "MasterCore"]
 log = logging.getLogger("desim.fleet")
 
 
-class MasterCore(Checks, FleetTwin, Dispatch, Orders, OrderUpdates, Reports):
+class MasterCore(Checks, FleetTwin, Dispatch, Orders, OrderUpdates, AgvSheets, Reports):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
     timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``.
     ``order_updates``: append an AGV's next task to its running order, decided

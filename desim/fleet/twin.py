@@ -125,6 +125,10 @@ class AgvTwin:
     # an update extends (until the AGV shows the update), the work it appends (until the
     # running inspection ends), and whether a fault dropped that work
     reported_update: int = 0
+    # what its factsheet says (desim.fleet.factsheet): None where it publishes none
+    speed_mps: float | None = None
+    battery_cap_wh: float | None = None
+    t_pos: float = -math.inf  # when its position was reported (a state or a visualization)
     prev_order: Order | None = None
     next_kind: str = ""  # "task" | "charge" | "": nothing appended
     next_task: int | None = None
@@ -176,7 +180,7 @@ class FleetTwin:
                 if agv.driving or msg.driving:
                     self.position_errors_moving.append(err)
             agv.x, agv.y, agv.theta = msg.agvPosition.x, msg.agvPosition.y, msg.agvPosition.theta
-        cap = self.scenario.robots.battery_wh
+        cap = self.battery_capacity(agv)
         battery = cap * min(max(msg.batteryState.batteryCharge, 0.0), 100.0) / 100.0
         was_driving = agv.driving
         agv.driving = msg.driving
@@ -201,7 +205,7 @@ class FleetTwin:
             agv.accepted = True
             agv.prev_order = None  # an update shown: the order it extended is done with
             agv.backoff_s = 0.0  # an order taken: the back-off starts afresh
-        agv.t_state = t
+        agv.t_state = agv.t_pos = t
         agv.seen = True
         fatal = any(e.errorLevel == "FATAL" for e in msg.errors)
         out: list[Outgoing] = []
@@ -515,18 +519,19 @@ class FleetTwin:
 
     def predict_xy(self: MasterCore, agv: AgvTwin, t: float) -> tuple[float, float]:
         """Where the twin believes the AGV is at simulated time ``t``."""
-        if not agv.driving or agv.path is None or t <= agv.t_state:
+        since = max(agv.t_state, agv.t_pos)  # the last position (a state, a visualization)
+        if not agv.driving or agv.path is None or t <= since:
             return (agv.x, agv.y)
-        s = agv.path_s + self.calibrator.speed_mps * (t - agv.t_state)
+        s = agv.path_s + self.nominal_speed(agv) * (t - since)
         return agv.path.position_at(min(s, agv.path.length_m))
 
     def predict_battery(self: MasterCore, agv: AgvTwin, t: float) -> float:
         dt = max(t - agv.t_state, 0.0)
         sc = self.scenario.robots
         if agv.charging:
-            return min(agv.battery_wh + sc.charge_w * dt / 3600.0, sc.battery_wh)
+            return min(agv.battery_wh + sc.charge_w * dt / 3600.0, self.battery_capacity(agv))
         if agv.driving:
             return max(
-                agv.battery_wh - self.calibrator.move_wh_per_m * self.calibrator.speed_mps * dt, 0.0
+                agv.battery_wh - self.calibrator.move_wh_per_m * self.nominal_speed(agv) * dt, 0.0
             )
         return agv.battery_wh
