@@ -3,7 +3,7 @@
 Run from the repository root::
 
     python benchmarks/order_updates.py [--quick] [--scenario gas_station_heavy]
-        [--seeds 101 102 103] [--dt 1.0] [--policy greedy] [--horizon-slots T]
+        [--seeds 101 ... 108] [--dt 1.0] [--policy nearest] [--horizon-slots T]
 
 For each seed, the master and the emulated fleet of the scenario run twice in one process
 (:class:`desim.fleet.loopback.Loopback`: every message through its JSON payload, as on the bus,
@@ -15,10 +15,10 @@ an inspected point for its next order (a real master's cycle and a state's trip 
 order; on the loopback bus at ``--speed 60`` it is about one simulated second).
 
 Per mode: the completion rate, the tasks completed, the idle time between tasks (from an
-inspection's end to the AGV's next move or next inspection, where one follows within the
-scenario's ``tasks.wait_s``: the AGV waited for its order, not for work), the messages the
-master sent (orders, order updates, instant actions) and all messages on the bus. Final
-line ``ratio: <tasks completed with updates / without>`` over all seeds.
+inspection's end to the AGV's next move or next inspection; within two cycles the AGV waited
+for its order, longer for work, i.e. no task it could take), the messages the master sent
+(orders, order updates, instant actions) and all messages on the bus. Final line
+``ratio: <tasks completed with updates / without>`` over all seeds.
 """
 
 from __future__ import annotations
@@ -71,9 +71,11 @@ def run(scenario: str, seed: int, policy: str, dt: float, updates: bool, slots: 
     t0 = time.process_time()
     loop.run(sc.horizon.horizon_s, dt)
     s = loop.master.summary()
-    # from an inspection's end to the AGV's next move or inspection, where one followed
-    # within tasks.wait_s (it waited for its order, not for work)
-    gaps = [g for a in loop.emulator.agvs for g in a.gaps_s if g <= sc.tasks.wait_s]
+    # from an inspection's end to the AGV's next move or inspection: within two cycles it
+    # waited for its order (the round trip), longer for work (no task it could take)
+    gaps = [g for a in loop.emulator.agvs for _t, g in a.gaps_s]
+    work = [g for g in gaps if g > 2 * dt]
+    gaps = [g for g in gaps if g <= 2 * dt]
     return {
         "completion_pct": s["completion_pct"],
         "completed": s["completed"],
@@ -82,6 +84,9 @@ def run(scenario: str, seed: int, policy: str, dt: float, updates: bool, slots: 
         "gap_mean_s": statistics.fmean(gaps) if gaps else 0.0,
         "gaps": len(gaps),
         "idle_s": sum(gaps),
+        "zero": sum(g <= 1e-9 for g in gaps),
+        "work_s": sum(work),
+        "work": len(work),
         "orders": tap.sent.get("order", 0),
         "updates": tap.updates,
         "instant": tap.sent.get("instantActions", 0),
@@ -94,8 +99,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="one seed, 30 slots (the smoke run)")
     p.add_argument("--scenario", default="gas_station_heavy")
-    p.add_argument("--policy", default="greedy")
-    p.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103])
+    p.add_argument("--policy", default="nearest")
+    p.add_argument("--seeds", type=int, nargs="+", default=list(range(101, 109)))
     p.add_argument("--dt", type=float, default=1.0, help="the master's cycle (simulated s)")
     p.add_argument("--horizon-slots", type=int, default=None, help="default: the scenario's")
     args = p.parse_args(argv)
@@ -106,11 +111,12 @@ def main(argv=None) -> int:
         f"{'horizon ' + str(slots) + ' slots' if slots else 'full horizon'}"
     )
     head = (
-        "| seed | mode | completion % | completed/generated | idle between tasks: mean s "
-        "(gaps), total s | orders + updates + instant actions sent | all messages |"
+        "| seed | mode | completion % | completed/generated | waiting for the order: mean s "
+        "(gaps, of them 0 s), total s | waiting for work: gaps, total s | orders + updates + "
+        "instant actions sent | all messages |"
     )
     print(head)
-    print("|" + "---|" * 7)
+    print("|" + "---|" * 8)
     totals = {False: [], True: []}
     for seed in seeds:
         for updates in (False, True):
@@ -119,7 +125,8 @@ def main(argv=None) -> int:
             print(
                 f"| {seed} | {'updates' if updates else 'new order per task'} | "
                 f"{r['completion_pct']:.2f} | {r['completed']}/{r['generated']} | "
-                f"{r['gap_mean_s']:.2f} ({r['gaps']}), {r['idle_s']:.0f} | "
+                f"{r['gap_mean_s']:.2f} ({r['gaps']}, {r['zero']}), {r['idle_s']:.0f} | "
+                f"{r['work']}, {r['work_s']:.0f} | "
                 f"{r['orders'] - r['updates']} + {r['updates']} + {r['instant']} | "
                 f"{r['messages']} |",
                 flush=True,
@@ -128,10 +135,16 @@ def main(argv=None) -> int:
     off, on = totals[False], totals[True]
     d_pct = [b["completion_pct"] - a["completion_pct"] for a, b in zip(off, on, strict=True)]
     d_idle = [b["idle_s"] - a["idle_s"] for a, b in zip(off, on, strict=True)]
+    half = 0.0
+    if len(d_pct) > 1:
+        from scipy.stats import t as student
+
+        half = student.ppf(0.975, len(d_pct) - 1) * statistics.stdev(d_pct) / len(d_pct) ** 0.5
     print(
         f"paired difference (updates - new orders) over {len(seeds)} seeds: completion "
-        f"{statistics.fmean(d_pct):+.2f} points (per seed {', '.join(f'{d:+.2f}' for d in d_pct)}); "
-        f"idle between tasks {statistics.fmean(d_idle):+.0f} s per run "
+        f"{statistics.fmean(d_pct):+.2f} points, 95% CI +-{half:.2f} "
+        f"(per seed {', '.join(f'{d:+.2f}' for d in d_pct)}); "
+        f"waiting for the order {statistics.fmean(d_idle):+.0f} s per run "
         f"(mean gap {statistics.fmean(a['gap_mean_s'] for a in off):.2f} s -> "
         f"{statistics.fmean(b['gap_mean_s'] for b in on):.2f} s); master messages "
         f"{sum(a['orders'] + a['instant'] for a in off)} -> "

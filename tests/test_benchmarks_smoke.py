@@ -29,6 +29,7 @@ BENCHMARKS = {
     "fleet.py": ["master msg/s"],
     "generalist.py": ["CPU time of the thread"] * 2,
     "chaos.py": ["tasks double-held", "tasks lost", "master crashes"],
+    "order_updates.py": ["paired difference (updates - new orders)", "waiting for the order"],
 }
 # how each script makes its short run
 QUICK = {"planning.py": ["--rows", "10", "--ompl-rows", "3"]}

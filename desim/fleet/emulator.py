@@ -105,10 +105,10 @@ class EmulatedAgv:
     distance_m: float = 0.0
     refuse_instant: bool = False  # answer every instant action with a validationError
     queued: list = field(default_factory=list)  # actions an update added to the node it runs at
-    # what the benchmarks read: the time from each inspection's end to its next move or
-    # inspection (benchmarks/order_updates.py), never fed back into the run
+    # what the benchmarks read: when each inspection ended and how long until the AGV's next
+    # move or inspection (benchmarks/order_updates.py), never fed back into the run
     ended_t: float | None = None
-    gaps_s: list[float] = field(default_factory=list)
+    gaps_s: list[tuple[float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -295,7 +295,7 @@ class EmulatedAgv:
 
     def _busy_again(self) -> None:
         if self.ended_t is not None:
-            self.gaps_s.append(self.t - self.ended_t)
+            self.gaps_s.append((self.ended_t, self.t - self.ended_t))
             self.ended_t = None
 
     def _finish_running(self) -> None:
