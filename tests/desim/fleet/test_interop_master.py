@@ -139,3 +139,75 @@ def test_vda_5050_lib_master_drives_gastwins_emulated_agvs(mosquitto):
     assert _schema_invalid(msgs) == []
     errors = [e for t, m in msgs if t.endswith("/state") for e in m["errors"]]
     assert errors == [], errors[:3]
+
+
+@pytest.mark.slow
+def test_vda_5050_lib_agvs_take_gastwins_order_updates(mosquitto):
+    """The first direction with order updates on: gastwin's master appends each AGV's next
+    task to its running order, and two vda-5050-lib AGVs (which validate every order and
+    check that an update's base starts at their base's end) take every update, drive on and
+    finish its inspection."""
+    from desim.fleet.bus import BrokerAddress, MasterNode
+    from desim.fleet.common import SimClock
+    from desim.fleet.master import MasterCore
+    from desim.policy import make_policy
+    from tests.desim.fleet.test_interop import SPEED as LIB_SPEED
+    from tests.desim.fleet.test_interop import _lib_agv
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
+    assert (HERE / "node_modules" / "vda-5050-lib").is_dir()
+    sc = with_run_options(load_scenario("gas_station_heavy"), horizon_slots=15, robots=2)
+    station = build_station(sc)
+    rec = Recorder(mosquitto.url)
+    procs = []
+    try:
+        for i in range(2):
+            dock = station.docks[i % len(station.docks)]
+            x, y = station.grid.cell_center_xy(dock)
+            procs.append(
+                _lib_agv(node, mosquitto.url, f"agv{i}", x, y, f"c{dock[0]}-{dock[1]}", sc)
+            )
+        pol = make_policy("nearest", sc)
+        pol.reset(1)
+        core = MasterCore(
+            sc, pol, 1, SimClock(LIB_SPEED), station=station, stale_s=120.0, order_updates=True
+        )
+        s = MasterNode(core, BrokerAddress.parse(mosquitto.url)).run(sc.horizon.horizon_s)
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(20)
+        rec.close()
+    c = s["counts"]
+    assert s["accounted"] and s["rejected"] == {}, s
+    assert c.get("order_updates", 0) >= 2, c
+    assert c.get("updates_rejected", 0) == 0 and c.get("orders_rejected", 0) == 0, c
+    msgs = rec.decoded()
+    sent = [(t, m) for t, m in msgs if t.endswith(("/order", "/instantActions"))]
+    assert _schema_invalid(sent) == []
+    updates = {(m["orderId"], m["orderUpdateId"]) for t, m in sent if m.get("orderUpdateId")}
+    shown = {
+        (m["orderId"], m["orderUpdateId"])
+        for t, m in msgs
+        if t.endswith("/state") and m["orderUpdateId"]
+    }
+    assert updates and updates <= shown, (updates, shown)  # the library took every update
+    update_actions = {
+        a["actionId"]
+        for t, m in sent
+        if t.endswith("/order") and m["orderUpdateId"]
+        for n in m["nodes"]
+        for a in n["actions"]
+    }
+    finished = {
+        a["actionId"]
+        for t, m in msgs
+        if t.endswith("/state")
+        for a in m["actionStates"]
+        if a["actionStatus"] == "FINISHED"
+    }
+    assert len(update_actions & finished) >= 2, (update_actions, finished)
+    errors = [e for t, m in msgs if t.endswith("/state") for e in m["errors"]]
+    assert [e for e in errors if "order" in e["errorType"].lower()] == [], errors[:3]
