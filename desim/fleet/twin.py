@@ -376,8 +376,15 @@ class FleetTwin:
     def _track_leg(
         self: MasterCore, agv: AgvTwin, was_driving: bool, msg: State, t: float, battery: float
     ) -> None:
-        """Feed the calibrator: a leg is the span an AGV drives one order's path."""
-        if msg.driving and not was_driving and agv.path is not None:
+        """Feed the calibrator: a leg is the span an AGV drives one order's path (or the path
+        an order update appended, :mod:`desim.fleet.updates`)."""
+        if msg.driving and not was_driving and agv.next_kind and agv.next_path is not None:
+            # it drives on along the appended path (the state that shows the inspection ended)
+            agv.leg_start_t, agv.leg_battery_wh = t, battery
+            self.calibrator.feed(
+                LegStart(t, agv.index, agv.next_task, "task", agv.next_path.length_m, 0.0, t, ())
+            )
+        elif msg.driving and not was_driving and agv.path is not None:
             agv.leg_start_t, agv.leg_battery_wh = t, battery
             self.calibrator.feed(
                 LegStart(t, agv.index, agv.task, "task", agv.path.length_m, 0.0, t, ())
