@@ -3,7 +3,7 @@
 Run from the repository root::
 
     python benchmarks/order_updates.py [--quick] [--scenario gas_station_heavy]
-        [--seeds 101 ... 108] [--dt 1.0] [--policy nearest] [--horizon-slots T]
+        [--seeds 101 ... 108] [--dt 1.0] [--lookahead-s 5] [--policy nearest] [--horizon-slots T]
 
 For each seed, the master and the emulated fleet of the scenario run twice in one process
 (:class:`desim.fleet.loopback.Loopback`: every message through its JSON payload, as on the bus,
@@ -55,7 +55,15 @@ class Tap:
                 self.updates += 1
 
 
-def run(scenario: str, seed: int, policy: str, dt: float, updates: bool, slots: int | None):
+def run(
+    scenario: str,
+    seed: int,
+    policy: str,
+    dt: float,
+    updates: bool,
+    slots: int | None,
+    lookahead_s: float = 5.0,
+):
     sc = load_scenario(scenario)
     if slots is not None:
         sc = with_run_options(sc, horizon_slots=slots)
@@ -65,7 +73,7 @@ def run(scenario: str, seed: int, policy: str, dt: float, updates: bool, slots: 
         policy,
         seed,
         tap=lambda o: box["tap"](o) if "tap" in box else None,
-        master_kwargs={"order_updates": updates},
+        master_kwargs={"order_updates": updates, "lookahead_s": lookahead_s},
     )
     tap = box["tap"] = Tap()
     t0 = time.process_time()
@@ -103,11 +111,15 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=list(range(101, 109)))
     p.add_argument("--dt", type=float, default=1.0, help="the master's cycle (simulated s)")
     p.add_argument("--horizon-slots", type=int, default=None, help="default: the scenario's")
+    p.add_argument(
+        "--lookahead-s", type=float, default=5.0, help="the master's --order-update-lookahead-s"
+    )
     args = p.parse_args(argv)
     seeds, slots = (args.seeds[:1], 30) if args.quick else (args.seeds, args.horizon_slots)
     print(machine_line())
     print(
-        f"{args.scenario}, {args.policy}, master cycle {args.dt:g} s, seeds {seeds}, "
+        f"{args.scenario}, {args.policy}, master cycle {args.dt:g} s, look-ahead "
+        f"{args.lookahead_s:g} s, seeds {seeds}, "
         f"{'horizon ' + str(slots) + ' slots' if slots else 'full horizon'}"
     )
     head = (
@@ -120,7 +132,7 @@ def main(argv=None) -> int:
     totals = {False: [], True: []}
     for seed in seeds:
         for updates in (False, True):
-            r = run(args.scenario, seed, args.policy, args.dt, updates, slots)
+            r = run(args.scenario, seed, args.policy, args.dt, updates, slots, args.lookahead_s)
             totals[updates].append(r)
             print(
                 f"| {seed} | {'updates' if updates else 'new order per task'} | "

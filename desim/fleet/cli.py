@@ -143,6 +143,15 @@ def _parser() -> argparse.ArgumentParser:
             f"order per task (default: {ORDER_UPDATES_DEFAULT}; benchmarks/order_updates.py "
             "measures both)",
         )
+        sp.add_argument(
+            "--order-update-lookahead-s",
+            type=float,
+            default=5.0,
+            metavar="S",
+            help="with --order-updates on: how many SIMULATED seconds before an inspection's "
+            "predicted end the AGV's next task is decided (at least the master's round trip: "
+            "a state, a decision, an order)",
+        )
 
     def emu_opts(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--drop", type=float, default=0.0, help="probability a message is lost")
@@ -175,6 +184,9 @@ def _parser() -> argparse.ArgumentParser:
 def _check(args: argparse.Namespace) -> None:
     if not args.speed > 0:
         raise ValueError(f"--speed: must be > 0, got {args.speed}")
+    lookahead = getattr(args, "order_update_lookahead_s", 0.0)
+    if not (math.isfinite(lookahead) and lookahead >= 0):
+        raise ValueError(f"--order-update-lookahead-s: must be >= 0, got {lookahead}")
     if getattr(args, "max_message_bytes", 1024) < 1024:
         raise ValueError(f"--max-message-bytes: must be >= 1024, got {args.max_message_bytes}")
     if not getattr(args, "connect_timeout_s", 1.0) > 0:
@@ -239,6 +251,7 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
         station=station,
         stale_s=args.stale_s,
         order_updates=args.order_updates == "on",
+        lookahead_s=args.order_update_lookahead_s,
     )
     if store is not None and not store.fresh():
         restore(core, store.load())
