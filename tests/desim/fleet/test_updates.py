@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import sys
 import threading
 import time
 from datetime import UTC, datetime, timedelta
@@ -383,3 +384,32 @@ def test_over_mosquitto_the_master_with_updates_survives_kills(mosquitto, tmp_pa
                     finished.setdefault(a["actionId"].rsplit("-t", 1)[1], set()).add(a["actionId"])
     assert {k: v for k, v in finished.items() if len(v) > 1} == {}
     assert any(k[1] > 0 for k in shapes)
+
+
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["--order-updates", "maybe"], "--order-updates"),
+        (["--order-updates", "on", "--order-update-lookahead-s", "-1"], "lookahead"),
+    ],
+)
+def test_bad_order_update_options_are_one_error_line(args, word):
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "desim.fleet",
+            "master",
+            "--broker",
+            "mqtt://127.0.0.1:1",
+            "--scenario",
+            "gas_station",
+            *args,
+        ],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and word in lines[-1] and "error" in lines[-1], done.stderr
