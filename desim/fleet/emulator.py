@@ -495,7 +495,8 @@ class EmulatedAgv:
             batteryState=BatteryState(
                 batteryCharge=100.0 * self.battery_wh / cap,
                 charging=self.charging,
-                reach=self.battery_wh / self.scenario.robots.move_wh_per_m,
+                # metres as a uint32 (VDA 5050 2.0's text; 2.1's schema: an integer)
+                reach=min(int(self.battery_wh / self.scenario.robots.move_wh_per_m), 2**32 - 1),
             ),
             operatingMode="AUTOMATIC",
             errors=list(self.errors),

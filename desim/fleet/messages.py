@@ -171,7 +171,7 @@ class ActionState(_Msg):
 class BatteryState(_Msg):
     batteryCharge: float
     charging: bool
-    reach: float | None = Field(default=None, ge=0)
+    reach: int | float | None = Field(default=None, ge=0)  # uint32 metres; floats read too
 
 
 class Error(_Msg):

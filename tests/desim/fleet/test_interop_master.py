@@ -211,3 +211,18 @@ def test_vda_5050_lib_agvs_take_gastwins_order_updates(mosquitto):
     assert len(update_actions & finished) >= 2, (update_actions, finished)
     errors = [e for t, m in msgs if t.endswith("/state") for e in m["errors"]]
     assert [e for e in errors if "order" in e["errorType"].lower()] == [], errors[:3]
+
+
+def test_the_emulators_reach_is_a_uint32():
+    """VDA 5050 2.0 gives ``batteryState.reach`` in metres as a uint32 (2.1's schema: an
+    integer): vda5050-sdk's master (PyPI) refused every state of the emulator while it sent
+    a float."""
+    from desim.fleet.common import SimClock
+    from desim.fleet.emulator import FleetEmulator
+
+    sc = with_run_options(load_scenario("gas_station"), robots=1, horizon_slots=1)
+    emu = FleetEmulator(sc, 1, SimClock(1.0))
+    emu.agvs[0].battery_wh = 123.456
+    reach = json.loads(emu.step(1.0)[0].payload)["batteryState"]["reach"]
+    assert isinstance(reach, int)
+    assert reach == int(emu.agvs[0].battery_wh / sc.robots.move_wh_per_m) > 0
