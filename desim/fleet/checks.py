@@ -25,7 +25,7 @@ from pydantic import BaseModel, ValidationError
 
 from desim.fleet.common import ALARM_TOPIC, INTERFACE, Outgoing
 from desim.fleet.intake import INTAKE_TOPIC
-from desim.fleet.messages import Connection, State, parse_timestamp
+from desim.fleet.messages import Connection, State, Visualization, parse_timestamp
 
 if TYPE_CHECKING:
     from desim.fleet.master import MasterCore
@@ -99,18 +99,20 @@ class Checks:
             elif not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
             return self._on_connection(agv, msg)
-        if sub == "factsheet" and self.discover:
-            return self._on_factsheet(agv, payload)
-        if sub in ("visualization", "factsheet", "order", "instantActions"):
+        if sub == "factsheet":
+            return self._on_factsheet(agv, data)
+        if sub == "visualization":
+            return self._on_visualization(agv, data)
+        if sub in ("order", "instantActions"):
             self.ignored["not_for_master"] += 1
             return []
         return self._reject("unknown_topic")
 
     # ------------------------------------------------------------------ identity (issue 28)
     def subscriptions(self: MasterCore) -> list[tuple[str, int]]:
-        """The topics (and QoS) the master reads: its AGVs' state and connection (one filter
-        per manufacturer; ``--discover``: every manufacturer's, and factsheets), alarms and the
-        task intake."""
+        """The topics (and QoS) the master reads: its AGVs' state, connection, factsheet and
+        visualization (one filter per manufacturer; ``--discover``: every manufacturer's),
+        alarms and the task intake."""
         if self.discover:
             makers = ["+"]
         else:
@@ -118,8 +120,7 @@ class Checks:
         subs = []
         for m in makers:
             subs += [(f"{INTERFACE}/{m}/+/state", 0), (f"{INTERFACE}/{m}/+/connection", 1)]
-        if self.discover:
-            subs.append((f"{INTERFACE}/+/+/factsheet", 0))
+            subs += [(f"{INTERFACE}/{m}/+/factsheet", 0), (f"{INTERFACE}/{m}/+/visualization", 0)]
         return [*subs, (ALARM_TOPIC, 1), (INTAKE_TOPIC, 1)]
 
     def _refuse(self: MasterCore, why: str, who: str, detail: str = "") -> list[Outgoing]:
@@ -153,16 +154,16 @@ class Checks:
         )
         return False
 
-    def _to_station(self: MasterCore, msg: State) -> None:
-        """The state's positions (the AGV's and its nodes') from the AGVs' map frame into the
-        station's."""
+    def _to_station(self: MasterCore, msg: State | Visualization) -> None:
+        """The positions of a state or a visualization (the AGV's, and a state's nodes') from
+        the AGVs' map frame into the station's."""
         frame = self.frame
         assert frame is not None
         p = msg.agvPosition
         if p is not None:
             p.x, p.y = frame.to_station(p.x, p.y)
             p.theta = frame.theta_to_station(p.theta)
-        for n in msg.nodeStates:
+        for n in getattr(msg, "nodeStates", ()):
             q = n.nodePosition
             if q is not None:
                 q.x, q.y = frame.to_station(q.x, q.y)
@@ -235,18 +236,6 @@ class Checks:
         self._by_key[slot.key] = slot
         self.counts["discovered"] += 1
 
-    def _on_factsheet(self: MasterCore, agv: AgvTwin, payload: bytes) -> list[Outgoing]:
-        """A factsheet, kept on the twin as published (JSON object; size already bounded)."""
-        try:
-            data = json.loads(payload)
-        except (ValueError, UnicodeDecodeError, RecursionError):
-            return self._reject("not_json")
-        if not isinstance(data, dict):
-            return self._reject("schema")
-        agv.factsheet = data
-        self.counts["factsheets"] += 1
-        return []
-
     def _reject(self: MasterCore, why: str) -> list[Outgoing]:
         """Count a refused message (``-v``: one line naming the topic's AGV and why)."""
         self.rejected[why] += 1
@@ -293,7 +282,7 @@ class Checks:
         span = 10.0 * grid.cell_m * max(h, w)
         return all(math.isfinite(v) and abs(v) < span for v in (p.x, p.y, p.theta))
 
-    def _on_map(self: MasterCore, agv: AgvTwin, msg: State) -> str:
+    def _on_map(self: MasterCore, agv: AgvTwin, msg: State | Visualization) -> str:
         """Whether the reported position lies on the station's free cells: "" if it does (a
         position within ``position_tol_m`` of a free cell is moved onto that cell, counted as
         ``position_snapped``), else why not (``position_off_map``, ``position_blocked``): the

@@ -59,6 +59,9 @@ __all__ = ["main"]
 
 log = logging.getLogger("desim.fleet")
 
+#: ``--order-updates``' default (benchmarks/order_updates.py: what they save)
+ORDER_UPDATES_DEFAULT = "off"
+
 
 def _parser() -> argparse.ArgumentParser:
     p = CommandParser(
@@ -210,6 +213,24 @@ def _parser() -> argparse.ArgumentParser:
             help="publish a retained heartbeat on gastwin/v1/heartbeat every this many WALL "
             "seconds (0: off); the master's last will marks it not alive",
         )
+        sp.add_argument(
+            "--order-updates",
+            choices=["on", "off"],
+            default=ORDER_UPDATES_DEFAULT,
+            help="on: append an AGV's next task to its running order (a VDA 5050 order update, "
+            "decided a few simulated seconds before its inspection ends) instead of a new "
+            f"order per task (default: {ORDER_UPDATES_DEFAULT}; benchmarks/order_updates.py "
+            "measures both)",
+        )
+        sp.add_argument(
+            "--order-update-lookahead-s",
+            type=float,
+            default=5.0,
+            metavar="S",
+            help="with --order-updates on: how many SIMULATED seconds before an inspection's "
+            "predicted end the AGV's next task is decided (at least the master's round trip: "
+            "a state, a decision, an order)",
+        )
 
     def emu_opts(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--drop", type=float, default=0.0, help="probability a message is lost")
@@ -274,6 +295,9 @@ def _parser() -> argparse.ArgumentParser:
 def _check(args: argparse.Namespace) -> None:
     if not args.speed > 0:
         raise ValueError(f"--speed: must be > 0, got {args.speed}")
+    lookahead = getattr(args, "order_update_lookahead_s", 0.0)
+    if not (math.isfinite(lookahead) and lookahead >= 0):
+        raise ValueError(f"--order-update-lookahead-s: must be >= 0, got {lookahead}")
     if getattr(args, "max_message_bytes", 1024) < 1024:
         raise ValueError(f"--max-message-bytes: must be >= 1024, got {args.max_message_bytes}")
     if not getattr(args, "connect_timeout_s", 1.0) > 0:
@@ -476,6 +500,8 @@ def _master(args, sc, seed, station, addr: BrokerAddress, fleet=None) -> MasterN
         stale_s=args.stale_s,
         fleet=fleet,
         discover_max=_discover_max(args),
+        order_updates=args.order_updates == "on",
+        lookahead_s=args.order_update_lookahead_s,
     )
     use_plan(core, plan, plan_source)
     if store is not None and not store.fresh():

@@ -62,7 +62,7 @@ from desim.station import StationMap, build_station
 
 __all__ = ["EmulatedAgv", "FleetEmulator"]
 
-ORDER_ERROR_TYPES = ("orderError", "noRouteError")
+ORDER_ERROR_TYPES = ("orderError", "noRouteError", "orderUpdateError")
 
 
 @dataclass
@@ -91,6 +91,7 @@ class EmulatedAgv:
     last_node: str = ""
     last_seq: int = 0
     next_node: int = 0  # index into order.nodes of the node being driven to
+    base_end: int = -1  # index into order.nodes of the last released (base) node
     action_status: dict[str, str] = field(default_factory=dict)
     action_type: dict[str, str] = field(default_factory=dict)
     running: _Running | None = None
@@ -106,6 +107,11 @@ class EmulatedAgv:
     refuse_instant: bool = False  # answer every instant action with a validationError
     manufacturer: str = MANUFACTURER  # its identity on the bus (a fleet file's AGVs: their own)
     map_id: str = MAP_ID  # the mapId it reports (positions are in that map's frame)
+    queued: list = field(default_factory=list)  # actions an update added to the node it runs at
+    # what the benchmarks read: when each inspection ended and how long until the AGV's next
+    # move or inspection (benchmarks/order_updates.py), never fed back into the run
+    ended_t: float | None = None
+    gaps_s: list[tuple[float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -120,9 +126,9 @@ class EmulatedAgv:
         if self.faulted:
             return self._reject(order, "AGV is faulted")
         if self.order is not None and order.orderId == self.order.orderId:
-            if order.orderUpdateId <= self.order_update:
+            if order.orderUpdateId == self.order_update:
                 return True  # a resend or duplicate of what runs: nothing to do
-            return self._reject(order, "order updates are not supported by the emulator")
+            return self._update(order)
         if self.order is not None and self._active():
             return self._reject(order, "an order is still running (cancel it first)")
         first = order.nodes[0]
@@ -136,6 +142,7 @@ class EmulatedAgv:
             return self._reject(order, "nodes without position")
         self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
         self.order, self.order_update = order, order.orderUpdateId
+        self.base_end = _base_end(order)
         self.next_node = 0
         for n in order.nodes:
             for a in n.actions:
@@ -145,6 +152,66 @@ class EmulatedAgv:
         self.changed = True
         self._arrive(0)
         return True
+
+    def _update(self, order: Order) -> bool:
+        """An order update (VDA 5050 2.0 section 6.6): a newer ``orderUpdateId`` of the running
+        order whose new base starts at the last base node (the stitching node: same nodeId and
+        sequenceId) while the order runs, or at the last node traversed once it is over. The
+        old horizon is dropped, the new nodes and edges appended, the stitching node's actions
+        added to it. A stale ``orderUpdateId`` or a base that does not start there is refused
+        with an ``orderUpdateError``; the order runs on."""
+        assert self.order is not None
+        if order.orderUpdateId < self.order_update:
+            return self._reject(
+                order,
+                f"orderUpdateId {order.orderUpdateId} is older than {self.order_update}",
+                "orderUpdateError",
+            )
+        first, end = order.nodes[0], self.order.nodes[self.base_end]
+        # while it runs: the base's end; once over: where it stopped
+        at = (end.nodeId, end.sequenceId) if self._active() else (self.last_node, self.last_seq)
+        if (first.nodeId, first.sequenceId) != at:
+            return self._reject(
+                order,
+                f"the new base starts at {first.nodeId} (sequenceId {first.sequenceId}), not at "
+                f"the last base node {at[0]} (sequenceId {at[1]})",
+                "orderUpdateError",
+            )
+        if any(n.nodePosition is None for n in order.nodes):
+            return self._reject(order, "nodes without position", "orderUpdateError")
+        i = next(
+            (k for k, n in enumerate(self.order.nodes) if n.sequenceId == first.sequenceId), -1
+        )
+        if i < 0:
+            return self._reject(order, "the stitching node is not in the order", "orderUpdateError")
+        old = self.order.nodes[i]
+        reached = self.next_node > i
+        stitch = old.model_copy(update={"actions": [*old.actions, *first.actions]})
+        nodes = [*self.order.nodes[:i], stitch, *order.nodes[1:]]
+        edges = [e for e in self.order.edges if e.sequenceId < first.sequenceId] + list(order.edges)
+        self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
+        self.order = order.model_copy(update={"nodes": nodes, "edges": edges})
+        self.order_update = order.orderUpdateId
+        self.base_end = _base_end(self.order)
+        if reached:
+            self.next_node = i + 1
+        for n in order.nodes:
+            for a in n.actions:
+                self.action_status[a.actionId] = "WAITING"
+                self.action_type[a.actionId] = a.actionType
+        self._draw_leg_noise()
+        self.changed = True
+        if reached:  # standing at the stitching node: its new actions start after its own
+            self.queued.extend(first.actions)
+            if self.running is None:
+                self._start_queued()
+        return True
+
+    def _start_queued(self) -> None:
+        while self.queued and self.running is None:
+            a = self.queued.pop(0)
+            if self.action_status.get(a.actionId) == "WAITING":
+                self._start_action(a.actionId, a.actionType, a)
 
     def _reject(self, order: Order, why: str, kind: str = "orderError") -> bool:
         self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
@@ -181,7 +248,7 @@ class EmulatedAgv:
         if self.order is None:
             return False
         return (
-            self.next_node < len(self.order.nodes)
+            self.next_node <= self.base_end
             or self.running is not None
             or any(s in ("WAITING", "RUNNING", "INITIALIZING") for s in self.action_status.values())
         )
@@ -202,6 +269,7 @@ class EmulatedAgv:
     def _start_action(self, action_id: str, kind: str, action=None) -> None:
         sc = self.scenario
         if kind == "inspect":
+            self._busy_again()
             nominal = float(action.parameter("serviceTime", 0.0)) if action is not None else 0.0
             kind_name = action.parameter("kind", "") if action is not None else ""
             wh = (
@@ -219,6 +287,7 @@ class EmulatedAgv:
                 self._finish_running()
         elif kind == "startCharging":
             self.charging = True
+            self.ended_t = None
             self.action_status[action_id] = "FINISHED"
         elif kind == "stopCharging":
             self.charging = False
@@ -227,18 +296,27 @@ class EmulatedAgv:
             self.action_status[action_id] = "FAILED"
         self.changed = True
 
+    def _busy_again(self) -> None:
+        if self.ended_t is not None:
+            self.gaps_s.append((self.ended_t, self.t - self.ended_t))
+            self.ended_t = None
+
     def _finish_running(self) -> None:
         run = self.running
         assert run is not None
         self.action_status[run.action_id] = "FINISHED"
         self.running = None
         self.changed = True
+        self.ended_t = self.t
+        if self.queued:
+            self._start_queued()
 
     def restart(self) -> None:
         """A reboot where it stands: the order, its actions and its errors are forgotten."""
-        self.order, self.order_update, self.next_node = None, 0, 0
+        self.order, self.order_update, self.next_node, self.base_end = None, 0, 0, -1
         self.action_status.clear()
         self.action_type.clear()
+        self.queued.clear()
         self.running, self.driving, self.charging = None, False, False
         self.errors = []
         self.changed = True
@@ -271,6 +349,7 @@ class EmulatedAgv:
 
     def _cancel(self) -> None:
         """Stop where it is; the order's unfinished actions fail; its nodes are dropped."""
+        self.queued.clear()
         if self.running is not None:
             self.action_status[self.running.action_id] = "FAILED"
             self.running = None
@@ -303,7 +382,7 @@ class EmulatedAgv:
                 if self.running is not None and self.t >= self.running.end_t - 1e-12:
                     self._finish_running()
                 continue
-            if self.order is not None and self.next_node < len(self.order.nodes):
+            if self.order is not None and self.next_node <= self.base_end:
                 self._drive(horizon)
                 continue
             self._stand(horizon)
@@ -317,6 +396,7 @@ class EmulatedAgv:
         if not self.driving:
             self.driving = True
             self.changed = True
+            self._busy_again()
         if dist > 1e-9:
             self.theta = math.atan2(dy, dx)
         reach = self.battery_wh / self.wh_per_m if self.wh_per_m > 0 else math.inf
@@ -336,7 +416,7 @@ class EmulatedAgv:
             return
         if step >= dist - 1e-12:
             self._arrive(self.next_node)
-            if self.next_node >= len(self.order.nodes):
+            if self.next_node > self.base_end:
                 self.driving = False
                 self.changed = True
 
@@ -362,6 +442,7 @@ class EmulatedAgv:
 
     def _fail(self, cause: str) -> None:
         self._cancel()
+        self.ended_t = None
         self.charging = False
         self.fault_until = self.t + self.scenario.faults.repair_s
         self.errors.append(
@@ -417,7 +498,8 @@ class EmulatedAgv:
             batteryState=BatteryState(
                 batteryCharge=100.0 * self.battery_wh / cap,
                 charging=self.charging,
-                reach=self.battery_wh / self.scenario.robots.move_wh_per_m,
+                # metres as a uint32 (VDA 5050 2.0's text; 2.1's schema: an integer)
+                reach=min(int(self.battery_wh / self.scenario.robots.move_wh_per_m), 2**32 - 1),
             ),
             operatingMode="AUTOMATIC",
             errors=list(self.errors),
@@ -435,6 +517,16 @@ class EmulatedAgv:
         for a in done[:-keep] if len(done) > keep else []:
             del self.action_status[a]
             self.action_type.pop(a, None)
+
+
+def _base_end(order: Order) -> int:
+    """The index of an order's last released node (its base's end; the horizon follows)."""
+    end = 0
+    for i, n in enumerate(order.nodes):
+        if not n.released:
+            break
+        end = i
+    return end
 
 
 def _bus_stream(seed: int) -> np.random.Generator:

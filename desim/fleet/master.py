@@ -12,6 +12,8 @@ simulated instant. It is put together from one mixin per job, each in its module
   plant's own :class:`~desim.decision.Decision` through :mod:`desim.fleet.decide`);
 - :mod:`desim.fleet.intake`: one-off tasks and alarms from the intake topic, answered;
 - :mod:`desim.fleet.orders`: decisions as VDA 5050 orders and instant actions;
+- :mod:`desim.fleet.updates`: order updates (the next task appended to the running order);
+- :mod:`desim.fleet.factsheet`: each AGV's factsheet (speed, battery) and visualization;
 - :mod:`desim.fleet.report`: the twin's view and the run's summary.
 
 This module holds the state they share (:meth:`MasterCore.__init__`).
@@ -35,12 +37,14 @@ from desim.fleet.common import (
 )
 from desim.fleet.decide import DecisionBoard
 from desim.fleet.dispatch import Dispatch
+from desim.fleet.factsheet import AgvSheets
 from desim.fleet.fleetfile import FleetFile, Frame
 from desim.fleet.intake import INTAKE_TOPIC, Intake
 from desim.fleet.orders import Orders
 from desim.fleet.plan import PlanSchedule
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
+from desim.fleet.updates import OrderUpdates
 from desim.policy import Policy
 from desim.queues import TaskQueue
 from desim.records import Task
@@ -53,12 +57,14 @@ __all__ = ["AgvTwin", "MasterCore"]
 log = logging.getLogger("desim.fleet")
 
 
-class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, Reports):
+class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, OrderUpdates, AgvSheets, Reports):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
     timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``, all of
     ``manufacturer``; a ``fleet`` file (:mod:`desim.fleet.fleetfile`) names them instead (each
     by its own manufacturer and serial number, the scenario's robot count being the file's AGVs
-    plus ``discover_max`` slots for AGVs ``--discover`` admits), with its mapId and map frame."""
+    plus ``discover_max`` slots for AGVs ``--discover`` admits), with its mapId and map frame.
+    ``order_updates``: append an AGV's next task to its running order, decided
+    ``lookahead_s`` simulated seconds before its inspection ends (:mod:`desim.fleet.updates`)."""
 
     def __init__(
         self,
@@ -82,6 +88,8 @@ class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, Reports):
         max_message_bytes: int = 256 * 1024,
         fleet: FleetFile | None = None,
         discover_max: int = 0,
+        order_updates: bool = False,
+        lookahead_s: float = 5.0,
     ):
         self.scenario = scenario
         self.policy = policy
@@ -130,6 +138,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, Reports):
         self.validate_incoming = validate_incoming
         self.max_resends = max_resends
         self.max_message_bytes = max_message_bytes
+        self.order_updates, self.lookahead_s = order_updates, lookahead_s
         self.backoff_s, self.backoff_max_s = backoff_s, backoff_max_s
         self.max_orders_per_min = max_orders_per_min
         self.cancel_timeout_s = 2.0 * resend_s if cancel_timeout_s is None else cancel_timeout_s

@@ -121,6 +121,20 @@ class AgvTwin:
     cancel_sent_t: float = -math.inf
     preempt_for: int | None = None  # the alarm it takes once the cancel is confirmed
     readopt: bool = False  # restored from the store: its next state re-adopts it
+    # order updates (desim.fleet.updates): the orderUpdateId its last state showed, the order
+    # an update extends (until the AGV shows the update), the work it appends (until the
+    # running inspection ends), and whether a fault dropped that work
+    reported_update: int = 0
+    # what its factsheet says (desim.fleet.factsheet): None where it publishes none
+    speed_mps: float | None = None
+    battery_cap_wh: float | None = None
+    t_pos: float = -math.inf  # when its position was reported (a state or a visualization)
+    prev_order: Order | None = None
+    next_kind: str = ""  # "task" | "charge" | "": nothing appended
+    next_task: int | None = None
+    next_dock: int | None = None
+    next_path: Path | None = None
+    dropped_update: bool = False
     # identity (issue 28): who it is on the bus, and what the master believes of its messages
     manufacturer: str = MANUFACTURER
     vacant: bool = False  # a --discover slot that no AGV has taken yet
@@ -207,6 +221,9 @@ class FleetTwin:
             task = self.tasks.get(agv.task)
             if task is not None and task.state is not TaskState.DONE:
                 self._requeue(task)
+        if agv.next_kind:  # the work an order update appended goes back too
+            self._drop_next(agv)
+            agv.dropped_update = True
         agv.driving = False
 
     # ------------------------------------------------------------------ state
@@ -225,12 +242,13 @@ class FleetTwin:
                 if agv.driving or msg.driving:
                     self.position_errors_moving.append(err)
             agv.x, agv.y, agv.theta = msg.agvPosition.x, msg.agvPosition.y, msg.agvPosition.theta
-        cap = self.scenario.robots.battery_wh
+        cap = self.battery_capacity(agv)
         battery = cap * min(max(msg.batteryState.batteryCharge, 0.0), 100.0) / 100.0
         was_driving = agv.driving
         agv.driving = msg.driving
         agv.charging = msg.batteryState.charging
         agv.reported_order = msg.orderId
+        agv.reported_update = msg.orderUpdateId
         agv.pending_nodes = len(msg.nodeStates)
         agv.pending_edges = len(msg.edgeStates)
         agv.running_actions = sum(
@@ -240,10 +258,16 @@ class FleetTwin:
             agv.position_ok = True
             self.counts["position_recovered"] += 1
             log.info("%s: plausible position again (%.2f, %.2f)", agv.serial, agv.x, agv.y)
-        if agv.order is not None and not agv.accepted and msg.orderId == agv.order.orderId:
+        if (
+            agv.order is not None
+            and not agv.accepted
+            and msg.orderId == agv.order.orderId
+            and msg.orderUpdateId >= agv.order.orderUpdateId
+        ):
             agv.accepted = True
+            agv.prev_order = None  # an update shown: the order it extended is done with
             agv.backoff_s = 0.0  # an order taken: the back-off starts afresh
-        agv.t_state = t
+        agv.t_state = agv.t_pos = t
         agv.seen = True
         fatal = any(e.errorLevel == "FATAL" for e in msg.errors)
         out: list[Outgoing] = []
@@ -320,6 +344,12 @@ class FleetTwin:
             if not order_error(e.errorType, refs):
                 continue
             named = refs.get("orderId")
+            if self._update_pending(agv) and _error_key(e) in new:
+                assert order is not None  # an update is pending
+                if named is None or named == order.orderId:
+                    self._update_rejected(agv, f"{e.errorType}: {e.errorDescription or ''}")
+                    order = agv.order
+                    continue
             if order is None or agv.reported_order == order.orderId:
                 if _error_key(e) in new:
                     self.counts["order_errors_ignored"] += 1  # about an order it runs, or none
@@ -342,7 +372,7 @@ class FleetTwin:
         if order is None or agv.cancel_id:
             return
         if agv.reported_order == order.orderId:
-            agv.accepted = True
+            agv.accepted = agv.reported_update >= order.orderUpdateId or agv.accepted
             return
         if agv.accepted:
             task = self.tasks.get(agv.task) if agv.task is not None else None
@@ -428,8 +458,15 @@ class FleetTwin:
     def _track_leg(
         self: MasterCore, agv: AgvTwin, was_driving: bool, msg: State, t: float, battery: float
     ) -> None:
-        """Feed the calibrator: a leg is the span an AGV drives one order's path."""
-        if msg.driving and not was_driving and agv.path is not None:
+        """Feed the calibrator: a leg is the span an AGV drives one order's path (or the path
+        an order update appended, :mod:`desim.fleet.updates`)."""
+        if msg.driving and not was_driving and agv.next_kind and agv.next_path is not None:
+            # it drives on along the appended path (the state that shows the inspection ended)
+            agv.leg_start_t, agv.leg_battery_wh = t, battery
+            self.calibrator.feed(
+                LegStart(t, agv.index, agv.next_task, "task", agv.next_path.length_m, 0.0, t, ())
+            )
+        elif msg.driving and not was_driving and agv.path is not None:
             agv.leg_start_t, agv.leg_battery_wh = t, battery
             self.calibrator.feed(
                 LegStart(t, agv.index, agv.task, "task", agv.path.length_m, 0.0, t, ())
@@ -474,12 +511,14 @@ class FleetTwin:
                     )
                 self._complete(task, agv)
             agv.inspect_start_t = None
+            self._promote(agv, task_id)
         elif status == "FAILED":
             agv.inspect_start_t = None
             if task is not None and task.robot == agv.index and task.state is not TaskState.DONE:
                 self._requeue(task)
             if task is not None and agv.task == task.id:
                 agv.task = None
+            self._promote(agv, task_id)
 
     def _recover(self: MasterCore, agv: AgvTwin) -> list[Outgoing]:
         cause = agv.fault
@@ -490,9 +529,16 @@ class FleetTwin:
         log.info("%s: recovered from %s", agv.serial, cause)
         self._back_off(agv, f"fault {cause}")
         out: list[Outgoing] = []
+        dropped, agv.dropped_update = agv.dropped_update, False
         if agv.order is None or agv.cancel_id:
             return out
         running = agv.reported_order == agv.order.orderId and not self._order_done(agv)
+        if running and dropped:
+            # it runs an update whose appended task went back to the queue at the fault:
+            # the order is cancelled (both its tasks wait for the next decisions)
+            agv.task = None
+            out.append(self._cancel(agv))
+            return out
         task = self.tasks.get(agv.task) if agv.task is not None else None
         if (
             running
@@ -525,6 +571,8 @@ class FleetTwin:
         return all(agv.action_status.get(i) in ("FINISHED", "FAILED") for i in ids)
 
     def _close_order(self: MasterCore, agv: AgvTwin) -> None:
+        self._drop_next(agv)  # work an order update appended and not begun: back to the queue
+        agv.prev_order = None
         agv.order, agv.order_kind, agv.path = None, "", None
         agv.task = None
         agv.accepted, agv.resends = False, 0
@@ -560,18 +608,19 @@ class FleetTwin:
 
     def predict_xy(self: MasterCore, agv: AgvTwin, t: float) -> tuple[float, float]:
         """Where the twin believes the AGV is at simulated time ``t``."""
-        if not agv.driving or agv.path is None or t <= agv.t_state:
+        since = max(agv.t_state, agv.t_pos)  # the last position (a state, a visualization)
+        if not agv.driving or agv.path is None or t <= since:
             return (agv.x, agv.y)
-        s = agv.path_s + self.calibrator.speed_mps * (t - agv.t_state)
+        s = agv.path_s + self.nominal_speed(agv) * (t - since)
         return agv.path.position_at(min(s, agv.path.length_m))
 
     def predict_battery(self: MasterCore, agv: AgvTwin, t: float) -> float:
         dt = max(t - agv.t_state, 0.0)
         sc = self.scenario.robots
         if agv.charging:
-            return min(agv.battery_wh + sc.charge_w * dt / 3600.0, sc.battery_wh)
+            return min(agv.battery_wh + sc.charge_w * dt / 3600.0, self.battery_capacity(agv))
         if agv.driving:
             return max(
-                agv.battery_wh - self.calibrator.move_wh_per_m * self.calibrator.speed_mps * dt, 0.0
+                agv.battery_wh - self.calibrator.move_wh_per_m * self.nominal_speed(agv) * dt, 0.0
             )
         return agv.battery_wh

@@ -516,7 +516,15 @@ def test_discover_admits_allowed_manufacturers_into_free_slots():
     assert m.rejected["unknown_agv"] == 1 and m.rejected["discover_full"] == 1
     subs = dict(m.subscriptions())
     assert "uagv/v2/+/+/connection" in subs and "uagv/v2/+/+/factsheet" in subs
-    factsheet = {"headerId": 0, "typeSpecification": {"seriesName": "A"}, "version": "2.0.0"}
+    factsheet = {
+        "headerId": 0,
+        "timestamp": "2026-01-01T00:00:00.000Z",
+        "version": "2.0.0",
+        "manufacturer": "acme",
+        "serialNumber": "A-7",
+        "typeSpecification": {"seriesName": "A"},
+        "physicalParameters": {"speedMax": 1.2},
+    }
     m.receive(topic("acme", "A-7", "factsheet"), json.dumps(factsheet).encode())
     assert m._by_serial["A-7"].factsheet == factsheet
     lb.run(_scenario().horizon.horizon_s)
