@@ -29,7 +29,6 @@ import paho.mqtt.client as mqtt
 
 from desim.fleet.common import (
     ALARM_TOPIC,
-    INTERFACE,
     SUMMARY_TOPIC,
     TWIN_TOPIC,
     Outgoing,
@@ -39,6 +38,7 @@ from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
 from desim.fleet.store import MasterStore
+from desim.fleet.versions import major
 
 __all__ = ["BrokerAddress", "EmulatorNode", "MasterNode", "make_client"]
 
@@ -240,8 +240,11 @@ class MasterNode:
         m = self.core.manufacturer
         client.subscribe(
             [
-                (f"{INTERFACE}/{m}/+/state", 0),
-                (f"{INTERFACE}/{m}/+/connection", 1),
+                *(
+                    (f"{prefix}/{m}/+/{sub}", qos)
+                    for prefix in self.core.topic_prefixes()  # uagv/v2, and uagv/v3 for 3.0 AGVs
+                    for sub, qos in (("state", 0), ("connection", 1))
+                ),
                 (ALARM_TOPIC, 1),
             ]
         )
@@ -349,8 +352,12 @@ class EmulatorNode:
         for agv in emu.agvs:
             c = make_client(addr, f"gastwin-{emu.manufacturer}-{agv.serial}-{tag}")
             will = Connection(**emu.header(agv, "connection"), connectionState="CONNECTIONBROKEN")
+            v = agv.version
             c.will_set(
-                topic(emu.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
+                topic(emu.manufacturer, agv.serial, "connection", v),
+                dump(will, v),
+                qos=1,
+                retain=True,
             )
             c.on_message = self.inbox.on_message
             c.on_connect = self._connected(agv)
@@ -371,8 +378,13 @@ class EmulatorNode:
                 # a fresh will (header) for the next connection, so that each break is news
                 will = self.emu.connection(agv, "CONNECTIONBROKEN")
             client.will_set(will.topic, will.payload, qos=1, retain=True)
-            base = f"{INTERFACE}/{self.emu.manufacturer}/{agv.serial}"
-            client.subscribe([(f"{base}/order", 0), (f"{base}/instantActions", 0)])
+            base = topic(self.emu.manufacturer, agv.serial, "", agv.version).rstrip("/")
+            subs = (
+                ("order", "instantActions", "zoneSet")
+                if major(agv.version) >= 3
+                else ("order", "instantActions")
+            )
+            client.subscribe([(f"{base}/{sub}", 0) for sub in subs])
             client.publish(online.topic, online.payload, qos=1, retain=True)
 
         return on_connect

@@ -19,8 +19,9 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ValidationError
 
-from desim.fleet.common import ALARM_TOPIC, INTERFACE, Outgoing
-from desim.fleet.messages import Connection, State, parse_timestamp
+from desim.fleet.common import ALARM_TOPIC, Outgoing
+from desim.fleet.messages import VERSION, Connection, State, parse, parse_timestamp
+from desim.fleet.versions import interface, version_of_header
 
 if TYPE_CHECKING:
     from desim.fleet.master import MasterCore
@@ -49,15 +50,18 @@ class Checks:
                 return self._reject("not_json")
             return self._on_alarm(data)
         parts = topic_.split("/")
-        if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE:
+        if len(parts) != 5 or "/".join(parts[:2]) not in self._interfaces:
             return self._reject("unknown_topic")
         _, _, manufacturer, serial, sub = parts
         agv = self._by_serial.get(serial)
         if agv is None or manufacturer != self.manufacturer:
             return self._reject("unknown_agv")
+        version = self.vda_version(agv)
+        if version != VERSION and "/".join(parts[:2]) != interface(version):
+            return self._reject("version_mismatch")  # e.g. a 3.0 AGV's state on uagv/v2
         data = payload
         if sub == "state":
-            msg = self._parse(State, data, sub)
+            msg = self._parse(State, data, sub, version)
             if msg is None:
                 return []
             if not self._plausible(msg):
@@ -69,7 +73,7 @@ class Checks:
                 return []
             return self._on_state(agv, msg, wall)
         if sub == "connection":
-            msg = self._parse(Connection, data, sub)
+            msg = self._parse(Connection, data, sub, version)
             if msg is None:
                 return []
             if msg.connectionState == "CONNECTIONBROKEN":
@@ -83,7 +87,7 @@ class Checks:
             elif not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
             return self._on_connection(agv, msg)
-        if sub in ("visualization", "factsheet", "order", "instantActions"):
+        if sub in ("visualization", "factsheet", "order", "instantActions", "zoneSet", "responses"):
             self.ignored["not_for_master"] += 1
             return []
         return self._reject("unknown_topic")
@@ -97,20 +101,36 @@ class Checks:
             log.info("%s: %s (message refused)", who, why)
         return []
 
-    def _parse(self: MasterCore, model: type[BaseModel], payload: bytes, sub: str) -> Any:
+    def _parse(
+        self: MasterCore, model: type[BaseModel], payload: bytes, sub: str, version: str = VERSION
+    ) -> Any:
         """The message of ``payload`` (pydantic parses the JSON itself, the fast path), or
         None, counted as not JSON or failing the model (``validate_incoming``: the official
-        schema too)."""
+        schema of the AGV's VDA 5050 ``version`` too). A message whose header names another
+        version than the AGV's is refused as ``version_mismatch``."""
         try:
-            if self.validate_incoming:
-                from desim.fleet.schema import schema_errors
-
+            if version != VERSION or self.validate_incoming:
                 data = json.loads(payload)
-                if schema_errors(sub, data):
+                if not isinstance(data, dict):
                     self._reject("schema")
                     return None
-                return model.model_validate(data)
-            return model.model_validate_json(payload)
+                found = version_of_header(data.get("version"))
+                if found is not None and found != version:
+                    self._reject("version_mismatch")
+                    return None
+                if self.validate_incoming:
+                    from desim.fleet.schema import schema_errors
+
+                    if schema_errors(sub, data, version):
+                        self._reject("schema")
+                        return None
+                return parse(model, data, version)
+            msg = model.model_validate_json(payload)
+            found = version_of_header(getattr(msg, "version", None))
+            if found is not None and found != VERSION:
+                self._reject("version_mismatch")
+                return None
+            return msg
         except ValidationError as err:
             kinds = {e["type"] for e in err.errors()}
             self._reject("not_json" if "json_invalid" in kinds else "schema")

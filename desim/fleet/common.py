@@ -8,7 +8,8 @@ from collections import Counter
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
-from desim.fleet.messages import iso_timestamp
+from desim.fleet.messages import VERSION, iso_timestamp
+from desim.fleet.versions import interface
 from desim.records import Task
 from desim.scenario import Scenario
 from desim.sim import Simulation
@@ -54,9 +55,11 @@ class Outgoing:
     kind: str  # "order" | "instantActions" | "state" | "connection" | "alarm"
 
 
-def topic(manufacturer: str, serial: str, sub: str) -> str:
-    """``uagv/v2/{manufacturer}/{serialNumber}/{sub}`` (VDA 5050 2.0 section 6.1)."""
-    return f"{INTERFACE}/{manufacturer}/{serial}/{sub}"
+def topic(manufacturer: str, serial: str, sub: str, version: str = VERSION) -> str:
+    """``uagv/v2/{manufacturer}/{serialNumber}/{sub}`` (VDA 5050 2.0 section 6.1); for 3.0
+    ``uagv/v3/...`` (:func:`desim.fleet.versions.interface`)."""
+    prefix = INTERFACE if version == VERSION else interface(version)
+    return f"{prefix}/{manufacturer}/{serial}/{sub}"
 
 
 class HeaderIds:

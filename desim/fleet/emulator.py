@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,7 +28,6 @@ from pydantic import ValidationError
 
 from desim.fleet.common import (
     ALARM_TOPIC,
-    INTERFACE,
     MANUFACTURER,
     MAP_ID,
     HeaderIds,
@@ -40,6 +39,7 @@ from desim.fleet.common import (
     topic,
 )
 from desim.fleet.messages import (
+    VERSION,
     ActionState,
     AgvPosition,
     BatteryState,
@@ -54,7 +54,9 @@ from desim.fleet.messages import (
     Velocity,
     dump,
     iso_timestamp,
+    parse,
 )
+from desim.fleet.versions import interface, major, normalize
 from desim.rng import stream
 from desim.scenario import Scenario
 from desim.station import StationMap, build_station
@@ -103,6 +105,8 @@ class EmulatedAgv:
     changed: bool = True
     distance_m: float = 0.0
     refuse_instant: bool = False  # answer every instant action with a validationError
+    version: str = VERSION  # the VDA 5050 version it speaks (desim.fleet.versions)
+    instant_ids: set[str] = field(default_factory=set)  # its actions that came as instant
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -257,6 +261,7 @@ class EmulatedAgv:
             return
         for a in msg.actions:
             self.action_type[a.actionId] = a.actionType
+            self.instant_ids.add(a.actionId)
             if a.actionType == "cancelOrder":
                 self._cancel()
                 self.action_status[a.actionId] = "FINISHED"
@@ -398,6 +403,14 @@ class EmulatedAgv:
             ]
         cap = self.scenario.robots.battery_wh
         v = self.speed_mps if self.driving else 0.0
+        states = [
+            ActionState(actionId=a, actionStatus=s, actionType=self.action_type.get(a))
+            for a, s in self.action_status.items()
+        ]
+        instant = None
+        if major(self.version) >= 3:  # 3.0: the instant actions' states apart
+            instant = [a for a in states if a.actionId in self.instant_ids]
+            states = [a for a in states if a.actionId not in self.instant_ids]
         return State(
             **header,
             orderId=o.orderId if o is not None else "",
@@ -407,10 +420,8 @@ class EmulatedAgv:
             nodeStates=nodes,
             edgeStates=edges,
             driving=self.driving,
-            actionStates=[
-                ActionState(actionId=a, actionStatus=s, actionType=self.action_type.get(a))
-                for a, s in self.action_status.items()
-            ],
+            actionStates=states,
+            instantActionStates=instant,
             batteryState=BatteryState(
                 batteryCharge=100.0 * self.battery_wh / cap,
                 charging=self.charging,
@@ -432,6 +443,7 @@ class EmulatedAgv:
         for a in done[:-keep] if len(done) > keep else []:
             del self.action_status[a]
             self.action_type.pop(a, None)
+            self.instant_ids.discard(a)
 
 
 def _bus_stream(seed: int) -> np.random.Generator:
@@ -463,6 +475,7 @@ class FleetEmulator:
         alarms: bool = True,
         drop_in: float | None = None,
         only: Collection[str] | None = None,
+        versions: Mapping[str, str] | None = None,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -485,6 +498,7 @@ class FleetEmulator:
                 serial, i, scenario, x, y, sc.battery_wh * sc.initial_battery_frac, seed
             )
             agv.last_node = f"c{dock[0]}-{dock[1]}"
+            agv.version = normalize((versions or {}).get(serial, VERSION))
             self.agvs.append(agv)
         self._by_serial = {a.serial: a for a in self.agvs}
         self._last_sent = [-math.inf] * len(self.agvs)
@@ -498,27 +512,31 @@ class FleetEmulator:
 
     def connection(self, agv: EmulatedAgv, state: str = "ONLINE") -> Outgoing:
         msg = Connection(**self.header(agv, "connection"), connectionState=state)
-        return Outgoing(topic(self.manufacturer, agv.serial, "connection"), dump(msg), "connection")
+        v = agv.version
+        return Outgoing(
+            topic(self.manufacturer, agv.serial, "connection", v), dump(msg, v), "connection"
+        )
 
     def receive(self, topic_: str, payload: bytes) -> None:
         """An order or instant actions for one of the AGVs (bad messages are counted)."""
         parts = topic_.split("/")
-        if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE or parts[3] not in self._by_serial:
+        agv = self._by_serial.get(parts[3]) if len(parts) == 5 else None
+        if agv is None or "/".join(parts[:2]) != interface(agv.version):
             self.counts["rejected"] += 1
             return
         if self.drop_in and self._bus_rng.random() < self.drop_in:
             self.counts["dropped_in"] += 1
             return
-        agv = self._by_serial[parts[3]]
+        v = agv.version
         try:
             data = json.loads(payload)
             if parts[4] == "order":
-                msg = Order.model_validate(data)
+                msg = parse(Order, data, v)
                 self.counts["orders"] += 1
                 if not agv.accept_order(msg):
                     self.counts["orders_rejected"] += 1
             elif parts[4] == "instantActions":
-                agv.instant(InstantActions.model_validate(data))
+                agv.instant(parse(InstantActions, data, v))
                 self.counts["instant_actions"] += 1
             else:
                 self.counts["ignored"] += 1
@@ -554,7 +572,10 @@ class FleetEmulator:
                 if self.drop and self._bus_rng.random() < self.drop:
                     self.counts["dropped_out"] += 1
                     continue
-                o = Outgoing(topic(self.manufacturer, agv.serial, "state"), dump(msg), "state")
+                v = agv.version
+                o = Outgoing(
+                    topic(self.manufacturer, agv.serial, "state", v), dump(msg, v), "state"
+                )
                 out.append(o)
                 if self.duplicate and self._bus_rng.random() < self.duplicate:
                     out.append(o)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
+from collections.abc import Mapping
 
 from desim.fleet.checks import Checks
 from desim.fleet.common import (
@@ -36,6 +37,7 @@ from desim.fleet.dispatch import Dispatch
 from desim.fleet.orders import Orders
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
+from desim.fleet.versions import DEFAULT_VERSION, interfaces, normalize
 from desim.policy import Policy
 from desim.queues import TaskQueue
 from desim.records import Task
@@ -72,6 +74,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         cancel_timeout_s: float | None = None,
         position_tol_m: float | None = None,
         max_message_bytes: int = 256 * 1024,
+        versions: Mapping[str, str] | None = None,
     ):
         self.scenario = scenario
         self.policy = policy
@@ -82,6 +85,13 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         serials = serials if serials is not None else agv_serials(scenario.robots.count)
         self.agvs = [AgvTwin(s, i) for i, s in enumerate(serials)]
         self._by_serial = {a.serial: a for a in self.agvs}
+        # the VDA 5050 version each AGV speaks (by serial; 2.0.0 unless told), and the
+        # topic prefixes they use (uagv/v2 always: unknown AGVs are refused by name there)
+        self.versions = {s: normalize(v) for s, v in (versions or {}).items()}
+        unknown = sorted(set(self.versions) - set(self._by_serial))
+        if unknown:
+            raise ValueError(f"versions: no AGV with serial {unknown[0]!r} in the fleet")
+        self._interfaces = frozenset(interfaces([DEFAULT_VERSION, *self.versions.values()]))
         self.schedule = TaskSchedule(only_routine(scenario), seed, self.station)
         self.queue = TaskQueue(scenario.tasks.levels)
         self.tasks: dict[int, Task] = {}
@@ -123,6 +133,14 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         self._stored_done = self._stored_dropped = 0
         self._schedule_taken = 0
         self._alarm_ids: set[str] = set()
+
+    def vda_version(self, agv: AgvTwin) -> str:
+        """The VDA 5050 version ``agv`` speaks (what the master writes to it and expects)."""
+        return self.versions.get(agv.serial, DEFAULT_VERSION)
+
+    def topic_prefixes(self) -> list[str]:
+        """The topic prefixes (``uagv/v2``, ``uagv/v3``) of the fleet's AGVs."""
+        return sorted(self._interfaces)
 
     # ------------------------------------------------------------------ the service's edge
     def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:

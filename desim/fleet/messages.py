@@ -1,5 +1,9 @@
 """Pydantic models of the VDA 5050 2.0 messages gastwin sends and reads.
 
+Master and emulator work on these 2.0 models for every AGV; :func:`dump` with a ``version``
+writes a message as that version has it (2.1, 3.0: :func:`desim.fleet.versions.to_wire`), and
+:func:`parse` reads one of that version (:func:`~desim.fleet.versions.from_wire`).
+
 Only the fields gastwin uses are modelled; incoming messages may carry more (ignored), and
 outgoing ones are dumped without ``None`` fields (:func:`dump`), so that everything gastwin
 publishes validates against the official schemas (:mod:`desim.fleet.schema`). Units follow
@@ -10,7 +14,7 @@ from __future__ import annotations
 
 import json
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -37,6 +41,7 @@ __all__ = [
     "Visualization",
     "dump",
     "iso_timestamp",
+    "parse",
     "parse_timestamp",
 ]
 
@@ -48,6 +53,9 @@ ActionStatus = Literal["WAITING", "INITIALIZING", "PAUSED", "RUNNING", "FINISHED
 
 class _Msg(BaseModel):
     model_config = ConfigDict(extra="ignore", populate_by_name=True)
+
+
+_M = TypeVar("_M", bound=BaseModel)
 
 
 def iso_timestamp(t: datetime | None = None) -> str:
@@ -195,6 +203,8 @@ class State(Header):
     edgeStates: list[EdgeState]
     driving: bool
     actionStates: list[ActionState]
+    #: VDA 5050 3.0 only (its instant actions' states, apart): None, so not sent, for 2.x
+    instantActionStates: list[ActionState] | None = None
     batteryState: BatteryState
     operatingMode: Literal["AUTOMATIC", "SEMIAUTOMATIC", "MANUAL", "SERVICE", "TEACHIN"]
     errors: list[Error]
@@ -214,6 +224,32 @@ class Visualization(Header):
     velocity: Velocity | None = None
 
 
-def dump(message: BaseModel) -> bytes:
-    """The JSON payload of a message as published (no ``None`` fields)."""
-    return json.dumps(message.model_dump(mode="json", exclude_none=True)).encode()
+#: the topic a message model goes on (what :func:`dump` translates it as)
+_KIND = {
+    "Order": "order",
+    "InstantActions": "instantActions",
+    "State": "state",
+    "Connection": "connection",
+    "Visualization": "visualization",
+}
+
+
+def dump(message: BaseModel, version: str = VERSION) -> bytes:
+    """The JSON payload of a message as published (no ``None`` fields), in VDA 5050
+    ``version`` (2.0 unless told: then the model's own fields, unchanged)."""
+    data = message.model_dump(mode="json", exclude_none=True)
+    if version != VERSION:
+        from desim.fleet.versions import to_wire
+
+        data = to_wire(_KIND[type(message).__name__], data, version)
+    return json.dumps(data).encode()
+
+
+def parse(model: type[_M], data: Any, version: str = VERSION) -> _M:
+    """The message ``model`` of a decoded payload of VDA 5050 ``version`` (raises pydantic's
+    ``ValidationError`` if it does not fit)."""
+    if version != VERSION:
+        from desim.fleet.versions import from_wire
+
+        data = from_wire(_KIND[model.__name__], data, version)
+    return model.model_validate(data)

@@ -147,12 +147,13 @@ class Orders:
             order = order.model_copy(update=self._header(agv, "order"))
         agv.order_sent_t = self.now
         agv.order_times.append(self.now)
-        payload = dump(order)
+        version = self.vda_version(agv)
+        payload = dump(order, version)
         if self.durable:  # the store writes it before it is published
             self._orders_out.append(
                 (order.orderId, order.orderUpdateId, agv.serial, agv.task, payload.decode())
             )
-        return Outgoing(topic(self.manufacturer, agv.serial, "order"), payload, "order")
+        return Outgoing(topic(self.manufacturer, agv.serial, "order", version), payload, "order")
 
     def _cancel(self: MasterCore, agv: AgvTwin, then: int | None = None) -> Outgoing:
         """cancelOrder to ``agv``: its order stays the twin's until the AGV confirms the
@@ -170,6 +171,9 @@ class Orders:
         agv.cancel_order = agv.order.orderId if agv.order is not None else ""
         agv.cancel_sent_t = self.now
         agv.preempt_for = then
+        version = self.vda_version(agv)
         return Outgoing(
-            topic(self.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
+            topic(self.manufacturer, agv.serial, "instantActions", version),
+            dump(msg, version),
+            "instantActions",
         )
