@@ -71,7 +71,7 @@ class Checks:
                 return self._reject(refused)
             if not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
-            return self._on_state(agv, msg, wall)
+            return self._on_state(agv, msg, wall) + self._zones_upkeep(agv, msg)
         if sub == "connection":
             msg = self._parse(Connection, data, sub, version)
             if msg is None:

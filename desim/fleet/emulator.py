@@ -57,13 +57,14 @@ from desim.fleet.messages import (
     parse,
 )
 from desim.fleet.versions import interface, major, normalize
+from desim.fleet.zones import enable_zone_set, order_zone_conflict, take_zone_set, zone_set_states
 from desim.rng import stream
 from desim.scenario import Scenario
 from desim.station import StationMap, build_station
 
 __all__ = ["EmulatedAgv", "FleetEmulator"]
 
-ORDER_ERROR_TYPES = ("orderError", "noRouteError")
+ORDER_ERROR_TYPES = ("orderError", "noRouteError", "zoneRouteError")
 
 
 @dataclass
@@ -107,6 +108,8 @@ class EmulatedAgv:
     refuse_instant: bool = False  # answer every instant action with a validationError
     version: str = VERSION  # the VDA 5050 version it speaks (desim.fleet.versions)
     instant_ids: set[str] = field(default_factory=set)  # its actions that came as instant
+    zone_sets: dict[str, dict] = field(default_factory=dict)  # 3.0 zone sets (desim.fleet.zones)
+    zone_status: dict[str, str] = field(default_factory=dict)  # zoneSetId -> ENABLED/DISABLED
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -135,6 +138,9 @@ class EmulatedAgv:
                 return self._reject(order, "first node is not where the AGV stands", "noRouteError")
         if any(n.nodePosition is None for n in order.nodes):
             return self._reject(order, "nodes without position")
+        zone = order_zone_conflict(self, order) if self.zone_sets else None
+        if zone is not None:  # 3.0: it will not enter a BLOCKED zone (zones.py)
+            return self._reject(order, f"the route enters blocked zone {zone}", "zoneRouteError")
         self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
         self.order, self.order_update = order, order.orderUpdateId
         self.next_node = 0
@@ -267,6 +273,9 @@ class EmulatedAgv:
                 self.action_status[a.actionId] = "FINISHED"
             elif a.actionType in ("startCharging", "stopCharging"):
                 self._start_action(a.actionId, a.actionType, a)
+            elif a.actionType == "enableZoneSet" and major(self.version) >= 3:
+                ok = enable_zone_set(self, a.parameter("zoneSetId"))
+                self.action_status[a.actionId] = "FINISHED" if ok else "FAILED"
             else:
                 self.action_status[a.actionId] = "FAILED"
             self.changed = True
@@ -435,6 +444,7 @@ class EmulatedAgv:
             ),
             velocity=Velocity(vx=v, vy=0.0, omega=0.0),
             distanceSinceLastNode=0.0,
+            zoneSets=zone_set_states(self) if major(self.version) >= 3 else None,
         )
 
     def forget_finished(self, keep: int = 16) -> None:
@@ -538,9 +548,13 @@ class FleetEmulator:
             elif parts[4] == "instantActions":
                 agv.instant(parse(InstantActions, data, v))
                 self.counts["instant_actions"] += 1
+            elif parts[4] == "zoneSet" and major(v) >= 3:
+                if not take_zone_set(agv, data):
+                    self.counts["zone_sets_refused"] += 1
+                self.counts["zone_sets"] += 1
             else:
                 self.counts["ignored"] += 1
-        except (ValueError, ValidationError):
+        except (ValueError, ValidationError, KeyError, TypeError):
             self.counts["rejected"] += 1
 
     def step(self, now: float) -> list[Outgoing]:

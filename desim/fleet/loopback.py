@@ -18,7 +18,8 @@ __all__ = ["Loopback"]
 
 class Loopback:
     """``step(dt)`` moves simulated time on by ``dt`` s: the emulator reports, the master
-    reads and dispatches, the emulator receives. ``tap`` sees every message published."""
+    reads and dispatches, the emulator receives. ``tap`` sees every message published;
+    ``versions``: the VDA 5050 version of each AGV by serial (both sides; 2.0.0 unless told)."""
 
     def __init__(
         self,
@@ -30,16 +31,29 @@ class Loopback:
         drop: float = 0.0,
         duplicate: float = 0.0,
         master_kwargs: dict | None = None,
+        versions: dict[str, str] | None = None,
     ):
         self.clock = SimClock(1.0, datetime(2026, 1, 1, tzinfo=UTC))
         station = build_station(scenario)
         pol = make_policy(policy, scenario)
         pol.reset(seed)
         self.master = MasterCore(
-            scenario, pol, seed, self.clock, station=station, **(master_kwargs or {})
+            scenario,
+            pol,
+            seed,
+            self.clock,
+            station=station,
+            versions=versions,
+            **(master_kwargs or {}),
         )
         self.emulator = FleetEmulator(
-            scenario, seed, self.clock, station=station, drop=drop, duplicate=duplicate
+            scenario,
+            seed,
+            self.clock,
+            station=station,
+            drop=drop,
+            duplicate=duplicate,
+            versions=versions,
         )
         self.tap = tap
         self.t = 0.0

@@ -11,7 +11,9 @@ simulated instant. It is put together from one mixin per job, each in its module
 - :mod:`desim.fleet.dispatch`: the tasks (schedule, alarms, queue) and the decisions (the
   plant's own :class:`~desim.decision.Decision` through :mod:`desim.fleet.decide`);
 - :mod:`desim.fleet.orders`: decisions as VDA 5050 orders and instant actions;
-- :mod:`desim.fleet.report`: the twin's view and the run's summary.
+- :mod:`desim.fleet.report`: the twin's view and the run's summary;
+- :mod:`desim.fleet.zones`: the station's zones: no path into one, the 3.0 zone set and
+  request answers.
 
 This module holds the state they share (:meth:`MasterCore.__init__`).
 """
@@ -38,6 +40,7 @@ from desim.fleet.orders import Orders
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
 from desim.fleet.versions import DEFAULT_VERSION, interfaces, normalize
+from desim.fleet.zones import Zones
 from desim.policy import Policy
 from desim.queues import TaskQueue
 from desim.records import Task
@@ -50,7 +53,7 @@ __all__ = ["AgvTwin", "MasterCore"]
 log = logging.getLogger("desim.fleet")
 
 
-class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
+class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports, Zones):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
     timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``."""
 
@@ -92,6 +95,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Orders, Reports):
         if unknown:
             raise ValueError(f"versions: no AGV with serial {unknown[0]!r} in the fleet")
         self._interfaces = frozenset(interfaces([DEFAULT_VERSION, *self.versions.values()]))
+        self._zone_init()  # the station's zone set (desim.fleet.zones)
         self.schedule = TaskSchedule(only_routine(scenario), seed, self.station)
         self.queue = TaskQueue(scenario.tasks.levels)
         self.tasks: dict[int, Task] = {}

@@ -35,10 +35,12 @@ __all__ = [
     "NodePosition",
     "NodeState",
     "Order",
+    "Request",
     "SafetyState",
     "State",
     "Velocity",
     "Visualization",
+    "ZoneSetState",
     "dump",
     "iso_timestamp",
     "parse",
@@ -194,6 +196,26 @@ class SafetyState(_Msg):
     fieldViolation: bool = False
 
 
+class ZoneSetState(_Msg):
+    """VDA 5050 3.0: a zone set the AGV holds (``state.zoneSets``)."""
+
+    zoneSetId: str
+    mapId: str
+    zoneSetStatus: Literal["ENABLED", "DISABLED"]
+
+
+class Request(_Msg):
+    """VDA 5050 3.0: a request of the AGV (``state.zoneRequests``, ``state.edgeRequests``)."""
+
+    requestId: str
+    requestType: str
+    requestStatus: str
+    zoneId: str | None = None
+    zoneSetId: str | None = None
+    edgeId: str | None = None
+    sequenceId: int | None = None
+
+
 class State(Header):
     orderId: str
     orderUpdateId: int = Field(ge=0)
@@ -213,6 +235,10 @@ class State(Header):
     velocity: Velocity | None = None
     paused: bool | None = None
     distanceSinceLastNode: float | None = None
+    #: VDA 5050 3.0 only (None, so not sent, for 2.x): zone sets held, requests stated
+    zoneSets: list[ZoneSetState] | None = None
+    zoneRequests: list[Request] | None = None
+    edgeRequests: list[Request] | None = None
 
 
 class Connection(Header):

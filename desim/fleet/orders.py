@@ -40,6 +40,7 @@ class Orders:
 
     def _order(self: MasterCore, agv: AgvTwin, goal_cell, final: Action) -> tuple[Order, Path]:
         path = path_to(self.station, (agv.x, agv.y), goal_cell)
+        self._zone_guard(agv, path.waypoints)  # never into a restricted zone (zones.py)
         grid = self.station.grid
         self._order_seq += 1
         order_id = f"{agv.serial}-{self._order_seq}"
