@@ -60,9 +60,10 @@ def _validators(version: str = DEFAULT_VERSION) -> dict[str, jsonschema.protocol
             for t, stem in SCHEMA_OF_TOPIC.items()
         }
     out: dict[str, jsonschema.protocols.Validator] = {}
-    for t in _TOPICS[version]:  # self-contained draft 2020-12 documents (#/definitions refs)
+    cls = jsonschema.Draft202012Validator
+    for t in _TOPICS[version]:  # self-contained draft 2020-12 documents (#/definitions refs;
+        # 3.0.0's zoneSet names the draft by an http:// URI, fixed upstream after 3.0.0)
         doc = json.loads((root / f"{t}.schema.json").read_text(encoding="utf-8"))
-        cls = jsonschema.validators.validator_for(doc)
         cls.check_schema(doc)
         out[t] = cls(doc, format_checker=cls.FORMAT_CHECKER)
     return out
