@@ -29,6 +29,7 @@ from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
 from desim.fleet.store import MasterStore, StoreError, default_store_path, identity_of, restore
+from desim.fleet.versions import DEFAULT_VERSION, VERSIONS
 from desim.options import (
     CommandParser,
     add_policy_set_option,
@@ -70,6 +71,13 @@ def _parser() -> argparse.ArgumentParser:
                 "error and exit 2 (later breaks are retried and logged)",
             )
         add_scenario_options(sp)
+        sp.add_argument(
+            "--vda-version",
+            choices=VERSIONS,
+            default=DEFAULT_VERSION,
+            help="the VDA 5050 version every AGV speaks: topics uagv/v2 (2.0.0, 2.1.0) or "
+            "uagv/v3 (3.0.0), each message in that version's form (default: %(default)s)",
+        )
         sp.add_argument(
             "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
         )
@@ -219,7 +227,13 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
             clock = _clock(args)
             store.set_clock(iso_timestamp(clock.start), args.speed)
     core = MasterCore(
-        sc, policy, seed, clock or _clock(args), station=station, stale_s=args.stale_s
+        sc,
+        policy,
+        seed,
+        clock or _clock(args),
+        station=station,
+        stale_s=args.stale_s,
+        versions=_versions(args, sc),
     )
     if store is not None and not store.fresh():
         restore(core, store.load())
@@ -237,6 +251,12 @@ def _master(args, sc, seed, station, addr: BrokerAddress) -> MasterNode:
     )
 
 
+def _versions(args, sc) -> dict[str, str] | None:
+    """``--vda-version`` for every AGV (None: 2.0.0, the default, for all)."""
+    v = getattr(args, "vda_version", DEFAULT_VERSION)
+    return None if v == DEFAULT_VERSION else dict.fromkeys(agv_serials(sc.robots.count), v)
+
+
 def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
     emu = FleetEmulator(
         sc,
@@ -246,6 +266,7 @@ def _emulator(args, sc, seed, station, addr: BrokerAddress) -> EmulatorNode:
         drop=args.drop,
         duplicate=args.duplicate,
         state_period_s=args.state_period_s,
+        versions=_versions(args, sc),
     )
     return EmulatorNode(emu, addr, connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
 
