@@ -47,6 +47,7 @@ from desim.fleet.messages import (
     EdgeState,
     Error,
     InstantActions,
+    MapState,
     NodeState,
     Order,
     SafetyState,
@@ -65,6 +66,8 @@ from desim.station import StationMap, build_station
 __all__ = ["EmulatedAgv", "FleetEmulator"]
 
 ORDER_ERROR_TYPES = ("orderError", "noRouteError", "zoneRouteError")
+#: the map an emulated 2.1 or 3.0 AGV reports it holds, enabled (``state.maps``)
+STATION_MAP = MapState(mapId=MAP_ID, mapVersion="1", mapStatus="ENABLED")
 
 
 @dataclass
@@ -444,6 +447,7 @@ class EmulatedAgv:
             ),
             velocity=Velocity(vx=v, vy=0.0, omega=0.0),
             distanceSinceLastNode=0.0,
+            maps=None if self.version == VERSION else [STATION_MAP],
             zoneSets=zone_set_states(self) if major(self.version) >= 3 else None,
         )
 

@@ -31,6 +31,7 @@ __all__ = [
     "Error",
     "Header",
     "InstantActions",
+    "MapState",
     "Node",
     "NodePosition",
     "NodeState",
@@ -216,6 +217,14 @@ class Request(_Msg):
     sequenceId: int | None = None
 
 
+class MapState(_Msg):
+    """VDA 5050 2.1 and 3.0: a map the AGV holds (``state.maps``)."""
+
+    mapId: str
+    mapVersion: str
+    mapStatus: Literal["ENABLED", "DISABLED"]
+
+
 class State(Header):
     orderId: str
     orderUpdateId: int = Field(ge=0)
@@ -235,6 +244,8 @@ class State(Header):
     velocity: Velocity | None = None
     paused: bool | None = None
     distanceSinceLastNode: float | None = None
+    #: VDA 5050 2.1 and 3.0 (None, so not sent, for 2.0): the maps the AGV holds
+    maps: list[MapState] | None = None
     #: VDA 5050 3.0 only (None, so not sent, for 2.x): zone sets held, requests stated
     zoneSets: list[ZoneSetState] | None = None
     zoneRequests: list[Request] | None = None

@@ -23,6 +23,9 @@ The differences that matter to the messages gastwin sends and reads (docs/FLEET.
   ``WARNING/URGENT/CRITICAL/FATAL``, predefined error types (``START_NODE_OUT_OF_RANGE``...),
   operating mode ``TEACH_IN`` (and ``STARTUP``, ``INTERVENED``), and an instant action's
   ``blockingType`` may only be ``NONE``.
+- both: the battery's ``reach`` (3.0: ``range``) is sent as whole metres, the documents'
+  ``uint32`` (the schemas say only "number"; a typed 2.1 client, vda5050-sdk, refuses a
+  fraction).
 """
 
 from __future__ import annotations
@@ -114,6 +117,9 @@ def to_wire(kind: str, data: dict, version: str) -> dict:
     out = copy.deepcopy(data)
     if "version" in out:
         out["version"] = version
+    battery = out.get("batteryState") if kind == "state" else None
+    if battery is not None and "reach" in battery:  # uint32 metres in 2.1 and 3.0's tables
+        battery["reach"] = int(max(battery["reach"], 0.0))
     if kind == "order":
         for n in out.get("nodes", ()):
             _position_out(n.get("nodePosition"), version)

@@ -222,7 +222,7 @@ def _state3(**over):
 def test_translation_to_3_0_and_back():
     wire = json.loads(dump(_state3(), "3.0.0"))
     assert schema_errors("state", wire, "3.0.0") == []
-    assert wire["powerSupply"] == {"stateOfCharge": 42.0, "charging": True, "range": 100.0}
+    assert wire["powerSupply"] == {"stateOfCharge": 42.0, "charging": True, "range": 100}
     assert wire["mobileRobotPosition"]["localized"] is True
     assert [a["actionId"] for a in wire["instantActionStates"]] == ["c1"]
     assert wire["errors"][0]["errorType"] == "VALIDATION_FAILURE"

@@ -1,0 +1,109 @@
+"""An independent VDA 5050 2.1 implementation against gastwin (issue 28 item 5): the
+``vda5050-sdk`` package (PyPI, 0.2.0, speaks 2.1.0; the only 2.1 implementation found on the
+registries reachable here) drives gastwin's emulated AGV in 2.1 mode over a real Mosquitto,
+validating every state against its own bundled schemas and its typed models."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from datetime import UTC, datetime
+
+import pytest
+
+from desim.fleet.bus import BrokerAddress, EmulatorNode
+from desim.fleet.common import SimClock
+from desim.fleet.emulator import FleetEmulator
+from desim.scenario import load_scenario, with_run_options
+from desim.station import build_station
+
+vda5050 = pytest.importorskip("vda5050", reason="vda5050-sdk is not installed (the dev extra)")
+pytest.importorskip("aiomqtt", reason="aiomqtt is not installed (the dev extra)")
+
+
+def _drive(url: str, version: str) -> dict:
+    """vda5050-sdk's MasterClient sends one order (to a neighbour cell, ending in an
+    ``inspect``) and a ``cancelOrder`` to gastwin's emulated agv0 speaking ``version``."""
+    from vda5050 import Action, BlockingType, MasterClient, MasterConfig, OrderBuilder
+
+    sc = with_run_options(load_scenario("gas_station"), horizon_slots=20, robots=1)
+    station = build_station(sc)
+    emu = FleetEmulator(
+        sc, 1, SimClock(10, datetime.now(UTC)), station=station, alarms=False,
+        versions={"agv0": version},
+    )  # fmt: skip
+    node = EmulatorNode(emu, BrokerAddress.parse(url))
+    th = threading.Thread(target=node.run, args=(600.0,), daemon=True)
+    th.start()
+    agv = emu.agvs[0]
+    grid = station.grid
+    here = grid.cell_at_xy(agv.x, agv.y)
+    goal = next(
+        (here[0] + dr, here[1] + dc)
+        for dr, dc in ((0, 1), (1, 0), (0, -1), (-1, 0))
+        if grid.passable[here[0] + dr, here[1] + dc]
+    )
+    gx, gy = grid.cell_center_xy(goal)
+    out: dict = {"errors": [], "states": [], "issues": []}
+
+    async def run() -> None:
+        cfg = MasterConfig(broker_url=url, validate_messages=True, protocol_version="2.1.0")
+        async with MasterClient(cfg) as mc:
+            mc.on_error(lambda e: out["errors"].append(e))
+            mc.on_state(lambda s, _key: out["states"].append(s))
+            mc.on_progress_issue(lambda issue, _key: out["issues"].append(issue))
+            for _ in range(100):  # the AGV's first states
+                if out["states"] or out["errors"]:
+                    break
+                await asyncio.sleep(0.05)
+            inspect = Action(
+                action_id="sdk-inspect-1",
+                action_type="inspect",
+                blocking_type=BlockingType.HARD,
+                action_parameters=[{"key": "serviceTime", "value": 20.0}],
+            )
+            order = (
+                OrderBuilder(order_id="SDK-1", manufacturer="gastwin", serial_number="agv0")
+                .add_node("start", x=agv.x, y=agv.y, theta=0.0, map_id="station",
+                          allowed_deviation_xy=0.5)
+                .add_edge("start", "goal")
+                .add_node("goal", x=gx, y=gy, theta=0.0, map_id="station",
+                          allowed_deviation_xy=0.5, actions=[inspect])
+                .build()
+            )  # fmt: skip
+            out["dispatch"] = await mc.dispatch(order, target="gastwin/agv0")
+            out["inspected"] = await mc.wait_for_action("gastwin/agv0", "sdk-inspect-1", timeout=20)
+            out["after_order"] = out["states"][-1] if out["states"] else None
+            await mc.cancel_order("gastwin/agv0", action_id="sdk-cancel-1")
+            out["cancelled"] = await mc.wait_for_action("gastwin/agv0", "sdk-cancel-1", timeout=10)
+            out["metrics"] = mc.metrics
+
+    try:
+        asyncio.run(run())
+    finally:
+        node.stop()
+        th.join(10)
+    out["emulator"] = dict(emu.counts)
+    return out
+
+
+def test_vda5050_sdk_master_drives_gastwin_s_2_1_agv(mosquitto):
+    r = _drive(mosquitto.url, "2.1.0")
+    assert r["errors"] == [] and r["metrics"].validation_failures == 0
+    assert r["dispatch"].accepted
+    assert r["inspected"] and r["cancelled"]
+    s = r["after_order"]
+    assert s.last_node_id == "goal" and s.order_id == "SDK-1"
+    assert {(a.action_id, a.action_status.value) for a in s.action_states} >= {
+        ("sdk-inspect-1", "FINISHED")
+    }
+    assert not [i for i in r["issues"] if i.kind.value != "ORDER_COMPLETE"]
+    assert r["emulator"] == {"orders": 1, "instant_actions": 1}
+
+
+@pytest.mark.slow
+def test_vda5050_sdk_refuses_what_the_2_0_emulator_sends(mosquitto):
+    """The control: in 2.0 mode (a fractional battery reach, no maps) the typed 2.1 client
+    refuses gastwin's states, so the test above can fail."""
+    r = _drive(mosquitto.url, "2.0.0")
+    assert r["errors"] and not r["inspected"]
