@@ -7,7 +7,8 @@ makes it) into that version's JSON, :func:`from_wire` turns a received message o
 into the 2.0 shape before the model parses it. For 2.0 both are the identity, so what gastwin
 publishes for 2.0 AGVs stays byte for byte what it was.
 
-The differences that matter to the messages gastwin sends and reads (docs/FLEET.md lists them):
+The differences that matter to the messages gastwin sends and reads (docs/ARCHITECTURE.md,
+"VDA 5050 versions", lists them with what gastwin does about each):
 
 - 2.1: ``nodePosition.allowedDeviationXY`` (the 2.0.0 schema's ``allowedDeviationXy`` was a
   typo the 2.0 errata fixed); the 1.x name ``instantActions`` beside ``actions`` (kept for
