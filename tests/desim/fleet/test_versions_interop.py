@@ -1,7 +1,8 @@
 """An independent VDA 5050 2.1 implementation against gastwin (issue 28 item 5): the
 ``vda5050-sdk`` package (PyPI, 0.2.0, speaks 2.1.0; the only 2.1 implementation found on the
 registries reachable here) drives gastwin's emulated AGV in 2.1 mode over a real Mosquitto,
-validating every state against its own bundled schemas and its typed models."""
+validating every state against its own bundled schemas and its typed models; and its
+VehicleClient, as an AGV, is driven by gastwin's master in 2.1."""
 
 from __future__ import annotations
 
@@ -107,3 +108,89 @@ def test_vda5050_sdk_refuses_what_the_2_0_emulator_sends(mosquitto):
     refuses gastwin's states, so the test above can fail."""
     r = _drive(mosquitto.url, "2.0.0")
     assert r["errors"] and not r["inspected"]
+
+
+def test_gastwin_s_master_drives_a_vda5050_sdk_2_1_vehicle(mosquitto):
+    """The other direction: vda5050-sdk's VehicleClient (its own order acceptance, state
+    publishing and schema validation of what it receives) as agv0, driven by gastwin's master
+    speaking 2.1; the vehicle's behaviour (drive node to node at the scenario's speed, run
+    each action for its serviceTime) is this test's."""
+    import math
+
+    from vda5050 import ActionStatus, VehicleClient, VehicleConfig
+
+    from desim.fleet.bus import MasterNode
+    from desim.fleet.master import MasterCore
+    from desim.policy import make_policy
+
+    speed = 30.0
+    sc = with_run_options(load_scenario("gas_station"), horizon_slots=20, robots=1)
+    station = build_station(sc)
+    pol = make_policy("greedy", sc)
+    pol.reset(1)
+    core = MasterCore(
+        sc, pol, 1, SimClock(speed, datetime.now(UTC)), station=station,
+        versions={"agv0": "2.1.0"}, validate_incoming=True,
+    )  # fmt: skip
+    master = MasterNode(core, BrokerAddress.parse(mosquitto.url))
+    x0, y0 = station.grid.cell_center_xy(station.docks[0])
+    seen: dict = {"orders": 0, "actions": 0}
+    result: dict = {}
+
+    async def vehicle() -> None:
+        cfg = VehicleConfig(
+            manufacturer="gastwin", serial_number="agv0", broker_url=mosquitto.url,
+            protocol_version="2.1.0", validate_messages=True, state_interval=1.0,
+        )  # fmt: skip
+        async with VehicleClient(cfg) as vc:
+            vc.update_position(x=x0, y=y0, theta=0.0, map_id="station")
+            pos = [x0, y0]
+
+            async def drive(order) -> None:
+                seen["orders"] += 1
+                for i, n in enumerate(order.nodes):
+                    p = n.node_position
+                    if i:
+                        d = math.hypot(p.x - pos[0], p.y - pos[1])
+                        await asyncio.sleep(d / sc.robots.speed_mps / speed)
+                        e = order.edges[i - 1]
+                        vc.mark_edge_traversed(e.edge_id, e.sequence_id)
+                    pos[:] = [p.x, p.y]
+                    vc.update_position(x=p.x, y=p.y, theta=0.0, map_id="station")
+                    vc.mark_node_traversed(n.node_id, n.sequence_id)
+                    for a in n.actions:
+                        seen["actions"] += 1
+                        vc.report_action(
+                            a.action_id, ActionStatus.RUNNING, action_type=a.action_type
+                        )
+                        await vc.publish_state()
+                        service = next(
+                            (float(q.value) for q in a.action_parameters or [] if q.key == "serviceTime"),
+                            0.0,
+                        )  # fmt: skip
+                        await asyncio.sleep(service / speed)
+                        vc.report_action(
+                            a.action_id, ActionStatus.FINISHED, action_type=a.action_type
+                        )
+                        await vc.publish_state()
+
+            tasks = set()
+
+            def on_order(order) -> None:
+                task = asyncio.get_running_loop().create_task(drive(order))
+                tasks.add(task)
+                task.add_done_callback(tasks.discard)
+
+            vc.on_order(on_order)
+            while not result.get("done"):
+                await asyncio.sleep(0.1)
+            result["errors"] = list(vc.publisher.snapshot().errors)
+
+    th = threading.Thread(target=lambda: asyncio.run(vehicle()), daemon=True)
+    th.start()
+    s = master.run(sc.horizon.horizon_s)
+    result["done"] = True
+    th.join(15)
+    assert result["errors"] == []  # the vehicle found gastwin's orders valid and acceptable
+    assert s["accounted"] and s["rejected"] == {} and s["completed"] >= 1
+    assert seen["orders"] >= 1 and s["counts"]["states"] > 10
