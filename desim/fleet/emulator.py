@@ -249,6 +249,7 @@ class EmulatedAgv:
         self.order, self.order_update, self.next_node = None, 0, 0
         self.action_status.clear()
         self.action_type.clear()
+        self.instant_ids.clear()
         self.running, self.driving, self.charging = None, False, False
         self.errors = []
         self.changed = True
