@@ -29,7 +29,6 @@ import paho.mqtt.client as mqtt
 
 from desim.fleet.common import (
     ALARM_TOPIC,
-    INTERFACE,
     SUMMARY_TOPIC,
     TWIN_TOPIC,
     Outgoing,
@@ -40,6 +39,7 @@ from desim.fleet.master import MasterCore
 from desim.fleet.messages import Connection, dump
 from desim.fleet.status import STATUS_MAX_BYTES, StatusPublisher
 from desim.fleet.store import MasterStore
+from desim.fleet.versions import major
 
 __all__ = ["BrokerAddress", "EmulatorNode", "MasterNode", "make_client"]
 
@@ -413,8 +413,12 @@ class EmulatorNode:
             own = addr if addr_of is None else addr_of(agv.manufacturer, agv.serial)
             c = make_client(own, f"gastwin-{agv.manufacturer}-{agv.serial}-{tag}")
             will = Connection(**emu.header(agv, "connection"), connectionState="CONNECTIONBROKEN")
+            v = agv.version
             c.will_set(
-                topic(agv.manufacturer, agv.serial, "connection"), dump(will), qos=1, retain=True
+                topic(agv.manufacturer, agv.serial, "connection", v),
+                dump(will, v),
+                qos=1,
+                retain=True,
             )
             c.on_message = self.inbox.on_message
             c.on_connect = self._connected(agv)
@@ -435,8 +439,13 @@ class EmulatorNode:
                 # a fresh will (header) for the next connection, so that each break is news
                 will = self.emu.connection(agv, "CONNECTIONBROKEN")
             client.will_set(will.topic, will.payload, qos=1, retain=True)
-            base = f"{INTERFACE}/{agv.manufacturer}/{agv.serial}"
-            client.subscribe([(f"{base}/order", 0), (f"{base}/instantActions", 0)])
+            base = topic(agv.manufacturer, agv.serial, "", agv.version).rstrip("/")
+            subs = (
+                ("order", "instantActions", "zoneSet")
+                if major(agv.version) >= 3
+                else ("order", "instantActions")
+            )
+            client.subscribe([(f"{base}/{sub}", 0) for sub in subs])
             client.publish(online.topic, online.payload, qos=1, retain=True)
 
         return on_connect

@@ -23,9 +23,10 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ValidationError
 
-from desim.fleet.common import ALARM_TOPIC, INTERFACE, Outgoing
+from desim.fleet.common import ALARM_TOPIC, Outgoing
 from desim.fleet.intake import INTAKE_TOPIC
-from desim.fleet.messages import Connection, State, Visualization, parse_timestamp
+from desim.fleet.messages import VERSION, Connection, State, Visualization, parse, parse_timestamp
+from desim.fleet.versions import VERSIONS, interface, interfaces, version_of_header
 
 if TYPE_CHECKING:
     from desim.fleet.master import MasterCore
@@ -54,7 +55,7 @@ class Checks:
                 return self._reject("not_json")
             return self._on_alarm(data)
         parts = topic_.split("/")
-        if len(parts) != 5 or "/".join(parts[:2]) != INTERFACE:
+        if len(parts) != 5 or "/".join(parts[:2]) not in self._interfaces:
             return self._reject("unknown_topic")
         _, _, manufacturer, serial, sub = parts
         agv = self._by_key.get((manufacturer, serial))
@@ -62,9 +63,12 @@ class Checks:
             if self.discover and sub in ("connection", "state", "factsheet"):
                 return self._discover(manufacturer, serial, sub, payload)
             return self._refuse("unknown_agv", f"{manufacturer}/{serial}")
+        version = self.vda_version(agv)
+        if version != VERSION and "/".join(parts[:2]) != interface(version):
+            return self._reject("version_mismatch")  # e.g. a 3.0 AGV's state on uagv/v2
         data = payload
         if sub == "state":
-            msg = self._parse(State, data, sub)
+            msg = self._parse(State, data, sub, version)
             if msg is None:
                 return []
             if not self._same_vehicle(agv, msg):
@@ -81,9 +85,9 @@ class Checks:
                 return self._reject(refused)
             if not self._fresh(agv, sub, msg.headerId, msg.timestamp):
                 return []
-            return self._on_state(agv, msg, wall)
+            return self._on_state(agv, msg, wall) + self._zones_upkeep(agv, msg)
         if sub == "connection":
-            msg = self._parse(Connection, data, sub)
+            msg = self._parse(Connection, data, sub, version)
             if msg is None:
                 return []
             if not self._same_vehicle(agv, msg):
@@ -103,7 +107,7 @@ class Checks:
             return self._on_factsheet(agv, data)
         if sub == "visualization":
             return self._on_visualization(agv, data)
-        if sub in ("order", "instantActions"):
+        if sub in ("order", "instantActions", "zoneSet", "responses"):
             self.ignored["not_for_master"] += 1
             return []
         return self._reject("unknown_topic")
@@ -117,10 +121,13 @@ class Checks:
             makers = ["+"]
         else:
             makers = sorted({a.manufacturer for a in self.agvs if not a.vacant})
+        # uagv/v2, and uagv/v3 where a 3.0 AGV is in the fleet (--discover: every version's)
+        prefixes = interfaces(VERSIONS) if self.discover else self.topic_prefixes()
         subs = []
-        for m in makers:
-            subs += [(f"{INTERFACE}/{m}/+/state", 0), (f"{INTERFACE}/{m}/+/connection", 1)]
-            subs += [(f"{INTERFACE}/{m}/+/factsheet", 0), (f"{INTERFACE}/{m}/+/visualization", 0)]
+        for prefix in prefixes:
+            for m in makers:
+                subs += [(f"{prefix}/{m}/+/state", 0), (f"{prefix}/{m}/+/connection", 1)]
+                subs += [(f"{prefix}/{m}/+/factsheet", 0), (f"{prefix}/{m}/+/visualization", 0)]
         return [*subs, (ALARM_TOPIC, 1), (INTAKE_TOPIC, 1)]
 
     def _refuse(self: MasterCore, why: str, who: str, detail: str = "") -> list[Outgoing]:
@@ -245,20 +252,36 @@ class Checks:
             log.info("%s: %s (message refused)", who, why)
         return []
 
-    def _parse(self: MasterCore, model: type[BaseModel], payload: bytes, sub: str) -> Any:
+    def _parse(
+        self: MasterCore, model: type[BaseModel], payload: bytes, sub: str, version: str = VERSION
+    ) -> Any:
         """The message of ``payload`` (pydantic parses the JSON itself, the fast path), or
         None, counted as not JSON or failing the model (``validate_incoming``: the official
-        schema too)."""
+        schema of the AGV's VDA 5050 ``version`` too). A message whose header names another
+        version than the AGV's is refused as ``version_mismatch``."""
         try:
-            if self.validate_incoming:
-                from desim.fleet.schema import schema_errors
-
+            if version != VERSION or self.validate_incoming:
                 data = json.loads(payload)
-                if schema_errors(sub, data):
+                if not isinstance(data, dict):
                     self._reject("schema")
                     return None
-                return model.model_validate(data)
-            return model.model_validate_json(payload)
+                found = version_of_header(data.get("version"))
+                if found is not None and found != version:
+                    self._reject("version_mismatch")
+                    return None
+                if self.validate_incoming:
+                    from desim.fleet.schema import schema_errors
+
+                    if schema_errors(sub, data, version):
+                        self._reject("schema")
+                        return None
+                return parse(model, data, version)
+            msg = model.model_validate_json(payload)
+            found = version_of_header(getattr(msg, "version", None))
+            if found is not None and found != VERSION:
+                self._reject("version_mismatch")
+                return None
+            return msg
         except ValidationError as err:
             kinds = {e["type"] for e in err.errors()}
             self._reject("not_json" if "json_invalid" in kinds else "schema")

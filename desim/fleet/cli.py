@@ -44,6 +44,7 @@ from desim.fleet.master import MasterCore
 from desim.fleet.messages import iso_timestamp, parse_timestamp
 from desim.fleet.plan import choose_plan, plan_digest, plan_targets, use_plan
 from desim.fleet.store import MasterStore, StoreError, default_store_path, identity_of, restore
+from desim.fleet.versions import DEFAULT_VERSION, VERSIONS
 from desim.options import (
     CommandParser,
     add_policy_set_option,
@@ -109,6 +110,13 @@ def _parser() -> argparse.ArgumentParser:
                 "error and exit 2 (later breaks are retried and logged)",
             )
         add_scenario_options(sp)
+        sp.add_argument(
+            "--vda-version",
+            choices=VERSIONS,
+            default=DEFAULT_VERSION,
+            help="the VDA 5050 version every AGV speaks: topics uagv/v2 (2.0.0, 2.1.0) or "
+            "uagv/v3 (3.0.0), each message in that version's form (default: %(default)s)",
+        )
         sp.add_argument(
             "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
         )
@@ -502,6 +510,7 @@ def _master(args, sc, seed, station, addr: BrokerAddress, fleet=None) -> MasterN
         discover_max=_discover_max(args),
         order_updates=args.order_updates == "on",
         lookahead_s=args.order_update_lookahead_s,
+        versions=_versions(args, sc, fleet),
     )
     use_plan(core, plan, plan_source)
     if store is not None and not store.fresh():
@@ -522,6 +531,18 @@ def _master(args, sc, seed, station, addr: BrokerAddress, fleet=None) -> MasterN
     )
 
 
+def _versions(args, sc, fleet=None) -> dict[str, str] | None:
+    """``--vda-version`` for every AGV (None: each AGV's own, the fleet file's ``version``
+    where it names one, else 2.0.0)."""
+    v = getattr(args, "vda_version", DEFAULT_VERSION)
+    if v == DEFAULT_VERSION:
+        return None
+    serials = (
+        agv_serials(sc.robots.count) if fleet is None else [a.serial_number for a in fleet.agvs]
+    )
+    return dict.fromkeys(serials, v)
+
+
 def _emulator(args, sc, seed, station, addr: BrokerAddress, fleet=None) -> EmulatorNode:
     emu = FleetEmulator(
         sc,
@@ -532,6 +553,7 @@ def _emulator(args, sc, seed, station, addr: BrokerAddress, fleet=None) -> Emula
         drop=args.drop,
         duplicate=args.duplicate,
         state_period_s=args.state_period_s,
+        versions=_versions(args, sc, fleet),
     )
     return EmulatorNode(
         emu,

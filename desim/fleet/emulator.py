@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,7 +28,6 @@ from pydantic import ValidationError
 
 from desim.fleet.common import (
     ALARM_TOPIC,
-    INTERFACE,
     MANUFACTURER,
     MAP_ID,
     HeaderIds,
@@ -41,6 +40,7 @@ from desim.fleet.common import (
 )
 from desim.fleet.fleetfile import FleetFile
 from desim.fleet.messages import (
+    VERSION,
     ActionState,
     AgvPosition,
     BatteryState,
@@ -48,6 +48,7 @@ from desim.fleet.messages import (
     EdgeState,
     Error,
     InstantActions,
+    MapState,
     NodeState,
     Order,
     SafetyState,
@@ -55,14 +56,19 @@ from desim.fleet.messages import (
     Velocity,
     dump,
     iso_timestamp,
+    parse,
 )
+from desim.fleet.versions import interface, major, normalize
+from desim.fleet.zones import enable_zone_set, order_zone_conflict, take_zone_set, zone_set_states
 from desim.rng import stream
 from desim.scenario import Scenario
 from desim.station import StationMap, build_station
 
 __all__ = ["EmulatedAgv", "FleetEmulator"]
 
-ORDER_ERROR_TYPES = ("orderError", "noRouteError", "orderUpdateError")
+ORDER_ERROR_TYPES = ("orderError", "noRouteError", "orderUpdateError", "zoneRouteError")
+#: the map an emulated 2.1 or 3.0 AGV reports it holds, enabled (``state.maps``)
+STATION_MAP = MapState(mapId=MAP_ID, mapVersion="1", mapStatus="ENABLED")
 
 
 @dataclass
@@ -112,6 +118,10 @@ class EmulatedAgv:
     # move or inspection (benchmarks/order_updates.py), never fed back into the run
     ended_t: float | None = None
     gaps_s: list[tuple[float, float]] = field(default_factory=list)
+    version: str = VERSION  # the VDA 5050 version it speaks (desim.fleet.versions)
+    instant_ids: set[str] = field(default_factory=set)  # its actions that came as instant
+    zone_sets: dict[str, dict] = field(default_factory=dict)  # 3.0 zone sets (desim.fleet.zones)
+    zone_status: dict[str, str] = field(default_factory=dict)  # zoneSetId -> ENABLED/DISABLED
 
     def __post_init__(self) -> None:
         self._noise = stream(self.seed, "noise", self.index)
@@ -140,6 +150,9 @@ class EmulatedAgv:
                 return self._reject(order, "first node is not where the AGV stands", "noRouteError")
         if any(n.nodePosition is None for n in order.nodes):
             return self._reject(order, "nodes without position")
+        zone = order_zone_conflict(self, order) if self.zone_sets else None
+        if zone is not None:  # 3.0: it will not enter a BLOCKED zone (zones.py)
+            return self._reject(order, f"the route enters blocked zone {zone}", "zoneRouteError")
         self.errors = [e for e in self.errors if e.errorType not in ORDER_ERROR_TYPES]
         self.order, self.order_update = order, order.orderUpdateId
         self.base_end = _base_end(order)
@@ -317,6 +330,7 @@ class EmulatedAgv:
         self.action_status.clear()
         self.action_type.clear()
         self.queued.clear()
+        self.instant_ids.clear()
         self.running, self.driving, self.charging = None, False, False
         self.errors = []
         self.changed = True
@@ -338,11 +352,15 @@ class EmulatedAgv:
             return
         for a in msg.actions:
             self.action_type[a.actionId] = a.actionType
+            self.instant_ids.add(a.actionId)
             if a.actionType == "cancelOrder":
                 self._cancel()
                 self.action_status[a.actionId] = "FINISHED"
             elif a.actionType in ("startCharging", "stopCharging"):
                 self._start_action(a.actionId, a.actionType, a)
+            elif a.actionType == "enableZoneSet" and major(self.version) >= 3:
+                ok = enable_zone_set(self, a.parameter("zoneSetId"))
+                self.action_status[a.actionId] = "FINISHED" if ok else "FAILED"
             else:
                 self.action_status[a.actionId] = "FAILED"
             self.changed = True
@@ -482,6 +500,14 @@ class EmulatedAgv:
             ]
         cap = self.scenario.robots.battery_wh
         v = self.speed_mps if self.driving else 0.0
+        states = [
+            ActionState(actionId=a, actionStatus=s, actionType=self.action_type.get(a))
+            for a, s in self.action_status.items()
+        ]
+        instant = None
+        if major(self.version) >= 3:  # 3.0: the instant actions' states apart
+            instant = [a for a in states if a.actionId in self.instant_ids]
+            states = [a for a in states if a.actionId not in self.instant_ids]
         return State(
             **header,
             orderId=o.orderId if o is not None else "",
@@ -491,10 +517,8 @@ class EmulatedAgv:
             nodeStates=nodes,
             edgeStates=edges,
             driving=self.driving,
-            actionStates=[
-                ActionState(actionId=a, actionStatus=s, actionType=self.action_type.get(a))
-                for a, s in self.action_status.items()
-            ],
+            actionStates=states,
+            instantActionStates=instant,
             batteryState=BatteryState(
                 batteryCharge=100.0 * self.battery_wh / cap,
                 charging=self.charging,
@@ -509,6 +533,10 @@ class EmulatedAgv:
             ),
             velocity=Velocity(vx=v, vy=0.0, omega=0.0),
             distanceSinceLastNode=0.0,
+            maps=None
+            if self.version == VERSION
+            else [STATION_MAP.model_copy(update={"mapId": self.map_id})],
+            zoneSets=zone_set_states(self) if major(self.version) >= 3 else None,
         )
 
     def forget_finished(self, keep: int = 16) -> None:
@@ -517,6 +545,7 @@ class EmulatedAgv:
         for a in done[:-keep] if len(done) > keep else []:
             del self.action_status[a]
             self.action_type.pop(a, None)
+            self.instant_ids.discard(a)
 
 
 def _base_end(order: Order) -> int:
@@ -562,6 +591,7 @@ class FleetEmulator:
         drop_in: float | None = None,
         only: Collection[str] | None = None,
         fleet: FleetFile | None = None,
+        versions: Mapping[str, str] | None = None,
     ):
         self.scenario = scenario
         self.clock = clock
@@ -576,12 +606,12 @@ class FleetEmulator:
         sc = scenario.robots
         self.agvs: list[EmulatedAgv] = []
         ids = (
-            [(manufacturer, s, None) for s in agv_serials(sc.count)]
+            [(manufacturer, s, None, None) for s in agv_serials(sc.count)]
             if fleet is None
-            else [(e.manufacturer, e.serial_number, e.dock) for e in fleet.agvs]
+            else [(e.manufacturer, e.serial_number, e.dock, e.version) for e in fleet.agvs]
         )
         docks = self.station.docks
-        for i, (maker, serial, dock_index) in enumerate(ids):
+        for i, (maker, serial, dock_index, own_version) in enumerate(ids):
             if only is not None and serial not in only:
                 continue  # driven by another program (e.g. vda-5050-lib AGVs beside it)
             dock = docks[i % len(docks) if dock_index is None else dock_index]
@@ -595,6 +625,7 @@ class FleetEmulator:
                 agv.x, agv.y = fleet.frame.to_agv(x, y)
                 agv.theta = fleet.frame.theta_to_agv(0.0)
             agv.last_node = f"c{dock[0]}-{dock[1]}"
+            agv.version = normalize((versions or {}).get(serial, own_version or VERSION))
             self.agvs.append(agv)
         self._by_serial = {a.serial: a for a in self.agvs}
         self._last_sent = [-math.inf] * len(self.agvs)
@@ -608,36 +639,43 @@ class FleetEmulator:
 
     def connection(self, agv: EmulatedAgv, state: str = "ONLINE") -> Outgoing:
         msg = Connection(**self.header(agv, "connection"), connectionState=state)
-        return Outgoing(topic(agv.manufacturer, agv.serial, "connection"), dump(msg), "connection")
+        v = agv.version
+        return Outgoing(
+            topic(agv.manufacturer, agv.serial, "connection", v), dump(msg, v), "connection"
+        )
 
     def receive(self, topic_: str, payload: bytes) -> None:
         """An order or instant actions for one of the AGVs (bad messages are counted)."""
         parts = topic_.split("/")
+        agv = self._by_serial.get(parts[3]) if len(parts) == 5 else None
         if (
-            len(parts) != 5
-            or "/".join(parts[:2]) != INTERFACE
-            or parts[3] not in self._by_serial
-            or self._by_serial[parts[3]].manufacturer != parts[2]
+            agv is None
+            or "/".join(parts[:2]) != interface(agv.version)
+            or agv.manufacturer != parts[2]
         ):
             self.counts["rejected"] += 1
             return
         if self.drop_in and self._bus_rng.random() < self.drop_in:
             self.counts["dropped_in"] += 1
             return
-        agv = self._by_serial[parts[3]]
+        v = agv.version
         try:
             data = json.loads(payload)
             if parts[4] == "order":
-                msg = Order.model_validate(data)
+                msg = parse(Order, data, v)
                 self.counts["orders"] += 1
                 if not agv.accept_order(msg):
                     self.counts["orders_rejected"] += 1
             elif parts[4] == "instantActions":
-                agv.instant(InstantActions.model_validate(data))
+                agv.instant(parse(InstantActions, data, v))
                 self.counts["instant_actions"] += 1
+            elif parts[4] == "zoneSet" and major(v) >= 3:
+                if not take_zone_set(agv, data):
+                    self.counts["zone_sets_refused"] += 1
+                self.counts["zone_sets"] += 1
             else:
                 self.counts["ignored"] += 1
-        except (ValueError, ValidationError):
+        except (ValueError, ValidationError, KeyError, TypeError):
             self.counts["rejected"] += 1
 
     def step(self, now: float) -> list[Outgoing]:
@@ -669,7 +707,8 @@ class FleetEmulator:
                 if self.drop and self._bus_rng.random() < self.drop:
                     self.counts["dropped_out"] += 1
                     continue
-                o = Outgoing(topic(agv.manufacturer, agv.serial, "state"), dump(msg), "state")
+                v = agv.version
+                o = Outgoing(topic(agv.manufacturer, agv.serial, "state", v), dump(msg, v), "state")
                 out.append(o)
                 if self.duplicate and self._bus_rng.random() < self.duplicate:
                     out.append(o)

@@ -21,7 +21,8 @@ class Loopback:
     """``step(dt)`` moves simulated time on by ``dt`` s: the emulator reports, the master
     reads and dispatches, the emulator receives. ``tap`` sees every message published;
     ``fleet``: both sides' fleet file, ``emulated``: the emulator's own (e.g. more AGVs than
-    the master's file lists, for ``--discover``)."""
+    the master's file lists, for ``--discover``).
+    ``versions``: the VDA 5050 version of each AGV by serial (both sides; 2.0.0 unless told)."""
 
     def __init__(
         self,
@@ -35,13 +36,21 @@ class Loopback:
         master_kwargs: dict | None = None,
         fleet: FleetFile | None = None,
         emulated: FleetFile | None = None,
+        versions: dict[str, str] | None = None,
     ):
         self.clock = SimClock(1.0, datetime(2026, 1, 1, tzinfo=UTC))
         station = build_station(scenario)
         pol = make_policy(policy, scenario)
         pol.reset(seed)
         self.master = MasterCore(
-            scenario, pol, seed, self.clock, station=station, fleet=fleet, **(master_kwargs or {})
+            scenario,
+            pol,
+            seed,
+            self.clock,
+            station=station,
+            fleet=fleet,
+            versions=versions,
+            **(master_kwargs or {}),
         )
         self.emulator = FleetEmulator(
             scenario,
@@ -51,6 +60,7 @@ class Loopback:
             drop=drop,
             duplicate=duplicate,
             fleet=fleet if emulated is None else emulated,
+            versions=versions,
         )
         self._index = {a.serial: a.index for a in self.emulator.agvs}
         self.tap = tap

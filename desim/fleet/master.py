@@ -14,7 +14,9 @@ simulated instant. It is put together from one mixin per job, each in its module
 - :mod:`desim.fleet.orders`: decisions as VDA 5050 orders and instant actions;
 - :mod:`desim.fleet.updates`: order updates (the next task appended to the running order);
 - :mod:`desim.fleet.factsheet`: each AGV's factsheet (speed, battery) and visualization;
-- :mod:`desim.fleet.report`: the twin's view and the run's summary.
+- :mod:`desim.fleet.report`: the twin's view and the run's summary;
+- :mod:`desim.fleet.zones`: the station's zones: no path into one, the 3.0 zone set and
+  request answers.
 
 This module holds the state they share (:meth:`MasterCore.__init__`).
 """
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
+from collections.abc import Mapping
 
 from desim.fleet.checks import Checks
 from desim.fleet.common import (
@@ -45,6 +48,8 @@ from desim.fleet.plan import PlanSchedule
 from desim.fleet.report import Reports
 from desim.fleet.twin import AgvTwin, FleetTwin
 from desim.fleet.updates import OrderUpdates
+from desim.fleet.versions import DEFAULT_VERSION, VERSIONS, interfaces, normalize
+from desim.fleet.zones import Zones
 from desim.policy import Policy
 from desim.queues import TaskQueue
 from desim.records import Task
@@ -57,7 +62,9 @@ __all__ = ["AgvTwin", "MasterCore"]
 log = logging.getLogger("desim.fleet")
 
 
-class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, OrderUpdates, AgvSheets, Reports):
+class MasterCore(
+    Checks, FleetTwin, Dispatch, Intake, Orders, OrderUpdates, AgvSheets, Reports, Zones
+):
     """Master control of one fleet. ``policy`` is already reset; ``clock`` maps message
     timestamps to simulated seconds. ``serials`` default to ``agv0..agv{M-1}``, all of
     ``manufacturer``; a ``fleet`` file (:mod:`desim.fleet.fleetfile`) names them instead (each
@@ -90,6 +97,7 @@ class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, OrderUpdates, AgvS
         discover_max: int = 0,
         order_updates: bool = False,
         lookahead_s: float = 5.0,
+        versions: Mapping[str, str] | None = None,
     ):
         self.scenario = scenario
         self.policy = policy
@@ -124,6 +132,18 @@ class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, OrderUpdates, AgvS
         self._by_key = {a.key: a for a in self.agvs if not a.vacant}
         self.log_every_s = 60.0  # identity refusals: one log line per cause this often (wall)
         self._refusal_log: dict[str, tuple[float, int]] = {}
+        # the VDA 5050 version each AGV speaks (by serial; 2.0.0 unless told: a fleet file's
+        # `version`, or ``versions``), and the topic prefixes they use (uagv/v2 always: unknown
+        # AGVs are refused by name there; --discover: every version's)
+        if versions is None and fleet is not None:
+            versions = {e.serial_number: e.version for e in fleet.agvs if e.version is not None}
+        self.versions = {s: normalize(v) for s, v in (versions or {}).items()}
+        unknown = sorted(set(self.versions) - set(self._by_serial))
+        if unknown:
+            raise ValueError(f"versions: no AGV with serial {unknown[0]!r} in the fleet")
+        known = VERSIONS if self.discover else [DEFAULT_VERSION, *self.versions.values()]
+        self._interfaces = frozenset(interfaces(known))
+        self._zone_init()  # the station's zone set (desim.fleet.zones)
         # routine tasks: the scenario's Poisson arrivals, or a plan's rounds (plan.use_plan)
         self.schedule: TaskSchedule | PlanSchedule = TaskSchedule(
             only_routine(scenario), seed, self.station
@@ -175,6 +195,14 @@ class MasterCore(Checks, FleetTwin, Dispatch, Intake, Orders, OrderUpdates, AgvS
         # the intake's accepted requests ("client/id" -> answer) and those not yet stored
         self._intake_ids: dict[str, dict] = {}
         self._intake_out: list[tuple[str, int, str]] = []
+
+    def vda_version(self, agv: AgvTwin) -> str:
+        """The VDA 5050 version ``agv`` speaks (what the master writes to it and expects)."""
+        return self.versions.get(agv.serial, DEFAULT_VERSION)
+
+    def topic_prefixes(self) -> list[str]:
+        """The topic prefixes (``uagv/v2``, ``uagv/v3``) of the fleet's AGVs."""
+        return sorted(self._interfaces)
 
     # ------------------------------------------------------------------ the service's edge
     def receive(self, topic_: str, payload: bytes, wall: float | None = None) -> list[Outgoing]:

@@ -40,6 +40,7 @@ class Orders:
 
     def _order(self: MasterCore, agv: AgvTwin, goal_cell, final: Action) -> tuple[Order, Path]:
         path = path_to(self.station, (agv.x, agv.y), goal_cell)
+        self._zone_guard(agv, path.waypoints)  # never into a restricted zone (zones.py)
         grid = self.station.grid
         self._order_seq += 1
         order_id = f"{agv.serial}-{self._order_seq}"
@@ -177,13 +178,14 @@ class Orders:
             order = order.model_copy(update=self._header(agv, "order"))
         agv.order_sent_t = self.now
         agv.order_times.append(self.now)
-        payload = dump(order)
+        version = self.vda_version(agv)
+        payload = dump(order, version)
         if self.durable:  # the store writes it before it is published
             task = agv.next_task if agv.next_kind else agv.task  # an update's: what it appends
             self._orders_out.append(
                 (order.orderId, order.orderUpdateId, agv.serial, task, payload.decode())
             )
-        return Outgoing(topic(agv.manufacturer, agv.serial, "order"), payload, "order")
+        return Outgoing(topic(agv.manufacturer, agv.serial, "order", version), payload, "order")
 
     def _cancel(self: MasterCore, agv: AgvTwin, then: int | None = None) -> Outgoing:
         """cancelOrder to ``agv``: its order stays the twin's until the AGV confirms the
@@ -202,6 +204,9 @@ class Orders:
         agv.cancel_order = agv.order.orderId if agv.order is not None else ""
         agv.cancel_sent_t = self.now
         agv.preempt_for = then
+        version = self.vda_version(agv)
         return Outgoing(
-            topic(agv.manufacturer, agv.serial, "instantActions"), dump(msg), "instantActions"
+            topic(agv.manufacturer, agv.serial, "instantActions", version),
+            dump(msg, version),
+            "instantActions",
         )
