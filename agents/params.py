@@ -22,6 +22,7 @@ __all__ = [
     "OracleParams",
     "RoutingParams",
     "SwarmParams",
+    "TwinRolloutParams",
 ]
 
 #: the battery fraction under which the work-conserving mask lets an idle robot charge
@@ -215,4 +216,35 @@ class OracleParams:
             raise ValueError(f"horizon_s: {self.horizon_s} must be positive")
         if self.tau_s is not None and not self.tau_s > 0:
             raise ValueError(f"tau_s: {self.tau_s} must be positive (or None: no discount)")
+        _fraction("charge_below_frac", self.charge_below_frac, optional=True)
+
+
+@dataclass(frozen=True)
+class TwinRolloutParams:
+    """The online long-horizon look-ahead (``twin-rollout``, agents/teacher.py): the oracle's
+    candidates and rollouts over ``futures`` futures sampled by the twin instead of the
+    plant's true one. ``bases``: allocator names, comma-separated; ``z``: if above 0, another
+    candidate than the first base's choice only when its mean gain in completions over the
+    futures exceeds ``z`` standard errors of the paired difference; ``true_arrivals`` /
+    ``true_noise``: clairvoyant ablations (the plant's own arrivals and faults / noise stream
+    in the forks: not online; both with ``futures`` 1 is the oracle)."""
+
+    bases: str = "nearest"
+    k: int = 2
+    horizon_s: float = 10800.0
+    futures: int = 4
+    z: float = 0.0
+    true_arrivals: bool = False
+    true_noise: bool = False
+    work_conserving: bool = True
+    charge_below_frac: float | None = CHARGE_BELOW_FRAC
+
+    def __post_init__(self) -> None:
+        if not [b for b in self.bases.split(",") if b.strip()]:
+            raise ValueError("bases: need at least one base allocator")
+        _at_least("k", self.k, 1)
+        _at_least("futures", self.futures, 1)
+        _at_least("z", self.z, 0.0)
+        if not self.horizon_s > 0:
+            raise ValueError(f"horizon_s: {self.horizon_s} must be positive")
         _fraction("charge_below_frac", self.charge_below_frac, optional=True)

@@ -23,6 +23,7 @@ from agents.params import (
     OracleParams,
     RoutingParams,
     SwarmParams,
+    TwinRolloutParams,
 )
 from desim.policy import register_lazy, register_policy
 
@@ -96,6 +97,13 @@ ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
         "of nearest in forks of the true plant (its real future)",
         "agents.oracle:OraclePolicy",
         OracleParams(),
+    ),
+    (
+        "twin-rollout",
+        "online long-horizon look-ahead: nearest's top 2 actions scored by 3-hour rollouts of "
+        "nearest in 4 futures sampled by the twin (the oracle without its clairvoyance)",
+        "agents.teacher:TwinRolloutPolicy",
+        TwinRolloutParams(),
     ),
 )
 
