@@ -119,6 +119,42 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def seeds_needed(sd: float, gain: float = 0.5, power: float = 0.8) -> int:
+    """The fewest paired seeds for a true ``gain`` (points) with paired standard deviation
+    ``sd`` to give a 95 % t interval above 0 with probability ``power`` (the t approximation:
+    ``t(0.975, n-1) + t(power, n-1) <= gain sqrt(n) / sd``)."""
+    from scipy import stats
+
+    if sd <= 0:
+        return 2
+    n = 2
+    while stats.t.ppf(0.975, n - 1) + stats.t.ppf(power, n - 1) > gain * math.sqrt(n) / sd:
+        n += 1
+    return n
+
+
+def power_table(path: str) -> str:
+    """Paired SDs of the generalist's and its teacher's gain over nearest in a
+    ``tools/generalist_eval.py`` runs.json, and the seeds a +0.5 / +1.0 gain needs."""
+    lines = [
+        "| condition | allocator | n | mean - nearest | paired SD | seeds for +0.5 | seeds for +1.0 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for cond in json.loads(Path(path).read_text()):
+        near = {r["seed"]: r["completion_pct"] for r in cond["runs"]["nearest"]}
+        for name in ("generalist", "teacher"):
+            mine = {r["seed"]: r["completion_pct"] for r in cond["runs"].get(name, [])}
+            d = np.array([mine[s] - near[s] for s in near if s in mine])
+            if d.size < 2:
+                continue
+            sd = float(d.std(ddof=1))
+            lines.append(
+                f"| {cond['condition']} | {name} | {d.size} | {d.mean():+.2f} | {sd:.2f} | "
+                f"{seeds_needed(sd)} | {seeds_needed(sd, 1.0)} |"
+            )
+    return "\n".join(lines)
+
+
 def diagnose(args: argparse.Namespace) -> int:
     """Along a nearest run of each seed, at every ``--every``-th decision with a choice: the
     twin's per-future values of nearest's two candidates over ``--futures`` sampled futures,
@@ -189,6 +225,7 @@ def diagnosis(files: list[str]) -> str:
     for source in ("twin", "true_arrivals"):
         agree = informative = clear = 0
         t_abs, sd_all, gain_all = [], [], []
+        picked, picked_gated = [], []  # true gain of the look-ahead's pick over nearest's
         for r in recs:
             a0, a1 = (str(a) for a in r["candidates"][:2])
             d = np.array(r[source][a1]) - np.array(r[source][a0])
@@ -203,10 +240,12 @@ def diagnosis(files: list[str]) -> str:
                 informative += 1
                 agree += int(np.sign(m) == np.sign(truth))
             clear += int(se > 0 and abs(m) > 2 * se)
+            picked.append(truth if m > 0 else 0.0)
+            picked_gated.append(truth if se > 0 and m > 2 * se else 0.0)
         rows.append(
             f"| {source} | {len(recs)} | {np.mean(np.abs(gain_all)):.2f} | "
             f"{np.median(sd_all):.2f} | {np.median(t_abs):.2f} | {clear} | "
-            f"{agree} / {informative} |"
+            f"{agree} / {informative} | {np.mean(picked):+.2f} | {np.mean(picked_gated):+.2f} |"
         )
     truth = [
         r["oracle"][str(r["candidates"][1])] - r["oracle"][str(r["candidates"][0])] for r in recs
@@ -214,8 +253,9 @@ def diagnosis(files: list[str]) -> str:
     m, h = mean_ci(np.abs(truth))
     head = (
         "| futures | decisions | mean abs gain (tasks) | median per-future SD of the gain | "
-        "median abs t | abs t > 2 | sign agrees with the true future (where it is not 0) |\n"
-        "|---|---|---|---|---|---|---|"
+        "median abs t | abs t > 2 | sign agrees with the true future (where it is not 0) | "
+        "true gain of its pick, tasks a decision | the same, gated at t > 2 |\n"
+        "|---|---|---|---|---|---|---|---|---|"
     )
     return (
         head + "\n" + "\n".join(rows) + f"\n\ntrue future: mean abs gain {m:.2f} +- {h:.2f} tasks"
@@ -254,8 +294,7 @@ def report(files: list[str], baseline: str = "nearest") -> str:
                 sd = float(np.std(d, ddof=1))
                 diff_cell = f"{m:+.2f} [{m - h:+.2f}, {m + h:+.2f}] (n = {len(common)})"
                 sd_cell = f"{sd:.2f}"
-                # 95 % two-sided, 80 % power: n = ((1.96 + 0.84) sd / 0.5)^2
-                need_cell = str(math.ceil(((1.96 + 0.84) * sd / 0.5) ** 2))
+                need_cell = str(seeds_needed(sd))
             lines.append(
                 f"| {cond} | {spec} | {len(seeds)} | {mean:.2f} | {diff_cell} | {sd_cell} | "
                 f"{need_cell} | {cpu:.1f} | {p50:.2f} / {p95:.1f} |"
@@ -278,7 +317,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--futures", type=int, default=16, help="--diagnose: sampled futures")
     p.add_argument("--horizon-s", type=float, default=10800.0, help="--diagnose: window")
     p.add_argument("--every", type=int, default=10, help="--diagnose: every n-th choice")
+    p.add_argument("--power", default=None, metavar="RUNS_JSON", help="the seeds-needed table")
     args = p.parse_args(argv)
+    if args.power:
+        print(power_table(args.power))
+        return 0
     if args.report:
         print(report(args.report))
         return 0
