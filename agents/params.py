@@ -232,8 +232,8 @@ class TwinRolloutParams:
     bases: str = "nearest"
     k: int = 2
     horizon_s: float = 10800.0
-    futures: int = 4
-    z: float = 0.0
+    futures: int = 8
+    z: float = 2.0
     true_arrivals: bool = False
     true_noise: bool = False
     work_conserving: bool = True

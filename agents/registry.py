@@ -101,7 +101,8 @@ ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
     (
         "twin-rollout",
         "online long-horizon look-ahead: nearest's top 2 actions scored by 3-hour rollouts of "
-        "nearest in 4 futures sampled by the twin (the oracle without its clairvoyance)",
+        "nearest in 8 futures sampled by the twin (the oracle without its clairvoyance); the "
+        "alternative only when 2 standard errors better",
         "agents.teacher:TwinRolloutPolicy",
         TwinRolloutParams(),
     ),

@@ -21,14 +21,25 @@ way are the plant's; a fleet manager knows them up to the noise of one leg or se
 Every candidate sees the same ``futures`` sampled futures (common random numbers: the future
 ``j`` of a decision is seeded from the policy's ``reset`` seed, the decision's time, robot and
 ``j``), so the choice between candidates is not decided by which branch drew the easier future.
-A candidate's value is the oracle's value summed over the futures, compared in the same order:
-tasks completed in the window, then fewest task-minutes waited, then most battery left. Each
-future's value is that of the best base on it. Ties go to the first base's ranking.
+A future's value of a candidate is the oracle's (tasks completed in the window, then fewest
+task-minutes waited, then most battery left), that of the best base on it.
+
+**The gate** (``z``): a decision's 3-hour value is mostly noise (a per-future SD of about 2.5
+tasks against a mean gain of about 1.5, docs/results/teacher.md), so the argmax over a few
+futures departs from the first base on noise (the winner's curse) and each departure costs:
+ungated (``z`` 0: the summed values compared in the oracle's order) over 4 futures it was
+below nearest on tuning seeds. With ``z`` > 0 another candidate wins only if its mean gain in
+completions over the futures exceeds ``z`` standard errors of the paired per-future gain.
+
+``true_arrivals`` / ``true_noise`` are clairvoyant ablations (not online): the plant's own
+arrivals and faults / noise stream in the forks; both with one future and ``z`` 0 is the oracle
+exactly (same trace, tests/agents/test_teacher.py).
 
 Cost: ``futures x k x len(bases)`` rollouts of ``horizon_s`` per decision with a choice, that is
 ``futures`` times the oracle's (docs/results/teacher.md measures it). Registered:
-``twin-rollout`` (base ``nearest``, ``k`` 2, ``horizon_s`` 10800, ``futures`` 4); parameters
-:class:`agents.params.TwinRolloutParams`, changed with ``--policy-set KEY=VALUE``.
+``twin-rollout`` (base ``nearest``, ``k`` 2, ``horizon_s`` 10800, ``futures`` 8, ``z`` 2, chosen
+on tuning seeds 500-509); parameters :class:`agents.params.TwinRolloutParams`, changed with
+``--policy-set KEY=VALUE``.
 """
 
 from __future__ import annotations

@@ -82,7 +82,7 @@ def test_twin_rollout_on_the_true_future_is_the_oracle():
     their forks know."""
     sc = _short(25)
     clairvoyant = TwinRolloutPolicy(
-        sc, horizon_s=600.0, futures=1, true_arrivals=True, true_noise=True
+        sc, horizon_s=600.0, futures=1, z=0.0, true_arrivals=True, true_noise=True
     )
     first = _run(sc, clairvoyant, 7)
     assert clairvoyant.forks > 0
