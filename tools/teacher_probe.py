@@ -13,7 +13,8 @@ CPU seconds of the run and per decision), and a run already in the file is not r
 minutes. ``--report FILE...`` prints, per condition, each allocator's mean completion and its
 paired difference from ``nearest`` with the 95 % t interval over the common seeds, the paired
 standard deviation, and the seeds needed for a +0.5-point gain to be significant at that SD.
-Use tuning seeds only (never the held-out 93001-93010 / 94001-94010).
+Use tuning seeds (the held-out 93001-93010 / 94001-94010 are refused unless ``--evaluate``:
+the final check of a configuration fixed on tuning seeds, never a choice among several).
 """
 
 from __future__ import annotations
@@ -317,6 +318,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--futures", type=int, default=16, help="--diagnose: sampled futures")
     p.add_argument("--horizon-s", type=float, default=10800.0, help="--diagnose: window")
     p.add_argument("--every", type=int, default=10, help="--diagnose: every n-th choice")
+    p.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="allow the held-out seeds (a final evaluation of a configuration fixed before)",
+    )
     p.add_argument("--power", default=None, metavar="RUNS_JSON", help="the seeds-needed table")
     args = p.parse_args(argv)
     if args.power:
@@ -333,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     held_out = set(range(93001, 93011)) | set(range(94001, 94011))
     from agents.evaluate import parse_seeds
 
-    if held_out & set(parse_seeds(args.seeds)):
+    if held_out & set(parse_seeds(args.seeds)) and not args.evaluate:
         print("error: --seeds: held-out evaluation seeds are not for tuning", file=sys.stderr)
         return 2
     return diagnose(args) if args.diagnose else run(args)
