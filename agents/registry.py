@@ -22,6 +22,7 @@ from agents.params import (
     OracleParams,
     RoutingParams,
     SwarmParams,
+    TwinRolloutParams,
 )
 from agents.shipped import describe, learned_factory
 from desim.policy import register_lazy, register_policy
@@ -96,6 +97,14 @@ ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
         "of nearest in forks of the true plant (its real future)",
         "agents.oracle:OraclePolicy",
         OracleParams(),
+    ),
+    (
+        "twin-rollout",
+        "online long-horizon look-ahead: nearest's top 2 actions scored by 3-hour rollouts of "
+        "nearest in 8 futures sampled by the twin (the oracle without its clairvoyance); the "
+        "alternative only when 2 standard errors better",
+        "agents.teacher:TwinRolloutPolicy",
+        TwinRolloutParams(),
     ),
 )
 
