@@ -52,7 +52,6 @@ from agents.oracle import OraclePolicy, Value
 from agents.params import TwinRolloutParams
 from desim.decision import Decision
 from desim.policy import Policy
-from desim.rng import stream
 from desim.scenario import Scenario
 from desim.trace import Recorder
 
@@ -150,7 +149,7 @@ class TwinRolloutPolicy(OraclePolicy):
             fork = plant.fork(recorder=recorder, arrivals=False, faults=False)
             fork.resample_arrivals(seed)  # the twin's arrivals, not the plant's
         if not self.true_noise:
-            fork.rng["noise"] = stream(seed, "noise")  # the twin's travel and service draws
+            fork.resample_noise(seed)  # the twin's travel and service draws
         before = fork.queue_state()
         done_before = fork.completed
         mine = fork.build_decision(fork.robots[decision.robot], preemptive=decision.preemptive)

@@ -239,6 +239,11 @@ class Simulation(Activities, Epochs):
             self.arrivals_on = True
             self._start_arrivals()
 
+    def resample_noise(self, seed: int) -> None:
+        """Draw this plant's future travel and service noise from ``seed``'s stream: a twin's
+        fork samples the realised noise it cannot know (the same ``seed``, the same draws)."""
+        self.rng["noise"] = stream(seed, "noise")
+
     def resample_arrivals(self, seed: int) -> None:
         """Draw this plant's future task arrivals afresh from ``seed``'s streams and turn
         arrivals on: a twin or a what-if fork cannot know the real future, so it samples

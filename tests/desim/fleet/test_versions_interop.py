@@ -103,10 +103,23 @@ def test_vda5050_sdk_master_drives_gastwin_s_2_1_agv(mosquitto):
 
 
 @pytest.mark.slow
-def test_vda5050_sdk_refuses_what_the_2_0_emulator_sends(mosquitto):
-    """The control: in 2.0 mode (a fractional battery reach, no maps) the typed 2.1 client
-    refuses gastwin's states, so the test above can fail."""
-    r = _drive(mosquitto.url, "2.0.0")
+def test_vda5050_sdk_refuses_a_state_that_breaks_2_1(mosquitto, monkeypatch):
+    """The control: 2.1 states with a fractional battery reach (2.1's tables: whole metres;
+    what the emulator sent before this interop found it) are refused by the typed 2.1
+    client, so the test above can fail."""
+    import desim.fleet.versions as versions
+
+    to_wire = versions.to_wire
+
+    def fractional_reach(kind: str, data: dict, version: str) -> dict:
+        out = to_wire(kind, data, version)
+        battery = out.get("batteryState") if kind == "state" else None
+        if battery is not None and "reach" in battery:
+            battery["reach"] = battery["reach"] + 0.5
+        return out
+
+    monkeypatch.setattr(versions, "to_wire", fractional_reach)
+    r = _drive(mosquitto.url, "2.1.0")
     assert r["errors"] and not r["inspected"]
 
 
