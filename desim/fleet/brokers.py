@@ -22,6 +22,7 @@ def free_port() -> int:
 
 
 def wait_for_port(port: int, timeout_s: float = 10.0, host: str = "127.0.0.1") -> bool:
+    """Whether ``host``:``port`` accepts a TCP connection within ``timeout_s`` seconds."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         try:
@@ -54,9 +55,11 @@ class Broker:
 
     @property
     def url(self) -> str:
+        """The broker's address, ``mqtt://127.0.0.1:PORT``."""
         return f"mqtt://127.0.0.1:{self.port}"
 
     def start(self) -> None:
+        """Start the broker process and wait for its port (RuntimeError if it does not open)."""
         if self.kind == "mosquitto" and self.config is not None:
             cmd = [shutil.which("mosquitto") or "mosquitto", "-c", str(self.config)]
         elif self.kind == "mosquitto":
@@ -79,6 +82,7 @@ class Broker:
             raise RuntimeError(f"{self.kind} did not start on 127.0.0.1:{self.port}")
 
     def stop(self) -> None:
+        """Terminate the broker process (killed after 5 s); a stopped broker is left as it is."""
         if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -89,11 +93,13 @@ class Broker:
         self.proc = None
 
     def restart(self, down_s: float = 1.0) -> None:
+        """Stop the broker, wait ``down_s`` seconds, start it again on the same port."""
         self.stop()
         time.sleep(down_s)
         self.start()
 
     def close(self) -> None:
+        """Stop the broker and remove its temporary directory."""
         self.stop()
         self._dir.cleanup()
 
@@ -105,6 +111,7 @@ class Broker:
 
 
 def start_broker(kind: str = "auto") -> Broker:
+    """A started broker of ``kind`` (mosquitto, amqtt or auto) on a free port."""
     return Broker(kind)
 
 

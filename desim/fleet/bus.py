@@ -72,6 +72,7 @@ class BrokerAddress:
         cert_file: str | None = None,
         key_file: str | None = None,
     ) -> BrokerAddress:
+        """The address of broker URL ``url`` (mqtt or mqtts); ValueError says what is wrong."""
         u = urlparse(url if "://" in url else f"mqtt://{url}")
         shown = _redacted(url)
         if u.scheme not in ("mqtt", "mqtts", "tcp", "ssl"):
@@ -300,6 +301,7 @@ class MasterNode:
 
     def publish(self, o: Outgoing) -> None:
         # an intake answer at QoS 1 (the request came so); the VDA 5050 topics at QoS 0
+        """Publish one outgoing message (intake answers at QoS 1, the VDA 5050 topics at QoS 0)."""
         self.client.publish(o.topic, o.payload, qos=1 if o.kind == "intake_reply" else 0)
         if self.on_publish is not None:
             self.on_publish(o)
@@ -328,9 +330,11 @@ class MasterNode:
                 self.publish(o)
 
     def stop(self) -> None:
+        """Ask :meth:`run` to return at its next turn."""
         self._stop.set()
 
     def run(self, until_s: float) -> dict:
+        """Run until simulated time ``until_s`` (or :meth:`stop`); the core's summary."""
         core, clock = self.core, self.core.clock
         self.client.loop_start()
         started = time.monotonic()
@@ -451,6 +455,7 @@ class EmulatorNode:
         return on_connect
 
     def publish(self, o: Outgoing) -> None:
+        """Publish one message on its AGV's client (an alarm on the alarm system's)."""
         if o.topic == ALARM_TOPIC:
             self.alarm_client.publish(o.topic, o.payload, qos=1)
             return
@@ -458,6 +463,7 @@ class EmulatorNode:
         self.clients[serial].publish(o.topic, o.payload, qos=0)
 
     def stop(self) -> None:
+        """Ask :meth:`run` to return at its next turn."""
         self._stop.set()
 
     def disconnect_agv(self, serial: str) -> None:
@@ -477,6 +483,7 @@ class EmulatorNode:
         self.disconnect_agv(serial)
 
     def run(self, until_s: float) -> dict:
+        """Run until simulated time ``until_s`` (or :meth:`stop`); the emulator's counts."""
         for c in [*self.clients.values(), self.alarm_client]:
             c.loop_start()
         try:

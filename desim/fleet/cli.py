@@ -593,6 +593,7 @@ def _print(summary: dict, as_json: bool) -> None:
 
 
 def format_hms(t: float) -> str:
+    """Seconds ``t`` as ``H:MM:SS`` (negative as 0)."""
     s = int(max(t, 0.0))
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
@@ -607,6 +608,7 @@ def _tick(done: threading.Event, horizon_s: float, speed: float, every_s: float 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the fleet command of ``argv``; its exit status (2: bad input, 130: interrupted)."""
     args = _parser().parse_args(argv)
     try:
         if args.command == "acl":

@@ -108,12 +108,15 @@ class SimClock:
         self.start = start if start is not None else datetime.now(UTC)
 
     def now(self) -> float:
+        """The simulated time now (s)."""
         return self.at(datetime.now(UTC))
 
     def at(self, wall: datetime) -> float:
+        """The simulated time (s) of wall-clock instant ``wall``."""
         return (wall - self.start).total_seconds() * self.speed
 
     def wall(self, t: float) -> datetime:
+        """The wall-clock instant of simulated time ``t`` (s)."""
         return self.start + timedelta(seconds=t / self.speed)
 
 
@@ -186,4 +189,5 @@ class TaskInfo:
 
     @classmethod
     def of(cls, task: Task) -> TaskInfo:
+        """What the inspect action of ``task`` carries (its remaining service time)."""
         return cls(task.id, task.kind, task.remaining_s, task.point)

@@ -96,5 +96,6 @@ class DecisionBoard:
         return r
 
     def decision(self, master: MasterCore, agv: AgvTwin, preemptive: bool = False) -> Decision:
+        """The allocator's decision for ``agv`` on a plant built from the master's state."""
         sim = self.plant(master)
         return sim.build_decision(sim.robots[agv.index], preemptive=preemptive)

@@ -268,6 +268,7 @@ class EmulatedAgv:
 
     @property
     def faulted(self) -> bool:
+        """Whether the AGV is in a fault now (until its repair time)."""
         return self.t < self.fault_until
 
     def _arrive(self, i: int) -> None:
@@ -336,6 +337,7 @@ class EmulatedAgv:
         self.changed = True
 
     def instant(self, msg: InstantActions) -> None:
+        """Carry out instant actions (cancelOrder, charging, enableZoneSet; others fail)."""
         if self.refuse_instant:  # as vda-5050-lib 1.4 answers gastwin's 2.0 instantActions
             self.errors.append(
                 Error(
@@ -481,6 +483,7 @@ class EmulatedAgv:
 
     # ------------------------------------------------------------------ report
     def state(self, header: dict) -> State:
+        """The AGV's state message now, with ``header``."""
         o = self.order
         nodes, edges = [], []
         if o is not None and self.next_node < len(o.nodes):
@@ -635,9 +638,11 @@ class FleetEmulator:
         self.now = 0.0
 
     def header(self, agv: EmulatedAgv, sub: str) -> dict:
+        """The next header of ``agv`` on topic ``sub``."""
         return self._headers.header(agv.serial, sub, self.now, agv.manufacturer)
 
     def connection(self, agv: EmulatedAgv, state: str = "ONLINE") -> Outgoing:
+        """The retained connection message of ``agv`` saying ``state`` (ONLINE, OFFLINE)."""
         msg = Connection(**self.header(agv, "connection"), connectionState=state)
         v = agv.version
         return Outgoing(
@@ -716,4 +721,5 @@ class FleetEmulator:
         return out
 
     def positions(self) -> np.ndarray:
+        """Every AGV's position (x, y), one row per AGV."""
         return np.array([(a.x, a.y) for a in self.agvs])

@@ -92,6 +92,7 @@ class Frame(_Frozen):
 
     @property
     def identity(self) -> bool:
+        """Whether the frame is the station's own (no offset, no rotation)."""
         return self.origin == (0.0, 0.0) and self.rotation_deg % 360.0 == 0.0
 
     def to_station(self, x: float, y: float) -> tuple[float, float]:
@@ -135,6 +136,7 @@ class AgvEntry(_Frozen):
 
     @property
     def key(self) -> tuple[str, str]:
+        """The AGV's ``(manufacturer, serialNumber)``."""
         return (self.manufacturer, self.serial_number)
 
     @property

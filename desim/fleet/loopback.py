@@ -85,6 +85,7 @@ class Loopback:
         self.emulator.receive(o.topic, o.payload)
 
     def step(self, dt: float) -> None:
+        """Move simulated time on by ``dt`` s: the emulator reports, then the master ticks."""
         self.t += dt
         for o in self.emulator.step(self.t):
             self._to_master(o)
@@ -92,5 +93,6 @@ class Loopback:
             self._to_emulator(o)
 
     def run(self, until: float, dt: float = 1.0) -> None:
+        """Step ``dt`` s at a time until simulated time ``until``."""
         while self.t < until - 1e-9:
             self.step(min(dt, until - self.t))

@@ -94,6 +94,7 @@ class Action(_Msg):
     actionParameters: list[ActionParameter] | None = None
 
     def parameter(self, key: str, default: Any = None) -> Any:
+        """The value of the action parameter ``key``, ``default`` when absent."""
         for p in self.actionParameters or ():
             if p.key == key:
                 return p.value

@@ -205,6 +205,7 @@ class StatusPublisher:
         return STATUS_TOPIC, payload
 
     def due(self, now_wall: float) -> list[tuple[str, bytes]]:
+        """The status and heartbeat messages due at ``now_wall`` (empty when none is)."""
         out = []
         if self.every_s > 0 and now_wall >= self._next_status:
             out.append(self._status())
@@ -217,6 +218,7 @@ class StatusPublisher:
         return out
 
     def final(self) -> list[tuple[str, bytes]]:
+        """The last status and a stopped heartbeat, published when the master stops."""
         out = []
         if self.every_s > 0:
             out.append(self._status(final=True))
@@ -227,6 +229,7 @@ class StatusPublisher:
         return out
 
     def will(self) -> tuple[str, bytes] | None:
+        """The heartbeat's last will (not alive, connection lost), None without a heartbeat."""
         if self.heartbeat_s <= 0:
             return None
         body = {"v": 1, "alive": False, "reason": "connection lost"}  # no time: it is sent later

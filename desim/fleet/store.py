@@ -246,11 +246,13 @@ class MasterStore:
         return json.loads(self.meta["clock"]) if "clock" in self.meta else None
 
     def set_clock(self, epoch: str, speed: float) -> None:
+        """Store the run's clock (``epoch`` ISO 8601, ``speed``)."""
         value = json.dumps({"epoch": epoch, "speed": speed})
         self.db.execute("INSERT OR REPLACE INTO meta VALUES ('clock', ?)", (value,))
         self.meta["clock"] = value
 
     def fresh(self) -> bool:
+        """Whether the store holds no state yet (a new run, not a resume)."""
         return self.db.execute("SELECT count(*) FROM state").fetchone()[0] == 0
 
     # ------------------------------------------------------------------ writing
@@ -368,6 +370,7 @@ class MasterStore:
         self.commits += 1
 
     def close(self) -> None:
+        """Close the database file."""
         self.db.close()
 
     # ------------------------------------------------------------------ reading

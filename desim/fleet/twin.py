@@ -615,6 +615,7 @@ class FleetTwin:
         return agv.path.position_at(min(s, agv.path.length_m))
 
     def predict_battery(self: MasterCore, agv: AgvTwin, t: float) -> float:
+        """The battery (Wh) the twin believes the AGV has at simulated time ``t``."""
         dt = max(t - agv.t_state, 0.0)
         sc = self.scenario.robots
         if agv.charging:

@@ -91,6 +91,7 @@ def version_of_header(text: Any) -> str | None:
 
 
 def major(version: str) -> int:
+    """The major number of ``version`` (2 for ``2.1.0``)."""
     return int(version.split(".", 1)[0])
 
 

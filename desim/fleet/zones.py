@@ -343,6 +343,7 @@ def enable_zone_set(agv: EmulatedAgv, zone_set_id: object) -> bool:
 
 
 def zone_set_states(agv: EmulatedAgv) -> list[ZoneSetState]:
+    """The state report of each of ``agv``'s zone sets (its map and status)."""
     return [
         ZoneSetState(zoneSetId=zid, mapId=zs["mapId"], zoneSetStatus=agv.zone_status[zid])
         for zid, zs in agv.zone_sets.items()
