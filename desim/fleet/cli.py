@@ -64,191 +64,211 @@ log = logging.getLogger("desim.fleet")
 ORDER_UPDATES_DEFAULT = "off"
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = CommandParser(
-        prog="python -m desim.fleet",
-        description=__doc__.split("\n\n")[0],
-        logging_options=False,  # each subcommand has them
+def _broker_options(sp: argparse.ArgumentParser) -> None:
+    """The broker's address, account and TLS options (master, emulate)."""
+    sp.add_argument(
+        "--broker", required=True, help="mqtt://[user:pass@]HOST:PORT (mqtts:// for TLS)"
     )
-    sub = p.add_subparsers(dest="command", required=True)
+    sp.add_argument("--username", help="broker user name (default: none)")
+    sp.add_argument(
+        "--password",
+        help="broker password; UNSAFE: a command line shows in ps to every user of "
+        "the machine: prefer --password-file, $GASTWIN_MQTT_PASSWORD or --credentials",
+    )
+    sp.add_argument(
+        "--password-file",
+        metavar="FILE",
+        help="read the broker password from the first line of FILE (keep it 0600); "
+        "without --password and --password-file: $GASTWIN_MQTT_PASSWORD if set",
+    )
+    sp.add_argument(
+        "--credentials",
+        metavar="PATH",
+        help="the credentials the acl command wrote: its --out DIR (master: the "
+        "master's account; emulate: each AGV's own account and an operator's for the "
+        "alarms) or one client's DIR/clients/NAME.json",
+    )
+    sp.add_argument("--tls", action="store_true", help="TLS to the broker")
+    sp.add_argument("--ca-file", help="CA certificates for --tls")
+    sp.add_argument("--cert", help="client certificate (PEM) for mutual TLS (implies --tls)")
+    sp.add_argument("--key", help="the client certificate's private key (PEM)")
+    sp.add_argument(
+        "--connect-timeout-s",
+        type=float,
+        default=10.0,
+        help="wall seconds to wait for the first connection to the broker; then an "
+        "error and exit 2 (later breaks are retried and logged)",
+    )
 
-    def common(sp: argparse.ArgumentParser, broker: bool) -> None:
-        if broker:
-            sp.add_argument(
-                "--broker", required=True, help="mqtt://[user:pass@]HOST:PORT (mqtts:// for TLS)"
-            )
-            sp.add_argument("--username", help="broker user name (default: none)")
-            sp.add_argument(
-                "--password",
-                help="broker password; UNSAFE: a command line shows in ps to every user of "
-                "the machine: prefer --password-file, $GASTWIN_MQTT_PASSWORD or --credentials",
-            )
-            sp.add_argument(
-                "--password-file",
-                metavar="FILE",
-                help="read the broker password from the first line of FILE (keep it 0600); "
-                "without --password and --password-file: $GASTWIN_MQTT_PASSWORD if set",
-            )
-            sp.add_argument(
-                "--credentials",
-                metavar="PATH",
-                help="the credentials the acl command wrote: its --out DIR (master: the "
-                "master's account; emulate: each AGV's own account and an operator's for the "
-                "alarms) or one client's DIR/clients/NAME.json",
-            )
-            sp.add_argument("--tls", action="store_true", help="TLS to the broker")
-            sp.add_argument("--ca-file", help="CA certificates for --tls")
-            sp.add_argument(
-                "--cert", help="client certificate (PEM) for mutual TLS (implies --tls)"
-            )
-            sp.add_argument("--key", help="the client certificate's private key (PEM)")
-            sp.add_argument(
-                "--connect-timeout-s",
-                type=float,
-                default=10.0,
-                help="wall seconds to wait for the first connection to the broker; then an "
-                "error and exit 2 (later breaks are retried and logged)",
-            )
-        add_scenario_options(sp)
-        sp.add_argument(
-            "--vda-version",
-            choices=VERSIONS,
-            default=DEFAULT_VERSION,
-            help="the VDA 5050 version every AGV speaks: topics uagv/v2 (2.0.0, 2.1.0) or "
-            "uagv/v3 (3.0.0), each message in that version's form (default: %(default)s)",
-        )
-        sp.add_argument(
-            "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
-        )
-        sp.add_argument(
-            "--speed", type=float, default=1.0, help="simulated seconds per wall second"
-        )
-        sp.add_argument(
-            "--fleet",
-            default=None,
-            metavar="FILE",
-            help="the site's fleet file (TOML): its AGVs by their own manufacturer and serial "
-            "number, its mapId and map frame (the robot count is the file's AGVs); default: "
-            "gastwin's own AGVs gastwin/agv0.. on map 'station'",
-        )
-        sp.add_argument(
-            "--epoch",
-            default=None,
-            help="wall-clock instant of simulated t = 0 (ISO 8601, UTC); give master and "
-            "emulator the same one so that their schedules line up (default: start of the process)",
-        )
 
-    def master_opts(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument(
-            "--policy", default=None, help="allocator (default: the scenario's policy field)"
-        )
-        sp.add_argument(
-            "--discover",
-            action="store_true",
-            help="also admit AGVs that say ONLINE on uagv/v2/+/+/connection, of a manufacturer "
-            "the fleet file's [discover] allows, into --discover-max free slots (needs --fleet)",
-        )
-        sp.add_argument(
-            "--discover-max",
-            type=int,
-            default=None,
-            metavar="N",
-            help="robots the plant keeps free for discovered AGVs (default 4 with --discover)",
-        )
-        add_policy_set_option(sp)
-        sp.add_argument("--json", action="store_true", help="print the summary as JSON")
-        sp.add_argument(
-            "--stale-s",
-            type=float,
-            default=60.0,
-            help="a robot whose last state is older than this many SIMULATED seconds is "
-            "faulted (at --speed X that is STALE_S / X wall seconds: 1 s at 60)",
-        )
-        sp.add_argument(
-            "--client-id",
-            default=None,
-            help="the master's MQTT client id, for its persistent session (the broker keeps "
-            "its QoS 1 messages, alarms among them, while it is away) "
-            "(default: gastwin-master-MANUFACTURER)",
-        )
-        sp.add_argument(
-            "--mqtt-version",
-            choices=["5", "3.1.1"],
-            default=None,
-            help="the master's MQTT version: 5 (clean start off, --session-expiry-s) or 3.1.1 "
-            "(clean session off) (default: 5; 3.1.1 for demo's amqtt)",
-        )
-        sp.add_argument(
-            "--session-expiry-s",
-            type=int,
-            default=3600,
-            help="how long the broker keeps the master's session while it is away (MQTT 5)",
-        )
-        sp.add_argument(
-            "--max-message-bytes",
-            type=int,
-            default=256 * 1024,
-            help="a message larger than this is refused before it is parsed (counted oversized)",
-        )
-        sp.add_argument(
-            "--store",
-            default=None,
-            metavar="PATH|off",
-            help="the master's durable state (SQLite): a restart with the same command resumes "
-            "from it; 'off': memory only (default: "
-            "$XDG_STATE_HOME/gastwin/master-SCENARIO-sSEED.sqlite for master, off for demo)",
-        )
+def _run_options(sp: argparse.ArgumentParser) -> None:
+    """The scenario, VDA 5050 version, seed, speed, fleet file and epoch (every run command)."""
+    add_scenario_options(sp)
+    sp.add_argument(
+        "--vda-version",
+        choices=VERSIONS,
+        default=DEFAULT_VERSION,
+        help="the VDA 5050 version every AGV speaks: topics uagv/v2 (2.0.0, 2.1.0) or "
+        "uagv/v3 (3.0.0), each message in that version's form (default: %(default)s)",
+    )
+    sp.add_argument(
+        "--seed", type=int, default=None, metavar="N", help="run seed (default: the scenario's)"
+    )
+    sp.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    sp.add_argument(
+        "--fleet",
+        default=None,
+        metavar="FILE",
+        help="the site's fleet file (TOML): its AGVs by their own manufacturer and serial "
+        "number, its mapId and map frame (the robot count is the file's AGVs); default: "
+        "gastwin's own AGVs gastwin/agv0.. on map 'station'",
+    )
+    sp.add_argument(
+        "--epoch",
+        default=None,
+        help="wall-clock instant of simulated t = 0 (ISO 8601, UTC); give master and "
+        "emulator the same one so that their schedules line up (default: start of the process)",
+    )
 
-        sp.add_argument(
-            "--plan",
-            default=None,
-            metavar="FILE",
-            help="inspection plan (TOML, [[plan]] tables: point or equipment, interval_h, kind, "
-            "service_s, priority, hours): routine tasks in rounds from it instead of the "
-            "scenario's Poisson arrivals (default: none, the Poisson emulation)",
-        )
-        sp.add_argument(
-            "--status-every-s",
-            type=float,
-            default=2.0,
-            help="publish the fleet and task status, retained, on gastwin/v1/status every this "
-            "many WALL seconds (0: off)",
-        )
-        sp.add_argument(
-            "--heartbeat-s",
-            type=float,
-            default=1.0,
-            help="publish a retained heartbeat on gastwin/v1/heartbeat every this many WALL "
-            "seconds (0: off); the master's last will marks it not alive",
-        )
-        sp.add_argument(
-            "--order-updates",
-            choices=["on", "off"],
-            default=ORDER_UPDATES_DEFAULT,
-            help="on: append an AGV's next task to its running order (a VDA 5050 order update, "
-            "decided a few simulated seconds before its inspection ends) instead of a new "
-            f"order per task (default: {ORDER_UPDATES_DEFAULT}; benchmarks/order_updates.py "
-            "measures both)",
-        )
-        sp.add_argument(
-            "--order-update-lookahead-s",
-            type=float,
-            default=5.0,
-            metavar="S",
-            help="with --order-updates on: how many SIMULATED seconds before an inspection's "
-            "predicted end the AGV's next task is decided (at least the master's round trip: "
-            "a state, a decision, an order)",
-        )
 
-    def emu_opts(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--drop", type=float, default=0.0, help="probability a message is lost")
-        sp.add_argument(
-            "--duplicate", type=float, default=0.0, help="probability a state is sent twice"
-        )
-        sp.add_argument(
-            "--state-period-s", type=float, default=1.0, help="state at least this often (sim s)"
-        )
+def _common(sp: argparse.ArgumentParser, broker: bool) -> None:
+    """The options every run command takes; ``broker``: with the broker options."""
+    if broker:
+        _broker_options(sp)
+    _run_options(sp)
 
+
+def _allocation_options(sp: argparse.ArgumentParser) -> None:
+    """The master's allocator, discovery, summary and staleness options."""
+    sp.add_argument(
+        "--policy", default=None, help="allocator (default: the scenario's policy field)"
+    )
+    sp.add_argument(
+        "--discover",
+        action="store_true",
+        help="also admit AGVs that say ONLINE on uagv/v2/+/+/connection, of a manufacturer "
+        "the fleet file's [discover] allows, into --discover-max free slots (needs --fleet)",
+    )
+    sp.add_argument(
+        "--discover-max",
+        type=int,
+        default=None,
+        metavar="N",
+        help="robots the plant keeps free for discovered AGVs (default 4 with --discover)",
+    )
+    add_policy_set_option(sp)
+    sp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sp.add_argument(
+        "--stale-s",
+        type=float,
+        default=60.0,
+        help="a robot whose last state is older than this many SIMULATED seconds is "
+        "faulted (at --speed X that is STALE_S / X wall seconds: 1 s at 60)",
+    )
+
+
+def _session_options(sp: argparse.ArgumentParser) -> None:
+    """The master's MQTT session, message size and durable store options."""
+    sp.add_argument(
+        "--client-id",
+        default=None,
+        help="the master's MQTT client id, for its persistent session (the broker keeps "
+        "its QoS 1 messages, alarms among them, while it is away) "
+        "(default: gastwin-master-MANUFACTURER)",
+    )
+    sp.add_argument(
+        "--mqtt-version",
+        choices=["5", "3.1.1"],
+        default=None,
+        help="the master's MQTT version: 5 (clean start off, --session-expiry-s) or 3.1.1 "
+        "(clean session off) (default: 5; 3.1.1 for demo's amqtt)",
+    )
+    sp.add_argument(
+        "--session-expiry-s",
+        type=int,
+        default=3600,
+        help="how long the broker keeps the master's session while it is away (MQTT 5)",
+    )
+    sp.add_argument(
+        "--max-message-bytes",
+        type=int,
+        default=256 * 1024,
+        help="a message larger than this is refused before it is parsed (counted oversized)",
+    )
+    sp.add_argument(
+        "--store",
+        default=None,
+        metavar="PATH|off",
+        help="the master's durable state (SQLite): a restart with the same command resumes "
+        "from it; 'off': memory only (default: "
+        "$XDG_STATE_HOME/gastwin/master-SCENARIO-sSEED.sqlite for master, off for demo)",
+    )
+
+
+def _plan_options(sp: argparse.ArgumentParser) -> None:
+    """The master's inspection plan, status and heartbeat topics and order updates."""
+    sp.add_argument(
+        "--plan",
+        default=None,
+        metavar="FILE",
+        help="inspection plan (TOML, [[plan]] tables: point or equipment, interval_h, kind, "
+        "service_s, priority, hours): routine tasks in rounds from it instead of the "
+        "scenario's Poisson arrivals (default: none, the Poisson emulation)",
+    )
+    sp.add_argument(
+        "--status-every-s",
+        type=float,
+        default=2.0,
+        help="publish the fleet and task status, retained, on gastwin/v1/status every this "
+        "many WALL seconds (0: off)",
+    )
+    sp.add_argument(
+        "--heartbeat-s",
+        type=float,
+        default=1.0,
+        help="publish a retained heartbeat on gastwin/v1/heartbeat every this many WALL "
+        "seconds (0: off); the master's last will marks it not alive",
+    )
+    sp.add_argument(
+        "--order-updates",
+        choices=["on", "off"],
+        default=ORDER_UPDATES_DEFAULT,
+        help="on: append an AGV's next task to its running order (a VDA 5050 order update, "
+        "decided a few simulated seconds before its inspection ends) instead of a new "
+        f"order per task (default: {ORDER_UPDATES_DEFAULT}; benchmarks/order_updates.py "
+        "measures both)",
+    )
+    sp.add_argument(
+        "--order-update-lookahead-s",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="with --order-updates on: how many SIMULATED seconds before an inspection's "
+        "predicted end the AGV's next task is decided (at least the master's round trip: "
+        "a state, a decision, an order)",
+    )
+
+
+def _master_options(sp: argparse.ArgumentParser) -> None:
+    """The master's options (master, demo)."""
+    _allocation_options(sp)
+    _session_options(sp)
+    _plan_options(sp)
+
+
+def _emulator_options(sp: argparse.ArgumentParser) -> None:
+    """The emulator's message loss, duplication and state period options (emulate, demo)."""
+    sp.add_argument("--drop", type=float, default=0.0, help="probability a message is lost")
+    sp.add_argument(
+        "--duplicate", type=float, default=0.0, help="probability a state is sent twice"
+    )
+    sp.add_argument(
+        "--state-period-s", type=float, default=1.0, help="state at least this often (sim s)"
+    )
+
+
+def _acl_parser(sub: argparse._SubParsersAction) -> None:
+    """The acl subcommand: a secured Mosquitto's files for a fleet file."""
     a = sub.add_parser(
         "acl",
         help="a secured Mosquitto for a fleet file: password (or certificate) and ACL files, "
@@ -281,16 +301,27 @@ def _parser() -> argparse.ArgumentParser:
         "--force", action="store_true", help="replace the files of an earlier run (new secrets)"
     )
     a.add_argument("--json", action="store_true", help="print what was written as JSON")
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The fleet command's parser: the acl, master, emulate and demo subcommands."""
+    p = CommandParser(
+        prog="python -m desim.fleet",
+        description=__doc__.split("\n\n")[0],
+        logging_options=False,  # each subcommand has them
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    _acl_parser(sub)
     m = sub.add_parser("master", help="master control on a broker")
-    common(m, True)
-    master_opts(m)
+    _common(m, True)
+    _master_options(m)
     e = sub.add_parser("emulate", help="the scenario's robots as VDA 5050 AGVs")
-    common(e, True)
-    emu_opts(e)
+    _common(e, True)
+    _emulator_options(e)
     d = sub.add_parser("demo", help="private broker + emulator + master; prints the summary")
-    common(d, False)
-    master_opts(d)
-    emu_opts(d)
+    _common(d, False)
+    _master_options(d)
+    _emulator_options(d)
     d.add_argument(
         "--broker-kind",
         default="auto",
