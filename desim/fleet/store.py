@@ -263,6 +263,22 @@ class MasterStore:
         header ids it publishes with); the AGVs' last reports, the counters and the last
         accepted headers go with the next full commit (the bus node makes one every
         ``commit_every_s``; a restart rebuilds the reports from the AGVs' next states)."""
+        rows = self._task_rows(core) + self._agv_rows(core, full) + self._state_rows(core, full)
+        changed = [r for r in rows if self._written.get((r[0], r[1])) != r[2]]
+        new_orders = list(core._orders_out)
+        new_intake = list(core._intake_out)
+        if not changed and not new_orders and not new_intake:
+            return
+        self._write(changed, new_orders, new_intake)
+        for table, key, data in changed:
+            self._written[(table, key)] = data
+        del core._orders_out[: len(new_orders)]
+        del core._intake_out[: len(new_intake)]
+        core._stored_done, core._stored_dropped = len(core.completed), len(core.dropped)
+        self.commits += 1
+
+    def _task_rows(self, core: MasterCore) -> list[tuple[str, Any, str]]:
+        """The rows of the tasks changed since the last commit, then those done and dropped."""
         rows: list[tuple[str, Any, str]] = []
         for t in core.tasks.values():
             tkey = (t.state, t.robot, t.start_t, t.remaining_s)
@@ -273,6 +289,12 @@ class MasterStore:
             rows.append(("tasks", tid, "done"))
         for tid in core.dropped[core._stored_dropped :]:
             rows.append(("tasks", tid, "dropped"))
+        return rows
+
+    def _agv_rows(self, core: MasterCore, full: bool) -> list[tuple[str, Any, str]]:
+        """The rows of the AGVs whose order state (order, task, dock, fault, cancel, back-off
+        and the like) changed since the last commit; every taken slot's when ``full``."""
+        rows: list[tuple[str, Any, str]] = []
         for a in core.agvs:
             if a.vacant:  # a --discover slot nobody took: nothing to keep
                 continue
@@ -307,6 +329,12 @@ class MasterStore:
             d["error_keys"] = sorted(list(k) for k in a.error_keys)
             d["t_state"] = _num(a.t_state)
             rows.append(("agvs", a.serial, json.dumps(d, sort_keys=True)))
+        return rows
+
+    def _state_rows(self, core: MasterCore, full: bool) -> list[tuple[str, Any, str]]:
+        """The rows of the core's own state (its counters and last headers too when ``full``
+        or at the first commit)."""
+        rows: list[tuple[str, Any, str]] = []
         state: dict[str, Any] = {
             "now": core.now,
             "next_task_id": core.next_task_id,
@@ -333,11 +361,10 @@ class MasterStore:
             }
         for name, value in state.items():
             rows.append(("state", name, json.dumps(value, sort_keys=True)))
-        changed = [r for r in rows if self._written.get((r[0], r[1])) != r[2]]
-        new_orders = list(core._orders_out)
-        new_intake = list(core._intake_out)
-        if not changed and not new_orders and not new_intake:
-            return
+        return rows
+
+    def _write(self, changed: list, new_orders: list, new_intake: list) -> None:
+        """Write ``changed`` rows, new orders and intake answers in one transaction."""
         db = self.db
         db.execute("BEGIN")
         try:
@@ -362,12 +389,6 @@ class MasterStore:
         except BaseException:
             db.execute("ROLLBACK")
             raise
-        for table, key, data in changed:
-            self._written[(table, key)] = data
-        del core._orders_out[: len(new_orders)]
-        del core._intake_out[: len(new_intake)]
-        core._stored_done, core._stored_dropped = len(core.completed), len(core.dropped)
-        self.commits += 1
 
     def close(self) -> None:
         """Close the database file."""
