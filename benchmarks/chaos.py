@@ -57,6 +57,7 @@ from desim.fleet.emulator import FleetEmulator  # noqa: E402
 from desim.fleet.messages import iso_timestamp  # noqa: E402
 from desim.scenario import load_scenario, with_run_options  # noqa: E402
 from desim.station import build_station  # noqa: E402
+from desim.testing import forged_state  # noqa: E402
 
 SCENARIO = "gas_station_heavy"
 INTEROP = ROOT / "tests" / "desim" / "fleet" / "interop"
@@ -215,33 +216,11 @@ def rogue(url: str, stop: threading.Event, rng: np.random.Generator, robots: int
             counts["oversized"] += 1
         else:
             stamp = datetime.now(UTC) - timedelta(seconds=3600 if kind == 2 else 0)
-            msg = {
-                "headerId": 10**6 + i,
-                "timestamp": iso_timestamp(stamp),
-                "version": "2.0.0",
-                "manufacturer": "gastwin",
-                "serialNumber": serial,
-                "orderId": "",
-                "orderUpdateId": 0,
-                "lastNodeId": "",
-                "lastNodeSequenceId": 0,
-                "nodeStates": [],
-                "edgeStates": [],
-                "driving": False,
-                "actionStates": [],
-                "batteryState": {"batteryCharge": 50.0, "charging": False},
-                "operatingMode": "AUTOMATIC",
-                "errors": [],
-                "safetyState": {"eStop": "NONE", "fieldViolation": False},
-                "agvPosition": {
-                    "x": 500.0,
-                    "y": 500.0,
-                    "theta": 0.0,
-                    "mapId": "station",
-                    "positionInitialized": True,
-                },
-            }
-            c.publish(t, json.dumps(msg))
+            msg = forged_state(
+                serial, 500.0, 500.0, 10**6 + i, timestamp=iso_timestamp(stamp),
+                batteryState={"batteryCharge": 50.0, "charging": False},
+            )  # fmt: skip
+            c.publish(t, msg)
             counts["out_of_order" if kind == 2 else "implausible"] += 1
     c.disconnect()
     c.loop_stop()

@@ -127,7 +127,7 @@ def mutate_text(text: str, rng: random.Random, alphabet: str) -> str:
     return "".join(chars)
 
 
-def forged_state(
+def forged_state_dict(
     serial: str,
     x: float,
     y: float,
@@ -137,7 +137,7 @@ def forged_state(
     map_id: str = "station",
     timestamp: str | None = None,
     **extra: Any,
-) -> bytes:
+) -> dict[str, Any]:
     """A schema-valid VDA 5050 2.0 state of AGV ``manufacturer/serial`` standing idle at
     (``x``, ``y``) on ``map_id``, as a rogue client would publish it (``extra`` overrides any
     field: ``orderId``, ``actionStates``, ``lastNodeSequenceId``, ``errors``...)."""
@@ -170,4 +170,30 @@ def forged_state(
         },
     }
     msg.update(extra)
-    return json.dumps(msg).encode()
+    return msg
+
+
+def forged_state(
+    serial: str,
+    x: float,
+    y: float,
+    header_id: int,
+    *,
+    manufacturer: str = "gastwin",
+    map_id: str = "station",
+    timestamp: str | None = None,
+    **extra: Any,
+) -> bytes:
+    """:func:`forged_state_dict` as the payload a rogue client publishes."""
+    return json.dumps(
+        forged_state_dict(
+            serial,
+            x,
+            y,
+            header_id,
+            manufacturer=manufacturer,
+            map_id=map_id,
+            timestamp=timestamp,
+            **extra,
+        )
+    ).encode()

@@ -42,14 +42,13 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from desim.errors import ScenarioError
-from desim.scenario import _format_validation, _Frozen, with_run_options
+from desim.scenario import _format_validation, _Frozen, read_toml, with_run_options
 
 __all__ = [
     "AgvEntry",
@@ -283,14 +282,7 @@ def parse_fleet(data: dict[str, Any], source: str) -> FleetFile:
 def load_fleet(path: str | Path) -> FleetFile:
     """Read and validate a fleet file (TOML)."""
     p = Path(path)
-    if not p.is_file():
-        raise FleetFileError(f"{p}: fleet file not found")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise FleetFileError(f"{p}: not valid TOML ({err})") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise FleetFileError(f"{p}: cannot read ({err})") from None
+    data = read_toml(p, "fleet file", FleetFileError)
     if "source" in data:
         raise FleetFileError(f"{p}: field 'source': unknown field")
     return parse_fleet(data, str(p))

@@ -32,7 +32,6 @@ import hashlib
 import heapq
 import json
 import math
-import tomllib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -42,7 +41,7 @@ from typing import TYPE_CHECKING
 from pydantic import TypeAdapter, ValidationError
 
 from desim.fleet.fleetfile import FleetFile, FleetFileError, PlanEntry
-from desim.scenario import Scenario, _format_validation
+from desim.scenario import Scenario, _format_validation, read_toml
 from desim.station import StationMap
 
 if TYPE_CHECKING:
@@ -101,14 +100,10 @@ def load_plan(path: str | Path) -> tuple[PlanEntry, ...]:
     """The ``[[plan]]`` tables of a TOML file (``--plan FILE``); a file with other top-level
     keys is refused (a fleet file's plan comes with ``--fleet``)."""
     p = Path(path)
-    if not p.is_file():
-        raise PlanError(f"--plan: {p}: file not found")
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise PlanError(f"--plan: {p}: not valid TOML ({err})") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise PlanError(f"--plan: {p}: cannot read ({err})") from None
+        data = read_toml(p, "file", PlanError)
+    except PlanError as err:
+        raise PlanError(f"--plan: {err}") from None
     other = sorted(set(data) - {"plan"})
     if other:
         raise PlanError(

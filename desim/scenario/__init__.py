@@ -420,6 +420,21 @@ def parse_scenario(data: dict[str, Any], source: str, base_dir: str = "") -> Sce
         raise ScenarioError(_format_validation(err, source)) from None
 
 
+def read_toml(
+    path: FsPath, what: str = "scenario file", error: type[ValueError] = ScenarioError
+) -> dict[str, Any]:
+    """The tables of TOML file ``path``; a missing, unreadable or invalid file raises
+    ``error`` with one line naming it (``what``: the kind of file, for the message)."""
+    if not path.is_file():
+        raise error(f"{path}: {what} not found")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{path}: not valid TOML ({err})") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise error(f"{path}: cannot read ({err})") from None
+
+
 def load_scenario(name_or_path: str) -> Scenario:
     """Load a built-in scenario by name, or a TOML file by path."""
     path = FsPath(name_or_path)
@@ -432,14 +447,7 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ScenarioError(
                 f"scenario '{name_or_path}': no such built-in scenario (have: {names})"
             )
-    if not path.is_file():
-        raise ScenarioError(f"{path}: scenario file not found")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{path}: not valid TOML ({err})") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ScenarioError(f"{path}: cannot read ({err})") from None
+    data = read_toml(path)
     return parse_scenario(data, str(path), base_dir=str(path.parent))
 
 

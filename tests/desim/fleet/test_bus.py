@@ -24,6 +24,7 @@ from desim.policy import make_policy
 from desim.scenario import load_scenario, with_run_options
 from desim.sim import Simulation
 from desim.station import build_station
+from desim.testing import forged_state_dict
 from tests.desim.fleet.conftest import Recorder
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -283,32 +284,10 @@ def test_thousand_fuzzed_messages_on_the_bus(mosquitto):
         c.loop_start()
         rng = np.random.default_rng(1)
         junk = [None, "x", -1, 10**40, 1e308, [], {}, True, "9" * 300]
-        base = {
-            "headerId": 0,
-            "timestamp": "2026-01-01T00:00:00.000Z",
-            "version": "2.0.0",
-            "manufacturer": "gastwin",
-            "serialNumber": "agv1",
-            "orderId": "",
-            "orderUpdateId": 0,
-            "lastNodeId": "",
-            "lastNodeSequenceId": 0,
-            "nodeStates": [],
-            "edgeStates": [],
-            "driving": False,
-            "actionStates": [],
-            "batteryState": {"batteryCharge": 50, "charging": False},
-            "operatingMode": "AUTOMATIC",
-            "errors": [],
-            "safetyState": {"eStop": "NONE", "fieldViolation": False},
-            "agvPosition": {
-                "x": 1,
-                "y": 1,
-                "theta": 0,
-                "mapId": "station",
-                "positionInitialized": True,
-            },
-        }
+        base = forged_state_dict(
+            "agv1", 1.0, 1.0, 0, timestamp="2026-01-01T00:00:00.000Z",
+            batteryState={"batteryCharge": 50, "charging": False},
+        )  # fmt: skip
         for i in range(1000):
             kind = i % 5
             serial = "agv1" if i % 7 else f"ghost{i}"

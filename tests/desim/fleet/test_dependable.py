@@ -18,10 +18,11 @@ from desim.fleet.bus import BrokerAddress, EmulatorNode, MasterNode, make_client
 from desim.fleet.common import ALARM_TOPIC, SimClock, topic
 from desim.fleet.emulator import FleetEmulator
 from desim.fleet.master import MasterCore
-from desim.fleet.messages import iso_timestamp, parse_timestamp
+from desim.fleet.messages import parse_timestamp
 from desim.policy import make_policy
 from desim.scenario import load_scenario, with_overrides, with_run_options
 from desim.station import build_station
+from desim.testing import forged_state
 from tests.desim.fleet.conftest import Recorder
 from tests.desim.fleet.test_bus import _env
 
@@ -92,34 +93,7 @@ def _rogue(url: str):
 
 
 def _state(serial: str, x: float, y: float, header_id: int, **extra) -> bytes:
-    msg = {
-        "headerId": header_id,
-        "timestamp": iso_timestamp(),
-        "version": "2.0.0",
-        "manufacturer": "gastwin",
-        "serialNumber": serial,
-        "orderId": "",
-        "orderUpdateId": 0,
-        "lastNodeId": "",
-        "lastNodeSequenceId": 0,
-        "nodeStates": [],
-        "edgeStates": [],
-        "driving": False,
-        "actionStates": [],
-        "batteryState": {"batteryCharge": 80.0, "charging": False},
-        "operatingMode": "AUTOMATIC",
-        "errors": [],
-        "safetyState": {"eStop": "NONE", "fieldViolation": False},
-        "agvPosition": {
-            "x": x,
-            "y": y,
-            "theta": 0.0,
-            "mapId": "station",
-            "positionInitialized": True,
-        },
-    }
-    msg.update(extra)
-    return json.dumps(msg).encode()
+    return forged_state(serial, x, y, header_id, **extra)
 
 
 def _wait_until(pred, timeout_s=60.0):
