@@ -215,7 +215,15 @@ class Checks:
             return self._refuse("unknown_agv", who)
         if sub != "connection":
             return self._refuse("not_admitted", who, f"{sub} before its ONLINE")
-        msg = self._parse(Connection, payload, sub)
+        # the version it speaks: its header's, which must be of its topic's prefix
+        try:
+            header = json.loads(payload)
+        except (ValueError, UnicodeDecodeError, RecursionError):
+            return self._reject("not_json")
+        version = version_of_header(header.get("version") if isinstance(header, dict) else None)
+        if version is None or interface(version) != "/".join(self._topic.split("/")[:2]):
+            return self._refuse("version_mismatch", who, "header version vs topic prefix")
+        msg = self._parse(Connection, payload, sub, version)
         if msg is None:
             return []
         if msg.manufacturer != manufacturer or msg.serialNumber != serial:
@@ -229,15 +237,20 @@ class Checks:
         slot = next((a for a in self.agvs if a.vacant), None)
         if slot is None:
             return self._refuse("discover_full", who, "no --discover-max slot left")
-        self._admit(slot, manufacturer, serial)
-        log.info("%s: discovered, robot %d of the plant", who, slot.index)
+        self._admit(slot, manufacturer, serial, version)
+        log.info("%s: discovered (VDA 5050 %s), robot %d of the plant", who, version, slot.index)
         if not self._fresh(slot, sub, msg.headerId, msg.timestamp):
             return []
         return self._on_connection(slot, msg)
 
-    def _admit(self: MasterCore, slot: AgvTwin, manufacturer: str, serial: str) -> None:
-        """``slot`` becomes the AGV ``manufacturer/serial`` (also on restore from the store)."""
+    def _admit(
+        self: MasterCore, slot: AgvTwin, manufacturer: str, serial: str, version: str = VERSION
+    ) -> None:
+        """``slot`` becomes the AGV ``manufacturer/serial`` speaking VDA 5050 ``version`` (also
+        on restore from the store)."""
         slot.vacant = False
+        if version != VERSION:
+            self.versions[serial] = version
         slot.manufacturer, slot.serial = manufacturer, serial
         self._by_serial[serial] = slot
         self._by_key[slot.key] = slot

@@ -347,7 +347,9 @@ class MasterStore:
         }
         if core.discover:  # the slots --discover gave away (restored before the AGVs)
             state["discovered"] = [
-                [a.index, a.manufacturer, a.serial] for a in core.agvs if not a.vacant
+                [a.index, a.manufacturer, a.serial, core.vda_version(a)]
+                for a in core.agvs
+                if not a.vacant
             ][len(core.fleet.agvs) if core.fleet is not None else 0 :]
         if full or self.commits == 0:
             state |= {
@@ -497,8 +499,8 @@ def restore(core: MasterCore, data: dict[str, Any]) -> None:
                     core._action_owner[act["actionId"]] = (order_id, serial)
                     if task is not None and act.get("actionType") == "inspect":
                         core._task_of_action[act["actionId"]] = task
-        for index, manufacturer, serial in st.get("discovered", []):
-            core._admit(core.agvs[int(index)], manufacturer, serial)
+        for index, manufacturer, serial, *version in st.get("discovered", []):
+            core._admit(core.agvs[int(index)], manufacturer, serial, *version)
         by_serial = {a.serial: a for a in core.agvs}
         for serial, d in data["agvs"].items():
             agv = by_serial[serial]

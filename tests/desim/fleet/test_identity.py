@@ -607,3 +607,42 @@ def test_discover_over_mosquitto(mosquitto):
     served = {tp.split("/")[3] for tp, _ in rec.decoded()}
     assert served & {"A-7", "A-8"}, served
     assert not served & {"E-1", "A-9"}
+
+
+def test_a_discovered_agv_speaks_the_version_it_announces(tmp_path):
+    """``--discover`` admits a 3.0 AGV by its ONLINE on ``uagv/v3/...`` (header version
+    3.0.0) and speaks 3.0 to it, also after a restart from the store; an ONLINE whose header
+    version is not of its topic's prefix is refused as ``version_mismatch``."""
+    from desim.fleet.common import SimClock
+    from desim.fleet.fleetfile import fleet_scenario
+    from desim.fleet.master import MasterCore
+    from desim.fleet.store import MasterStore, identity_of, restore
+    from desim.policy import make_policy
+
+    listed = parse_fleet(MASTER_FILE, "master.toml")
+    sc = fleet_scenario(listed, _scenario(), discover_max=2)
+
+    def master():
+        pol = make_policy("greedy", sc)
+        pol.reset(5)
+        return MasterCore(sc, pol, 5, SimClock(30), fleet=listed, discover_max=2)
+
+    def online(serial, version, prefix):
+        head = {"headerId": 0, "timestamp": iso_timestamp(), "version": version}
+        msg = {**head, "manufacturer": "acme", "serialNumber": serial, "connectionState": "ONLINE"}
+        return f"{prefix}/acme/{serial}/connection", json.dumps(msg).encode()
+
+    m = master()
+    assert ("uagv/v3/+/+/connection", 1) in m.subscriptions()
+    m.receive(*online("A-9", "2.0.0", "uagv/v3"))
+    assert m.rejected["version_mismatch"] == 1 and m.counts["discovered"] == 0
+    m.receive(*online("A-9", "3.0.0", "uagv/v3"))
+    assert m.counts["discovered"] == 1
+    assert m.vda_version(m._by_serial["A-9"]) == "3.0.0"
+    ident = identity_of(sc, 5, "greedy", ["A-1", "R-1"], site={"x": 1})
+    store = MasterStore(tmp_path / "m.sqlite", ident)
+    store.commit(m, full=True)
+    again = master()
+    restore(again, store.load())
+    store.close()
+    assert again.vda_version(again._by_serial["A-9"]) == "3.0.0"
