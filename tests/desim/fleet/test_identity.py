@@ -408,6 +408,7 @@ def test_forged_inputs_over_mosquitto_are_refused_and_counted(mosquitto):
     assert s["agvs"]["agv2"]["fault"] == ""
 
 
+@pytest.mark.slow
 def test_site_fleet_in_a_rotated_frame_over_mosquitto(mosquitto):
     """The site's four AGVs (two vendors, gastwin's emulator standing in for them) in a map
     frame turned by 63 deg and offset, master and emulator on Mosquitto: tasks completed,
@@ -559,6 +560,7 @@ def test_discovered_agvs_survive_a_restart_of_the_master(tmp_path):
     assert again._by_key[("acme", "A-8")].index == 3
 
 
+@pytest.mark.slow
 def test_discover_over_mosquitto(mosquitto):
     """``--discover`` on a real broker: the master subscribes to every manufacturer's
     connection topic, admits the two acme AGVs it does not list (their retained ONLINE or the

@@ -218,6 +218,7 @@ def test_the_status_is_retained_for_a_late_reader_and_final_at_the_stop(mosquitt
     assert beat["alive"] is False and beat["reason"] == "stopped"
 
 
+@pytest.mark.slow
 def test_plan_rounds_through_kill_minus_nine_of_the_master_none_lost_none_twice(
     mosquitto, tmp_path
 ):

@@ -477,6 +477,7 @@ def test_an_emulated_3_0_agv_refuses_a_route_into_an_enabled_blocked_zone(tmp_pa
 
 
 # ---------------------------------------------------------------------- over Mosquitto
+@pytest.mark.slow
 def test_mixed_versions_over_mosquitto_every_message_valid(mosquitto):
     """agv0 speaks 3.0 (the first dispatched), agv1 2.1, agv2 2.0: a validating subscriber
     sees every message on the bus fit its own version's schemas, and the run is accounted

@@ -123,6 +123,7 @@ def test_vda5050_sdk_refuses_a_state_that_breaks_2_1(mosquitto, monkeypatch):
     assert r["errors"] and not r["inspected"]
 
 
+@pytest.mark.slow
 def test_gastwin_s_master_drives_a_vda5050_sdk_2_1_vehicle(mosquitto):
     """The other direction: vda5050-sdk's VehicleClient (its own order acceptance, state
     publishing and schema validation of what it receives) as agv0, driven by gastwin's master
