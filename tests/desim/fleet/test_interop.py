@@ -22,6 +22,20 @@ from tests.desim.fleet.conftest import Recorder
 from tests.desim.fleet.test_bus import _schema_invalid
 
 HERE = Path(__file__).parent / "interop"
+
+
+def lib_node() -> str:
+    """The ``node`` executable for the vda-5050-lib tests (skips where Node.js is missing;
+    the library itself must be installed, as .ci/run does)."""
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
+    assert (HERE / "node_modules" / "vda-5050-lib").is_dir(), (
+        f"vda-5050-lib is not installed: run 'npm ci --prefix {HERE}' (as .ci/run does)"
+    )
+    return node
+
+
 SPEED = 10.0
 
 
@@ -46,12 +60,7 @@ def test_master_drives_vda_5050_lib_agvs(mosquitto):
     FINISHED; every state it sends passes the master's checks."""
     from desim.fleet.fleetfile import fleet_scenario, parse_fleet
 
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
-    assert (HERE / "node_modules" / "vda-5050-lib").is_dir(), (
-        f"vda-5050-lib is not installed: run 'npm install --prefix {HERE}' (as .ci/run does)"
-    )
+    node = lib_node()
     fleet = parse_fleet(LIB_FLEET, "lib-fleet.toml")
     sc = fleet_scenario(fleet, with_run_options(load_scenario("gas_station"), horizon_slots=20))
     station = build_station(sc)
@@ -170,10 +179,7 @@ def test_vda_5050_lib_preemption_and_restart(mosquitto):
     two AGVs, the run ends with its summary. (A rejected order: the test below.)"""
     import time
 
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
-    assert (HERE / "node_modules" / "vda-5050-lib").is_dir()
+    node = lib_node()
     from desim.fleet.bus import make_client
     from desim.fleet.common import ALARM_TOPIC
     from desim.scenario import with_overrides
@@ -302,10 +308,7 @@ def test_vda_5050_lib_rejected_order(mosquitto):
     time, and while it runs routine work it is not free to be sent anything, so whether the
     order is planned from the forged position is a race.)"""
 
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
-    assert (HERE / "node_modules" / "vda-5050-lib").is_dir()
+    node = lib_node()
     from desim.fleet.bus import make_client
     from desim.fleet.common import ALARM_TOPIC
     from desim.scenario import with_overrides

@@ -8,7 +8,6 @@ can drive."""
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 import time
@@ -20,7 +19,7 @@ from desim.scenario import load_scenario, with_run_options
 from desim.station import build_station
 from tests.desim.fleet.conftest import Recorder
 from tests.desim.fleet.test_bus import _env, _schema_invalid
-from tests.desim.fleet.test_interop import HERE
+from tests.desim.fleet.test_interop import HERE, lib_node
 
 SPEED = 10.0
 
@@ -55,12 +54,7 @@ def _routes(station, n):
 
 @pytest.mark.slow
 def test_vda_5050_lib_master_drives_gastwins_emulated_agvs(mosquitto):
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
-    assert (HERE / "node_modules" / "vda-5050-lib").is_dir(), (
-        f"vda-5050-lib is not installed: run 'npm ci --prefix {HERE}' (as .ci/run does)"
-    )
+    node = lib_node()
     sc = with_run_options(load_scenario("gas_station"), horizon_slots=20, robots=2)
     station = build_station(sc)
     agvs = _routes(station, 2)
@@ -154,10 +148,7 @@ def test_vda_5050_lib_agvs_take_gastwins_order_updates(mosquitto):
     from tests.desim.fleet.test_interop import SPEED as LIB_SPEED
     from tests.desim.fleet.test_interop import _lib_agv
 
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not on the PATH: the vda-5050-lib interoperability test needs Node.js")
-    assert (HERE / "node_modules" / "vda-5050-lib").is_dir()
+    node = lib_node()
     sc = with_run_options(load_scenario("gas_station_heavy"), horizon_slots=15, robots=2)
     station = build_station(sc)
     rec = Recorder(mosquitto.url)
