@@ -106,6 +106,7 @@ def _wait_until(pred, timeout_s=60.0):
 
 
 # ---------------------------------------------------------------------- defect 1
+@pytest.mark.slow
 def test_implausible_positions_are_refused_and_the_master_goes_on(mosquitto):
     """A state off the grid (x = y = 500 passes the 10x-extent box) or deep in a blocked cell
     is refused and counted; one near a free cell snaps to it; the AGV is not dispatched from
@@ -156,6 +157,7 @@ def test_implausible_positions_are_refused_and_the_master_goes_on(mosquitto):
 
 
 # ---------------------------------------------------------------------- defect 2
+@pytest.mark.slow
 def test_an_agv_restarted_mid_order_is_not_sent_its_stale_order(mosquitto):
     """kill -9 of an AGV mid-order and a start where it stood: its will faults it, its task goes
     to another AGV; the restarted AGV reports no order, and the master does not send it the old
@@ -192,6 +194,7 @@ def test_an_agv_restarted_mid_order_is_not_sent_its_stale_order(mosquitto):
 
 
 # ---------------------------------------------------------------------- defect 3
+@pytest.mark.slow
 def test_forged_rejections_do_not_make_an_order_storm(mosquitto):
     """Forged states of every AGV, 20 a second: each shows the AGV free somewhere else with an
     order error, so each order the master sends from there is rejected (by the forged state or
@@ -240,6 +243,7 @@ def test_forged_rejections_do_not_make_an_order_storm(mosquitto):
 
 
 # ---------------------------------------------------------------------- defect 4
+@pytest.mark.slow
 def test_a_refused_cancel_leaves_the_order_running_and_the_agv_busy(mosquitto):
     """An alarm preempts the only AGV's routine task, but the AGV refuses cancelOrder (a
     validationError, as vda-5050-lib 1.4 answers): the master sends it no order while it still
@@ -379,6 +383,7 @@ def test_wrong_password_is_one_error_line_and_exit_2():
     assert len(lines) == 1 and "authoris" in lines[0].lower().replace("z", "s"), lines
 
 
+@pytest.mark.slow
 def test_verbose_logs_rejections_and_faults_one_line_each(mosquitto, caplog):
     """-v: each rejected order, fault, recovery, refused message and back-off is one log line
     naming the AGV."""
@@ -409,6 +414,7 @@ def test_verbose_logs_rejections_and_faults_one_line_each(mosquitto, caplog):
 
 
 # ---------------------------------------------------------------------- defect 5
+@pytest.mark.slow
 def test_a_five_megabyte_state_is_refused_unparsed_and_nothing_stalls(mosquitto):
     """A 5.4 MB state (900k duplicate keys) is refused before parsing (``oversized``): the
     master is not disconnected for missed keep-alives and no AGV goes stale. Today: 7.7 s of

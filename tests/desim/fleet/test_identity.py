@@ -290,6 +290,7 @@ def _write(tmp_path, text):
 
 
 # ---------------------------------------------------------------------- over Mosquitto
+@pytest.mark.slow
 def test_forged_inputs_over_mosquitto_are_refused_and_counted(mosquitto):
     """The issue's forged-input cases, by a rogue client on a real broker while the fleet
     runs: a forged FINISHED for each of the 4 AGVs' first inspection (none counts as done), a

@@ -93,6 +93,7 @@ def _sub_one(url: str, topic: str) -> dict:
     return json.loads(out.stdout)
 
 
+@pytest.mark.slow
 def test_plan_rounds_are_served_and_no_poisson_task_arrives(mosquitto):
     sc = _no_alarms(20)  # 1200 s at 60x: 20 s
     entries = [PlanEntry(point=p, interval_h=0.1, kind="gauge_reading", service_s=60.0) for p in (1, 2, 13)]  # fmt: skip
@@ -107,6 +108,7 @@ def test_plan_rounds_are_served_and_no_poisson_task_arrives(mosquitto):
     assert rig.violations == []
 
 
+@pytest.mark.slow
 def test_intake_answers_accepts_refuses_and_is_idempotent_while_the_fleet_serves(mosquitto):
     sc = _no_alarms(12)
     rig = Rig(sc, 1, mosquitto.url, speed=60)
@@ -178,6 +180,7 @@ def test_a_repeated_id_after_a_master_restart_is_the_same_task(mosquitto, tmp_pa
     assert core.tasks[first["task"]].point == 21
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("mosquitto_sub") is None, reason="mosquitto_sub missing")
 def test_the_status_is_retained_for_a_late_reader_and_final_at_the_stop(mosquitto):
     sc = _no_alarms(30)

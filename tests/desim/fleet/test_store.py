@@ -144,6 +144,7 @@ def _check_store(store, s):
     assert (done, dropped, len(rows) - done - dropped) == (s["completed"], s["dropped"], s["open"])
 
 
+@pytest.mark.slow
 def test_kill_minus_nine_at_random_instants_loses_nothing(mosquitto, tmp_path):
     s, msgs, store, runs = _kill_and_restart(
         mosquitto, tmp_path, kills=3, slots=20, speed=30, seed=3

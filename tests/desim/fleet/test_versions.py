@@ -129,6 +129,7 @@ def runs():
     }
 
 
+@pytest.mark.slow
 def test_every_message_of_each_version_validates_against_its_own_schemas(runs):
     for name, (_lb, msgs) in runs.items():
         bad, seen = _invalid(msgs)
