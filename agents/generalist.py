@@ -67,7 +67,7 @@ from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
 from agents.set_obs import SetLayout, SetObserver
 from desim.errors import PolicyError, ScenarioError
 from desim.metrics import MetricsFold
-from desim.policy import Policy, make_policy
+from desim.policy import Policy, make_policy, parse_policy_sets
 from desim.scenario import Scenario, load_scenario, with_overrides
 from desim.sim import Simulation
 from desim.station import StationMap, build_station
@@ -108,7 +108,9 @@ class GeneralistArgs:
     """One generalist training run (see the module docstring)."""
 
     teacher: str = option(
-        "cluster", 'a registered policy, "cluster" (ClusterTeacher) or "lookahead" over nearest'
+        "cluster",
+        'a registered policy (NAME or NAME:KEY=VALUE,...), "cluster" (ClusterTeacher) or '
+        '"lookahead" over nearest',
     )
     episodes: int = option(24, "episodes per DAgger round", low=1)
     rounds: int = option(2, "DAgger rounds (round 0: the teacher acts)", low=1)
@@ -303,13 +305,17 @@ class ClusterTeacher:
 
 
 def _teacher(name: str, scenario: Scenario) -> Policy:
+    """The teacher ``name``: "cluster", "lookahead", or a registered allocator, optionally
+    with its parameters as ``NAME:KEY=VALUE,...`` (``--policy-set`` changes)."""
     if name == "cluster":
         return ClusterTeacher(scenario)
     if name == "lookahead":
         from agents.lookahead import LookaheadPolicy
 
         return LookaheadPolicy(scenario, base="nearest")
-    return make_policy(name, scenario)
+    base, _, rest = name.partition(":")
+    params = parse_policy_sets(filter(None, rest.split(",")))
+    return make_policy(base, scenario, **params)
 
 
 def _student(actor_state: dict | None, layout: SetLayout, args: GeneralistArgs):
@@ -407,6 +413,7 @@ def train_generalist(args: GeneralistArgs, progress: bool = True) -> dict[str, A
     ``policy.pt``, ``log.csv`` (one row per round) and ``episodes.csv``."""
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
+    _teacher(args.teacher, load_scenario("gas_station_heavy"))  # a bad name fails here, at once
     pad = SetLayout(args.pad_robots, args.pad_slots)
     model = ActorCritic(pad, pad.slots + 2, 64, args.d_model, args.layers)
     out = FsPath(args.out)

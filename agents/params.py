@@ -21,6 +21,7 @@ __all__ = [
     "MatchingParams",
     "OracleParams",
     "RoutingParams",
+    "SpatialRuleParams",
     "SwarmParams",
     "TwinRolloutParams",
 ]
@@ -248,3 +249,36 @@ class TwinRolloutParams:
         if not self.horizon_s > 0:
             raise ValueError(f"horizon_s: {self.horizon_s} must be positive")
         _fraction("charge_below_frac", self.charge_below_frac, optional=True)
+
+
+@dataclass(frozen=True)
+class SpatialRuleParams:
+    """The spatial teacher rules (agents/rules.py, :class:`agents.rules.SpatialRule`): nearest
+    (alarms first) with a one-step look-ahead in space and optional fleet coordination.
+
+    ``beta``: a task's key is its distance + ``beta`` x the sum of the distances from it to
+    its ``neighbours`` nearest other candidates. ``coord``: ``"off"``; ``"skip"`` (pass over
+    a task another robot, idle or soon free, reaches more than ``slack_s`` sooner; all passed
+    over: the plain key); ``"match"`` (the decider's task in a greedy matching of every robot
+    to the candidates by estimated time of arrival, the others' times plus ``slack_s``).
+    ``busy``: count robots that are not idle (their time to be free plus their travel from
+    where they will be free); false: idle ones only. ``alarm_rank``: 0, alarms always first;
+    r > 0, an alarm first only if fewer than r other robots reach it sooner. ``charge_frac``:
+    charge beside routine work when the battery is below this fraction (0: never, nearest's
+    rule)."""
+
+    beta: float = 0.3
+    neighbours: int = 1
+    coord: str = "off"
+    slack_s: float = 0.0
+    busy: bool = True
+    alarm_rank: int = 0
+    charge_frac: float = 0.0
+
+    def __post_init__(self) -> None:
+        _at_least("beta", self.beta, 0.0)
+        _at_least("neighbours", self.neighbours, 1)
+        if self.coord not in ("off", "skip", "match"):
+            raise ValueError(f"coord: '{self.coord}' is not off, skip or match")
+        _at_least("alarm_rank", self.alarm_rank, 0)
+        _fraction("charge_frac", self.charge_frac)

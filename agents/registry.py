@@ -21,6 +21,7 @@ from agents.params import (
     MatchingParams,
     OracleParams,
     RoutingParams,
+    SpatialRuleParams,
     SwarmParams,
     TwinRolloutParams,
 )
@@ -107,6 +108,17 @@ ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
         TwinRolloutParams(),
     ),
 )
+
+_SPATIAL = (
+    (
+        "spatial",
+        "nearest (alarms first) with a one-step look-ahead in space: least distance + 0.3 x "
+        "the distance to the task's nearest other candidate (the generalist's cluster teacher)",
+        "agents.rules:SpatialRule",
+        SpatialRuleParams(),
+    ),
+)
+ALLOCATORS = ALLOCATORS + _SPATIAL
 
 #: the shipped checkpoints (agents/checkpoints/<algo>-<scenario>.pt) as allocators
 LEARNED: tuple[tuple[str, str], ...] = (

@@ -1,0 +1,125 @@
+"""The spatial teacher rules (agents/rules.py): the cluster teacher reproduced, coordination
+with the fleet, alarms by rank, a charge threshold; deterministic and within the mask."""
+
+from __future__ import annotations
+
+import pytest
+
+import agents.registry  # noqa: F401 - registers the allocators
+from agents.generalist import ClusterTeacher, _teacher
+from agents.rules import SpatialRule
+from desim.errors import PolicyError
+from desim.policy import make_policy
+from desim.scenario import load_scenario, with_overrides
+from desim.sim import Simulation
+from desim.trace import Recorder
+
+VARIANTS = (
+    {},
+    {"beta": 0.1, "neighbours": 2},
+    {"coord": "skip"},
+    {"coord": "skip", "slack_s": 30.0, "busy": False},
+    {"coord": "match"},
+    {"alarm_rank": 1},
+    {"charge_frac": 0.35},
+)
+
+
+def _scenario(slots: int = 120, robots: int = 4):
+    sc = load_scenario("gas_station_heavy")
+    return with_overrides(
+        sc,
+        **{
+            "horizon.horizon_slots": slots,
+            "robots.count": robots,
+            "tasks.routine_rate_per_min": sc.tasks.routine_rate_per_min * robots / 4,
+        },
+    )
+
+
+class _Checked:
+    """Runs ``policy`` and records every decision's action, checking it against the mask."""
+
+    def __init__(self, policy):
+        self.policy, self.actions, self.preemptive_waits = policy, [], 0
+
+    def reset(self, seed: int) -> None:
+        self.policy.reset(seed)
+
+    def act(self, decision) -> int:
+        a = int(self.policy.act(decision))
+        assert decision.mask[a], (a, decision.mask)
+        self.preemptive_waits += int(decision.preemptive and a == decision.wait_action)
+        self.actions.append(a)
+        return a
+
+
+def _run(policy, seed: int, sc):
+    checked = _Checked(policy)
+    sim = Simulation(sc, seed=seed, recorder=Recorder(digest=True))
+    checked.reset(seed)
+    sim.run(checked)
+    return checked, sim
+
+
+@pytest.mark.parametrize(
+    "params", VARIANTS, ids=lambda p: ",".join(map(str, p.items())) or "default"
+)
+def test_each_rule_is_deterministic_and_within_the_mask(params):
+    sc = _scenario(robots=6)
+    first, sim1 = _run(make_policy("spatial", sc, **params), 3, sc)
+    again, sim2 = _run(make_policy("spatial", sc, **params), 3, sc)
+    assert first.actions == again.actions and len(first.actions) > 50
+    assert sim1.recorder.digest() == sim2.recorder.digest()  # one seed, one trace
+
+
+def test_the_default_is_the_cluster_teacher_exactly():
+    sc = _scenario()
+    rule, _ = _run(make_policy("spatial", sc), 5, sc)
+    cluster, _ = _run(ClusterTeacher(sc), 5, sc)
+    assert rule.actions == cluster.actions
+    nearest, _ = _run(make_policy("nearest", sc), 5, sc)
+    assert nearest.actions != cluster.actions  # the comparison can fail
+    zero, _ = _run(SpatialRule(sc, beta=0.0), 5, sc)
+    assert zero.actions == nearest.actions  # beta 0 and no coordination: nearest
+
+
+def test_coordination_changes_choices_and_a_charge_threshold_charges_earlier():
+    sc = _scenario(slots=300)
+    base, _ = _run(make_policy("spatial", sc), 7, sc)
+    for params in ({"coord": "skip"}, {"coord": "match"}):
+        other, _ = _run(make_policy("spatial", sc, **params), 7, sc)
+        assert other.actions != base.actions, params
+    _, plain = _run(make_policy("spatial", sc), 7, sc)
+    _, early = _run(make_policy("spatial", sc, charge_frac=0.5), 7, sc)
+    assert early.metrics().charges > plain.metrics().charges
+
+
+def test_an_alarm_rank_lets_a_busy_robot_carry_on_when_another_is_nearer():
+    # many alarms (0.5 / min): some are reached sooner by another robot than the one asked
+    sc = with_overrides(_scenario(slots=200, robots=8), **{"tasks.emergent.rate_per_min": 0.5})
+    ranked, _ = _run(make_policy("spatial", sc, alarm_rank=1), 3, sc)
+    always, _ = _run(make_policy("spatial", sc), 3, sc)
+    assert ranked.preemptive_waits > 0 and always.preemptive_waits == 0
+    assert ranked.actions != always.actions
+
+
+@pytest.mark.parametrize(
+    ("params", "says"),
+    [
+        ({"coord": "all"}, "coord"),
+        ({"neighbours": "0"}, "neighbours"),
+        ({"charge_frac": 2}, "charge_frac"),
+    ],
+)
+def test_a_bad_parameter_names_itself(params, says):
+    with pytest.raises(PolicyError, match=says):
+        make_policy("spatial", _scenario(), **params)
+
+
+def test_the_generalist_takes_a_registered_rule_with_parameters_as_teacher():
+    sc = _scenario()
+    teacher = _teacher("spatial:coord=skip,beta=0.2", sc)
+    assert teacher.params.coord == "skip" and teacher.params.beta == 0.2
+    with pytest.raises(PolicyError, match="no parameter"):
+        _teacher("spatial:gamma=1", sc)
