@@ -117,6 +117,13 @@ _SPATIAL = (
         "agents.rules:SpatialRule",
         SpatialRuleParams(),
     ),
+    (
+        "cluster-charge",
+        "the spatial rule (cluster look-ahead, beta 0.3) that also charges beside routine work "
+        "below 20 % battery (the teacher chosen on tuning seeds, docs/results/teacher.md)",
+        "agents.rules:SpatialRule",
+        SpatialRuleParams(charge_frac=0.2),
+    ),
 )
 ALLOCATORS = ALLOCATORS + _SPATIAL
 

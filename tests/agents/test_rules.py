@@ -117,6 +117,17 @@ def test_a_bad_parameter_names_itself(params, says):
         make_policy("spatial", _scenario(), **params)
 
 
+def test_cluster_charge_is_the_cluster_rule_that_charges_below_a_fifth_of_its_battery():
+    sc = _scenario(slots=300)
+    rule = make_policy("cluster-charge", sc)
+    assert rule.params.charge_frac == 0.2 and rule.params.beta == 0.3
+    checked, sim = _run(rule, 4, sc)
+    again, _ = _run(make_policy("cluster-charge", sc), 4, sc)
+    assert checked.actions == again.actions
+    cluster, _ = _run(ClusterTeacher(sc), 4, sc)
+    assert checked.actions != cluster.actions  # it charges where the cluster rule works on
+
+
 def test_the_generalist_takes_a_registered_rule_with_parameters_as_teacher():
     sc = _scenario()
     teacher = _teacher("spatial:coord=skip,beta=0.2", sc)
