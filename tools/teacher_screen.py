@@ -6,8 +6,8 @@
     python tools/teacher_screen.py --report runs/teacher-screen/screen.jsonl
 
 ``--spec NAME[:KEY=VALUE,...]`` (repeatable): a registered allocator with its
-``--policy-set`` changes, or ``cluster`` (the shipped generalist's teacher,
-:class:`agents.generalist.ClusterTeacher`). ``--cond SCENARIO:T:M`` (repeatable; default: the
+``--policy-set`` changes, ``cluster`` (the shipped generalist's teacher,
+:class:`agents.generalist.ClusterTeacher`) or ``learned:CHECKPOINT`` (a generalist network). ``--cond SCENARIO:T:M`` (repeatable; default: the
 eight conditions below) names a condition as ``tools/generalist_eval.py`` builds it (a fleet
 M other than the scenario's scales the routine rate with M). Seeds: ``--seeds`` for the
 conditions with T <= 300, ``--long-seeds`` for the longer ones; the held-out seeds
@@ -15,8 +15,8 @@ conditions with T <= 300, ``--long-seeds`` for the longer ones; the held-out see
 condition and spec on a block before the next (so a report at any moment is balanced); each
 finished run is one JSON line in ``--out`` and is not run again (resumable); progress lines
 go to ``--log``. ``--report`` prints, per condition and spec, the mean completion and the
-paired differences from ``nearest`` and from ``cluster`` with 95 % t intervals over the
-common seeds, then a summary line per spec. One process, one thread.
+paired differences from ``nearest`` and from ``cluster`` (``--refs A,B``: two other specs)
+with 95 % t intervals over the common seeds, then a summary line per spec. One process, one thread.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ DEFAULT_CONDITIONS = (
     ("gas_station_heavy", 1440, 4),
     ("pathfinding_heavy", 1440, 4),
 )
+REFS = ("nearest", "cluster")
 HELD_OUT = set(range(93001, 93011)) | set(range(94001, 94101))
 
 
@@ -73,6 +74,13 @@ def build(text: str, scenario):
     from agents.generalist import ClusterTeacher
     from desim.policy import make_policy
 
+    if text.startswith("learned:"):  # a generalist checkpoint: learned:PATH
+        import torch
+
+        from agents.learned_policy import LearnedPolicy
+
+        torch.set_num_threads(1)
+        return LearnedPolicy(text.split(":", 1)[1], scenario)
     name, params = _spec(text)
     if name == "cluster":
         if params:
@@ -161,8 +169,10 @@ def _paired(runs: dict, spec: str, ref: str) -> tuple[int, float, float]:
     return len(seeds), mean, half
 
 
-def report(paths: list[str], specs_only: list[str] | None = None) -> int:
-    """The Markdown tables of the runs in ``paths``."""
+def report(
+    paths: list[str], specs_only: list[str] | None = None, refs: tuple[str, str] = REFS
+) -> int:
+    """The Markdown tables of the runs in ``paths``, differences from the two ``refs``."""
     runs: dict[str, dict[str, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
     charges: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
     cpu: dict[str, list[float]] = defaultdict(list)
@@ -177,7 +187,8 @@ def report(paths: list[str], specs_only: list[str] | None = None) -> int:
                 order.append(r["spec"])
     specs = [s for s in order if not specs_only or s in specs_only]
     print(
-        "| condition | spec | n | mean | charges/run | - nearest [95 % CI] | - cluster [95 % CI] |"
+        f"| condition | spec | n | mean | charges/run | - {refs[0]} [95 % CI] "
+        f"| - {refs[1]} [95 % CI] |"
     )
     print("|---|---|---|---|---|---|---|")
     summary: dict[str, list] = defaultdict(list)
@@ -188,7 +199,7 @@ def report(paths: list[str], specs_only: list[str] | None = None) -> int:
             vals = list(runs[cond][spec].values())
             cells = [cond, f"`{spec}`", str(len(vals)), f"{np.mean(vals):.2f}"]
             cells.append(f"{np.mean(charges[cond][spec]):.1f}")
-            for ref in ("nearest", "cluster"):
+            for ref in refs:
                 if spec == ref or ref not in runs[cond]:
                     cells.append("")
                     continue
@@ -198,14 +209,14 @@ def report(paths: list[str], specs_only: list[str] | None = None) -> int:
             print("| " + " | ".join(cells) + " |")
     print()
     print(
-        "| spec | mean gain over nearest (avg of conditions) | conditions above cluster's gain "
-        "| significantly above nearest | significantly below nearest | significantly vs cluster "
-        "(+/-) | CPU s/run (median) |"
+        f"| spec | mean gain over {refs[0]} (avg of conditions) | conditions above {refs[1]} "
+        f"| significantly above {refs[0]} | significantly below {refs[0]} "
+        f"| significantly vs {refs[1]} (+/-) | CPU s/run (median) |"
     )
     print("|---|---|---|---|---|---|---|")
     for spec in specs:
-        vs_n = [(c, m, h) for c, ref, m, h in summary[spec] if ref == "nearest"]
-        vs_c = [(c, m, h) for c, ref, m, h in summary[spec] if ref == "cluster"]
+        vs_n = [(c, m, h) for c, ref, m, h in summary[spec] if ref == refs[0]]
+        vs_c = [(c, m, h) for c, ref, m, h in summary[spec] if ref == refs[1]]
         above = sum(1 for _, m, _ in vs_c if m > 0)
         sig_up = sum(1 for _, m, h in vs_n if m - h > 0)
         sig_dn = sum(1 for _, m, h in vs_n if m + h < 0)
@@ -231,9 +242,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stop-after-min", type=float, default=0.0)
     p.add_argument("--report", nargs="+", default=None, metavar="FILE")
     p.add_argument("--only", action="append", default=None, help="report only these specs")
+    p.add_argument(
+        "--refs", default=",".join(REFS), help="the two specs the report compares with (A,B)"
+    )
     a = p.parse_args(argv)
     if a.report:
-        return report(a.report, a.only)
+        refs = tuple(a.refs.split(","))
+        if len(refs) != 2:
+            print(f"error: --refs: '{a.refs}' is not two specs A,B", file=sys.stderr)
+            return 2
+        return report(a.report, a.only, (refs[0], refs[1]))
     return screen(a)
 
 

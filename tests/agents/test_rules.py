@@ -134,3 +134,20 @@ def test_the_generalist_takes_a_registered_rule_with_parameters_as_teacher():
     assert teacher.params.coord == "skip" and teacher.params.beta == 0.2
     with pytest.raises(PolicyError, match="no parameter"):
         _teacher("spatial:gamma=1", sc)
+
+
+def test_the_screen_refuses_held_out_seeds_and_resumes(tmp_path, capsys):
+    from tools.teacher_screen import main
+
+    out = tmp_path / "s.jsonl"
+    assert main(["--seeds", "93005", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.startswith("error: --seeds: 93005")
+    args = ["--cond", "gas_station_heavy:20:2", "--seeds", "500-501", "--out", str(out)]
+    args += ["--spec", "nearest", "--spec", "cluster", "--spec", "spatial:charge_frac=0.5"]
+    assert main(args) == 0
+    lines = out.read_text().splitlines()
+    assert len(lines) == 6
+    assert main(args) == 0 and out.read_text().splitlines() == lines  # nothing run again
+    assert main(["--report", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "| gas_station_heavy T=20 M=2 | `cluster` | 2 |" in table
