@@ -21,6 +21,7 @@ from agents.params import (
     MatchingParams,
     OracleParams,
     RoutingParams,
+    SpatialRuleParams,
     SwarmParams,
     TwinRolloutParams,
 )
@@ -107,6 +108,24 @@ ALLOCATORS: tuple[tuple[str, str, str, Any], ...] = (
         TwinRolloutParams(),
     ),
 )
+
+_SPATIAL = (
+    (
+        "spatial",
+        "nearest (alarms first) with a one-step look-ahead in space: least distance + 0.3 x "
+        "the distance to the task's nearest other candidate (the generalist's cluster teacher)",
+        "agents.rules:SpatialRule",
+        SpatialRuleParams(),
+    ),
+    (
+        "cluster-charge",
+        "the spatial rule (cluster look-ahead, beta 0.3) that also charges beside routine work "
+        "below 20 % battery (the teacher chosen on tuning seeds, docs/results/teacher.md)",
+        "agents.rules:SpatialRule",
+        SpatialRuleParams(charge_frac=0.2),
+    ),
+)
+ALLOCATORS = ALLOCATORS + _SPATIAL
 
 #: the shipped checkpoints (agents/checkpoints/<algo>-<scenario>.pt) as allocators
 LEARNED: tuple[tuple[str, str], ...] = (
