@@ -5,7 +5,10 @@ A finished job is one JSON file ``<out>/cache/<key>.json`` (training jobs:
 written to a temporary file first and moved into place with :func:`os.replace`, so an
 interrupted write never leaves a half entry. An entry that does not parse, or whose key or
 fields are wrong, is recomputed with a warning on stderr. An interrupted sweep therefore
-resumes where it stopped.
+resumes where it stopped. A cache may also be given a ``valid`` test of a record (the
+``generalisation`` command's: every module source the run loaded is unchanged,
+:class:`agents.experiments.keys.SourceCheck`); a record that fails it is a miss, kept on disk
+until the job is run again and written over it, and counted in :attr:`Cache.stale`.
 """
 
 from __future__ import annotations
@@ -29,17 +32,27 @@ def _warn(message: str) -> None:
 class Cache:
     """One JSON file per finished job under ``root``, written atomically."""
 
-    def __init__(self, root: Path, required: Sequence[str], warn: Callable[[str], None] = _warn):
+    def __init__(
+        self,
+        root: Path,
+        required: Sequence[str],
+        warn: Callable[[str], None] = _warn,
+        valid: Callable[[dict[str, Any]], bool] | None = None,
+    ):
         self.root = Path(root)
         self.required = tuple(required)
         self.warn = warn
+        self.valid = valid
+        #: keys whose record was found but failed ``valid`` (made by other code)
+        self.stale: set[str] = set()
 
     def path(self, key: str) -> Path:
         """Where the entry of ``key`` lives."""
         return self.root / f"{key}.json"
 
     def get(self, key: str) -> dict[str, Any] | None:
-        """The record of ``key``, or None (missing; corrupt: warned about and removed)."""
+        """The record of ``key``, or None (missing; failing ``valid``: counted in
+        :attr:`stale`; corrupt: warned about and removed)."""
         path = self.path(key)
         if not path.is_file():
             return None
@@ -55,6 +68,10 @@ class Cache:
             with contextlib.suppress(OSError):
                 path.unlink()
             return None
+        if self.valid is not None and not self.valid(record):
+            self.stale.add(key)
+            return None
+        self.stale.discard(key)
         return record
 
     def put(self, key: str, record: dict[str, Any]) -> None:

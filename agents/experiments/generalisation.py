@@ -3,7 +3,7 @@
     python -m agents.experiments generalisation                       # the full table, 1 worker
     python -m agents.experiments generalisation --quick               # 2 seeds, T <= 300
     python -m agents.experiments generalisation --checkpoint gen=/tmp/generalist.pt
-    python -m agents.experiments generalisation --groups horizon --oracle-seeds 3 --stop-after-min 50
+    python -m agents.experiments generalisation --groups horizon --seeds-for routing=3 --stop-after-min 50
 
 The conditions of issue 24's acceptance (:data:`CONDITIONS`): gas_station_heavy and
 pathfinding_heavy at T = 100, 300, 600 and 1440 slots; fleets of M = 2, 4, 8, 12 and 16 robots on
@@ -22,13 +22,20 @@ allocator against nearest, the share of the oracle's gain over greedy that each 
 oracle's mean gain over greedy is below :data:`MIN_HEADROOM` points), charges per robot-day
 (with the ratio to nearest's), and the p95 CPU milliseconds of a decision.
 
-Every run is one job, cached as ``<out>/cache/<key>.json`` (the key: the resolved scenario,
-the allocator, its checkpoint's sha256, the seed and the code digest of the runner), so a
-stopped run resumes where it stopped and the report can be rewritten from the cache alone
-(``--report-only``). Progress goes to stderr. ``--stop-after-min`` stops starting jobs after
-that many minutes and writes the report from what is done (each cell says on how many seeds).
-The oracle costs far more than the others (see the report's cost table): ``--oracle-seeds N``
-runs it on the first N seeds only.
+Every run is one job, cached as ``<out>/cache/<key>.json``. The key: the resolved scenario
+(the station file's sha256 in place of its name), the allocator (a learned one by its
+checkpoint file's sha256 alone: ``dtppo`` and a ``--checkpoint`` column that load the same file
+are one run), its parameters, the seed and the gastwin package version, not the code; a
+record lists the sha256 of every project module its run loaded and is reused only while all
+of them are unchanged (:class:`agents.experiments.keys.SourceCheck`), so a commit to code no
+run loaded keeps the cache. A stopped run resumes where it stopped and the report can be
+rewritten from the cache alone (``--report-only``). Progress goes to stderr and one line a
+finished job to ``<out>/progress.log``. Jobs run the cheap allocators first, routing and the
+look-aheads next, the oracle last, each seed over every condition before the next seed, so
+``--stop-after-min`` (start no job after that many minutes, then write the report from what
+is done; each cell says on how many seeds) leaves the same seeds in every condition.
+``--seeds-for ALLOC=N`` runs a column on the first N seeds only (the oracle's default is 3:
+it costs minutes a run; ``--oracle-seeds N`` is ``--seeds-for oracle=N``).
 """
 
 from __future__ import annotations
@@ -47,15 +54,15 @@ from pathlib import Path
 from typing import Any
 
 from agents.evaluate import parse_seeds
-from agents.experiments.runner import (
-    Cache,
-    _init_worker,
+from agents.experiments.cache import Cache
+from agents.experiments.executors import _init_worker
+from agents.experiments.keys import (
+    SourceCheck,
     canonical_json,
-    code_digest,
     file_sha256,
+    package_version,
     scenario_identity,
     sha256_text,
-    software_version,
 )
 from desim.atomic import replacing
 from desim.scenario import Scenario, load_scenario, with_run_options
@@ -150,10 +157,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="a learned policy from a checkpoint file, shown as LABEL (repeatable)",
     )
     p.add_argument(
+        "--seeds-for",
+        action="append",
+        default=[],
+        metavar="ALLOC=N",
+        help="run allocator (or --checkpoint label) ALLOC on the first N seeds only "
+        f"(repeatable; the oracle's default is {DEFAULT_ORACLE_SEEDS}: its cost)",
+    )
+    p.add_argument(
         "--oracle-seeds",
         type=int,
-        default=DEFAULT_ORACLE_SEEDS,
-        help=f"run the oracle on the first N seeds only (default {DEFAULT_ORACLE_SEEDS}: its cost)",
+        default=None,
+        help="the same as --seeds-for oracle=N",
     )
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--out", default="runs/generalisation", help="cache folder parent")
@@ -190,20 +205,35 @@ def _checkpoints(items: Sequence[str]) -> dict[str, Path]:
 
 
 def _resolved_checkpoint(allocator: str, scenario: Scenario) -> tuple[str | None, str]:
-    """A learned registered allocator's checkpoint (path, or None) and the text that names it
-    in the key ('' for a rule)."""
+    """A learned registered allocator's checkpoint on ``scenario``: (the file it loads, its
+    sha256) for a learned allocator, the file being the one ``--policy`` loads (the
+    scenario's own if it fits, else the generalist: :func:`agents.shipped.load_shipped`);
+    (None, its base's sha256) for a look-ahead over a learned base; (None, '') for a rule;
+    (None, '(none: why)') when no shipped file fits (the cell's failure)."""
     from agents.experiments.spec import LEARNED
 
     if allocator not in LEARNED and not allocator.endswith("-lookahead"):
         return None, ""
-    from agents.shipped import shipped_checkpoint
-
-    algo = allocator.removesuffix("-lookahead")
     try:
-        path = shipped_checkpoint(algo, scenario.name)
+        if allocator in LEARNED:
+            from agents.experiments.runner import _shipped
+
+            path = _shipped(allocator, scenario)
+            return str(path), file_sha256(path)
+        from agents.shipped import shipped_checkpoint
+
+        return None, file_sha256(
+            shipped_checkpoint(allocator.removesuffix("-lookahead"), scenario.name)
+        )
     except Exception as err:  # noqa: BLE001 - reported as the cell's failure
         return None, f"(none: {err})"
-    return None, file_sha256(path)
+
+
+#: the order of the job tiers: the cheap allocators first, the planners, the oracle last
+def _tier(label: str) -> int:
+    if label == "oracle":
+        return 2
+    return 1 if label == "routing" or label.endswith("-lookahead") else 0
 
 
 def plan(
@@ -211,35 +241,49 @@ def plan(
     allocators: Sequence[str],
     checkpoints: dict[str, Path],
     seeds: Sequence[int],
-    oracle_seeds: int | None,
+    seeds_for: dict[str, int] | None = None,
 ) -> list[Job]:
-    """Every job, in the order they are run: the cheap allocators first, then the oracle."""
-    software = software_version()
-    jobs: list[Job] = []
-    oracle_jobs: list[Job] = []
-    columns: list[tuple[str, str | None, str]] = [(a, None, "") for a in allocators]
+    """Every job, in the order they are run: the cheap allocators first, then routing and
+    the look-aheads, then the oracle; within each, seed by seed over every condition (so a
+    stopped run has the same seeds in every condition). ``seeds_for``: a column's count of
+    seeds (the first N of ``seeds``; every seed when absent).
+
+    The key of a job: the resolved scenario (:func:`scenario_identity`, the station file's
+    sha256 included), the allocator (a learned one by its checkpoint file's sha256 alone, so
+    a registered learned allocator and a ``--checkpoint`` column that load the same file are
+    one run), its registry parameters, the seed and the gastwin *package* version; not the
+    code: a record lists the sha256 of every module source its run loaded and is used only
+    while they are all unchanged (:class:`agents.experiments.keys.SourceCheck`)."""
+    from agents.experiments.runner import _allocator_params
+
+    software = package_version()
+    seeds_for = seeds_for or {}
+    jobs: list[tuple[tuple[int, int, int, int], Job]] = []
+    columns: list[tuple[str, str | None, str | None]] = [(a, None, None) for a in allocators]
     columns += [(label, str(path), file_sha256(path)) for label, path in checkpoints.items()]
-    for cond in conditions:
+    for c_index, cond in enumerate(conditions):
         scenario = cond.resolve()
         identity = scenario_identity(scenario)
         scenario_json = canonical_json(scenario.model_dump(mode="json"))
-        for label, path, sha in columns:
-            if path is None:
-                _, sha = _resolved_checkpoint(label, scenario)
-            chosen = seeds if label != "oracle" or oracle_seeds is None else seeds[:oracle_seeds]
-            for seed in chosen:
-                key = sha256_text(
-                    canonical_json(
-                        {
-                            "job": "eval-timed",
-                            **identity,
-                            "allocator": label if path is None else "(checkpoint)",
-                            "checkpoint_sha256": sha,
-                            "seed": seed,
-                            "gastwin": software,
-                        }
-                    )
-                )
+        for col_index, (label, given, given_sha) in enumerate(columns):
+            path, sha = (
+                (given, given_sha) if given is not None else _resolved_checkpoint(label, scenario)
+            )
+            learned = path is not None
+            params = {} if learned else _allocator_params(label)
+            chosen = seeds[: seeds_for[label]] if label in seeds_for else seeds
+            for s_index, seed in enumerate(chosen):
+                job_id: dict[str, Any] = {
+                    "job": "eval-timed",
+                    **identity,
+                    "allocator": "(checkpoint)" if learned else label,
+                    "checkpoint_sha256": sha or None,
+                    "seed": seed,
+                    "gastwin": software,
+                }
+                if params:
+                    job_id["policy_params"] = params
+                key = sha256_text(canonical_json(job_id))
                 payload = {
                     "key": key,
                     "scenario": scenario_json,
@@ -247,9 +291,10 @@ def plan(
                     "checkpoint": path,
                     "seed": seed,
                 }
-                job = Job(cond, label, seed, key, payload)
-                (oracle_jobs if label == "oracle" else jobs).append(job)
-    return jobs + oracle_jobs
+                order = (_tier(label), s_index, c_index, col_index)
+                jobs.append((order, Job(cond, label, seed, key, payload)))
+    jobs.sort(key=lambda item: item[0])
+    return [job for _, job in jobs]
 
 
 def _progress(total: int, enabled: bool) -> Any:
@@ -267,8 +312,10 @@ def run(
     *,
     stop_after_s: float | None = None,
     progress: bool = True,
+    log: Path | None = None,
 ) -> tuple[int, int]:
-    """Run the jobs not in the cache (at most ``workers`` at a time); (computed, cached)."""
+    """Run the jobs not in the cache (at most ``workers`` at a time); (computed, cached).
+    ``log``: a file that gets one line per finished job (time, count, job, CPU seconds)."""
     from agents.experiments.timed import run_timed
 
     todo: list[Job] = []
@@ -301,11 +348,30 @@ def run(
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 job = pending.pop(future)
-                cache.put(job.key, json.loads(future.result()))
+                record = json.loads(future.result())
+                cache.put(job.key, record)
                 computed += 1
                 bar.update(1)
+                if log is not None:
+                    _log_line(log, computed, len(todo), job, record)
     bar.close()
     return computed, cached
+
+
+def _log_line(log: Path, done: int, total: int, job: Job, record: dict[str, Any]) -> None:
+    cpu = record.get("timing", {}).get("run_cpu_s")
+    result = (
+        f"error {record['error']}"
+        if "error" in record
+        else f"completion {record['metrics'].get('completion_pct', math.nan):.2f}"
+    )
+    stamp = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("a", encoding="utf-8") as fh:
+        fh.write(
+            f"{stamp} UTC {done}/{total} {job.condition.label} | {job.allocator} | {job.seed}"
+            f" | {result} | cpu {cpu if cpu is None else round(cpu, 1)} s\n"
+        )
 
 
 # ----------------------------------------------------------------------------- the report
@@ -317,6 +383,10 @@ def _records(jobs: Sequence[Job], cache: Cache) -> dict[tuple[str, str], dict[in
         if record is not None:
             out.setdefault((job.condition.label, job.allocator), {})[job.seed] = record
     return out
+
+
+def _all(recs: dict[tuple[str, str], dict[int, dict]]) -> list[dict]:
+    return [r for by_seed in recs.values() for r in by_seed.values()]
 
 
 def _metric(records: dict[int, dict], name: str) -> dict[int, float]:
@@ -388,9 +458,11 @@ def render(
         "plant (its real future arrivals, faults and noise streams) and is **not an online",
         "method**; it bounds from below what an allocator could still gain in each condition.",
         "Intervals are paired by seed (95 % t). Cells are over the seeds that were run; a",
-        "cell with fewer seeds says so (n). Software: "
-        f"`{software_version()}` (code digest `{code_digest()}`). The machine was shared by",
-        "other jobs: the CPU times are indicative.",
+        "cell with fewer seeds says so (n). Software: gastwin "
+        f"`{package_version()}`; a cached run counts only while every project module it loaded",
+        "is unchanged (each record lists their sha256; checked record by record when this was",
+        f"written; digest of the runs' module list: `{SourceCheck().digest(_all(recs))}`). The",
+        "machine was shared by other jobs: the CPU times are indicative.",
         "",
         "The oracle here is the registered `oracle`: nearest's top 2 actions, each scored by a",
         "3-hour rollout of nearest in a fork of the true plant. It was tuned on seeds 500-502",
@@ -525,8 +597,11 @@ def _seed_text(seeds: Sequence[int]) -> str:
     return ",".join(map(str, s))
 
 
-def options_from(args: argparse.Namespace) -> tuple[list[Condition], list[str], dict, list[int]]:
-    """The conditions, allocators, checkpoints and seeds the parsed flags ask for."""
+def options_from(
+    args: argparse.Namespace,
+) -> tuple[list[Condition], list[str], dict[str, Path], list[int], dict[str, int]]:
+    """The conditions, allocators, checkpoints, seeds and per-column seed counts the parsed
+    flags ask for."""
     seeds_text = args.seeds or (QUICK_SEEDS if args.quick else DEFAULT_SEEDS)
     try:
         seeds = parse_seeds(seeds_text)
@@ -568,7 +643,31 @@ def options_from(args: argparse.Namespace) -> tuple[list[Condition], list[str], 
     clash = set(checkpoints) & set(allocators)
     if clash:
         raise UsageError(f"--checkpoint: label '{sorted(clash)[0]}' is also an allocator")
-    return conditions, allocators, checkpoints, seeds
+    seeds_for = _seeds_for(args, [*allocators, *checkpoints])
+    return conditions, allocators, checkpoints, seeds, seeds_for
+
+
+def _seeds_for(args: argparse.Namespace, columns: Sequence[str]) -> dict[str, int]:
+    """The columns' seed counts: ``--seeds-for ALLOC=N`` items and ``--oracle-seeds``, over
+    the oracle's default of :data:`DEFAULT_ORACLE_SEEDS`."""
+    out = {"oracle": DEFAULT_ORACLE_SEEDS}
+    if args.oracle_seeds is not None:
+        out["oracle"] = args.oracle_seeds
+    for item in args.seeds_for:
+        name, sep, count = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise UsageError(f"--seeds-for: '{item}' is not ALLOC=N")
+        if name not in columns:
+            raise UsageError(f"--seeds-for: '{name}' is not a column (have: {', '.join(columns)})")
+        try:
+            n = int(count)
+        except ValueError:
+            raise UsageError(f"--seeds-for: '{item}': N must be a whole number") from None
+        if n < 1:
+            raise UsageError(f"--seeds-for: '{item}': need at least one seed")
+        out[name] = n
+    return out
 
 
 def command_of(args: argparse.Namespace) -> str:
@@ -582,13 +681,12 @@ def command_of(args: argparse.Namespace) -> str:
             "--allocators",
             None if args.allocators == ",".join(DEFAULT_ALLOCATORS) else args.allocators,
         ),
-        (
-            "--oracle-seeds",
-            None if args.oracle_seeds == DEFAULT_ORACLE_SEEDS else args.oracle_seeds,
-        ),
+        ("--oracle-seeds", args.oracle_seeds),
     ):
         if value is not None:
             parts += [flag, str(value)]
+    for item in args.seeds_for:
+        parts += ["--seeds-for", item]
     for item in args.checkpoint:
         parts += ["--checkpoint", item]
     if args.quick:
@@ -600,18 +698,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command on ``argv`` (default: the process's); the exit status."""
     args = build_parser().parse_args(argv)
     try:
-        conditions, allocators, checkpoints, seeds = options_from(args)
+        conditions, allocators, checkpoints, seeds, seeds_for = options_from(args)
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     from desim.errors import PolicyError, ScenarioError
 
     try:
-        jobs = plan(conditions, allocators, checkpoints, seeds, args.oracle_seeds)
+        jobs = plan(conditions, allocators, checkpoints, seeds, seeds_for)
     except (ScenarioError, PolicyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    cache = Cache(Path(args.out) / "cache", ("metrics",))
+    cache = Cache(Path(args.out) / "cache", ("metrics",), valid=SourceCheck())
     computed = 0
     if not args.report_only:
         computed, cached = run(
@@ -620,8 +718,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.workers,
             stop_after_s=None if args.stop_after_min is None else args.stop_after_min * 60,
             progress=not args.no_progress,
+            log=Path(args.out) / "progress.log",
         )
-        print(f"jobs: {len(jobs)} planned, {computed} computed, {cached} from the cache")
+        stale = f" ({len(cache.stale)} cached by other code, run again)" if cache.stale else ""
+        print(f"jobs: {len(jobs)} planned, {computed} computed, {cached} from the cache{stale}")
     text = render(jobs, cache, [*allocators, *checkpoints], command_of(args), seeds)
     report = Path(args.report)
     report.parent.mkdir(parents=True, exist_ok=True)

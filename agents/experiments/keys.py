@@ -4,21 +4,35 @@ A *job* is one seeded run of one allocator on one fully resolved scenario (an ev
 job), or one training run of a learned allocator (a training job, with ``--retrain``). A job's
 key is the sha256 of a canonical JSON (sorted keys, no spaces) of what decides its result: the
 resolved scenario (``Scenario.model_dump``), the allocator's name and parameters, the sha256 of
-its checkpoint file if it is learned, the seed, and the software version: the gastwin version
+its checkpoint file if it is learned, the seed, and the software version.
+
+The paper's sweep (:mod:`agents.experiments.runner`) keys the software by the gastwin version
 with a digest of the Python sources of ``planning``, ``desim`` and ``agents``
 (:func:`code_digest`; the report and the command line left out), so that no result is reused
-after the code that made it changed. Two choices where the issue was silent: the scenario's
-``base_dir`` (where its TOML lay, a path of this machine) and the station file's name are left
-out and the sha256 of the station file (layout or map) is put in instead, so that keys do not
-depend on where gastwin is installed but do change with the station's content; and a training
-job's key holds the algorithm, training seed and step budget in place of a checkpoint.
+after the code that made it changed, and none survives any commit. ``generalisation``, whose
+oracle runs cost hours, keys it by the package version alone (:func:`package_version`) and
+checks the code record by record instead: each record lists the sha256 of every project
+module source its run had loaded when it finished (:func:`loaded_sources`), and is used only
+while all of them are unchanged (:class:`SourceCheck`; a file gone or renamed, or a record
+without the list, is a miss). A commit that changes a module no run loaded (the fleet, the
+web viewer, a tool) keeps the cache. The data a run reads are in its key: the scenario (its
+dump), the station file (its sha256) and the checkpoint (its sha256); the distance-field
+store changes no result (:mod:`planning.fieldstore`).
+
+Two choices where the issue was silent: the scenario's ``base_dir`` (where its TOML lay, a
+path of this machine) and the station file's name are left out and the sha256 of the station
+file (layout or map) is put in instead, so that keys do not depend on where gastwin is
+installed but do change with the station's content; and a training job's key holds the
+algorithm, training seed and step budget in place of a checkpoint.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
+import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -26,11 +40,14 @@ from typing import Any
 from desim.scenario import Scenario
 
 __all__ = [
+    "SourceCheck",
     "canonical_json",
     "code_digest",
     "eval_key",
     "file_sha256",
     "flatten_metrics",
+    "loaded_sources",
+    "package_version",
     "scenario_identity",
     "sha256_text",
     "software_version",
@@ -50,12 +67,20 @@ _NOT_RESULTS = (
 )
 
 
+#: the packages whose loaded modules a cached run of ``generalisation`` records (by file)
+_TRACKED_PACKAGES = ("planning", "desim", "agents", "tools")
+
+
+def _root() -> Path:
+    return Path(__file__).resolve().parents[2]
+
+
 @functools.cache
 def code_digest() -> str:
     """sha256 (first 12 hex digits) of the Python sources that decide a job's result, so
     that a cached result is never reused after the code that made it changed (a version
     number alone does not move with every commit)."""
-    root = Path(__file__).resolve().parents[2]
+    root = _root()
     digest = hashlib.sha256()
     for package in _RESULT_PACKAGES:
         for path in sorted((root / package).rglob("*.py")):
@@ -66,14 +91,89 @@ def code_digest() -> str:
     return digest.hexdigest()[:12]
 
 
-def software_version() -> str:
-    """The installed gastwin version (importlib.metadata; '0+unknown' when not installed)
-    with the :func:`code_digest` of its sources, e.g. ``0.1.0+code.3f2a9c01b7de``."""
+def package_version() -> str:
+    """The installed gastwin version (importlib.metadata; '0+unknown' when not installed)."""
     try:
-        base = version("gastwin")
+        return version("gastwin")
     except PackageNotFoundError:
-        base = "0+unknown"
-    return f"{base}+code.{code_digest()}"
+        return "0+unknown"
+
+
+def software_version() -> str:
+    """The installed gastwin version with the :func:`code_digest` of its sources, e.g.
+    ``0.1.0+code.3f2a9c01b7de``."""
+    return f"{package_version()}+code.{code_digest()}"
+
+
+def loaded_sources(root: Path | None = None) -> dict[str, str]:
+    """The sha256 of the source file of every module of ``planning``, ``desim``, ``agents``
+    and ``tools`` loaded in this process (``sys.modules``), by path relative to the project
+    root (``root``, default this checkout), sorted; the report and command-line modules that
+    decide no result (those :func:`code_digest` leaves out) are left out too. A job records
+    it when it finishes: what it loaded is what its result can depend on (a worker that ran
+    other jobs before lists theirs too, which only makes the check stricter). A file is hashed
+    the first time this process sees it and that sha256 kept (the code a module runs does not
+    change after its import): a file edited later in a run is then a miss, not a record
+    listing the new text (:func:`agents.experiments.timed.run_timed` calls this before the
+    run too, so the modules already loaded are hashed before it starts)."""
+    base = _root() if root is None else Path(root).resolve()
+    out: dict[str, str] = {}
+    for module in list(sys.modules.values()):
+        name = getattr(module, "__file__", None)
+        if not name:
+            continue
+        try:
+            rel = Path(name).resolve().relative_to(base).as_posix()
+        except ValueError:  # not of this checkout (the standard library, site-packages)
+            continue
+        if rel.split("/", 1)[0] not in _TRACKED_PACKAGES or rel in _NOT_RESULTS:
+            continue
+        path = base / rel
+        if path not in _FIRST_SHA:
+            with contextlib.suppress(OSError):
+                _FIRST_SHA[path] = file_sha256(path)
+        if path in _FIRST_SHA:
+            out[rel] = _FIRST_SHA[path]
+    return dict(sorted(out.items()))
+
+
+_FIRST_SHA: dict[Path, str] = {}  # a module file's sha256 when this process first saw it
+
+
+class SourceCheck:
+    """Whether a cached record's module sources (:func:`loaded_sources`, its ``modules``
+    field) are all unchanged in this checkout: a record without the field (made before the
+    field existed), with a file that is gone or renamed, or with one whose sha256 differs is
+    not current. Each file is hashed once per instance (one report or one sweep)."""
+
+    def __init__(self, root: Path | None = None):
+        self.root = _root() if root is None else Path(root).resolve()
+        self._sha: dict[str, str | None] = {}
+
+    def _current(self, rel: str) -> str | None:
+        if rel not in self._sha:
+            path = self.root / rel
+            try:
+                self._sha[rel] = file_sha256(path) if path.is_file() else None
+            except OSError:
+                self._sha[rel] = None
+        return self._sha[rel]
+
+    def __call__(self, record: dict[str, Any]) -> bool:
+        modules = record.get("modules")
+        if not isinstance(modules, dict) or not modules:
+            return False
+        return all(
+            isinstance(rel, str) and self._current(rel) == sha for rel, sha in modules.items()
+        )
+
+    def digest(self, records: Any) -> str:
+        """sha256 (12 hex digits) of the union of ``records``' module lists (path and sha):
+        which sources the runs of a report were made with."""
+        union: dict[str, str] = {}
+        for record in records:
+            union.update(record.get("modules") or {})
+        return sha256_text(canonical_json(dict(sorted(union.items()))))[:12]
 
 
 def canonical_json(obj: Any) -> str:

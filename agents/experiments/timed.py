@@ -1,7 +1,9 @@
 """One evaluation run with its decisions timed: the job of ``generalisation`` (spawn-safe).
 
 A separate module from :mod:`agents.experiments.generalisation` on purpose: this code decides a
-cached record, so it enters the runner's code digest; the planning and the report do not.
+cached record, so it is among the module sources a record lists (``modules``:
+:func:`agents.experiments.keys.loaded_sources`, taken when the run has finished, so every
+module the run imported is in it); the planning and the report are not.
 """
 
 from __future__ import annotations
@@ -39,13 +41,14 @@ def run_timed(payload: dict[str, Any]) -> str:
     """One seeded run of ``payload``'s allocator (or checkpoint) on its scenario: the
     flattened metrics and the CPU milliseconds per decision (p50, p95), as JSON text; an
     allocator that cannot run on the scenario gives ``error`` (its first line) and no
-    metrics."""
+    metrics; either way ``modules``, the sha256 of every project module loaded here."""
     from agents.checkpoints import CheckpointError
     from agents.evaluate import run_seed
     from agents.experiments.executors import _resolved, one_torch_thread
-    from agents.experiments.keys import flatten_metrics
+    from agents.experiments.keys import flatten_metrics, loaded_sources
     from desim.errors import PolicyError
 
+    loaded_sources()  # hash what is loaded already, before the run (see its docstring)
     scenario, station = _resolved(payload["scenario"])
     try:
         if payload["checkpoint"]:
@@ -66,7 +69,8 @@ def run_timed(payload: dict[str, Any]) -> str:
         text = str(err).splitlines()[0] if str(err) else type(err).__name__
         # file names, not this machine's paths
         message = re.sub(r"(?:[A-Za-z]:)?[\\/][^\s:'\"]*[\\/]", "", text)[:200]
-        return json.dumps({"key": payload["key"], "metrics": {}, "error": message})
+        record = {"key": payload["key"], "metrics": {}, "error": message}
+        return json.dumps({**record, "modules": loaded_sources()}, sort_keys=True)
     ms = np.asarray(timed.cpu_s, dtype=float) * 1000.0
     timing = {
         "decisions": int(ms.size),
@@ -78,5 +82,6 @@ def run_timed(payload: dict[str, Any]) -> str:
         "key": payload["key"],
         "metrics": flatten_metrics(sim.metrics().as_row()),
         "timing": timing,
+        "modules": loaded_sources(),
     }
     return json.dumps(record, sort_keys=True)
