@@ -20,7 +20,14 @@ condition the report gives: completion (mean over seeds), the paired 95 % interv
 allocator against nearest, the share of the oracle's gain over greedy that each captures,
 ``(x - greedy) / (oracle - greedy)`` on the seeds where the oracle ran ("n/a" when the
 oracle's mean gain over greedy is below :data:`MIN_HEADROOM` points), charges per robot-day
-(with the ratio to nearest's), and the p95 CPU milliseconds of a decision.
+(with the ratio to nearest's), and the p95 CPU milliseconds of a decision. First, the
+acceptance of issue 24 (:func:`acceptance`), for each learned column (registered learned
+allocators and ``--checkpoint`` labels) in each condition: the paired interval against
+nearest with its verdict against the group's margin (:data:`MARGINS`: "above",
+"non-inferior", "inferior" or "undecided"), the seeds non-inferiority would need at the
+observed mean and paired SD (:func:`seeds_needed`), the strongest rule or planner there and
+whether it differs from nearest, the charges per robot-day against nearest's (within
+:data:`CHARGE_RATIO` at T = 1440), and a count ("non-inferior in X of Y, above in Z of Y").
 
 Every run is one job, cached as ``<out>/cache/<key>.json``. The key: the resolved scenario
 (the station file's sha256 in place of its name), the allocator (a learned one by its
@@ -45,6 +52,7 @@ import json
 import math
 import multiprocessing
 import shlex
+import statistics
 import sys
 import time
 from collections.abc import Sequence
@@ -245,7 +253,8 @@ def plan(
 ) -> list[Job]:
     """Every job, in the order they are run: the cheap allocators first, then routing and
     the look-aheads, then the oracle; within each, seed by seed over every condition (so a
-    stopped run has the same seeds in every condition). ``seeds_for``: a column's count of
+    stopped run has the same seeds in every condition), the conditions of fewer robot-slots
+    first (so a stopped oracle leaves out the costliest). ``seeds_for``: a column's count of
     seeds (the first N of ``seeds``; every seed when absent).
 
     The key of a job: the resolved scenario (:func:`scenario_identity`, the station file's
@@ -258,13 +267,14 @@ def plan(
 
     software = package_version()
     seeds_for = seeds_for or {}
-    jobs: list[tuple[tuple[int, int, int, int], Job]] = []
+    jobs: list[tuple[tuple[int, ...], Job]] = []
     columns: list[tuple[str, str | None, str | None]] = [(a, None, None) for a in allocators]
     columns += [(label, str(path), file_sha256(path)) for label, path in checkpoints.items()]
     for c_index, cond in enumerate(conditions):
         scenario = cond.resolve()
         identity = scenario_identity(scenario)
         scenario_json = canonical_json(scenario.model_dump(mode="json"))
+        cost = scenario.horizon.horizon_slots * scenario.robots.count  # the cheap first
         for col_index, (label, given, given_sha) in enumerate(columns):
             path, sha = (
                 (given, given_sha) if given is not None else _resolved_checkpoint(label, scenario)
@@ -291,7 +301,7 @@ def plan(
                     "checkpoint": path,
                     "seed": seed,
                 }
-                order = (_tier(label), s_index, c_index, col_index)
+                order = (_tier(label), s_index, cost, c_index, col_index)
                 jobs.append((order, Job(cond, label, seed, key, payload)))
     jobs.sort(key=lambda item: item[0])
     return [job for _, job in jobs]
@@ -385,6 +395,10 @@ def _records(jobs: Sequence[Job], cache: Cache) -> dict[tuple[str, str], dict[in
     return out
 
 
+def _done(jobs: Sequence[Job], cache: Cache) -> int:
+    return sum(1 for key in {j.key for j in jobs} if cache.get(key) is not None)
+
+
 def _all(recs: dict[tuple[str, str], dict[int, dict]]) -> list[dict]:
     return [r for by_seed in recs.values() for r in by_seed.values()]
 
@@ -430,6 +444,222 @@ def _mean_on(values: dict[int, float], seeds: Sequence[int]) -> float:
     return sum(chosen) / len(chosen) if chosen and len(chosen) == len(seeds) else math.nan
 
 
+# ----------------------------------------------------------------------------- acceptance
+#: the non-inferiority margin against nearest of each group (points; issue 24's acceptance)
+MARGINS: dict[str, float] = {"horizon": -0.5, "fleet": -0.5, "station": -1.0}
+#: charges per robot-day at most this ratio to nearest's at T = 1440 (issue 24)
+CHARGE_RATIO = 1.2
+#: the horizon of the charges check (slots of one minute: 24 h)
+CHARGE_HORIZON = 1440
+#: seed counts above this are "not reachable" in practice (the search stops there)
+MAX_SEEDS = 100_000
+
+
+@dataclass(frozen=True)
+class Paired:
+    """The paired difference ``a - b`` over their common seeds: n, mean, SD, 95 % t bounds
+    (NaN bounds and SD with fewer than two seeds)."""
+
+    n: int
+    mean: float
+    sd: float
+    lo: float
+    hi: float
+
+
+def paired(a: dict[int, float], b: dict[int, float]) -> Paired:
+    """:class:`Paired` of ``a - b`` on the seeds both have."""
+    common = sorted(set(a) & set(b))
+    diffs = [a[s] - b[s] for s in common]
+    mean, half = mean_ci(diffs)
+    sd = statistics.stdev(diffs) if len(diffs) >= 2 else math.nan
+    return Paired(len(diffs), mean, sd, mean - half, mean + half)
+
+
+def verdict(gap: Paired, margin: float) -> str:
+    """ "above" (lower bound above 0), "non-inferior" (lower bound above ``margin``),
+    "inferior" (upper bound below ``margin``), else "undecided" (also with < 2 seeds)."""
+    if gap.n < 2 or not math.isfinite(gap.lo):
+        return "undecided"
+    if gap.lo > 0:
+        return "above"
+    if gap.lo > margin:
+        return "non-inferior"
+    if gap.hi < margin:
+        return "inferior"
+    return "undecided"
+
+
+def seeds_needed(mean: float, sd: float, margin: float) -> int | None:
+    """The fewest paired seeds at which a 95 % t interval with this ``mean`` and paired
+    ``sd`` has its lower bound above ``margin`` (so about even odds of showing
+    non-inferiority if the observed mean is the true one); None when ``mean`` is not above
+    the margin (not reachable) or more than :data:`MAX_SEEDS` would be needed."""
+    from scipy import stats
+
+    if not (math.isfinite(mean) and mean > margin):
+        return None
+    if not math.isfinite(sd) or sd <= 0:
+        return 2
+    gap = mean - margin
+
+    # lower bound mean - t(0.975, n - 1) sd / sqrt(n) > margin; search doubling, then bisect
+    def ok(n: int) -> bool:
+        return bool(stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n) < gap)
+
+    hi = 2
+    while not ok(hi):
+        hi *= 2
+        if hi > MAX_SEEDS:
+            return None
+    lo = max(2, hi // 2)
+    if ok(lo):
+        return lo
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return hi
+
+
+def learned_columns(columns: Sequence[str]) -> list[str]:
+    """The learned columns: registered learned allocators and ``--checkpoint`` labels (every
+    column that is not a registered allocator)."""
+    import agents.registry  # noqa: F401 - registers every allocator of agents
+    from agents.experiments.spec import LEARNED
+    from desim.policy import available_policies
+
+    known = available_policies()
+    return [c for c in columns if c in LEARNED or c not in known]
+
+
+def _strongest(cond: Condition, columns: Sequence[str], learned: Sequence[str], comp: Any) -> str:
+    """The rule or planner (not learned, not the oracle) with the highest mean here, and
+    its paired interval against nearest when it is not nearest."""
+    means = {}
+    for col in columns:
+        if col in learned or col == "oracle":
+            continue
+        vals = comp(cond, col)
+        if vals:
+            means[col] = sum(vals.values()) / len(vals)
+    if not means:
+        return "—"
+    best = max(means, key=lambda c: (means[c], c == "nearest"))
+    if best == "nearest":
+        return f"nearest ({means[best]:.2f})"
+    gap = paired(comp(cond, best), comp(cond, "nearest"))
+    if gap.n >= 2 and math.isfinite(gap.lo):
+        sig = "above nearest" if gap.lo > 0 else ("below" if gap.hi < 0 else "n.s.")
+        return (
+            f"{best} ({means[best]:.2f}; {gap.mean:+.2f} [{gap.lo:+.2f}, {gap.hi:+.2f}] "
+            f"vs nearest, n = {gap.n}: {sig})"
+        )
+    return f"{best} ({means[best]:.2f}; n = {gap.n} paired with nearest: not tested)"
+
+
+def _charges_per_day(cond: Condition, records: dict[int, dict]) -> dict[int, float]:
+    scenario = cond.resolve()
+    days = scenario.robots.count * scenario.horizon.horizon_s / 86400.0
+    return {s: v / days for s, v in _metric(records, "charges").items()}
+
+
+def acceptance(
+    conditions: Sequence[Condition],
+    columns: Sequence[str],
+    recs: dict[tuple[str, str], dict[int, dict]],
+) -> list[str]:
+    """The acceptance section of issue 24 for every learned column (Markdown lines)."""
+    learned = learned_columns(columns)
+
+    def comp(cond: Condition, col: str) -> dict[int, float]:
+        return _metric(recs.get((cond.label, col), {}), "completion_pct")
+
+    lines = [
+        "## Acceptance (issue 24): each learned column against nearest",
+        "",
+        "Paired 95 % t interval of completion (points) against nearest over the seeds both ran;",
+        "**above**: lower bound above 0; **non-inferior**: lower bound above the margin (-0.5",
+        "points for the horizon and fleet groups, -1 for the held-out stations); **inferior**:",
+        "upper bound below the margin; else **undecided**. *Seeds needed*: the paired seeds at",
+        "which the interval's lower bound would clear the margin if the observed mean and paired",
+        'SD held (about even odds of showing it; "not reachable" when the mean is not above',
+        "the margin). *Strongest rule*: the highest mean among the rules and planners run there",
+        "(not learned, not the oracle), with its paired interval against nearest. *Charges*:",
+        "charges per robot-day as a ratio to nearest's; at T = 1440 the issue's check, within",
+        f"{CHARGE_RATIO - 1:.0%} of nearest's unless the completion gain pays for more (shown as",
+        "the gain's interval).",
+        "",
+    ]
+    summary: list[str] = []
+    for col in learned:
+        lines += [
+            f"### {col}",
+            "",
+            "| condition | margin | n | mean - nearest [95 % CI] | paired SD | verdict | "
+            "seeds needed | strongest rule | charges / robot-day vs nearest |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        counts: dict[str, list[int]] = {}
+        for cond in conditions:
+            margin = MARGINS.get(cond.group, -0.5)
+            recs_col = recs.get((cond.label, col), {})
+            fail = _failure(recs_col)
+            near = comp(cond, "nearest")
+            gap = paired(comp(cond, col), near)
+            tally = counts.setdefault(cond.group, [0, 0, 0])
+            tally[2] += 1
+            if fail or gap.n == 0:
+                why = f"fails: {fail}" if fail else "not run"
+                lines.append(
+                    f"| {cond.label} | {margin:+g} | 0 | — | — | {why} | — | "
+                    f"{_strongest(cond, columns, learned, comp)} | — |"
+                )
+                continue
+            v = verdict(gap, margin)
+            tally[0] += v in ("non-inferior", "above")
+            tally[1] += v == "above"
+            ci = (
+                f"{gap.mean:+.2f} [{gap.lo:+.2f}, {gap.hi:+.2f}]"
+                if math.isfinite(gap.lo)
+                else f"{gap.mean:+.2f}"
+            )
+            if v in ("non-inferior", "above"):
+                need = "(shown)"
+            else:
+                n_need = seeds_needed(gap.mean, gap.sd, margin)
+                need = "not reachable" if n_need is None else str(n_need)
+            mine_c = _charges_per_day(cond, recs_col)
+            near_c = _charges_per_day(cond, recs.get((cond.label, "nearest"), {}))
+            charges = "—"
+            if mine_c and near_c:
+                m = sum(mine_c.values()) / len(mine_c)
+                nc = sum(near_c.values()) / len(near_c)
+                ratio = m / nc if nc > 0 else math.nan
+                charges = f"{m:.1f} / {nc:.1f} = {_fmt(ratio)}"
+                if cond.horizon_slots == CHARGE_HORIZON:
+                    if math.isfinite(ratio) and ratio <= CHARGE_RATIO:
+                        charges += f" (within {CHARGE_RATIO - 1:.0%}: yes)"
+                    else:
+                        charges += f" (within {CHARGE_RATIO - 1:.0%}: no; gain {ci})"
+            lines.append(
+                f"| {cond.label} | {margin:+g} | {gap.n} | {ci} | {_fmt(gap.sd)} | {v} | "
+                f"{need} | {_strongest(cond, columns, learned, comp)} | {charges} |"
+            )
+        total = [sum(t[i] for t in counts.values()) for i in range(3)]
+        groups = "; ".join(
+            f"{g}: non-inferior {t[0]} of {t[2]}, above {t[1]} of {t[2]}" for g, t in counts.items()
+        )
+        line = (
+            f"**{col}: non-inferior in {total[0]} of {total[2]}, above in {total[1]} of "
+            f"{total[2]}** ({groups})."
+        )
+        summary.append(line)
+        lines += ["", line, ""]
+    if summary:
+        lines += ["Summary:", "", *[f"- {s}" for s in summary], ""]
+    return lines
+
+
 def render(
     jobs: Sequence[Job],
     cache: Cache,
@@ -443,6 +673,8 @@ def render(
     for job in jobs:
         if job.condition not in conditions:
             conditions.append(job.condition)
+    # in the order of CONDITIONS (the jobs run the cheap conditions first)
+    conditions.sort(key=lambda c: CONDITIONS.index(c) if c in CONDITIONS else len(CONDITIONS))
     head = "| condition | " + " | ".join(columns) + " |"
     rule = "|---|" + "---|" * len(columns)
     lines = [
@@ -464,6 +696,10 @@ def render(
         f"written; digest of the runs' module list: `{SourceCheck().digest(_all(recs))}`). The",
         "machine was shared by other jobs: the CPU times are indicative.",
         "",
+        f"Runs in the cache: {_done(jobs, cache)} of the {len({j.key for j in jobs})} this "
+        "command plans (one run per distinct key; a column the command gives fewer seeds, or",
+        "a run not reached when it was stopped, shows as a cell with fewer seeds).",
+        "",
         "The oracle here is the registered `oracle`: nearest's top 2 actions, each scored by a",
         "3-hour rollout of nearest in a fork of the true plant. It was tuned on seeds 500-502",
         "(gas_station_heavy, T = 300), never on these; 10- to 60-minute windows were worse than",
@@ -471,6 +707,7 @@ def render(
         "(agents/oracle.py). Greedy-based shares need greedy and the oracle on the same seeds:",
         "they use the oracle's seeds only.",
         "",
+        *acceptance(conditions, columns, recs),
         "## Completion (%), mean over seeds",
         "",
         head,

@@ -65,3 +65,89 @@ def test_a_small_table_is_cached_and_rewritten_from_the_cache(tmp_path, capsys):
     assert (tmp_path / "g.md").read_text() == first
     assert main(argv) == 0
     assert "0 computed, 4 from the cache" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- acceptance
+def test_the_verdict_against_a_margin():
+    from agents.experiments.generalisation import Paired, verdict
+
+    assert verdict(Paired(10, 0.5, 0.2, 0.1, 0.9), -0.5) == "above"
+    assert verdict(Paired(10, 0.1, 0.2, -0.2, 0.4), -0.5) == "non-inferior"
+    assert verdict(Paired(10, 0.1, 0.2, -0.2, 0.4), -0.1) == "undecided"
+    assert verdict(Paired(10, -2.0, 0.2, -2.5, -1.5), -1.0) == "inferior"
+    assert verdict(Paired(1, 3.0, math.nan, math.nan, math.nan), -0.5) == "undecided"
+
+
+def test_the_seeds_non_inferiority_needs():
+    from scipy import stats
+
+    from agents.experiments.generalisation import seeds_needed
+
+    def clears(n, mean, sd, margin):
+        return mean - stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n) > margin
+
+    for mean, sd, margin in ((0.0, 1.0, -0.5), (0.3, 2.5, -0.5), (-0.4, 0.7, -1.0)):
+        n = seeds_needed(mean, sd, margin)
+        assert n is not None and clears(n, mean, sd, margin) and not clears(n - 1, mean, sd, margin)
+    assert seeds_needed(-0.6, 1.0, -0.5) is None  # the mean is below the margin
+    assert seeds_needed(-0.5, 1.0, -0.5) is None
+    assert seeds_needed(0.2, 0.0, -0.5) == 2
+
+
+def _recs(values: dict[tuple[str, str], list[tuple[float, float]]]) -> dict:
+    return {
+        key: {
+            94001 + i: {"metrics": {"completion_pct": c, "charges": ch}}
+            for i, (c, ch) in enumerate(rows)
+        }
+        for key, rows in values.items()
+    }
+
+
+def test_the_acceptance_section_on_small_inputs():
+    from agents.experiments.generalisation import acceptance
+
+    short = next(c for c in CONDITIONS if c.label == "gas_station_heavy T=100")
+    day = next(c for c in CONDITIONS if c.label == "gas_station_heavy T=1440")
+    station = next(c for c in CONDITIONS if c.label == "heldout_city T=300")
+    near = [90.0, 91.0, 92.0, 93.0]
+    recs = _recs(
+        {
+            (short.label, "nearest"): [(x, 1.0) for x in near],
+            (short.label, "greedy"): [(x + 1.0 + 0.1 * i, 1.0) for i, x in enumerate(near)],
+            (short.label, "gen"): [(x + 1.0 + 0.05 * i, 1.0) for i, x in enumerate(near)],
+            (day.label, "nearest"): [(x, 24.0) for x in near],
+            (day.label, "greedy"): [(x - 5.0, 24.0) for x in near],
+            # level with nearest, but twice its charges
+            (day.label, "gen"): [
+                (x + d, 48.0) for x, d in zip(near, (0.1, -0.1, 0.2, -0.2), strict=True)
+            ],
+            (station.label, "nearest"): [(x, 5.0) for x in near],
+            (station.label, "gen"): [
+                (x - 3.0 + d, 5.0) for x, d in zip(near, (0.1, -0.1, 0, 0), strict=True)
+            ],
+        }
+    )
+    text = "\n".join(acceptance([short, day, station], ["nearest", "greedy", "gen"], recs))
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if "|" in line}
+    assert "| above |" in rows[short.label] and "(shown)" in rows[short.label]
+    # greedy is the strongest rule there, significantly above nearest
+    assert "greedy (" in rows[short.label] and "above nearest" in rows[short.label]
+    assert "nearest (91.50)" in rows[day.label]  # nearest is the strongest rule
+    assert "| non-inferior |" in rows[day.label]
+    assert "= 2.00 (within 20%: no; gain" in rows[day.label]  # charges twice nearest's
+    assert "| -1 |" in rows[station.label] and "| inferior |" in rows[station.label]
+    assert "not reachable" in rows[station.label]
+    assert "**gen: non-inferior in" in text and "of 3, above in 1 of 3**" in text
+    assert "Acceptance" in text and "greedy" not in text.split("### ")[0].split("\n")[0]
+
+
+def test_a_condition_a_learned_column_fails_on_counts_against_it():
+    from agents.experiments.generalisation import acceptance
+
+    cond = next(c for c in CONDITIONS if c.label == "gas_station_heavy M=16 chi=7.2")
+    recs = _recs({(cond.label, "nearest"): [(80.0, 5.0), (81.0, 5.0)]})
+    recs[(cond.label, "dtppo")] = {94001: {"metrics": {}, "error": "made for 8 robots"}}
+    text = "\n".join(acceptance([cond], ["nearest", "dtppo"], recs))
+    assert "fails: made for 8 robots" in text
+    assert "non-inferior in 0 of 1, above in 0 of 1" in text
