@@ -533,28 +533,25 @@ def learned_columns(columns: Sequence[str]) -> list[str]:
 
 
 def _strongest(cond: Condition, columns: Sequence[str], learned: Sequence[str], comp: Any) -> str:
-    """The rule or planner (not learned, not the oracle) with the highest mean here, and
-    its paired interval against nearest when it is not nearest."""
-    means = {}
+    """The rule or planner (not learned, not the oracle) that is highest here, judged by its
+    mean paired difference against nearest on the seeds both ran (nearest's own is 0: a
+    column with fewer seeds is not judged by an easier subset's mean), with that interval."""
+    near = comp(cond, "nearest")
+    gaps: dict[str, Paired] = {}
     for col in columns:
-        if col in learned or col == "oracle":
+        if col in learned or col in ("oracle", "nearest"):
             continue
-        vals = comp(cond, col)
-        if vals:
-            means[col] = sum(vals.values()) / len(vals)
-    if not means:
-        return "—"
-    best = max(means, key=lambda c: (means[c], c == "nearest"))
-    if best == "nearest":
-        return f"nearest ({means[best]:.2f})"
-    gap = paired(comp(cond, best), comp(cond, "nearest"))
+        gap = paired(comp(cond, col), near)
+        if gap.n:
+            gaps[col] = gap
+    best = max(gaps, key=lambda c: gaps[c].mean, default=None)
+    if best is None or gaps[best].mean <= 0:
+        return f"nearest ({sum(near.values()) / len(near):.2f})" if near else "—"
+    gap = gaps[best]
     if gap.n >= 2 and math.isfinite(gap.lo):
-        sig = "above nearest" if gap.lo > 0 else ("below" if gap.hi < 0 else "n.s.")
-        return (
-            f"{best} ({means[best]:.2f}; {gap.mean:+.2f} [{gap.lo:+.2f}, {gap.hi:+.2f}] "
-            f"vs nearest, n = {gap.n}: {sig})"
-        )
-    return f"{best} ({means[best]:.2f}; n = {gap.n} paired with nearest: not tested)"
+        sig = "above nearest" if gap.lo > 0 else "n.s."
+        return f"{best} ({gap.mean:+.2f} [{gap.lo:+.2f}, {gap.hi:+.2f}] vs nearest, n = {gap.n}: {sig})"
+    return f"{best} ({gap.mean:+.2f} vs nearest, n = {gap.n}: not tested)"
 
 
 def _charges_per_day(cond: Condition, records: dict[int, dict]) -> dict[int, float]:
@@ -583,8 +580,9 @@ def acceptance(
         "upper bound below the margin; else **undecided**. *Seeds needed*: the paired seeds at",
         "which the interval's lower bound would clear the margin if the observed mean and paired",
         'SD held (about even odds of showing it; "not reachable" when the mean is not above',
-        "the margin). *Strongest rule*: the highest mean among the rules and planners run there",
-        "(not learned, not the oracle), with its paired interval against nearest. *Charges*:",
+        "the margin). *Strongest rule*: of the rules and planners run there (not learned, not",
+        "the oracle), the one most above nearest in mean paired difference on the seeds both",
+        "ran (nearest itself when none is above it), with that interval. *Charges*:",
         "charges per robot-day as a ratio to nearest's; at T = 1440 the issue's check, within",
         f"{CHARGE_RATIO - 1:.0%} of nearest's unless the completion gain pays for more (shown as",
         "the gain's interval).",

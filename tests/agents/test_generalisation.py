@@ -118,6 +118,8 @@ def test_the_acceptance_section_on_small_inputs():
             (short.label, "gen"): [(x + 1.0 + 0.05 * i, 1.0) for i, x in enumerate(near)],
             (day.label, "nearest"): [(x, 24.0) for x in near],
             (day.label, "greedy"): [(x - 5.0, 24.0) for x in near],
+            # one seed, nearest's best: a higher mean than nearest's, no gain on that seed
+            (day.label, "routing"): [],
             # level with nearest, but twice its charges
             (day.label, "gen"): [
                 (x + d, 48.0) for x, d in zip(near, (0.1, -0.1, 0.2, -0.2), strict=True)
@@ -128,7 +130,9 @@ def test_the_acceptance_section_on_small_inputs():
             ],
         }
     )
-    text = "\n".join(acceptance([short, day, station], ["nearest", "greedy", "gen"], recs))
+    recs[(day.label, "routing")] = {94004: {"metrics": {"completion_pct": 93.0, "charges": 1.0}}}
+    columns = ["nearest", "greedy", "routing", "gen"]
+    text = "\n".join(acceptance([short, day, station], columns, recs))
     rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if "|" in line}
     assert "| above |" in rows[short.label] and "(shown)" in rows[short.label]
     # greedy is the strongest rule there, significantly above nearest
