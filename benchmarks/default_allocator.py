@@ -28,7 +28,7 @@ from _common import machine_line  # noqa: E402 - benchmarks/ is sys.path[0] of t
 from agents.evaluate import parse_seeds  # noqa: E402
 from agents.experiments.cache import Cache  # noqa: E402
 from agents.experiments.generalisation import Condition, _gap, _metric, _records, plan, run  # noqa: E402
-from agents.experiments.keys import software_version  # noqa: E402
+from agents.experiments.keys import SourceCheck, software_version  # noqa: E402
 from desim.atomic import replacing  # noqa: E402
 
 CONDITIONS = tuple(
@@ -112,7 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --workers: {args.workers}: need at least one", file=sys.stderr)
         return 2
     jobs = plan(CONDITIONS, allocators, {}, seeds, None)
-    cache = Cache(Path(args.out) / "cache", ("metrics",))
+    # the jobs' keys hold the package version, not the code: a record counts only while every
+    # module its run loaded is unchanged (as in the generalisation command that shares them)
+    cache = Cache(Path(args.out) / "cache", ("metrics",), valid=SourceCheck())
     if not args.report_only:
         wanted = None if args.conditions is None else set(args.conditions.split(","))
         if wanted is not None and not wanted <= {c.label for c in CONDITIONS}:
@@ -121,8 +123,14 @@ def main(argv: list[str] | None = None) -> int:
         chosen = [j for j in jobs if wanted is None or j.condition.label in wanted]
         computed, cached = run(chosen, cache, args.workers)
         print(f"jobs: {len(jobs)} planned, {computed} computed, {cached} from the cache")
-    command = "python benchmarks/default_allocator.py" + (
-        f" --seeds {args.seeds}" if args.seeds != "94001-94005" else ""
+    command = (
+        "python benchmarks/default_allocator.py"
+        + (f" --seeds {args.seeds}" if args.seeds != "94001-94005" else "")
+        + (
+            f" --allocators {args.allocators}"
+            if args.allocators != "nearest,greedy,routing"
+            else ""
+        )
     )
     report = Path(args.report)
     with replacing(report) as fh:

@@ -157,3 +157,37 @@ def test_bad_seeds_for_is_one_error_line(tmp_path, capsys, bad):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: --seeds-for"), err
+
+
+def test_the_default_allocator_benchmark_refuses_a_run_of_other_code(tmp_path, monkeypatch):
+    """benchmarks/default_allocator.py shares these keys (package version, no code digest):
+    it must check the modules a record lists too, or it reports results of older code."""
+    root = Path(keys.__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location(
+        "default_allocator_bench", root / "benchmarks" / "default_allocator.py"
+    )
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    spec.loader.exec_module(bench)
+    argv = [
+        "--seeds", "94001", "--allocators", "nearest",
+        "--conditions", "gas_station T=100",
+        "--out", str(tmp_path / "runs"), "--report", str(tmp_path / "d.md"),
+    ]  # fmt: skip
+    assert bench.main(argv) == 0
+    row = next(
+        ln for ln in (tmp_path / "d.md").read_text().splitlines() if "gas_station T=100" in ln
+    )
+    assert "—" not in row.split("|")[2]  # nearest's cell is filled
+    real = keys.file_sha256
+    monkeypatch.setattr(
+        keys,
+        "file_sha256",
+        lambda p: "0" * 64 if Path(p).resolve() == root / "desim" / "sim.py" else real(p),
+    )
+    assert bench.main([*argv, "--report-only"]) == 0
+    row = next(
+        ln for ln in (tmp_path / "d.md").read_text().splitlines() if "gas_station T=100" in ln
+    )
+    assert row.split("|")[2].strip() == "—"  # the stale run is not reported
