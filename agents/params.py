@@ -265,7 +265,8 @@ class SpatialRuleParams:
     where they will be free); false: idle ones only. ``alarm_rank``: 0, alarms always first;
     r > 0, an alarm first only if fewer than r other robots reach it sooner. ``charge_frac``:
     charge beside routine work when the battery is below this fraction (0: never, nearest's
-    rule)."""
+    rule). ``dock_free``: only while fewer robots are charging or on their way to a dock than
+    the station has docks (an early charge that would queue at a dock is not taken)."""
 
     beta: float = 0.3
     neighbours: int = 1
@@ -274,6 +275,7 @@ class SpatialRuleParams:
     busy: bool = True
     alarm_rank: int = 0
     charge_frac: float = 0.0
+    dock_free: bool = False
 
     def __post_init__(self) -> None:
         _at_least("beta", self.beta, 0.0)

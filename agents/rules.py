@@ -62,9 +62,10 @@ class SpatialRule:
         busy: bool = _D.busy,
         alarm_rank: int = _D.alarm_rank,
         charge_frac: float = _D.charge_frac,
+        dock_free: bool = _D.dock_free,
     ):
         self.params = SpatialRuleParams(
-            beta, neighbours, coord, slack_s, busy, alarm_rank, charge_frac
+            beta, neighbours, coord, slack_s, busy, alarm_rank, charge_frac, dock_free
         )
         self._tables: StationTables | None = None
 
@@ -137,7 +138,8 @@ class SpatialRule:
             and not any(cands[i].emergent for i in valid)
         ):
             robot = sim.robots[decision.robot]
-            if sim.battery_now(robot) < p.charge_frac * sim.scenario.robots.battery_wh:
+            low = sim.battery_now(robot) < p.charge_frac * sim.scenario.robots.battery_wh
+            if low and (not p.dock_free or _at_docks(sim) < len(sim.station.docks)):
                 return decision.charge_action
         self._tables = station_tables(sim.station, self._tables)
         points = np.array([c.point for c in cands], dtype=np.intp)
@@ -166,6 +168,11 @@ class SpatialRule:
             if got is not None:
                 return int(got)
         return min(pool, key=lambda i: (-int(first[i]), float(cost_m[i]), i))
+
+
+def _at_docks(sim) -> int:
+    """Robots charging or on their way to a dock."""
+    return sum(1 for r in sim.robots if r.status in (Status.CHARGING, Status.TO_DOCK))
 
 
 def _travel(cands) -> np.ndarray:

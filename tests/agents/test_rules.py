@@ -22,6 +22,7 @@ VARIANTS = (
     {"coord": "match"},
     {"alarm_rank": 1},
     {"charge_frac": 0.35},
+    {"charge_frac": 0.35, "dock_free": True},
 )
 
 
@@ -93,6 +94,33 @@ def test_coordination_changes_choices_and_a_charge_threshold_charges_earlier():
     _, plain = _run(make_policy("spatial", sc), 7, sc)
     _, early = _run(make_policy("spatial", sc, charge_frac=0.5), 7, sc)
     assert early.metrics().charges > plain.metrics().charges
+
+
+def test_a_dock_free_charge_threshold_charges_early_only_while_a_dock_is_free():
+    # 12 robots for the yard's 4 docks: an early charge may find them all taken
+    from agents.rules import _at_docks
+
+    sc = _scenario(slots=300, robots=12)
+    rule = make_policy("spatial", sc, charge_frac=0.5, dock_free=True)
+    plain = make_policy("spatial", sc, charge_frac=0.5)
+    seen = {"early": 0, "refused": 0}
+
+    class Spy:
+        def reset(self, seed):
+            rule.reset(seed)
+
+        def act(self, decision):
+            a = int(rule.act(decision))
+            valid = [i for i in range(len(decision.candidates)) if decision.mask[i]]
+            if valid and a == decision.charge_action:  # early: beside valid work
+                seen["early"] += 1
+                assert _at_docks(decision.sim) < len(decision.sim.station.docks)
+            elif valid and int(plain.act(decision)) == decision.charge_action:
+                seen["refused"] += 1  # the plain threshold would have charged here
+            return a
+
+    _run(Spy(), 7, sc)
+    assert seen["early"] > 0 and seen["refused"] > 0, seen
 
 
 def test_an_alarm_rank_lets_a_busy_robot_carry_on_when_another_is_nearer():
