@@ -30,13 +30,15 @@ from typing import Any
 import numpy as np
 
 
-def _spec(text: str) -> tuple[str, dict[str, str]]:
+def parse_spec(text: str, flag: str = "--allocator") -> tuple[str, dict[str, str]]:
+    """``NAME[:KEY=VALUE,...]`` as (NAME, {KEY: VALUE}); a malformed item exits with one
+    ``error:`` line naming ``flag``."""
     name, _, rest = text.partition(":")
     params: dict[str, str] = {}
     for item in filter(None, rest.split(",")):
         key, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"error: --allocator {text}: '{item}' is not KEY=VALUE")
+            raise SystemExit(f"error: {flag} {text}: '{item}' is not KEY=VALUE")
         params[key] = value
     return name, params
 
@@ -87,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             if args.stop_after_min and time.monotonic() - start > 60 * args.stop_after_min:
                 print("stopped (--stop-after-min)", file=sys.stderr)
                 return 0
-            name, params = _spec(text)
+            name, params = parse_spec(text)
             policy = make_policy(name, scenario, **params)
             timed = _Timed(policy)
             c0, w0 = time.process_time(), time.monotonic()

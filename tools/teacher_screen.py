@@ -33,6 +33,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from tools.teacher_probe import parse_spec  # noqa: E402 - after the path
+
 #: (scenario, T slots, M): M = 4 at T = 100, 300, 1440 on both heavy stations, and
 #: gas_station_heavy with M = 8 and 12 (rates 3.6 and 5.4 / min) at T = 300
 DEFAULT_CONDITIONS = (
@@ -47,17 +49,6 @@ DEFAULT_CONDITIONS = (
 )
 REFS = ("nearest", "cluster")
 HELD_OUT = set(range(93001, 93011)) | set(range(94001, 94101))
-
-
-def _spec(text: str) -> tuple[str, dict[str, str]]:
-    name, _, rest = text.partition(":")
-    params: dict[str, str] = {}
-    for item in filter(None, rest.split(",")):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"error: --spec {text}: '{item}' is not KEY=VALUE")
-        params[key] = value
-    return name, params
 
 
 def _cond(text: str) -> tuple[str, int, int]:
@@ -81,7 +72,7 @@ def build(text: str, scenario):
 
         torch.set_num_threads(1)
         return LearnedPolicy(text.split(":", 1)[1], scenario)
-    name, params = _spec(text)
+    name, params = parse_spec(text, "--spec")
     if name == "cluster":
         if params:
             raise SystemExit("error: --spec cluster takes no parameters (use spatial:...)")
