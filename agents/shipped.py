@@ -48,7 +48,8 @@ GENERAL = "general"  # the generalist's file: <algo>-general.pt
 GENERAL_NOTE = (
     "generalist (any fleet size): warm-started episodes on gas_station_heavy, "
     "pathfinding_heavy, gas_station, 3 MovingAI maps and 4 generated yards, M 2-12, "
-    "light to 2.2x the heavy load, imitating the cluster-charge rule (MODEL_CARD.md)"
+    "light to 2.2x the heavy load, imitating the cluster rule with a dock-aware charge "
+    "threshold (MODEL_CARD.md)"
 )
 
 
