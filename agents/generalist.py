@@ -64,6 +64,7 @@ from agents.imitation import fit
 from agents.options import UsageError, add_flags, check_fields, option, parse_into
 from agents.params import CHARGE_BELOW_FRAC
 from agents.ppo import ActorCritic, checkpoint_dict, masked_logits
+from agents.rules import SpatialRule
 from agents.set_obs import SetLayout, SetObserver
 from desim.errors import PolicyError, ScenarioError
 from desim.metrics import MetricsFold
@@ -74,7 +75,7 @@ from desim.station import StationMap, build_station
 from desim.trace import Recorder
 
 if TYPE_CHECKING:
-    from agents.assignment import StationTables
+    pass
 
 __all__ = [
     "FAMILIES",
@@ -263,7 +264,7 @@ def pad_sample(
     return out, m, label
 
 
-class ClusterTeacher:
+class ClusterTeacher(SpatialRule):
     """Nearest with a one-step look-ahead in space: among the valid tasks (alarms first) the
     one of least ``distance + beta * (its nearest other candidate's distance from it)``, so
     of two tasks about as near it prefers the one with more work around it; with no valid
@@ -274,34 +275,9 @@ class ClusterTeacher:
     (-0.9 on gas_station_heavy T = 300, seeds 500-505), so it is not the teacher."""
 
     def __init__(self, scenario: Scenario | None = None, beta: float = 0.3):
+        # the spatial rule's defaults (one neighbour, no coordination, no charge threshold)
+        super().__init__(scenario, beta=beta)
         self.beta = beta
-        self._tables: StationTables | None = None
-
-    def reset(self, seed: int) -> None:
-        """Forget the previous run (the Policy protocol)."""
-        pass
-
-    def act(self, decision) -> int:
-        """The action for ``decision`` (the Policy protocol)."""
-        from agents.assignment import station_tables
-        from desim.policy import task_or_idle
-
-        cands = decision.candidates
-        valid = [i for i in range(len(cands)) if decision.mask[i]]
-        if not valid:
-            return task_or_idle(decision, None)
-        self._tables = station_tables(decision.sim.station, self._tables)
-        points = np.array([c.point for c in cands], dtype=np.intp)
-        between = self._tables.point_m[np.ix_(points, points)].copy()
-        np.fill_diagonal(between, np.inf)
-        near = between.min(axis=1) if len(cands) > 1 else np.zeros(1)
-        near = np.where(np.isfinite(near), near, 0.0)
-
-        def key(i: int) -> tuple[int, float, int]:
-            c = cands[i]
-            return (-int(c.emergent), c.distance_m + self.beta * float(near[i]), i)
-
-        return min(valid, key=key)
 
 
 def _teacher(name: str, scenario: Scenario) -> Policy:

@@ -3,6 +3,7 @@ with the fleet, alarms by rank, a charge threshold; deterministic and within the
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 import agents.registry  # noqa: F401 - registers the allocators
@@ -74,11 +75,43 @@ def test_each_rule_is_deterministic_and_within_the_mask(params):
     assert sim1.recorder.digest() == sim2.recorder.digest()  # one seed, one trace
 
 
+class _ReferenceCluster:
+    """The cluster rule written out on its own (the generalist's first teacher, as it was
+    trained with), so that the spatial rule's defaults are checked against an independent
+    implementation, not against themselves."""
+
+    def __init__(self, beta: float = 0.3):
+        self.beta, self.tables = beta, None
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    def act(self, decision) -> int:
+        from agents.assignment import station_tables
+        from desim.policy import task_or_idle
+
+        cands = decision.candidates
+        valid = [i for i in range(len(cands)) if decision.mask[i]]
+        if not valid:
+            return task_or_idle(decision, None)
+        self.tables = station_tables(decision.sim.station, self.tables)
+        points = np.array([c.point for c in cands], dtype=np.intp)
+        between = self.tables.point_m[np.ix_(points, points)].copy()
+        np.fill_diagonal(between, np.inf)
+        near = between.min(axis=1) if len(cands) > 1 else np.zeros(1)
+        near = np.where(np.isfinite(near), near, 0.0)
+        return min(
+            valid,
+            key=lambda i: (-int(cands[i].emergent), cands[i].distance_m + self.beta * near[i], i),
+        )
+
+
 def test_the_default_is_the_cluster_teacher_exactly():
     sc = _scenario()
     rule, _ = _run(make_policy("spatial", sc), 5, sc)
     cluster, _ = _run(ClusterTeacher(sc), 5, sc)
-    assert rule.actions == cluster.actions
+    reference, _ = _run(_ReferenceCluster(), 5, sc)
+    assert rule.actions == cluster.actions == reference.actions
     nearest, _ = _run(make_policy("nearest", sc), 5, sc)
     assert nearest.actions != cluster.actions  # the comparison can fail
     zero, _ = _run(SpatialRule(sc, beta=0.0), 5, sc)
