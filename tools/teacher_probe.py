@@ -30,6 +30,14 @@ from typing import Any
 import numpy as np
 
 
+def done_keys(out: Path, *fields: str) -> set[tuple]:
+    """The ``fields`` of every record already in the JSON-lines file ``out`` (none if it is
+    missing): what a resumed run skips."""
+    if not out.exists():
+        return set()
+    return {tuple(json.loads(line)[f] for f in fields) for line in out.read_text().splitlines()}
+
+
 def parse_spec(text: str, flag: str = "--allocator") -> tuple[str, dict[str, str]]:
     """``NAME[:KEY=VALUE,...]`` as (NAME, {KEY: VALUE}); a malformed item exits with one
     ``error:`` line naming ``flag``."""
@@ -73,11 +81,7 @@ def run(args: argparse.Namespace) -> int:
     station = build_station(scenario)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = set()
-    if out.exists():
-        for line in out.read_text().splitlines():
-            r = json.loads(line)
-            done.add((r["spec"], r["seed"]))
+    done = done_keys(out, "spec", "seed")
     condition = f"{args.scenario} T={args.horizon_slots} M={scenario.robots.count}"
     start = time.monotonic()
     seeds = parse_seeds(args.seeds)

@@ -33,7 +33,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tools.teacher_probe import parse_spec  # noqa: E402 - after the path
+from tools.teacher_probe import done_keys, parse_spec  # noqa: E402 - after the path
 
 #: (scenario, T slots, M): M = 4 at T = 100, 300, 1440 on both heavy stations, and
 #: gas_station_heavy with M = 8 and 12 (rates 3.6 and 5.4 / min) at T = 300
@@ -97,11 +97,7 @@ def screen(a: argparse.Namespace) -> int:
     specs = a.spec or ["nearest", "cluster"]
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = set()
-    if out.exists():
-        for line in out.read_text().splitlines():
-            r = json.loads(line)
-            done.add((r["condition"], r["spec"], r["seed"]))
+    done = done_keys(out, "condition", "spec", "seed")
 
     def say(text: str) -> None:
         if not a.log:
