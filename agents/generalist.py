@@ -277,7 +277,6 @@ class ClusterTeacher(SpatialRule):
     def __init__(self, scenario: Scenario | None = None, beta: float = 0.3):
         # the spatial rule's defaults (one neighbour, no coordination, no charge threshold)
         super().__init__(scenario, beta=beta)
-        self.beta = beta
 
 
 def _teacher(name: str, scenario: Scenario) -> Policy:
